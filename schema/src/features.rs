@@ -1,0 +1,160 @@
+//! The frame features of a bricklay dataset: names, dtypes, shapes and the names of
+//! vector entries, and the arrow schema of the frame parquet files that follows from
+//! them. Vectors are `fixed_size_list<float32>`; shape-`[1]` features are plain
+//! scalar columns, as LeRobot stores them.
+
+use std::sync::Arc;
+
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use serde_json::{json, Map, Value};
+
+pub const RGB: &str = "observation.images.rgb";
+pub const DEPTH: &str = "observation.images.depth";
+pub const STATE: &str = "observation.state";
+pub const EE_POSE: &str = "observation.ee_pose";
+pub const TARGET_POSE: &str = "observation.target_pose";
+pub const WALL_PARAMS: &str = "observation.wall_params";
+pub const GRIPPER: &str = "observation.gripper";
+pub const ACTION: &str = "action";
+pub const TIMESTAMP: &str = "timestamp";
+pub const FRAME_INDEX: &str = "frame_index";
+pub const EPISODE_INDEX: &str = "episode_index";
+pub const INDEX: &str = "index";
+pub const TASK_INDEX: &str = "task_index";
+
+/// The two video features, in the order they are written.
+pub const VIDEO_KEYS: [&str; 2] = [RGB, DEPTH];
+
+/// Names of the six joints, entries of `observation.state` and `action`.
+pub const JOINT_NAMES: [&str; 6] = ["j1", "j2", "j3", "j4", "j5", "j6"];
+/// Entries of a pose vector: position (m) and unit quaternion (x, y, z, w).
+pub const POSE_NAMES: [&str; 7] = ["x", "y", "z", "qx", "qy", "qz", "qw"];
+/// Entries of `observation.wall_params` (units in `meta/bricklay.json`).
+pub const WALL_PARAM_NAMES: [&str; 8] =
+    ["start_x", "start_y", "rotation", "amplitude", "frequency", "displacement", "rot_offset", "spacing"];
+
+/// Element type of a feature, as LeRobot names it in `info.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dtype {
+    Float32,
+    Int64,
+    Video,
+}
+
+impl Dtype {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Dtype::Float32 => "float32",
+            Dtype::Int64 => "int64",
+            Dtype::Video => "video",
+        }
+    }
+}
+
+/// One frame feature.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Feature {
+    pub name: &'static str,
+    pub dtype: Dtype,
+    pub shape: Vec<usize>,
+    pub names: Vec<&'static str>,
+}
+
+impl Feature {
+    fn vector(name: &'static str, names: &[&'static str]) -> Self {
+        Self { name, dtype: Dtype::Float32, shape: vec![names.len()], names: names.to_vec() }
+    }
+    fn scalar(name: &'static str, dtype: Dtype) -> Self {
+        Self { name, dtype, shape: vec![1], names: vec![] }
+    }
+
+    /// Whether the feature is stored in the frame parquet files (videos are not).
+    pub fn in_parquet(&self) -> bool {
+        self.dtype != Dtype::Video
+    }
+
+    /// Number of scalar entries per frame (product of the shape).
+    pub fn width(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    /// Arrow type of the feature's parquet column.
+    pub fn arrow_type(&self) -> DataType {
+        let element = match self.dtype {
+            Dtype::Float32 => DataType::Float32,
+            Dtype::Int64 | Dtype::Video => DataType::Int64,
+        };
+        if self.shape == [1] {
+            element
+        } else {
+            DataType::FixedSizeList(Arc::new(Field::new("item", element, true)), self.width() as i32)
+        }
+    }
+}
+
+/// Size and rate of the video features.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VideoShape {
+    pub width: u32,
+    pub height: u32,
+    pub fps: u32,
+}
+
+/// Every frame feature of a bricklay dataset, in column order: the two videos,
+/// then the parquet columns.
+pub fn frame_features(video: VideoShape) -> Vec<Feature> {
+    let image = |name| Feature {
+        name,
+        dtype: Dtype::Video,
+        shape: vec![video.height as usize, video.width as usize, 3],
+        names: vec!["height", "width", "channels"],
+    };
+    vec![
+        image(RGB),
+        image(DEPTH),
+        Feature::vector(STATE, &JOINT_NAMES),
+        Feature::vector(EE_POSE, &POSE_NAMES),
+        Feature::vector(TARGET_POSE, &POSE_NAMES),
+        Feature::vector(WALL_PARAMS, &WALL_PARAM_NAMES),
+        Feature { name: GRIPPER, dtype: Dtype::Float32, shape: vec![1], names: vec!["closed"] },
+        Feature::vector(ACTION, &JOINT_NAMES),
+        Feature::scalar(TIMESTAMP, Dtype::Float32),
+        Feature::scalar(FRAME_INDEX, Dtype::Int64),
+        Feature::scalar(EPISODE_INDEX, Dtype::Int64),
+        Feature::scalar(INDEX, Dtype::Int64),
+        Feature::scalar(TASK_INDEX, Dtype::Int64),
+    ]
+}
+
+/// The arrow schema of a frame parquet file.
+pub fn frame_schema(features: &[Feature]) -> SchemaRef {
+    let fields: Vec<Field> =
+        features.iter().filter(|f| f.in_parquet()).map(|f| Field::new(f.name, f.arrow_type(), false)).collect();
+    Arc::new(Schema::new(fields))
+}
+
+/// The `features` object of `meta/info.json`.
+pub fn info_features_json(features: &[Feature], video: VideoShape) -> Value {
+    let mut map = Map::new();
+    for f in features {
+        let mut entry = json!({
+            "dtype": f.dtype.as_str(),
+            "shape": f.shape,
+            "names": if f.names.is_empty() { Value::Null } else { json!(f.names) },
+        });
+        if f.dtype == Dtype::Video {
+            entry["info"] = json!({
+                "video.height": video.height,
+                "video.width": video.width,
+                "video.codec": "gif",
+                "video.pix_fmt": "rgb24",
+                "video.is_depth_map": f.name == DEPTH,
+                "video.fps": video.fps,
+                "video.channels": 3,
+                "has_audio": false,
+            });
+        }
+        map.insert(f.name.to_string(), entry);
+    }
+    Value::Object(map)
+}

@@ -1,0 +1,47 @@
+//! # bricklay-schema — the dataset contract
+//!
+//! Everything the generator and the trainer agree on, and nothing else: the
+//! LeRobot v3.0 layout of a bricklay dataset, its frame features and arrow schemas,
+//! the meta files (`info.json`, `stats.json`, `tasks.parquet`, the episodes table,
+//! `bricklay.json`), versions, the robot and camera descriptions (with forward
+//! kinematics, so a reader needs no generator code), a streaming [`DatasetWriter`],
+//! a [`Dataset`] reader and [`validate()`].
+//!
+//! ```no_run
+//! use bricklay_schema::{Dataset, Split, validate};
+//! let ds = Dataset::open("datasets/sample")?;
+//! for task in ds.tasks_in(Split::Test) {
+//!     let first = ds.episodes_of_task(task.task_index).next().unwrap();
+//!     let frames = ds.read_frames(first.episode_index)?;
+//!     println!("{}: {} frames", task.task, frames.frames.len());
+//! }
+//! assert!(validate(ds.root()).is_valid());
+//! # Ok::<(), bricklay_schema::SchemaError>(())
+//! ```
+
+pub mod camera;
+pub mod card;
+pub mod checksums;
+pub mod design;
+pub mod error;
+pub mod features;
+pub mod frames;
+pub mod kinematics;
+pub mod meta;
+pub mod parquet_io;
+pub mod paths;
+pub mod reader;
+pub mod robot;
+pub mod stats;
+pub mod tables;
+pub mod validate;
+pub mod video;
+pub mod writer;
+
+pub use design::{DesignClass, PartitionRule, Split};
+pub use error::{Result, SchemaError};
+pub use frames::{EpisodeFrames, FrameRows};
+pub use reader::Dataset;
+pub use tables::{EpisodeOutcome, EpisodeRow, TaskRow};
+pub use validate::{validate, Problem, Report};
+pub use writer::{DatasetSpec, DatasetWriter, EpisodeInput, WriteSummary};

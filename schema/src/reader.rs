@@ -1,0 +1,143 @@
+//! Opening a dataset: its meta files, tasks, episodes and partitions, and one
+//! episode's frames and videos without touching the rest.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+
+use crate::checksums;
+use crate::design::Split;
+use crate::error::{Result, SchemaError};
+use crate::frames::{frames_from_batch, FrameRows};
+use crate::meta::{BricklayMeta, Info, SUPPORTED_SCHEMA_VERSIONS};
+use crate::parquet_io::read_all;
+use crate::paths;
+use crate::tables::{episodes_from_batch, tasks_from_batch, EpisodeRow, TaskRow};
+use crate::video::{self, DecodedVideo};
+
+/// An open dataset.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    root: PathBuf,
+    pub info: Info,
+    pub meta: BricklayMeta,
+    pub tasks: Vec<TaskRow>,
+    pub episodes: Vec<EpisodeRow>,
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path).map_err(|e| SchemaError::io(path, e))?;
+    serde_json::from_str(&text).map_err(|e| SchemaError::json(path, e))
+}
+
+/// Check `meta/bricklay.json`'s `schema_version` before anything else is parsed.
+pub fn check_schema_version(path: &Path, value: &serde_json::Value) -> Result<u64> {
+    let found = value
+        .get("schema_version")
+        .and_then(|v| v.as_u64())
+        .ok_or_else(|| SchemaError::invalid(path, "schema_version", "missing or not a non-negative integer"))?;
+    if !SUPPORTED_SCHEMA_VERSIONS.contains(&found) {
+        let supported = SUPPORTED_SCHEMA_VERSIONS.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", ");
+        return Err(SchemaError::UnsupportedSchemaVersion { path: path.to_path_buf(), found, supported });
+    }
+    Ok(found)
+}
+
+/// Parse a typed JSON meta file.
+pub(crate) fn parse_json<T: serde::de::DeserializeOwned>(path: &Path, value: serde_json::Value) -> Result<T> {
+    serde_json::from_value(value).map_err(|e| SchemaError::json(path, e))
+}
+
+impl Dataset {
+    /// Open the dataset in `root`: reads the meta files only.
+    pub fn open(root: impl Into<PathBuf>) -> Result<Self> {
+        let root = root.into();
+        if !root.is_dir() {
+            return Err(SchemaError::input(root.display().to_string(), "is not a dataset folder (no such directory)"));
+        }
+        let meta_path = root.join(paths::BRICKLAY);
+        let meta_value = read_json(&meta_path)?;
+        check_schema_version(&meta_path, &meta_value)?;
+        let meta: BricklayMeta = parse_json(&meta_path, meta_value)?;
+        let info_path = root.join(paths::INFO);
+        let info: Info = parse_json(&info_path, read_json(&info_path)?)?;
+        let tasks_path = root.join(paths::TASKS);
+        let tasks = tasks_from_batch(&read_all(&tasks_path)?, &tasks_path)?;
+        let episodes_path = root.join(paths::EPISODES);
+        let episodes = episodes_from_batch(&read_all(&episodes_path)?, &episodes_path)?;
+        Ok(Self { root, info, meta, tasks, episodes })
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The tasks of one partition.
+    pub fn tasks_in(&self, split: Split) -> impl Iterator<Item = &TaskRow> {
+        self.tasks.iter().filter(move |t| t.split == split)
+    }
+
+    /// The episodes of one task, in trial order.
+    pub fn episodes_of_task(&self, task_index: u64) -> impl Iterator<Item = &EpisodeRow> {
+        self.episodes.iter().filter(move |e| e.task_index == task_index)
+    }
+
+    /// One episode's row, or an error naming the valid range.
+    pub fn episode(&self, episode_index: u64) -> Result<&EpisodeRow> {
+        self.episodes.get(episode_index as usize).filter(|e| e.episode_index == episode_index).ok_or_else(|| {
+            SchemaError::input(
+                format!("episode {episode_index}"),
+                format!("not in this dataset (episodes 0..{})", self.episodes.len()),
+            )
+        })
+    }
+
+    /// Read one episode's frames: only its row group of its data file.
+    pub fn read_frames(&self, episode_index: u64) -> Result<FrameRows> {
+        let ep = self.episode(episode_index)?;
+        let row_group =
+            self.episodes[..episode_index as usize].iter().rev().take_while(|e| e.data_file == ep.data_file).count();
+        let path = self.root.join(paths::data_file(ep.data_file));
+        let file = File::open(&path).map_err(|e| SchemaError::io(&path, e))?;
+        let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| SchemaError::parquet(&path, e))?;
+        if row_group >= builder.metadata().num_row_groups() {
+            return Err(SchemaError::invalid(
+                &path,
+                "row groups",
+                format!("episode {episode_index} expects row group {row_group}"),
+            ));
+        }
+        let schema = builder.schema().clone();
+        let reader = builder
+            .with_row_groups(vec![row_group])
+            .with_batch_size(ep.length.max(1) as usize)
+            .build()
+            .map_err(|e| SchemaError::parquet(&path, e))?;
+        let batches: Vec<_> =
+            reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(&path, e))?;
+        let batch = arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(&path, e))?;
+        let rows = frames_from_batch(&batch, &path)?;
+        if rows.episode_index.iter().any(|&e| e != episode_index as i64) || rows.frames.len() as u64 != ep.length {
+            return Err(SchemaError::invalid(
+                &path,
+                "episode_index",
+                format!("row group {row_group} does not hold the {} frames of episode {episode_index}", ep.length),
+            ));
+        }
+        Ok(rows)
+    }
+
+    /// Decode one episode's video (`features::RGB` or `features::DEPTH`).
+    pub fn read_video(&self, episode_index: u64, video_key: &str) -> Result<DecodedVideo> {
+        let ep = self.episode(episode_index)?;
+        let path = self.root.join(paths::video_file(video_key, ep.video_file));
+        let bytes = std::fs::read(&path).map_err(|e| SchemaError::io(&path, e))?;
+        video::decode(&bytes).map_err(|reason| SchemaError::Gif { path, reason })
+    }
+
+    /// A hash of the dataset's content: the SHA-256 of its `SHA256SUMS` file.
+    pub fn content_hash(&self) -> Result<String> {
+        checksums::sha256_file(&self.root.join(paths::CHECKSUMS))
+    }
+}

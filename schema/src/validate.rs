@@ -1,0 +1,551 @@
+//! `validate`: check a dataset folder against the contract and report every problem
+//! found (file and reason) rather than stopping at the first.
+//!
+//! Checks: layout (missing and stray files), `schema_version`, `info.json` fields,
+//! features and totals, the pandas metadata of `tasks.parquet`, the episodes table,
+//! every frame file's schema, the global `index` continuity, `timestamp ==
+//! frame_index / fps` exactly, each GIF's frame count, size and frame delay, the
+//! statistics in `stats.json` (recomputed), and `SHA256SUMS`.
+
+use std::collections::{BTreeSet, HashMap};
+use std::fs::File;
+use std::path::Path;
+
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+
+use crate::checksums;
+use crate::error::SchemaError;
+use crate::features::{self, VideoShape, VIDEO_KEYS};
+use crate::frames::{frames_from_batch, numeric_rows, timestamp};
+use crate::meta::{BricklayMeta, Info, CODEBASE_VERSION};
+use crate::paths;
+use crate::reader::{check_schema_version, parse_json};
+use crate::stats::{FeatureStats, ImageHistogram, StatsAggregator};
+use crate::tables::{episodes_from_batch, tasks_from_batch, EpisodeRow, TaskRow};
+use crate::video::{self, frame_delay_cs};
+
+/// One problem: the file (relative to the dataset root) and what is wrong.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Problem {
+    pub file: String,
+    pub reason: String,
+}
+
+impl std::fmt::Display for Problem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.file, self.reason)
+    }
+}
+
+/// What a validation run saw.
+#[derive(Debug, Clone, Default)]
+pub struct Report {
+    pub problems: Vec<Problem>,
+    pub episodes: u64,
+    pub frames: u64,
+    pub files_checked: u64,
+}
+
+impl Report {
+    pub fn is_valid(&self) -> bool {
+        self.problems.is_empty()
+    }
+}
+
+struct Checker<'a> {
+    root: &'a Path,
+    report: Report,
+}
+
+impl Checker<'_> {
+    fn problem(&mut self, file: &str, reason: impl Into<String>) {
+        self.report.problems.push(Problem { file: file.to_string(), reason: reason.into() });
+    }
+
+    /// Record an error as a problem of `file`, stripping the root from its message.
+    fn error(&mut self, file: &str, err: SchemaError) {
+        let root = format!("{}/", self.root.display());
+        let msg = err.to_string().replace(&root, "");
+        let prefix = format!("{file}: ");
+        let msg = msg.strip_prefix(&prefix).map(str::to_string).unwrap_or(msg);
+        self.problem(file, msg);
+    }
+
+    fn json(&mut self, rel: &str) -> Option<serde_json::Value> {
+        let path = self.root.join(rel);
+        match std::fs::read_to_string(&path) {
+            Err(e) => {
+                self.problem(rel, format!("cannot be read: {e}"));
+                None
+            }
+            Ok(text) => match serde_json::from_str(&text) {
+                Ok(v) => Some(v),
+                Err(e) => {
+                    self.problem(rel, format!("is not valid JSON: {e}"));
+                    None
+                }
+            },
+        }
+    }
+}
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()))
+}
+
+/// Compare one feature's recomputed statistics with its `stats.json` entry.
+fn compare_stats(expected: &FeatureStats, got: &serde_json::Value, image: bool) -> Result<(), String> {
+    let want = expected.to_json(image);
+    fn flat(v: &serde_json::Value, out: &mut Vec<f64>) {
+        match v {
+            serde_json::Value::Array(a) => a.iter().for_each(|x| flat(x, out)),
+            serde_json::Value::Number(n) => out.push(n.as_f64().unwrap_or(f64::NAN)),
+            _ => out.push(f64::NAN),
+        }
+    }
+    let want = want.as_object().expect("stats are objects");
+    for (key, w) in want {
+        let Some(g) = got.get(key) else {
+            return Err(format!("`{key}` is missing"));
+        };
+        let (mut a, mut b) = (vec![], vec![]);
+        flat(w, &mut a);
+        flat(g, &mut b);
+        if a.len() != b.len() || a.iter().zip(&b).any(|(x, y)| !close(*x, *y)) {
+            return Err(format!("`{key}` is {g}, the data give {w}"));
+        }
+    }
+    Ok(())
+}
+
+/// Validate the dataset in `root`.
+pub fn validate(root: &Path) -> Report {
+    let mut c = Checker { root, report: Report::default() };
+    if !root.is_dir() {
+        c.problem(".", "is not a directory");
+        return c.report;
+    }
+
+    // Meta files.
+    let meta: Option<BricklayMeta> = c.json(paths::BRICKLAY).and_then(|v| {
+        let path = root.join(paths::BRICKLAY);
+        match check_schema_version(&path, &v).and_then(|_| parse_json(&path, v)) {
+            Ok(m) => Some(m),
+            Err(e) => {
+                c.error(paths::BRICKLAY, e);
+                None
+            }
+        }
+    });
+    let info: Option<Info> = c.json(paths::INFO).and_then(|v| match parse_json::<Info>(&root.join(paths::INFO), v) {
+        Ok(i) => Some(i),
+        Err(e) => {
+            c.error(paths::INFO, e);
+            None
+        }
+    });
+    let tasks = read_tasks(&mut c);
+    let episodes = read_table(&mut c, paths::EPISODES, episodes_from_batch);
+
+    let (Some(meta), Some(info), Some(tasks), Some(episodes)) = (meta, info, tasks, episodes) else {
+        check_sums(&mut c, &BTreeSet::new(), false);
+        return c.report;
+    };
+    c.report.episodes = episodes.len() as u64;
+    c.report.frames = episodes.iter().map(|e| e.length).sum();
+
+    let k = &meta.camera.intrinsics;
+    let shape = VideoShape { width: k.width, height: k.height, fps: info.fps };
+    check_info(&mut c, &info, &tasks, &episodes, shape);
+    check_episodes(&mut c, &tasks, &episodes, info.fps);
+
+    // Expected files.
+    let mut expected: BTreeSet<String> =
+        [paths::INFO, paths::STATS, paths::TASKS, paths::EPISODES, paths::BRICKLAY, paths::CARD]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+    let data_files: BTreeSet<paths::FileId> = episodes.iter().map(|e| e.data_file).collect();
+    expected.extend(data_files.iter().map(|&id| paths::data_file(id)));
+    for e in &episodes {
+        for key in VIDEO_KEYS {
+            expected.insert(paths::video_file(key, e.video_file));
+        }
+    }
+
+    let stats = check_frames(&mut c, &episodes, &data_files, info.fps);
+    let histograms = check_videos(&mut c, &episodes, shape);
+    if let Some(stats_json) = c.json(paths::STATS) {
+        let compare = |c: &mut Checker, name: &str, s: &FeatureStats, image: bool| match stats_json.get(name) {
+            None => c.problem(paths::STATS, format!("feature `{name}` has no statistics")),
+            Some(g) => {
+                if let Err(e) = compare_stats(s, g, image) {
+                    c.problem(paths::STATS, format!("`{name}`: {e}"));
+                }
+            }
+        };
+        if let Some(stats) = stats {
+            for (name, agg) in &stats {
+                compare(&mut c, name, &agg.finish(), false);
+            }
+        }
+        if let Some([rgb, depth]) = histograms {
+            compare(&mut c, features::RGB, &rgb.stats(), true);
+            compare(&mut c, features::DEPTH, &depth.stats(), true);
+        }
+    }
+    check_sums(&mut c, &expected, true);
+    c.report.problems.sort();
+    c.report.problems.dedup();
+    c.report
+}
+
+fn read_table<T>(
+    c: &mut Checker,
+    rel: &str,
+    parse: fn(&arrow::array::RecordBatch, &Path) -> crate::error::Result<Vec<T>>,
+) -> Option<Vec<T>> {
+    let path = c.root.join(rel);
+    match crate::parquet_io::read_all(&path).and_then(|b| parse(&b, &path)) {
+        Ok(rows) => Some(rows),
+        Err(e) => {
+            c.error(rel, e);
+            None
+        }
+    }
+}
+
+fn read_tasks(c: &mut Checker) -> Option<Vec<TaskRow>> {
+    let rel = paths::TASKS;
+    let path = c.root.join(rel);
+    if let Ok(file) = File::open(&path) {
+        if let Ok(builder) = ParquetRecordBatchReaderBuilder::try_new(file) {
+            let pandas = builder.schema().metadata().get("pandas").cloned();
+            let index_ok = pandas
+                .as_deref()
+                .and_then(|p| serde_json::from_str::<serde_json::Value>(p).ok())
+                .map(|v| v["index_columns"] == serde_json::json!(["task"]))
+                .unwrap_or(false);
+            if !index_ok {
+                c.problem(
+                    rel,
+                    "lacks the pandas metadata that makes `task` the index (LeRobot would read task strings as 0)",
+                );
+            }
+        }
+    }
+    let tasks = read_table(c, rel, tasks_from_batch)?;
+    for (i, t) in tasks.iter().enumerate() {
+        if t.task_index != i as u64 {
+            c.problem(rel, format!("row {i} has task_index {}, expected {i}", t.task_index));
+            break;
+        }
+    }
+    Some(tasks)
+}
+
+fn check_info(c: &mut Checker, info: &Info, tasks: &[TaskRow], episodes: &[EpisodeRow], shape: VideoShape) {
+    let f = paths::INFO;
+    if info.codebase_version != CODEBASE_VERSION {
+        c.problem(f, format!("codebase_version is {:?}, expected {CODEBASE_VERSION:?}", info.codebase_version));
+    }
+    if let Err(e) = frame_delay_cs(info.fps) {
+        c.error(f, e);
+    }
+    let expected = features::info_features_json(&features::frame_features(shape), shape);
+    if info.features != expected {
+        c.problem(f, "features differ from the bricklay feature list for this image size and fps");
+    }
+    let frames: u64 = episodes.iter().map(|e| e.length).sum();
+    for (field, got, want) in [
+        ("total_episodes", info.total_episodes, episodes.len() as u64),
+        ("total_frames", info.total_frames, frames),
+        ("total_tasks", info.total_tasks, tasks.len() as u64),
+    ] {
+        if got != want {
+            c.problem(f, format!("{field} is {got}, the tables hold {want}"));
+        }
+    }
+    if info.data_path != paths::DATA_PATH_TEMPLATE || info.video_path.as_deref() != Some(paths::VIDEO_PATH_TEMPLATE) {
+        c.problem(f, "data_path or video_path is not the bricklay template");
+    }
+    for (split, range) in &info.splits {
+        let Some(r) = info.split_range(split) else {
+            c.problem(f, format!("split `{split}` is {range:?}, expected \"start:end\""));
+            continue;
+        };
+        let bad = episodes
+            .iter()
+            .filter(|e| r.contains(&e.episode_index))
+            .find(|e| tasks.get(e.task_index as usize).map(|t| t.split.as_str() != split.as_str()).unwrap_or(true));
+        if let Some(e) = bad {
+            c.problem(f, format!("split `{split}` ({range}) holds episode {} of another split", e.episode_index));
+        }
+    }
+}
+
+fn check_episodes(c: &mut Checker, tasks: &[TaskRow], episodes: &[EpisodeRow], fps: u32) {
+    let f = paths::EPISODES;
+    let mut next_index = 0;
+    for (i, e) in episodes.iter().enumerate() {
+        if e.episode_index != i as u64 {
+            c.problem(f, format!("row {i} has episode_index {}", e.episode_index));
+            return;
+        }
+        if e.dataset_from_index != next_index || e.dataset_to_index != e.dataset_from_index + e.length {
+            c.problem(
+                f,
+                format!(
+                    "episode {i}: frames {}..{} but the previous episode ended at {next_index} and length is {}",
+                    e.dataset_from_index, e.dataset_to_index, e.length
+                ),
+            );
+        }
+        next_index = e.dataset_to_index;
+        match tasks.get(e.task_index as usize) {
+            None => c.problem(f, format!("episode {i} has task_index {} (tasks: {})", e.task_index, tasks.len())),
+            Some(t) if t.task != e.task || t.design_class != e.design_class => {
+                c.problem(f, format!("episode {i}: task or design_class differ from tasks.parquet"))
+            }
+            _ => {}
+        }
+        if e.video_from_timestamp != 0.0 || !close(e.video_to_timestamp, e.length as f64 / fps as f64) {
+            c.problem(
+                f,
+                format!(
+                    "episode {i}: video timestamps {}..{} do not span its {} frames",
+                    e.video_from_timestamp, e.video_to_timestamp, e.length
+                ),
+            );
+        }
+    }
+}
+
+type NumericStats = Vec<(&'static str, StatsAggregator)>;
+
+fn check_frames(
+    c: &mut Checker,
+    episodes: &[EpisodeRow],
+    data_files: &BTreeSet<paths::FileId>,
+    fps: u32,
+) -> Option<NumericStats> {
+    let by_index: HashMap<u64, &EpisodeRow> = episodes.iter().map(|e| (e.episode_index, e)).collect();
+    let mut next_index: i64 = 0;
+    let mut aggs: Option<NumericStats> = None;
+    let mut complete = true;
+    for &id in data_files {
+        let rel = paths::data_file(id);
+        let path = c.root.join(&rel);
+        let file = match File::open(&path) {
+            Ok(f) => f,
+            Err(e) => {
+                c.problem(&rel, format!("cannot be opened: {e}"));
+                complete = false;
+                continue;
+            }
+        };
+        let builder = match ParquetRecordBatchReaderBuilder::try_new(file) {
+            Ok(b) => b,
+            Err(e) => {
+                c.problem(&rel, format!("is not a readable parquet file: {e}"));
+                complete = false;
+                continue;
+            }
+        };
+        let frame_schema = features::frame_schema(&features::frame_features(VideoShape { width: 1, height: 1, fps }));
+        let got: Vec<_> = builder.schema().fields().iter().map(|f| (f.name().clone(), f.data_type().clone())).collect();
+        let want: Vec<_> = frame_schema.fields().iter().map(|f| (f.name().clone(), f.data_type().clone())).collect();
+        if got != want {
+            c.problem(&rel, "columns or dtypes differ from the frame features in info.json");
+            complete = false;
+            continue;
+        }
+        let groups = builder.metadata().num_row_groups();
+        let reader = match builder.build() {
+            Ok(r) => r,
+            Err(e) => {
+                c.problem(&rel, format!("cannot be read: {e}"));
+                complete = false;
+                continue;
+            }
+        };
+        let mut batches = Vec::new();
+        for b in reader {
+            match b {
+                Ok(b) => batches.push(b),
+                Err(e) => {
+                    c.problem(&rel, format!("cannot be read: {e}"));
+                    complete = false;
+                    break;
+                }
+            }
+        }
+        let Ok(batch) = arrow::compute::concat_batches(&frame_schema, &batches) else {
+            continue;
+        };
+        let rows = match frames_from_batch(&batch, &path) {
+            Ok(r) => r,
+            Err(e) => {
+                c.error(&rel, e);
+                complete = false;
+                continue;
+            }
+        };
+        let eps_here = episodes.iter().filter(|e| e.data_file == id).count();
+        if groups != eps_here {
+            c.problem(&rel, format!("has {groups} row groups for {eps_here} episodes (one row group per episode)"));
+        }
+        // Row-level checks.
+        let mut bad_ts = None;
+        for i in 0..rows.index.len() {
+            if rows.index[i] != next_index && complete {
+                c.problem(
+                    &rel,
+                    format!("row {i}: index {} breaks the global sequence (expected {next_index})", rows.index[i]),
+                );
+                complete = false;
+            }
+            next_index = rows.index[i] + 1;
+            let fi = rows.frame_index[i];
+            if fi < 0 || rows.timestamp[i].to_bits() != timestamp(fi as u64, fps).to_bits() {
+                bad_ts.get_or_insert((i, rows.timestamp[i], fi));
+            }
+            match by_index.get(&(rows.episode_index[i] as u64)) {
+                Some(e)
+                    if e.data_file == id
+                        && rows.index[i] as u64 == e.dataset_from_index + fi as u64
+                        && (fi as u64) < e.length
+                        && rows.task_index[i] as u64 == e.task_index => {}
+                _ => {
+                    c.problem(
+                        &rel,
+                        format!("row {i}: episode_index/frame_index/task_index disagree with the episodes table"),
+                    );
+                    complete = false;
+                }
+            }
+        }
+        if let Some((i, ts, fi)) = bad_ts {
+            c.problem(&rel, format!("row {i}: timestamp {ts} is not frame_index / fps = {fi} / {fps}"));
+        }
+        // Statistics per episode, in episode order.
+        let numeric = numeric_rows(&rows);
+        let aggs =
+            aggs.get_or_insert_with(|| numeric.iter().map(|(n, v)| (*n, StatsAggregator::new(v[0].len()))).collect());
+        let mut start = 0;
+        while start < rows.episode_index.len() {
+            let ep = rows.episode_index[start];
+            let end = (start..rows.episode_index.len())
+                .find(|&j| rows.episode_index[j] != ep)
+                .unwrap_or(rows.episode_index.len());
+            for ((_, values), (_, agg)) in numeric.iter().zip(aggs.iter_mut()) {
+                let refs: Vec<&[f64]> = values[start..end].iter().map(|r| r.as_slice()).collect();
+                agg.add(&FeatureStats::of_rows(&refs));
+            }
+            start = end;
+        }
+    }
+    if complete && next_index as u64 != episodes.iter().map(|e| e.length).sum::<u64>() {
+        c.problem(paths::INFO, format!("the data files hold {next_index} frames, the episodes table more"));
+    }
+    if complete {
+        aggs
+    } else {
+        None
+    }
+}
+
+fn check_videos(c: &mut Checker, episodes: &[EpisodeRow], shape: VideoShape) -> Option<[ImageHistogram; 2]> {
+    let delay = frame_delay_cs(shape.fps).ok();
+    let mut hist = [ImageHistogram::default(), ImageHistogram::default()];
+    let mut complete = true;
+    for e in episodes {
+        for (k, key) in VIDEO_KEYS.iter().enumerate() {
+            let rel = paths::video_file(key, e.video_file);
+            let bytes = match std::fs::read(c.root.join(&rel)) {
+                Ok(b) => b,
+                Err(err) => {
+                    c.problem(&rel, format!("missing or unreadable ({err}); episode {} needs it", e.episode_index));
+                    complete = false;
+                    continue;
+                }
+            };
+            let v = match video::decode(&bytes) {
+                Ok(v) => v,
+                Err(err) => {
+                    c.problem(&rel, format!("is not a readable GIF: {err}"));
+                    complete = false;
+                    continue;
+                }
+            };
+            c.report.files_checked += 1;
+            if (v.width, v.height) != (shape.width, shape.height) {
+                c.problem(&rel, format!("is {}x{}, the camera {}x{}", v.width, v.height, shape.width, shape.height));
+            }
+            if v.frames.len() as u64 != e.length {
+                c.problem(&rel, format!("has {} frames, episode {} has {}", v.frames.len(), e.episode_index, e.length));
+                complete = false;
+            }
+            if let Some(d) = delay {
+                if let Some(bad) = v.delays_cs.iter().find(|&&x| x != d) {
+                    c.problem(&rel, format!("frame delay {bad} cs, expected {d} cs (1/fps)"));
+                }
+            }
+            for f in &v.frames {
+                for p in f.chunks_exact(3) {
+                    hist[k].add_rgb([p[0], p[1], p[2]]);
+                }
+            }
+        }
+    }
+    complete.then_some(hist)
+}
+
+fn check_sums(c: &mut Checker, expected: &BTreeSet<String>, layout_known: bool) {
+    let present = match checksums::list_files(c.root) {
+        Ok(p) => p,
+        Err(e) => {
+            c.error(".", e);
+            return;
+        }
+    };
+    let present_set: BTreeSet<String> = present.iter().cloned().collect();
+    if layout_known {
+        for rel in expected.difference(&present_set) {
+            c.problem(rel, "is missing");
+        }
+        for rel in present_set.difference(expected) {
+            c.problem(rel, "is not part of the dataset (stray file)");
+        }
+    }
+    let text = match std::fs::read_to_string(c.root.join(paths::CHECKSUMS)) {
+        Ok(t) => t,
+        Err(e) => {
+            c.problem(paths::CHECKSUMS, format!("cannot be read: {e}"));
+            return;
+        }
+    };
+    let entries = match checksums::parse(&text) {
+        Ok(e) => e,
+        Err(e) => {
+            c.problem(paths::CHECKSUMS, e);
+            return;
+        }
+    };
+    let listed: BTreeSet<String> = entries.iter().map(|(p, _)| p.clone()).collect();
+    for (rel, hash) in &entries {
+        if !present_set.contains(rel) {
+            c.problem(paths::CHECKSUMS, format!("lists `{rel}`, which does not exist"));
+            continue;
+        }
+        match checksums::sha256_file(&c.root.join(rel)) {
+            Ok(h) if &h == hash => {}
+            Ok(_) => c.problem(rel, "SHA-256 differs from SHA256SUMS (the file changed)"),
+            Err(e) => c.error(rel, e),
+        }
+        c.report.files_checked += 1;
+    }
+    for rel in present_set.difference(&listed) {
+        c.problem(rel, "is not listed in SHA256SUMS");
+    }
+}

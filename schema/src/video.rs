@@ -1,0 +1,223 @@
+//! GIF encoding and decoding of the RGB and depth videos. Frames use a fixed
+//! palette (a 6 × 7 × 6 colour cube for RGB, 256 grey levels for depth), so
+//! encoding is fast, exactly reproducible, and the per-channel statistics of what a
+//! decoder will see are known at encoding time. The frame delay is `100 / fps`
+//! centiseconds, so fps must divide 100.
+
+use std::borrow::Cow;
+
+use crate::error::{Result, SchemaError};
+use crate::stats::ImageHistogram;
+
+const R_LEVELS: usize = 6;
+const G_LEVELS: usize = 7;
+const B_LEVELS: usize = 6;
+
+/// One encoded video: the GIF file's bytes, its frame count and the histogram of
+/// the decoded pixel values.
+#[derive(Debug, Clone)]
+pub struct EncodedVideo {
+    pub bytes: Vec<u8>,
+    pub frames: usize,
+    pub histogram: ImageHistogram,
+}
+
+/// The GIF frame delay for `fps`, or an error if fps does not divide 100.
+pub fn frame_delay_cs(fps: u32) -> Result<u16> {
+    if fps == 0 || 100 % fps != 0 {
+        return Err(SchemaError::input(
+            "fps",
+            format!("{fps} does not divide 100 (GIF delays are whole centiseconds)"),
+        ));
+    }
+    Ok((100 / fps) as u16)
+}
+
+fn level(v: u8, levels: usize) -> usize {
+    (v as usize * (levels - 1) + 127) / 255
+}
+
+fn level_value(i: usize, levels: usize) -> u8 {
+    ((i * 255 + (levels - 1) / 2) / (levels - 1)) as u8
+}
+
+fn rgb_palette() -> Vec<u8> {
+    let mut palette = Vec::with_capacity(256 * 3);
+    for r in 0..R_LEVELS {
+        for g in 0..G_LEVELS {
+            for b in 0..B_LEVELS {
+                palette.extend_from_slice(&[
+                    level_value(r, R_LEVELS),
+                    level_value(g, G_LEVELS),
+                    level_value(b, B_LEVELS),
+                ]);
+            }
+        }
+    }
+    palette
+}
+
+fn grey_palette() -> Vec<u8> {
+    (0..=255u8).flat_map(|v| [v, v, v]).collect()
+}
+
+/// The colour an RGB pixel becomes in the GIF.
+pub fn quantise_rgb(rgb: [u8; 3]) -> [u8; 3] {
+    [
+        level_value(level(rgb[0], R_LEVELS), R_LEVELS),
+        level_value(level(rgb[1], G_LEVELS), G_LEVELS),
+        level_value(level(rgb[2], B_LEVELS), B_LEVELS),
+    ]
+}
+
+fn encode(
+    width: u32,
+    height: u32,
+    fps: u32,
+    palette: &[u8],
+    frames: usize,
+    mut indices_of: impl FnMut(usize, &mut Vec<u8>),
+) -> Result<Vec<u8>> {
+    let delay = frame_delay_cs(fps)?;
+    let gif_err = |e: gif::EncodingError| SchemaError::input("GIF encoding", e.to_string());
+    if width > u16::MAX as u32 || height > u16::MAX as u32 || width == 0 || height == 0 {
+        return Err(SchemaError::input("image size", format!("{width}x{height} is outside 1..=65535")));
+    }
+    let mut out = Vec::new();
+    {
+        let mut enc = gif::Encoder::new(&mut out, width as u16, height as u16, palette).map_err(gif_err)?;
+        enc.set_repeat(gif::Repeat::Infinite).map_err(gif_err)?;
+        let mut indices = Vec::with_capacity((width * height) as usize);
+        for f in 0..frames {
+            indices.clear();
+            indices_of(f, &mut indices);
+            let frame = gif::Frame {
+                width: width as u16,
+                height: height as u16,
+                delay,
+                buffer: Cow::Borrowed(&indices),
+                ..gif::Frame::default()
+            };
+            enc.write_frame(&frame).map_err(gif_err)?;
+        }
+    }
+    Ok(out)
+}
+
+fn check_frames(frames: &[&[u8]], expected: usize, what: &str) -> Result<()> {
+    if frames.is_empty() {
+        return Err(SchemaError::input(what, "an episode needs at least one frame"));
+    }
+    if let Some((i, f)) = frames.iter().enumerate().find(|(_, f)| f.len() != expected) {
+        return Err(SchemaError::input(what, format!("frame {i} has {} bytes, expected {expected}", f.len())));
+    }
+    Ok(())
+}
+
+/// Encode RGB frames (`width · height · 3` bytes each, row-major) as a GIF.
+pub fn encode_rgb(width: u32, height: u32, fps: u32, frames: &[&[u8]]) -> Result<EncodedVideo> {
+    let pixels = (width * height) as usize;
+    check_frames(frames, pixels * 3, "RGB video")?;
+    let palette = rgb_palette();
+    let mut histogram = ImageHistogram::default();
+    let bytes = encode(width, height, fps, &palette, frames.len(), |f, out| {
+        for px in frames[f].chunks_exact(3) {
+            let idx = (level(px[0], R_LEVELS) * G_LEVELS + level(px[1], G_LEVELS)) * B_LEVELS + level(px[2], B_LEVELS);
+            histogram.add_rgb([palette[idx * 3], palette[idx * 3 + 1], palette[idx * 3 + 2]]);
+            out.push(idx as u8);
+        }
+    })?;
+    Ok(EncodedVideo { bytes, frames: frames.len(), histogram })
+}
+
+/// Encode 8-bit depth codes (`width · height` bytes each) as a grey GIF.
+pub fn encode_depth(width: u32, height: u32, fps: u32, frames: &[&[u8]]) -> Result<EncodedVideo> {
+    let pixels = (width * height) as usize;
+    check_frames(frames, pixels, "depth video")?;
+    let mut histogram = ImageHistogram::default();
+    let bytes = encode(width, height, fps, &grey_palette(), frames.len(), |f, out| {
+        for &v in frames[f] {
+            histogram.add_rgb([v, v, v]);
+        }
+        out.extend_from_slice(frames[f]);
+    })?;
+    Ok(EncodedVideo { bytes, frames: frames.len(), histogram })
+}
+
+/// A decoded GIF: its size, the RGB bytes of each frame and each frame's delay.
+#[derive(Debug, Clone)]
+pub struct DecodedVideo {
+    pub width: u32,
+    pub height: u32,
+    pub frames: Vec<Vec<u8>>,
+    pub delays_cs: Vec<u16>,
+}
+
+/// Decode every frame of a GIF to RGB.
+pub fn decode(bytes: &[u8]) -> std::result::Result<DecodedVideo, String> {
+    let mut opts = gif::DecodeOptions::new();
+    opts.set_color_output(gif::ColorOutput::RGBA);
+    let mut dec = opts.read_info(bytes).map_err(|e| e.to_string())?;
+    let (width, height) = (dec.width() as u32, dec.height() as u32);
+    let mut frames = Vec::new();
+    let mut delays_cs = Vec::new();
+    // Compose onto a canvas so partial frames decode as a viewer shows them.
+    let mut canvas = vec![0u8; (width * height * 4) as usize];
+    while let Some(frame) = dec.read_next_frame().map_err(|e| e.to_string())? {
+        let (fx, fy, fw) = (frame.left as u32, frame.top as u32, frame.width as u32);
+        for (row, line) in frame.buffer.chunks_exact((fw * 4) as usize).enumerate() {
+            let y = fy + row as u32;
+            if y >= height || fx >= width {
+                continue;
+            }
+            let n = (fw.min(width - fx) * 4) as usize;
+            let start = ((y * width + fx) * 4) as usize;
+            canvas[start..start + n].copy_from_slice(&line[..n]);
+        }
+        frames.push(canvas.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect());
+        delays_cs.push(frame.delay);
+    }
+    Ok(DecodedVideo { width, height, frames, delays_cs })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rgb_round_trips_through_the_palette() {
+        let (w, h) = (16u32, 8u32);
+        let frames: Vec<Vec<u8>> =
+            (0..3u8).map(|f| (0..w * h).flat_map(|i| [(i * 2) as u8, f * 40, 255 - i as u8]).collect()).collect();
+        let refs: Vec<&[u8]> = frames.iter().map(|f| f.as_slice()).collect();
+        let enc = encode_rgb(w, h, 10, &refs).unwrap();
+        assert_eq!(enc.frames, 3);
+        let dec = decode(&enc.bytes).unwrap();
+        assert_eq!((dec.width, dec.height), (w, h));
+        assert_eq!(dec.delays_cs, vec![10; 3]);
+        for (orig, got) in frames.iter().zip(&dec.frames) {
+            for (p, q) in orig.chunks_exact(3).zip(got.chunks_exact(3)) {
+                assert_eq!(quantise_rgb([p[0], p[1], p[2]]), [q[0], q[1], q[2]]);
+                // Palette steps are at most 255/5: half a step of error at most.
+                assert!(p.iter().zip(q).all(|(a, b)| (*a as i32 - *b as i32).abs() <= 26));
+            }
+        }
+    }
+
+    #[test]
+    fn depth_is_lossless() {
+        let frame: Vec<u8> = (0..=255u8).collect();
+        let enc = encode_depth(16, 16, 20, &[&frame]).unwrap();
+        let dec = decode(&enc.bytes).unwrap();
+        assert_eq!(dec.delays_cs, vec![5]);
+        let grey: Vec<u8> = dec.frames[0].chunks_exact(3).map(|p| p[0]).collect();
+        assert_eq!(grey, frame);
+    }
+
+    #[test]
+    fn fps_must_divide_100() {
+        assert!(frame_delay_cs(30).is_err());
+        assert!(frame_delay_cs(0).is_err());
+        assert_eq!(frame_delay_cs(25).unwrap(), 4);
+    }
+}

@@ -1,0 +1,382 @@
+//! The streaming dataset writer: add one episode at a time, then `finish()`.
+//!
+//! Frames go to `data/chunk-CCC/file-FFF.parquet`, one row group per episode, a new
+//! file once the current one passes the size limit. Each episode's RGB and depth
+//! GIFs are their own files. `finish()` writes the meta files, the dataset card and
+//! `SHA256SUMS`. Every file is written under a `.partial` name and renamed when
+//! complete; memory holds only the open row group, running statistics and one small
+//! row per episode.
+
+use std::fs::File;
+use std::path::PathBuf;
+
+use parquet::arrow::ArrowWriter;
+
+use crate::card;
+use crate::checksums;
+use crate::design::Split;
+use crate::error::{Result, SchemaError};
+use crate::features::{self, Feature, VideoShape};
+use crate::frames::{frames_batch, numeric_rows, EpisodeFrames, FrameIndexing, FrameRows};
+use crate::meta::{BricklayMeta, Info, CODEBASE_VERSION, SCHEMA_VERSION};
+use crate::parquet_io::{write_batch, writer_properties};
+use crate::paths::{self, temporary, FileId};
+use crate::stats::{FeatureStats, ImageHistogram, StatsAggregator};
+use crate::tables::{episodes_batch, tasks_batch, EpisodeOutcome, EpisodeRow, TaskRow};
+use crate::video::{frame_delay_cs, EncodedVideo};
+
+/// Everything about a dataset that is known before its first episode.
+#[derive(Debug, Clone)]
+pub struct DatasetSpec {
+    /// Name used in the dataset card, e.g. `"bricklay-paper"`.
+    pub name: String,
+    /// SPDX-style licence identifier for the card, e.g. `"apache-2.0"`.
+    pub license: String,
+    /// LeRobot's `robot_type`.
+    pub robot_type: String,
+    pub fps: u32,
+    /// Files per chunk folder.
+    pub chunks_size: u64,
+    /// A data file is closed once it reaches this size (MB).
+    pub data_file_size_mb: u64,
+    pub meta: BricklayMeta,
+    /// All tasks, in dataset order: `task_index` equals the position, and splits
+    /// come in the order train, val, test.
+    pub tasks: Vec<TaskRow>,
+}
+
+impl DatasetSpec {
+    fn check(&self) -> Result<()> {
+        frame_delay_cs(self.fps)?;
+        if self.chunks_size == 0 {
+            return Err(SchemaError::input("chunks_size", "must be at least 1"));
+        }
+        if self.data_file_size_mb == 0 {
+            return Err(SchemaError::input("data_file_size_mb", "must be at least 1"));
+        }
+        if self.tasks.is_empty() {
+            return Err(SchemaError::input("tasks", "a dataset needs at least one task"));
+        }
+        for (i, t) in self.tasks.iter().enumerate() {
+            if t.task_index != i as u64 {
+                return Err(SchemaError::input(
+                    "tasks",
+                    format!("task at position {i} has task_index {}", t.task_index),
+                ));
+            }
+        }
+        if self.tasks.windows(2).any(|w| w[0].split > w[1].split) {
+            return Err(SchemaError::input("tasks", "tasks must be ordered train, val, test"));
+        }
+        if !crate::meta::is_semver(&self.meta.dataset_version) {
+            return Err(SchemaError::input(
+                "dataset_version",
+                format!("`{}` is not a semantic version MAJOR.MINOR.PATCH", self.meta.dataset_version),
+            ));
+        }
+        let k = &self.meta.camera.intrinsics;
+        if k.width == 0 || k.height == 0 || k.width > 4096 || k.height > 4096 {
+            return Err(SchemaError::input("camera size", format!("{}x{} is outside 1..=4096", k.width, k.height)));
+        }
+        Ok(())
+    }
+
+    /// Size and rate of the videos.
+    pub fn video_shape(&self) -> VideoShape {
+        let k = &self.meta.camera.intrinsics;
+        VideoShape { width: k.width, height: k.height, fps: self.fps }
+    }
+}
+
+/// One episode to add.
+#[derive(Debug, Clone)]
+pub struct EpisodeInput {
+    pub task_index: u64,
+    pub brick_index: u32,
+    pub course: u32,
+    pub column: u32,
+    pub outcome: EpisodeOutcome,
+    pub frames: EpisodeFrames,
+    pub rgb: EncodedVideo,
+    pub depth: EncodedVideo,
+}
+
+/// What `finish()` wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WriteSummary {
+    pub episodes: u64,
+    pub frames: u64,
+    pub files: u64,
+    pub bytes: u64,
+}
+
+struct OpenDataFile {
+    id: FileId,
+    path: PathBuf,
+    writer: ArrowWriter<File>,
+}
+
+/// Writes a dataset episode by episode.
+pub struct DatasetWriter {
+    root: PathBuf,
+    spec: DatasetSpec,
+    features: Vec<Feature>,
+    data: Option<OpenDataFile>,
+    data_files_written: u64,
+    episodes: Vec<EpisodeRow>,
+    next_index: u64,
+    numeric: Vec<(&'static str, StatsAggregator)>,
+    rgb_histogram: ImageHistogram,
+    depth_histogram: ImageHistogram,
+    hashes: Vec<(String, String)>,
+    bytes: u64,
+}
+
+impl DatasetWriter {
+    /// Start a dataset in `root` (created if missing; it should be empty).
+    pub fn create(root: impl Into<PathBuf>, spec: DatasetSpec) -> Result<Self> {
+        spec.check()?;
+        let root = root.into();
+        std::fs::create_dir_all(&root).map_err(|e| SchemaError::io(&root, e))?;
+        let features = features::frame_features(spec.video_shape());
+        let numeric =
+            features.iter().filter(|f| f.in_parquet()).map(|f| (f.name, StatsAggregator::new(f.width()))).collect();
+        Ok(Self {
+            root,
+            spec,
+            features,
+            data: None,
+            data_files_written: 0,
+            episodes: Vec::new(),
+            next_index: 0,
+            numeric,
+            rgb_histogram: ImageHistogram::default(),
+            depth_histogram: ImageHistogram::default(),
+            hashes: Vec::new(),
+            bytes: 0,
+        })
+    }
+
+    /// The frame features of this dataset.
+    pub fn features(&self) -> &[Feature] {
+        &self.features
+    }
+
+    /// Episodes added so far.
+    pub fn episodes_written(&self) -> u64 {
+        self.episodes.len() as u64
+    }
+
+    fn write_file(&mut self, rel: &str, bytes: &[u8]) -> Result<()> {
+        let path = self.root.join(rel);
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| SchemaError::io(dir, e))?;
+        }
+        let tmp = temporary(&path);
+        std::fs::write(&tmp, bytes).map_err(|e| SchemaError::io(&tmp, e))?;
+        std::fs::rename(&tmp, &path).map_err(|e| SchemaError::io(&path, e))?;
+        self.hashes.push((rel.to_string(), checksums::sha256_bytes(bytes)));
+        self.bytes += bytes.len() as u64;
+        Ok(())
+    }
+
+    fn record_file(&mut self, rel: String) -> Result<()> {
+        let path = self.root.join(&rel);
+        let len = std::fs::metadata(&path).map_err(|e| SchemaError::io(&path, e))?.len();
+        self.hashes.push((rel, checksums::sha256_file(&path)?));
+        self.bytes += len;
+        Ok(())
+    }
+
+    fn close_data_file(&mut self) -> Result<()> {
+        if let Some(open) = self.data.take() {
+            let OpenDataFile { id, path, writer } = open;
+            writer.close().map_err(|e| SchemaError::parquet(&path, e))?;
+            std::fs::rename(temporary(&path), &path).map_err(|e| SchemaError::io(&path, e))?;
+            self.record_file(paths::data_file(id))?;
+            self.data_files_written += 1;
+        }
+        Ok(())
+    }
+
+    fn data_file(&mut self) -> Result<&mut OpenDataFile> {
+        if self.data.is_none() {
+            let id = FileId::from_sequence(self.data_files_written, self.spec.chunks_size);
+            let path = self.root.join(paths::data_file(id));
+            let dir = path.parent().expect("data files live in a chunk folder");
+            std::fs::create_dir_all(dir).map_err(|e| SchemaError::io(dir, e))?;
+            let tmp = temporary(&path);
+            let file = File::create(&tmp).map_err(|e| SchemaError::io(&tmp, e))?;
+            let writer = ArrowWriter::try_new(file, features::frame_schema(&self.features), Some(writer_properties()))
+                .map_err(|e| SchemaError::parquet(&path, e))?;
+            self.data = Some(OpenDataFile { id, path, writer });
+        }
+        Ok(self.data.as_mut().expect("just opened"))
+    }
+
+    /// Add the next episode. Episodes must come in task order.
+    pub fn add_episode(&mut self, ep: EpisodeInput) -> Result<u64> {
+        let episode_index = self.episodes.len() as u64;
+        let what = format!("episode {episode_index}");
+        let task = self
+            .spec
+            .tasks
+            .get(ep.task_index as usize)
+            .ok_or_else(|| {
+                SchemaError::input(&what, format!("task_index {} is not a task of this dataset", ep.task_index))
+            })?
+            .clone();
+        if let Some(last) = self.episodes.last() {
+            if ep.task_index < last.task_index {
+                return Err(SchemaError::input(
+                    &what,
+                    format!("task {} comes after task {}", ep.task_index, last.task_index),
+                ));
+            }
+        }
+        ep.frames.check_lengths().map_err(|e| SchemaError::input(&what, e))?;
+        let n = ep.frames.len() as u64;
+        for (key, video) in [(features::RGB, &ep.rgb), (features::DEPTH, &ep.depth)] {
+            if video.frames as u64 != n {
+                return Err(SchemaError::input(&what, format!("{key} has {} frames, the episode {n}", video.frames)));
+            }
+        }
+        let ix = FrameIndexing {
+            episode_index,
+            first_index: self.next_index,
+            task_index: ep.task_index,
+            fps: self.spec.fps,
+        };
+        let batch = frames_batch(&ep.frames, ix, &self.features);
+        let limit = self.spec.data_file_size_mb * 1_000_000;
+        let open = self.data_file()?;
+        let data_id = open.id;
+        open.writer.write(&batch).map_err(|e| SchemaError::parquet(&open.path, e))?;
+        open.writer.flush().map_err(|e| SchemaError::parquet(&open.path, e))?;
+        let full = open.writer.bytes_written() as u64 >= limit;
+
+        let video_id = FileId::from_sequence(episode_index, self.spec.chunks_size);
+        for (key, video) in [(features::RGB, &ep.rgb), (features::DEPTH, &ep.depth)] {
+            self.write_file(&paths::video_file(key, video_id), &video.bytes)?;
+        }
+        if full {
+            self.close_data_file()?;
+        }
+
+        let rows = FrameRows {
+            timestamp: (0..n).map(|i| crate::frames::timestamp(i, self.spec.fps)).collect(),
+            frame_index: (0..n as i64).collect(),
+            episode_index: vec![episode_index as i64; n as usize],
+            index: (0..n as i64).map(|i| self.next_index as i64 + i).collect(),
+            task_index: vec![ep.task_index as i64; n as usize],
+            frames: ep.frames,
+        };
+        for ((name, values), (agg_name, agg)) in numeric_rows(&rows).iter().zip(&mut self.numeric) {
+            debug_assert_eq!(name, agg_name);
+            let refs: Vec<&[f64]> = values.iter().map(|r| r.as_slice()).collect();
+            agg.add(&FeatureStats::of_rows(&refs));
+        }
+        self.rgb_histogram.merge(&ep.rgb.histogram);
+        self.depth_histogram.merge(&ep.depth.histogram);
+
+        self.episodes.push(EpisodeRow {
+            episode_index,
+            task_index: ep.task_index,
+            task: task.task,
+            length: n,
+            data_file: data_id,
+            dataset_from_index: self.next_index,
+            dataset_to_index: self.next_index + n,
+            video_file: video_id,
+            video_from_timestamp: 0.0,
+            video_to_timestamp: n as f64 / self.spec.fps as f64,
+            design_class: task.design_class,
+            brick_index: ep.brick_index,
+            course: ep.course,
+            column: ep.column,
+            outcome: ep.outcome,
+        });
+        self.next_index += n;
+        Ok(episode_index)
+    }
+
+    fn splits(&self) -> std::collections::BTreeMap<String, String> {
+        let mut splits = std::collections::BTreeMap::new();
+        for split in Split::ALL {
+            let in_split: Vec<u64> = self
+                .episodes
+                .iter()
+                .filter(|e| self.spec.tasks[e.task_index as usize].split == split)
+                .map(|e| e.episode_index)
+                .collect();
+            if let (Some(first), Some(last)) = (in_split.first(), in_split.last()) {
+                splits.insert(split.as_str().to_string(), format!("{first}:{}", last + 1));
+            }
+        }
+        splits
+    }
+
+    /// The statistics of every feature so far, as the `meta/stats.json` object.
+    fn stats_json(&self) -> serde_json::Value {
+        let mut m = serde_json::Map::new();
+        m.insert(features::RGB.into(), self.rgb_histogram.stats().to_json(true));
+        m.insert(features::DEPTH.into(), self.depth_histogram.stats().to_json(true));
+        for (name, agg) in &self.numeric {
+            m.insert((*name).into(), agg.finish().to_json(false));
+        }
+        serde_json::Value::Object(m)
+    }
+
+    /// Write the meta files, the card and `SHA256SUMS`; the dataset is complete.
+    pub fn finish(mut self) -> Result<WriteSummary> {
+        self.close_data_file()?;
+        let info = Info {
+            codebase_version: CODEBASE_VERSION.to_string(),
+            robot_type: self.spec.robot_type.clone(),
+            total_episodes: self.episodes.len() as u64,
+            total_frames: self.next_index,
+            total_tasks: self.spec.tasks.len() as u64,
+            chunks_size: self.spec.chunks_size,
+            data_files_size_in_mb: self.spec.data_file_size_mb,
+            video_files_size_in_mb: self.spec.data_file_size_mb,
+            fps: self.spec.fps,
+            splits: self.splits(),
+            data_path: paths::DATA_PATH_TEMPLATE.to_string(),
+            video_path: Some(paths::VIDEO_PATH_TEMPLATE.to_string()),
+            features: features::info_features_json(&self.features, self.spec.video_shape()),
+        };
+        let mut meta = self.spec.meta.clone();
+        meta.schema_version = SCHEMA_VERSION;
+
+        for (rel, batch) in
+            [(paths::TASKS, tasks_batch(&self.spec.tasks)), (paths::EPISODES, episodes_batch(&self.episodes))]
+        {
+            write_batch(&self.root.join(rel), &batch)?;
+            self.record_file(rel.to_string())?;
+        }
+        let pretty = |v: &serde_json::Value| {
+            let mut s = serde_json::to_string_pretty(v).expect("JSON values serialise");
+            s.push('\n');
+            s
+        };
+        let info_json = pretty(&serde_json::to_value(&info).expect("info serialises"));
+        self.write_file(paths::INFO, info_json.as_bytes())?;
+        let stats = pretty(&self.stats_json());
+        self.write_file(paths::STATS, stats.as_bytes())?;
+        let meta_json = pretty(&serde_json::to_value(&meta).expect("meta serialises"));
+        self.write_file(paths::BRICKLAY, meta_json.as_bytes())?;
+        let card = card::render(&self.spec.name, &self.spec.license, &info, &meta, &self.features, &self.spec.tasks);
+        self.write_file(paths::CARD, card.as_bytes())?;
+        let sums = checksums::render(&self.hashes);
+        let path = self.root.join(paths::CHECKSUMS);
+        let tmp = temporary(&path);
+        std::fs::write(&tmp, &sums).map_err(|e| SchemaError::io(&tmp, e))?;
+        std::fs::rename(&tmp, &path).map_err(|e| SchemaError::io(&path, e))?;
+        Ok(WriteSummary {
+            episodes: info.total_episodes,
+            frames: info.total_frames,
+            files: self.hashes.len() as u64 + 1,
+            bytes: self.bytes + sums.len() as u64,
+        })
+    }
+}
