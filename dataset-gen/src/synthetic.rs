@@ -27,11 +27,21 @@ pub struct SyntheticOptions {
     pub width: u32,
     pub height: u32,
     pub fps: u32,
+    /// Roll over to a new data file past this size (bytes).
+    pub data_file_bytes: u64,
 }
 
 impl Default for SyntheticOptions {
     fn default() -> Self {
-        Self { tasks: 3, trials_per_task: 2, frames_per_trial: 12, width: 128, height: 72, fps: 10 }
+        Self {
+            tasks: 3,
+            trials_per_task: 2,
+            frames_per_trial: 12,
+            width: 128,
+            height: 72,
+            fps: 10,
+            data_file_bytes: 100_000_000,
+        }
     }
 }
 
@@ -189,7 +199,7 @@ pub fn write_synthetic(out: &Path, opts: &SyntheticOptions) -> Result<WriteSumma
         robot_type: "abb_irb2600".into(),
         fps: opts.fps,
         chunks_size: 1000,
-        data_file_size_mb: 100,
+        data_file_bytes: opts.data_file_bytes,
         meta: synthetic_meta(opts),
         tasks: tasks.clone(),
     };

@@ -37,8 +37,9 @@ pub struct DatasetSpec {
     pub fps: u32,
     /// Files per chunk folder.
     pub chunks_size: u64,
-    /// A data file is closed once it reaches this size (MB).
-    pub data_file_size_mb: u64,
+    /// A data file is closed once it reaches this many bytes (LeRobot's default
+    /// is 100 MB).
+    pub data_file_bytes: u64,
     pub meta: BricklayMeta,
     /// All tasks, in dataset order: `task_index` equals the position, and splits
     /// come in the order train, val, test.
@@ -51,8 +52,8 @@ impl DatasetSpec {
         if self.chunks_size == 0 {
             return Err(SchemaError::input("chunks_size", "must be at least 1"));
         }
-        if self.data_file_size_mb == 0 {
-            return Err(SchemaError::input("data_file_size_mb", "must be at least 1"));
+        if self.data_file_bytes == 0 {
+            return Err(SchemaError::input("data_file_bytes", "must be at least 1"));
         }
         if self.tasks.is_empty() {
             return Err(SchemaError::input("tasks", "a dataset needs at least one task"));
@@ -248,7 +249,7 @@ impl DatasetWriter {
             fps: self.spec.fps,
         };
         let batch = frames_batch(&ep.frames, ix, &self.features);
-        let limit = self.spec.data_file_size_mb * 1_000_000;
+        let limit = self.spec.data_file_bytes;
         let open = self.data_file()?;
         let data_id = open.id;
         open.writer.write(&batch).map_err(|e| SchemaError::parquet(&open.path, e))?;
@@ -337,8 +338,8 @@ impl DatasetWriter {
             total_frames: self.next_index,
             total_tasks: self.spec.tasks.len() as u64,
             chunks_size: self.spec.chunks_size,
-            data_files_size_in_mb: self.spec.data_file_size_mb,
-            video_files_size_in_mb: self.spec.data_file_size_mb,
+            data_files_size_in_mb: self.spec.data_file_bytes.div_ceil(1_000_000),
+            video_files_size_in_mb: self.spec.data_file_bytes.div_ceil(1_000_000),
             fps: self.spec.fps,
             splits: self.splits(),
             data_path: paths::DATA_PATH_TEMPLATE.to_string(),

@@ -1,0 +1,113 @@
+//! Writer → reader round trip across crates: what the writer is given is what the
+//! reader returns, episode by episode, and the files it writes validate.
+
+use bricklay_dataset_gen::synthetic::{write_synthetic, SyntheticOptions};
+use bricklay_schema::features::{DEPTH, RGB};
+use bricklay_schema::video::quantise_rgb;
+use bricklay_schema::{validate, Dataset, SchemaError, Split};
+
+fn write(opts: &SyntheticOptions) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    write_synthetic(dir.path(), opts).unwrap();
+    dir
+}
+
+#[test]
+fn reader_returns_what_the_writer_wrote() {
+    let opts = SyntheticOptions { tasks: 4, trials_per_task: 3, frames_per_trial: 9, ..Default::default() };
+    let dir = write(&opts);
+    let ds = Dataset::open(dir.path()).unwrap();
+    assert_eq!(ds.info.total_episodes, 12);
+    assert_eq!(ds.info.total_frames, 12 * 9);
+    assert_eq!(ds.tasks.len(), 4);
+    // Partitions: test last, as contiguous episode ranges.
+    assert_eq!(ds.tasks_in(Split::Test).count(), 1);
+    assert_eq!(ds.tasks_in(Split::Val).count(), 1);
+    assert_eq!(ds.info.splits["train"], "0:6");
+    assert_eq!(ds.info.splits["val"], "6:9");
+    assert_eq!(ds.info.splits["test"], "9:12");
+    for ep in &ds.episodes {
+        let rows = ds.read_frames(ep.episode_index).unwrap();
+        assert_eq!(rows.frames.len() as u64, ep.length);
+        assert!(rows.episode_index.iter().all(|&e| e as u64 == ep.episode_index));
+        let first = ep.dataset_from_index as i64;
+        assert_eq!(rows.index, (first..first + ep.length as i64).collect::<Vec<_>>());
+        // Actions are the joint increments, 0 on the last frame.
+        for t in 0..rows.frames.len() - 1 {
+            for j in 0..6 {
+                let d = rows.frames.state[t + 1][j] - rows.frames.state[t][j];
+                assert!((rows.frames.action[t][j] - d).abs() < 1e-6);
+            }
+        }
+        assert_eq!(*rows.frames.action.last().unwrap(), [0.0; 6]);
+        let task = &ds.tasks[ep.task_index as usize];
+        assert_eq!(task.task, ep.task);
+        let params = task.params.map(|p| p as f32);
+        assert!(rows.frames.wall_params.iter().all(|w| *w == params));
+        for key in [RGB, DEPTH] {
+            let v = ds.read_video(ep.episode_index, key).unwrap();
+            assert_eq!(v.frames.len() as u64, ep.length);
+            assert_eq!((v.width, v.height), (opts.width, opts.height));
+        }
+        // RGB frames decode to exactly the palette colours.
+        let v = ds.read_video(ep.episode_index, RGB).unwrap();
+        for p in v.frames[0].chunks_exact(3) {
+            assert_eq!(quantise_rgb([p[0], p[1], p[2]]), [p[0], p[1], p[2]]);
+        }
+    }
+    assert!(ds.read_frames(12).is_err());
+    let report = validate(dir.path());
+    assert!(report.is_valid(), "{:?}", report.problems);
+}
+
+#[test]
+fn data_files_roll_over_at_the_size_limit_with_one_row_group_per_episode() {
+    let opts = SyntheticOptions {
+        tasks: 3,
+        trials_per_task: 4,
+        frames_per_trial: 20,
+        data_file_bytes: 6_000,
+        ..Default::default()
+    };
+    let dir = write(&opts);
+    let ds = Dataset::open(dir.path()).unwrap();
+    let files: std::collections::BTreeSet<_> = ds.episodes.iter().map(|e| e.data_file).collect();
+    assert!(files.len() > 1, "expected several data files, got {files:?}");
+    for ep in &ds.episodes {
+        assert_eq!(ds.read_frames(ep.episode_index).unwrap().frames.len() as u64, ep.length);
+    }
+    let report = validate(dir.path());
+    assert!(report.is_valid(), "{:?}", report.problems);
+}
+
+#[test]
+fn same_input_gives_byte_identical_files() {
+    let opts = SyntheticOptions::default();
+    let (a, b) = (write(&opts), write(&opts));
+    let sums = |d: &tempfile::TempDir| std::fs::read_to_string(d.path().join("SHA256SUMS")).unwrap();
+    assert_eq!(sums(&a), sums(&b));
+    assert!(!sums(&a).is_empty());
+}
+
+#[test]
+fn no_partial_files_remain() {
+    let dir = write(&SyntheticOptions::default());
+    let files = bricklay_schema::checksums::list_files(dir.path()).unwrap();
+    assert!(files.iter().all(|f| !f.ends_with(".partial")), "{files:?}");
+}
+
+#[test]
+fn unknown_schema_major_is_refused_with_both_versions_named() {
+    let dir = write(&SyntheticOptions::default());
+    let path = dir.path().join("meta/bricklay.json");
+    let mut meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    meta["schema_version"] = serde_json::json!(7);
+    std::fs::write(&path, serde_json::to_string(&meta).unwrap()).unwrap();
+    match Dataset::open(dir.path()) {
+        Err(e @ SchemaError::UnsupportedSchemaVersion { .. }) => {
+            let msg = e.to_string();
+            assert!(msg.contains("schema_version 7") && msg.contains("reads schema_version 1"), "{msg}");
+        }
+        other => panic!("expected UnsupportedSchemaVersion, got {other:?}"),
+    }
+}
