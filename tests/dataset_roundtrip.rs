@@ -111,3 +111,17 @@ fn unknown_schema_major_is_refused_with_both_versions_named() {
         other => panic!("expected UnsupportedSchemaVersion, got {other:?}"),
     }
 }
+
+#[test]
+fn committed_sample_is_what_the_sample_writer_writes_today() {
+    let committed = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/sample");
+    let fresh = write(&SyntheticOptions::default());
+    let sums = |d: &std::path::Path| std::fs::read_to_string(d.join("SHA256SUMS")).unwrap();
+    assert_eq!(
+        sums(&committed),
+        sums(fresh.path()),
+        "datasets/sample is stale: regenerate it with `dataset-gen sample --out datasets/sample`"
+    );
+    let report = validate(&committed);
+    assert!(report.is_valid(), "{:?}", report.problems);
+}

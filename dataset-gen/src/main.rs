@@ -36,6 +36,9 @@ enum Command {
         /// Frames per episode.
         #[arg(long, default_value_t = 12)]
         frames: usize,
+        /// Start a new data file past this many bytes (LeRobot's default: 100 MB).
+        #[arg(long, default_value_t = 100_000_000)]
+        data_file_bytes: u64,
     },
 }
 
@@ -70,15 +73,25 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Ok(ExitCode::FAILURE)
             }
         }
-        Command::Sample { out, tasks, trials, frames } => {
-            for (name, v) in [("--tasks", tasks), ("--trials", trials), ("--frames", frames)] {
+        Command::Sample { out, tasks, trials, frames, data_file_bytes } => {
+            for (name, v) in [
+                ("--tasks", tasks),
+                ("--trials", trials),
+                ("--frames", frames),
+                ("--data-file-bytes", data_file_bytes as usize),
+            ] {
                 if v == 0 {
                     bail!("{name} is 0; it must be at least 1");
                 }
             }
             ensure_empty(&out)?;
-            let opts =
-                SyntheticOptions { tasks, trials_per_task: trials, frames_per_trial: frames, ..Default::default() };
+            let opts = SyntheticOptions {
+                tasks,
+                trials_per_task: trials,
+                frames_per_trial: frames,
+                data_file_bytes,
+                ..Default::default()
+            };
             let s = write_synthetic(&out, &opts)?;
             println!(
                 "{}: wrote {} episodes, {} frames, {} files, {} bytes",

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Run every test of bricklay: the Rust workspace (unit, integration and
+# end-to-end tests), then the Python reader tests (pyarrow, polars and LeRobot's
+# own LeRobotDataset) on the committed sample and on a multi-file dataset.
+# The Python environment is set up on first use and cached (scripts/python-env.sh).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+echo "== cargo test (release profile, the one profile for tests and runs)" >&2
+cargo test --release --workspace
+
+echo "== Python reader tests" >&2
+PY=$(scripts/python-env.sh | tail -1)
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+# A second dataset whose episodes span several data files.
+cargo run --release -q -p bricklay-dataset-gen -- sample --out "$work/multi" --tasks 5 --trials 3 --frames 20 \
+    --data-file-bytes 20000 >&2
+status=0
+BRICKLAY_DATASET=datasets/sample "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
+BRICKLAY_DATASET="$work/multi" "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
+exit $status
