@@ -59,7 +59,8 @@ pub struct RobotDescription {
     /// Model name, e.g. `"ABB IRB 2600-12/1.85"`.
     pub model: String,
     pub opw: OpwParameters,
-    /// Offsets added to the joint angles before the OPW model (rad).
+    /// Subtracted from the signed joint angles to give the OPW model's angles:
+    /// θ = sign·q − offset (rad); see [`crate::kinematics`].
     pub joint_offsets: [f64; 6],
     /// Direction of each joint (+1 or −1) relative to the OPW model.
     pub joint_signs: [f64; 6],

@@ -1,0 +1,30 @@
+//! The bricklay world, shared by the dataset generator and the trainer's
+//! closed-loop evaluation.
+//!
+//! * [`wall`] — the 8-float wall design vector (typed [`wall::Param`]s with
+//!   units, ranges and validation), which parameters each of the schema's five
+//!   design classes uses and draws ([`wall::ClassParams`]), the geometry that
+//!   places a design's 15 bricks, and the neighbour-clearance check used to report
+//!   tight designs.
+//! * [`lhs`] — seeded Latin Hypercube Sampling of designs per class, and the
+//!   balanced round-robin assignment of tasks to classes.
+//! * [`rng`] — portable ChaCha20 random streams named by (seed, purpose, indices),
+//!   e.g. [`rng::stream`]`(seed, task, trial)`, and the exact conversions to
+//!   floats, bounded integers and shuffles.
+//! * [`ik`] — analytic OPW inverse kinematics (all solutions, joint limits with
+//!   their ±2π equivalents, nearest solution to the current configuration). The
+//!   forward kinematics it inverts is [`bricklay_schema::kinematics`], which a
+//!   dataset reader can use without this crate.
+//! * [`shapes`] — oriented boxes with materials, the one primitive of the world.
+//! * [`links`] — the robot, gripper and carried brick as boxes at a joint
+//!   configuration, and the gripper description with its TCP.
+//! * [`render`] — a z-buffer rasteriser producing aligned RGB and metric depth
+//!   from a pinhole camera.
+
+pub mod ik;
+pub mod lhs;
+pub mod links;
+pub mod render;
+pub mod rng;
+pub mod shapes;
+pub mod wall;
