@@ -86,7 +86,7 @@ pub fn render(
     }
     let _ = writeln!(s, "\n## Loading\n\nLeRobot (0.6):\n\n```python");
     let _ = writeln!(s, "from lerobot.datasets.lerobot_dataset import LeRobotDataset");
-    let _ = writeln!(s, "ds = LeRobotDataset(\"local/{name}\", root=\"path/to/this/folder\", video_backend=\"pyav\")");
+    let _ = writeln!(s, "ds = LeRobotDataset(\"local/{name}\", root=\"path/to/this/folder\")");
     let _ = writeln!(s, "frame = ds[0]  # dict of tensors, images decoded from the GIFs\n```\n");
     let _ = writeln!(s, "pyarrow:\n\n```python\nimport pyarrow.dataset as pads");
     let _ = writeln!(s, "frames = pads.dataset(\"data\", format=\"parquet\").to_table()");

@@ -148,7 +148,7 @@ pub fn info_features_json(features: &[Feature], video: VideoShape) -> Value {
                 "video.width": video.width,
                 "video.codec": "gif",
                 "video.pix_fmt": "rgb24",
-                "video.is_depth_map": f.name == DEPTH,
+                "video.is_depth_map": false,
                 "video.fps": video.fps,
                 "video.channels": 3,
                 "has_audio": false,

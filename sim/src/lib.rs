@@ -26,5 +26,6 @@ pub mod lhs;
 pub mod links;
 pub mod render;
 pub mod rng;
+pub mod scene;
 pub mod shapes;
 pub mod wall;
