@@ -125,3 +125,55 @@ fn committed_sample_is_what_the_sample_writer_writes_today() {
     let report = validate(&committed);
     assert!(report.is_valid(), "{:?}", report.problems);
 }
+
+/// A writer stopped after any episode (as a kill would leave it: journal, staged
+/// frames, maybe a torn journal line and `.partial` files) resumes to exactly the
+/// dataset an uninterrupted run writes.
+#[test]
+fn resume_after_an_interruption_at_any_episode_is_byte_identical() {
+    use bricklay_dataset_gen::synthetic::{episode, spec};
+    use bricklay_schema::DatasetWriter;
+    // Small data files, so interruptions fall before, at and after roll-overs.
+    let opts = SyntheticOptions {
+        tasks: 3,
+        trials_per_task: 3,
+        frames_per_trial: 15,
+        data_file_bytes: 9_000,
+        ..Default::default()
+    };
+    let reference = write(&opts);
+    let want = std::fs::read_to_string(reference.path().join("SHA256SUMS")).unwrap();
+    let spec = spec(&opts);
+    let all: Vec<_> = spec.tasks.iter().flat_map(|t| (0..opts.trials_per_task).map(move |k| (t.clone(), k))).collect();
+    for stop_after in 0..all.len() {
+        for torn in [false, true] {
+            let dir = tempfile::tempdir().unwrap();
+            {
+                let mut w = DatasetWriter::create(dir.path(), spec.clone()).unwrap();
+                for (task, k) in &all[..stop_after] {
+                    w.add_episode(episode(&opts, task, *k).unwrap()).unwrap();
+                }
+                w.add_note(serde_json::json!({"stopped_after": stop_after})).unwrap();
+                // Dropped without finish(), as a kill leaves it.
+            }
+            if torn {
+                use std::io::Write;
+                let j = dir.path().join(".journal.jsonl");
+                let mut f = std::fs::OpenOptions::new().append(true).open(&j).unwrap();
+                f.write_all(b"{\"episode\":{\"row\":").unwrap();
+                std::fs::write(dir.path().join("meta.json.partial"), b"junk").unwrap();
+            }
+            let (mut w, notes) = DatasetWriter::resume(dir.path(), spec.clone()).unwrap();
+            assert_eq!(w.episodes_written(), stop_after as u64);
+            assert_eq!(notes, vec![serde_json::json!({"stopped_after": stop_after})]);
+            for (task, k) in &all[stop_after..] {
+                w.add_episode(episode(&opts, task, *k).unwrap()).unwrap();
+            }
+            w.finish().unwrap();
+            let got = std::fs::read_to_string(dir.path().join("SHA256SUMS")).unwrap();
+            assert_eq!(got, want, "stopped after {stop_after} episodes (torn journal: {torn})");
+            let report = validate(dir.path());
+            assert!(report.is_valid(), "{:?}", report.problems);
+        }
+    }
+}

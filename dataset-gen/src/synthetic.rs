@@ -106,7 +106,8 @@ pub fn synthetic_meta(opts: &SyntheticOptions) -> BricklayMeta {
     }
 }
 
-fn episode(opts: &SyntheticOptions, task: &TaskRow, trial: usize) -> Result<EpisodeInput> {
+/// One synthetic episode: trial `trial` of `task`.
+pub fn episode(opts: &SyntheticOptions, task: &TaskRow, trial: usize) -> Result<EpisodeInput> {
     let n = opts.frames_per_trial;
     let phase = task.task_index as f32 * 0.7 + trial as f32 * 0.3;
     let q = |t: usize| -> [f32; 6] {
@@ -163,8 +164,8 @@ fn episode(opts: &SyntheticOptions, task: &TaskRow, trial: usize) -> Result<Epis
     })
 }
 
-/// Write the synthetic dataset into `out`.
-pub fn write_synthetic(out: &Path, opts: &SyntheticOptions) -> Result<WriteSummary> {
+/// The dataset spec of the synthetic sample.
+pub fn spec(opts: &SyntheticOptions) -> DatasetSpec {
     let designs: Vec<(DesignClass, [f64; 8])> = (0..opts.tasks).map(design).collect();
     // The last task is the test task, the one before it validation: a sample
     // small enough to commit still has all three partitions.
@@ -193,7 +194,7 @@ pub fn write_synthetic(out: &Path, opts: &SyntheticOptions) -> Result<WriteSumma
             }
         })
         .collect();
-    let spec = DatasetSpec {
+    DatasetSpec {
         name: "bricklay-sample".into(),
         license: "apache-2.0".into(),
         robot_type: "abb_irb2600".into(),
@@ -201,8 +202,14 @@ pub fn write_synthetic(out: &Path, opts: &SyntheticOptions) -> Result<WriteSumma
         chunks_size: 1000,
         data_file_bytes: opts.data_file_bytes,
         meta: synthetic_meta(opts),
-        tasks: tasks.clone(),
-    };
+        tasks,
+    }
+}
+
+/// Write the synthetic dataset into `out`.
+pub fn write_synthetic(out: &Path, opts: &SyntheticOptions) -> Result<WriteSummary> {
+    let spec = spec(opts);
+    let tasks = spec.tasks.clone();
     let mut writer = DatasetWriter::create(out, spec)?;
     for task in &tasks {
         for trial in 0..opts.trials_per_task {

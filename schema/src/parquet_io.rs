@@ -45,6 +45,30 @@ pub fn read_all(path: &Path) -> Result<RecordBatch> {
     arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(path, e))
 }
 
+/// Read one row group of a parquet file as one batch.
+pub fn read_row_group(path: &Path, row_group: usize) -> Result<RecordBatch> {
+    let file = File::open(path).map_err(|e| SchemaError::io(path, e))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| SchemaError::parquet(path, e))?;
+    let groups = builder.metadata().num_row_groups();
+    if row_group >= groups {
+        return Err(SchemaError::invalid(
+            path,
+            "row groups",
+            format!("has {groups}, row group {row_group} was asked for"),
+        ));
+    }
+    let rows = builder.metadata().row_group(row_group).num_rows().max(1) as usize;
+    let schema = builder.schema().clone();
+    let reader = builder
+        .with_row_groups(vec![row_group])
+        .with_batch_size(rows)
+        .build()
+        .map_err(|e| SchemaError::parquet(path, e))?;
+    let batches: Vec<RecordBatch> =
+        reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e))?;
+    arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(path, e))
+}
+
 /// A column of `batch` downcast to the array type `A`.
 pub fn column<'a, A: Array + 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a A> {
     let col = batch.column_by_name(name).ok_or_else(|| SchemaError::invalid(path, name, "column is missing"))?;

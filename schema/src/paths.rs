@@ -10,6 +10,15 @@ pub const EPISODES: &str = "meta/episodes/chunk-000/file-000.parquet";
 pub const BRICKLAY: &str = "meta/bricklay.json";
 pub const CHECKSUMS: &str = "SHA256SUMS";
 pub const CARD: &str = "README.md";
+/// The writer's journal of an unfinished dataset (removed when it is finished).
+pub const JOURNAL: &str = ".journal.jsonl";
+/// Per-episode copies of the open data file's frames, for resuming.
+pub const STAGING: &str = ".staging";
+
+/// The staged frames of one episode.
+pub fn staging_file(episode_index: u64) -> String {
+    format!("{STAGING}/episode-{episode_index:06}.parquet")
+}
 
 /// LeRobot's `data_path` template.
 pub const DATA_PATH_TEMPLATE: &str = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet";
@@ -20,7 +29,7 @@ pub const VIDEO_PATH_TEMPLATE: &str = "videos/{video_key}/chunk-{chunk_index:03d
 pub const DEFAULT_CHUNKS_SIZE: u64 = 1000;
 
 /// A (chunk, file) pair: file number `n` lives in chunk `n / chunks_size`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize)]
 pub struct FileId {
     pub chunk: u64,
     pub file: u64,

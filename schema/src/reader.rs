@@ -1,17 +1,14 @@
 //! Opening a dataset: its meta files, tasks, episodes and partitions, and one
 //! episode's frames and videos without touching the rest.
 
-use std::fs::File;
 use std::path::{Path, PathBuf};
-
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
 use crate::checksums;
 use crate::design::Split;
 use crate::error::{Result, SchemaError};
 use crate::frames::{frames_from_batch, FrameRows};
 use crate::meta::{BricklayMeta, Info, SUPPORTED_SCHEMA_VERSIONS};
-use crate::parquet_io::read_all;
+use crate::parquet_io::{read_all, read_row_group};
 use crate::paths;
 use crate::tables::{episodes_from_batch, tasks_from_batch, EpisodeRow, TaskRow};
 use crate::video::{self, DecodedVideo};
@@ -99,24 +96,7 @@ impl Dataset {
         let row_group =
             self.episodes[..episode_index as usize].iter().rev().take_while(|e| e.data_file == ep.data_file).count();
         let path = self.root.join(paths::data_file(ep.data_file));
-        let file = File::open(&path).map_err(|e| SchemaError::io(&path, e))?;
-        let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| SchemaError::parquet(&path, e))?;
-        if row_group >= builder.metadata().num_row_groups() {
-            return Err(SchemaError::invalid(
-                &path,
-                "row groups",
-                format!("episode {episode_index} expects row group {row_group}"),
-            ));
-        }
-        let schema = builder.schema().clone();
-        let reader = builder
-            .with_row_groups(vec![row_group])
-            .with_batch_size(ep.length.max(1) as usize)
-            .build()
-            .map_err(|e| SchemaError::parquet(&path, e))?;
-        let batches: Vec<_> =
-            reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(&path, e))?;
-        let batch = arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(&path, e))?;
+        let batch = read_row_group(&path, row_group)?;
         let rows = frames_from_batch(&batch, &path)?;
         if rows.episode_index.iter().any(|&e| e != episode_index as i64) || rows.frames.len() as u64 != ep.length {
             return Err(SchemaError::invalid(

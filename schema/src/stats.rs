@@ -164,6 +164,28 @@ impl ImageHistogram {
         }
     }
 
+    /// Non-zero bins as `(channel, value, count)`, a compact form for journals.
+    pub fn to_sparse(&self) -> Vec<(u8, u8, u64)> {
+        let mut out = Vec::new();
+        for c in 0..3 {
+            for v in 0..256 {
+                if self.bins[c][v] != 0 {
+                    out.push((c as u8, v as u8, self.bins[c][v]));
+                }
+            }
+        }
+        out
+    }
+
+    /// The inverse of [`ImageHistogram::to_sparse`]; `None` for a bad channel.
+    pub fn from_sparse(entries: &[(u8, u8, u64)]) -> Option<Self> {
+        let mut h = Self::default();
+        for &(c, v, n) in entries {
+            *h.bins.get_mut(c as usize)?.get_mut(v as usize)? += n;
+        }
+        Some(h)
+    }
+
     pub fn merge(&mut self, other: &ImageHistogram) {
         for c in 0..3 {
             for v in 0..256 {

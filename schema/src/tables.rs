@@ -104,7 +104,7 @@ pub fn tasks_from_batch(batch: &RecordBatch, path: &Path) -> Result<Vec<TaskRow>
 }
 
 /// Deterministic outcomes of planning and physics for one episode.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeOutcome {
     /// Planner attempts (new seeds) needed for this trial, 1 if the first succeeded.
     pub plan_attempts: u32,
@@ -121,7 +121,7 @@ pub struct EpisodeOutcome {
 }
 
 /// One row of `meta/episodes/chunk-000/file-000.parquet`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeRow {
     pub episode_index: u64,
     pub task_index: u64,

@@ -4,11 +4,24 @@
 //! file once the current one passes the size limit. Each episode's RGB and depth
 //! GIFs are their own files. `finish()` writes the meta files, the dataset card and
 //! `SHA256SUMS`. Every file is written under a `.partial` name and renamed when
-//! complete; memory holds only the open row group, running statistics and one small
-//! row per episode.
+//! complete; memory holds only the open data file's writer, running statistics and
+//! one small row per episode.
+//!
+//! # Resuming
+//!
+//! While a dataset is being written, the writer keeps a journal (`.journal.jsonl`,
+//! one JSON line per finished episode, closed data file or caller note) and a copy
+//! of each episode of the still-open data file under `.staging/`. After a kill at
+//! any moment, [`DatasetWriter::resume`] replays the journal — re-reading frames
+//! from closed data files or the staged copies, and rebuilding the open data file
+//! from them — and the writer continues exactly where the journal ends, so the
+//! finished dataset is byte-identical to one written without interruption. Both
+//! are removed by `finish()`.
 
+use std::collections::HashMap;
 use std::fs::File;
-use std::path::PathBuf;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 
 use parquet::arrow::ArrowWriter;
 
@@ -17,9 +30,9 @@ use crate::checksums;
 use crate::design::Split;
 use crate::error::{Result, SchemaError};
 use crate::features::{self, Feature, VideoShape};
-use crate::frames::{frames_batch, numeric_rows, EpisodeFrames, FrameIndexing, FrameRows};
+use crate::frames::{frames_batch, frames_from_batch, numeric_rows, EpisodeFrames, FrameIndexing, FrameRows};
 use crate::meta::{BricklayMeta, Info, CODEBASE_VERSION, SCHEMA_VERSION};
-use crate::parquet_io::{write_batch, writer_properties};
+use crate::parquet_io::{read_all, read_row_group, write_batch, writer_properties};
 use crate::paths::{self, temporary, FileId};
 use crate::stats::{FeatureStats, ImageHistogram, StatsAggregator};
 use crate::tables::{episodes_batch, tasks_batch, EpisodeOutcome, EpisodeRow, TaskRow};
@@ -131,14 +144,64 @@ pub struct DatasetWriter {
     depth_histogram: ImageHistogram,
     hashes: Vec<(String, String)>,
     bytes: u64,
+    journal: File,
+    /// Episodes staged for the open data file.
+    staged: Vec<u64>,
+}
+
+/// One line of the journal.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum JournalEntry {
+    Episode {
+        row: EpisodeRow,
+        rgb: Vec<(u8, u8, u64)>,
+        depth: Vec<(u8, u8, u64)>,
+        /// (path, sha256, bytes) of its two video files.
+        videos: Vec<(String, String, u64)>,
+        /// Whether this episode filled its data file.
+        closes_data_file: bool,
+    },
+    DataFileClosed {
+        id: FileId,
+    },
+    Note(serde_json::Value),
+}
+
+fn remove_partial_files(dir: &Path) -> Result<()> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(SchemaError::io(dir, e)),
+    };
+    for entry in entries {
+        let path = entry.map_err(|e| SchemaError::io(dir, e))?.path();
+        if path.is_dir() {
+            remove_partial_files(&path)?;
+        } else if path.extension().is_some_and(|e| e == "partial") {
+            std::fs::remove_file(&path).map_err(|e| SchemaError::io(&path, e))?;
+        }
+    }
+    Ok(())
 }
 
 impl DatasetWriter {
     /// Start a dataset in `root` (created if missing; it should be empty).
     pub fn create(root: impl Into<PathBuf>, spec: DatasetSpec) -> Result<Self> {
+        Self::open(root.into(), spec, true)
+    }
+
+    fn open(root: PathBuf, spec: DatasetSpec, fresh: bool) -> Result<Self> {
         spec.check()?;
-        let root = root.into();
         std::fs::create_dir_all(&root).map_err(|e| SchemaError::io(&root, e))?;
+        let journal_path = root.join(paths::JOURNAL);
+        let journal = std::fs::OpenOptions::new()
+            .create(true)
+            .append(!fresh)
+            .write(true)
+            .truncate(fresh)
+            .open(&journal_path)
+            .map_err(|e| SchemaError::io(&journal_path, e))?;
         let features = features::frame_features(spec.video_shape());
         let numeric =
             features.iter().filter(|f| f.in_parquet()).map(|f| (f.name, StatsAggregator::new(f.width()))).collect();
@@ -155,7 +218,153 @@ impl DatasetWriter {
             depth_histogram: ImageHistogram::default(),
             hashes: Vec::new(),
             bytes: 0,
+            journal,
+            staged: Vec::new(),
         })
+    }
+
+    /// Continue an interrupted dataset in `root` from its journal. Returns the
+    /// writer, positioned after the last journalled episode, and the caller's
+    /// notes in order. Without a journal this is [`DatasetWriter::create`].
+    pub fn resume(root: impl Into<PathBuf>, spec: DatasetSpec) -> Result<(Self, Vec<serde_json::Value>)> {
+        let root = root.into();
+        let journal_path = root.join(paths::JOURNAL);
+        let text = match std::fs::read(&journal_path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((Self::create(root, spec)?, vec![])),
+            Err(e) => return Err(SchemaError::io(&journal_path, e)),
+        };
+        // Entries up to the first torn or unreadable line; the rest is dropped.
+        let mut entries = Vec::new();
+        let mut valid = 0usize;
+        for line in text.split_inclusive(|&b| b == b'\n') {
+            if !line.ends_with(b"\n") {
+                break;
+            }
+            match serde_json::from_slice::<JournalEntry>(line) {
+                Ok(e) => entries.push(e),
+                Err(_) => break,
+            }
+            valid += line.len();
+        }
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&journal_path)
+            .map_err(|e| SchemaError::io(&journal_path, e))?;
+        f.set_len(valid as u64).map_err(|e| SchemaError::io(&journal_path, e))?;
+        drop(f);
+        remove_partial_files(&root)?;
+
+        let mut w = Self::open(root, spec, false)?;
+        let closed: std::collections::HashSet<FileId> = entries
+            .iter()
+            .filter_map(|e| if let JournalEntry::DataFileClosed { id } = e { Some(*id) } else { None })
+            .collect();
+        let mut row_groups: HashMap<FileId, usize> = HashMap::new();
+        let mut notes = Vec::new();
+        for entry in entries {
+            match entry {
+                JournalEntry::Note(v) => notes.push(v),
+                JournalEntry::DataFileClosed { id } => {
+                    w.data = None;
+                    w.staged.clear();
+                    w.record_file(paths::data_file(id))?;
+                    w.data_files_written += 1;
+                }
+                JournalEntry::Episode { row, rgb, depth, videos, closes_data_file } => {
+                    let what = || format!("{}: episode {}", paths::JOURNAL, row.episode_index);
+                    if row.episode_index != w.episodes.len() as u64 {
+                        return Err(SchemaError::input(what(), "journal episodes are out of order"));
+                    }
+                    for (rel, hash, bytes) in videos {
+                        let path = w.root.join(&rel);
+                        let len = std::fs::metadata(&path).map_err(|e| SchemaError::io(&path, e))?.len();
+                        if len != bytes {
+                            return Err(SchemaError::invalid(
+                                &path,
+                                "size",
+                                format!("{len} bytes, the journal says {bytes}"),
+                            ));
+                        }
+                        w.hashes.push((rel, hash));
+                        w.bytes += bytes;
+                    }
+                    let batch = if closed.contains(&row.data_file) {
+                        let rg = row_groups.entry(row.data_file).or_insert(0);
+                        let b = read_row_group(&w.root.join(paths::data_file(row.data_file)), *rg)?;
+                        *rg += 1;
+                        b
+                    } else {
+                        let b = read_all(&w.root.join(paths::staging_file(row.episode_index)))?;
+                        let open = w.data_file()?;
+                        open.writer.write(&b).map_err(|e| SchemaError::parquet(&open.path, e))?;
+                        open.writer.flush().map_err(|e| SchemaError::parquet(&open.path, e))?;
+                        w.staged.push(row.episode_index);
+                        b
+                    };
+                    let rows = frames_from_batch(&batch, &w.root.join(paths::data_file(row.data_file)))?;
+                    let bad = || SchemaError::input(what(), "bad image histogram");
+                    let rgb = ImageHistogram::from_sparse(&rgb).ok_or_else(bad)?;
+                    let depth = ImageHistogram::from_sparse(&depth).ok_or_else(bad)?;
+                    w.account(&rows, &rgb, &depth);
+                    w.next_index += row.length;
+                    let data_file = row.data_file;
+                    w.episodes.push(row);
+                    if closes_data_file && !closed.contains(&data_file) {
+                        w.close_data_file()?;
+                    }
+                }
+            }
+        }
+        w.remove_closed_staging()?;
+        Ok((w, notes))
+    }
+
+    /// Record a note of the caller's in the journal; [`DatasetWriter::resume`]
+    /// returns it.
+    pub fn add_note(&mut self, note: serde_json::Value) -> Result<()> {
+        self.append_journal(&JournalEntry::Note(note))
+    }
+
+    fn append_journal(&mut self, entry: &JournalEntry) -> Result<()> {
+        let mut line = serde_json::to_vec(entry).expect("journal entries serialise");
+        line.push(b'\n');
+        let path = self.root.join(paths::JOURNAL);
+        self.journal.write_all(&line).map_err(|e| SchemaError::io(&path, e))?;
+        self.journal.flush().map_err(|e| SchemaError::io(&path, e))
+    }
+
+    fn remove_closed_staging(&mut self) -> Result<()> {
+        let dir = self.root.join(paths::STAGING);
+        let entries = match std::fs::read_dir(&dir) {
+            Ok(e) => e,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+            Err(e) => return Err(SchemaError::io(&dir, e)),
+        };
+        for entry in entries {
+            let path = entry.map_err(|e| SchemaError::io(&dir, e))?.path();
+            let keep = path
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .and_then(|s| s.strip_prefix("episode-"))
+                .and_then(|n| n.parse::<u64>().ok())
+                .is_some_and(|n| self.staged.contains(&n));
+            if !keep {
+                std::fs::remove_file(&path).map_err(|e| SchemaError::io(&path, e))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Add an episode's frames to the running statistics.
+    fn account(&mut self, rows: &FrameRows, rgb: &ImageHistogram, depth: &ImageHistogram) {
+        for ((name, values), (agg_name, agg)) in numeric_rows(rows).iter().zip(&mut self.numeric) {
+            debug_assert_eq!(name, agg_name);
+            let refs: Vec<&[f64]> = values.iter().map(|r| r.as_slice()).collect();
+            agg.add(&FeatureStats::of_rows(&refs));
+        }
+        self.rgb_histogram.merge(rgb);
+        self.depth_histogram.merge(depth);
     }
 
     /// The frame features of this dataset.
@@ -196,6 +405,9 @@ impl DatasetWriter {
             std::fs::rename(temporary(&path), &path).map_err(|e| SchemaError::io(&path, e))?;
             self.record_file(paths::data_file(id))?;
             self.data_files_written += 1;
+            self.append_journal(&JournalEntry::DataFileClosed { id })?;
+            self.staged.clear();
+            self.remove_closed_staging()?;
         }
         Ok(())
     }
@@ -249,20 +461,22 @@ impl DatasetWriter {
             fps: self.spec.fps,
         };
         let batch = frames_batch(&ep.frames, ix, &self.features);
+        let video_id = FileId::from_sequence(episode_index, self.spec.chunks_size);
+        let mut videos = Vec::with_capacity(2);
+        for (key, video) in [(features::RGB, &ep.rgb), (features::DEPTH, &ep.depth)] {
+            let rel = paths::video_file(key, video_id);
+            self.write_file(&rel, &video.bytes)?;
+            let hash = self.hashes.last().expect("just recorded").1.clone();
+            videos.push((rel, hash, video.bytes.len() as u64));
+        }
+        write_batch(&self.root.join(paths::staging_file(episode_index)), &batch)?;
         let limit = self.spec.data_file_bytes;
         let open = self.data_file()?;
         let data_id = open.id;
         open.writer.write(&batch).map_err(|e| SchemaError::parquet(&open.path, e))?;
         open.writer.flush().map_err(|e| SchemaError::parquet(&open.path, e))?;
         let full = open.writer.bytes_written() as u64 >= limit;
-
-        let video_id = FileId::from_sequence(episode_index, self.spec.chunks_size);
-        for (key, video) in [(features::RGB, &ep.rgb), (features::DEPTH, &ep.depth)] {
-            self.write_file(&paths::video_file(key, video_id), &video.bytes)?;
-        }
-        if full {
-            self.close_data_file()?;
-        }
+        self.staged.push(episode_index);
 
         let rows = FrameRows {
             timestamp: (0..n).map(|i| crate::frames::timestamp(i, self.spec.fps)).collect(),
@@ -272,15 +486,8 @@ impl DatasetWriter {
             task_index: vec![ep.task_index as i64; n as usize],
             frames: ep.frames,
         };
-        for ((name, values), (agg_name, agg)) in numeric_rows(&rows).iter().zip(&mut self.numeric) {
-            debug_assert_eq!(name, agg_name);
-            let refs: Vec<&[f64]> = values.iter().map(|r| r.as_slice()).collect();
-            agg.add(&FeatureStats::of_rows(&refs));
-        }
-        self.rgb_histogram.merge(&ep.rgb.histogram);
-        self.depth_histogram.merge(&ep.depth.histogram);
-
-        self.episodes.push(EpisodeRow {
+        self.account(&rows, &ep.rgb.histogram, &ep.depth.histogram);
+        let row = EpisodeRow {
             episode_index,
             task_index: ep.task_index,
             task: task.task,
@@ -296,7 +503,18 @@ impl DatasetWriter {
             course: ep.course,
             column: ep.column,
             outcome: ep.outcome,
-        });
+        };
+        self.append_journal(&JournalEntry::Episode {
+            row: row.clone(),
+            rgb: ep.rgb.histogram.to_sparse(),
+            depth: ep.depth.histogram.to_sparse(),
+            videos,
+            closes_data_file: full,
+        })?;
+        self.episodes.push(row);
+        if full {
+            self.close_data_file()?;
+        }
         self.next_index += n;
         Ok(episode_index)
     }
@@ -373,6 +591,12 @@ impl DatasetWriter {
         let tmp = temporary(&path);
         std::fs::write(&tmp, &sums).map_err(|e| SchemaError::io(&tmp, e))?;
         std::fs::rename(&tmp, &path).map_err(|e| SchemaError::io(&path, e))?;
+        let staging = self.root.join(paths::STAGING);
+        if staging.exists() {
+            std::fs::remove_dir_all(&staging).map_err(|e| SchemaError::io(&staging, e))?;
+        }
+        let journal = self.root.join(paths::JOURNAL);
+        std::fs::remove_file(&journal).map_err(|e| SchemaError::io(&journal, e))?;
         Ok(WriteSummary {
             episodes: info.total_episodes,
             frames: info.total_frames,
