@@ -20,10 +20,14 @@
 //!   configuration, and the gripper description with its TCP.
 //! * [`render`] — a z-buffer rasteriser producing aligned RGB and metric depth
 //!   from a pinhole camera.
+//! * [`physics`] — rapier3d settling of a released brick on the floor and the
+//!   placed bricks (fixed by default): final pose, displacement, yaw change,
+//!   tilt, what it rests on, and a documented stability flag; deterministic.
 
 pub mod ik;
 pub mod lhs;
 pub mod links;
+pub mod physics;
 pub mod render;
 pub mod rng;
 pub mod scene;
