@@ -28,10 +28,18 @@
 //!   `rest_speed` (default 5 mm/s). Rapier's sleep threshold (5 cm/s for 0.5 s)
 //!   would freeze a brick that starts from rest and tips slowly over an edge.
 //!
+//! * Every contact has the same friction (0.6, clay brick on brick or concrete)
+//!   and restitution (0), and the same contact stiffness (60 Hz): a resting
+//!   brick sinks about 0.1 mm into its support.
+//!
 //! The simulation runs in a local frame whose origin is the release point's
 //! (x, y) on the floor, so rapier's `f32` arithmetic keeps sub-micrometre
 //! resolution wherever the wall stands; poses go in and out through one private
 //! conversion module (nalgebra `f64` ↔ rapier's glam `f32`).
+//!
+//! A typical settle (a brick released 2 mm above its place on a partial wall)
+//! takes 54 steps, about 0.3 ms; one that tips off an edge about 1.5 ms
+//! (`cargo run --release -p bricklay-sim --example bench_settle`).
 //!
 //! # Stability
 //!
@@ -222,6 +230,9 @@ impl SettleConfig {
         }
         positive("rest_speed", self.rest_speed)?;
         positive("rest_window", self.rest_window)?;
+        if self.rest_window > self.max_time {
+            return bad("rest_window", self.rest_window, "must be <= max_time (the brick could never come to rest)");
+        }
         non_negative("touch_tolerance", self.touch_tolerance)?;
         non_negative("stability.max_displacement_m", self.stability.max_displacement_m)?;
         non_negative("stability.max_yaw_change_deg", self.stability.max_yaw_change_deg)?;
@@ -458,7 +469,7 @@ struct World {
     /// Dynamic bodies (the brick first) and their half extents.
     dynamic: Vec<RigidBodyHandle>,
     half: Vec<Vector3<f64>>,
-    /// The placed boxes' poses, returned as they are in [`PlacedMode::Fixed`].
+    /// The placed boxes' poses in [`PlacedMode::Fixed`] (empty when they are dynamic).
     fixed_poses: Vec<Isometry3<f64>>,
 }
 
@@ -535,7 +546,10 @@ impl World {
             ccd: CCDSolver::new(),
             dynamic,
             half,
-            fixed_poses: boxes.iter().map(|b| b.pose).collect(),
+            fixed_poses: match config.placed {
+                PlacedMode::Fixed => boxes.iter().map(|b| b.pose).collect(),
+                PlacedMode::Dynamic => Vec::new(),
+            },
         }
     }
 
@@ -561,9 +575,8 @@ impl World {
     fn poses(&self) -> Vec<Isometry3<f64>> {
         let mut out: Vec<Isometry3<f64>> =
             self.dynamic.iter().map(|h| convert::isometry(self.bodies[*h].position(), &self.origin)).collect();
-        if out.len() == 1 {
-            out.extend_from_slice(&self.fixed_poses);
-        }
+        // Fixed placed boxes never move: their poses are the inputs.
+        out.extend_from_slice(&self.fixed_poses);
         out
     }
 }
@@ -791,11 +804,13 @@ mod tests {
 
     #[test]
     fn the_time_limit_stops_a_falling_brick() {
-        let config = SettleConfig { max_time: 0.05, ..SettleConfig::default() };
+        // A 0.5 m fall takes 0.32 s; stop it at 0.25 s (60 steps).
+        let config = SettleConfig { max_time: 0.25, ..SettleConfig::default() };
         let out = settle(&[] as &[Obb], &lifted(&floor_brick(0.0, 1.0, 0.0), 0.5), &config).unwrap();
         assert!(!out.at_rest && !out.resting() && !out.stable, "{out:?}");
         assert!(out.touching.is_empty());
-        assert_eq!(out.steps, 12);
+        assert_eq!(out.steps, 60);
+        assert!(out.drop > 0.25 && out.drop < 0.35, "fell {} m", out.drop);
     }
 
     #[test]
@@ -826,6 +841,7 @@ mod tests {
             ("restitution", SettleConfig { restitution: 1.5, ..cfg }),
             ("solver_iterations", SettleConfig { solver_iterations: 0, ..cfg }),
             ("rest_window", SettleConfig { rest_window: 0.0, ..cfg }),
+            ("rest_window", SettleConfig { rest_window: 3.0, ..cfg }),
             ("contact_frequency_hz", SettleConfig { contact_frequency_hz: 500.0, ..cfg }),
         ] {
             match settle(&[good], &release, &config) {
