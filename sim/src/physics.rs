@@ -760,25 +760,20 @@ mod tests {
     }
 
     #[test]
-    fn a_full_wall_does_not_make_settling_slow() {
+    fn a_full_wall_settles_in_few_steps() {
         let bricks = design().bricks();
         // The last trial: brick 14 released 2 mm above its place on 14 bricks.
-        let start = std::time::Instant::now();
         let out = run(&bricks[..14], &lifted(&bricks[14], 0.002));
-        let last_trial = start.elapsed();
         assert!(out.stable, "{out:?}");
         assert_eq!(out.touching, vec![Touch::Placed(9)]);
         // A sixteenth brick on top of all 15.
         let top = BrickPose { centre: [bricks[12].centre[0], bricks[12].centre[1], 3.5 * BRICK_HEIGHT], ..bricks[12] };
-        let start = std::time::Instant::now();
         let out = run(&bricks, &lifted(&top, 0.002));
-        let on_top = start.elapsed();
         assert!(out.stable, "{out:?}");
         assert_eq!(out.touching, vec![Touch::Placed(12)]);
-        eprintln!("settle on a full wall: {last_trial:?} (brick 14), {on_top:?} (on top); {} steps", out.steps);
-        // Loose bound (shared CI machines); the benchmark example measures it.
+        // Speed is measured by the bench_settle example; here only the step count,
+        // which is deterministic.
         assert!(out.steps < 100, "{} steps", out.steps);
-        assert!(last_trial.as_secs_f64() < 0.25 && on_top.as_secs_f64() < 0.25);
     }
 
     #[test]
