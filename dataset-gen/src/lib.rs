@@ -1,7 +1,11 @@
 //! # bricklay-dataset-gen
 //!
-//! Writes and checks bricklay datasets. Today it holds the synthetic sample writer
-//! (a small, valid dataset with made-up motion, used until the simulator-backed
-//! generator lands) and the command-line front end of validation.
+//! Generates bricklay datasets: samples wall designs per class (Latin hypercubes),
+//! plans and records the expert trials in the simulator, renders RGB-D frames and
+//! writes them through `bricklay-schema`'s writer — in parallel over tasks, yet
+//! byte-identical for any thread count, resumable after a kill, and shardable
+//! across machines ([`generate`], [`merge`]). Also the synthetic sample writer
+//! ([`synthetic`]).
 
+pub mod config;
 pub mod synthetic;

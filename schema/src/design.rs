@@ -168,6 +168,7 @@ impl FromStr for Split {
 /// `round(val_fraction · rest)` to validation. Tasks are then ordered train, val,
 /// test (each in generation order), so that the LeRobot `splits` are episode ranges.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PartitionRule {
     pub test_fraction: f64,
     pub val_fraction: f64,

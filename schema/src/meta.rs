@@ -87,6 +87,7 @@ impl Default for BrickDescription {
 /// A gripper-activation tolerance setting: the gripper opens the first time the
 /// TCP is within both tolerances of the target.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Tolerance {
     pub name: String,
     pub position_mm: f64,

@@ -377,6 +377,17 @@ impl DatasetWriter {
         self.episodes.len() as u64
     }
 
+    /// The rows of the episodes added so far.
+    pub fn episodes(&self) -> &[EpisodeRow] {
+        &self.episodes
+    }
+
+    /// The metadata that `finish()` will write, for what is known only at the end
+    /// (the feasibility report).
+    pub fn meta_mut(&mut self) -> &mut BricklayMeta {
+        &mut self.spec.meta
+    }
+
     fn write_file(&mut self, rel: &str, bytes: &[u8]) -> Result<()> {
         let path = self.root.join(rel);
         if let Some(dir) = path.parent() {
