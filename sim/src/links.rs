@@ -31,13 +31,18 @@ pub fn gripper() -> GripperDescription {
         pose: PoseXyzQuat::translation(xyz[0], xyz[1], xyz[2]),
     };
     let finger_x = BRICK_GRIP[0] / 2.0 + finger / 2.0;
-    let finger_z = TCP_DEPTH - 0.005;
+    // The fingers span 0.10–0.18 m below the flange: they hold the top 50 mm of
+    // the brick (0.1305–0.1895 m) and end 9.5 mm above its bottom face, so a
+    // brick can be set down on the feeder, the floor or the brick below without
+    // the fingers touching them.
+    let finger_len = 0.08;
+    let finger_z = 0.10 + finger_len / 2.0;
     GripperDescription {
         model: "two-finger parallel gripper (OnRobot 2FGP20 stand-in)".into(),
         parts: vec![
             part("body", [0.16, 0.09, 0.10], [0.0, 0.0, 0.05]),
-            part("finger_left", [finger, 0.05, 0.11], [-finger_x, 0.0, finger_z]),
-            part("finger_right", [finger, 0.05, 0.11], [finger_x, 0.0, finger_z]),
+            part("finger_left", [finger, 0.05, finger_len], [-finger_x, 0.0, finger_z]),
+            part("finger_right", [finger, 0.05, finger_len], [finger_x, 0.0, finger_z]),
         ],
         grip_width_m: BRICK_GRIP[0],
     }
