@@ -18,14 +18,28 @@
 //! * [`shapes`] — oriented boxes with materials, the one primitive of the world.
 //! * [`links`] — the robot, gripper and carried brick as boxes at a joint
 //!   configuration, and the gripper description with its TCP.
+//! * [`convert`] — the one boundary between nalgebra (f64) and parry3d's glam
+//!   types.
+//! * [`collision`] — the collision world of a trial (scene, placed bricks with
+//!   clearance, robot, gripper, carried brick), its per-phase rules, and edge
+//!   checks subdivided so no tool point moves more than 1 cm between checks.
+//! * [`planner`] — seeded RRT-Connect in joint space with goal bias, a bounded
+//!   budget and shortcut smoothing.
+//! * [`trial`] — the expert motion of one trial, from home to the retreat after
+//!   placing brick k, time-parameterised into frames within the joint speed
+//!   limits.
 //! * [`render`] — a z-buffer rasteriser producing aligned RGB and metric depth
 //!   from a pinhole camera.
 
+pub mod collision;
+pub mod convert;
 pub mod ik;
 pub mod lhs;
 pub mod links;
+pub mod planner;
 pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod shapes;
+pub mod trial;
 pub mod wall;

@@ -54,6 +54,9 @@ pub enum Domain {
     Task,
     /// Latin Hypercube design of one class (`a` = class index, `b` = 0).
     Design,
+    /// Motion planning of one trial (`a` = task index, `b` = trial index · 2³²
+    /// + planning attempt), see [`plan_stream`].
+    Plan,
 }
 
 impl Domain {
@@ -63,6 +66,7 @@ impl Domain {
             Domain::Trial => b"trial\0\0\0",
             Domain::Task => b"task\0\0\0\0",
             Domain::Design => b"design\0\0",
+            Domain::Plan => b"plan\0\0\0\0",
         };
         u64::from_le_bytes(*name)
     }
@@ -90,6 +94,11 @@ pub fn task_stream(seed: u64, task: u64) -> StreamRng {
 /// The stream of the Latin Hypercube design of one design class.
 pub fn design_stream(seed: u64, class_index: u64) -> StreamRng {
     keyed_stream(seed, Domain::Design, class_index, 0)
+}
+
+/// The stream of planning attempt `attempt` of trial `trial` of task `task`.
+pub fn plan_stream(seed: u64, task: u64, trial: u64, attempt: u32) -> StreamRng {
+    keyed_stream(seed, Domain::Plan, task, (trial << 32) | attempt as u64)
 }
 
 /// A uniform number in `[0, 1)` with 53 random bits.
