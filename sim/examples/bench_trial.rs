@@ -35,6 +35,8 @@ fn main() {
     let mut times = Vec::new();
     let mut frames = Vec::new();
     let mut attempts_over_1 = 0;
+    let mut rrt_used = 0;
+    let mut checks = Vec::new();
     let mut failures = Vec::new();
     for (task, (class, wall)) in designs.iter().enumerate() {
         for k in 0..BRICKS {
@@ -45,6 +47,8 @@ fn main() {
                 Ok(trial) => {
                     frames.push(trial.frames.len() as f64);
                     attempts_over_1 += usize::from(trial.stats.attempts > 1);
+                    rrt_used += usize::from(trial.stats.plan.iterations > 0);
+                    checks.push(trial.stats.checks as f64);
                 }
                 Err(e) => failures.push(format!("task {task} ({class:?}) brick {k}: {e}")),
             }
@@ -66,14 +70,22 @@ fn main() {
         }
         ik_times.push(start.elapsed().as_secs_f64() / poses.len() as f64);
     }
+    let home = bricklay_sim::trial::home_configuration(&layout, &robot, &config).expect("home");
+    println!("home (deg): {:?}", home.map(|v| (v.to_degrees() * 10.0).round() / 10.0));
     let trials = times.len();
     println!("designs {n}, trials {trials}, succeeded {}, failed {}", trials - failures.len(), failures.len());
-    println!("median time per trial: {:.3} ms (max {:.3} ms)", median(&mut times.clone()) * 1e3, times.iter().cloned().fold(0.0, f64::max) * 1e3);
+    println!(
+        "median time per trial: {:.3} ms (max {:.3} ms)",
+        median(&mut times.clone()) * 1e3,
+        times.iter().cloned().fold(0.0, f64::max) * 1e3
+    );
     println!("median time per IK call (nearest): {:.3} µs ({sink:.1})", median(&mut ik_times) * 1e6);
     let min_f = frames.iter().cloned().fold(f64::INFINITY, f64::min);
     let max_f = frames.iter().cloned().fold(0.0, f64::max);
     println!("frames per trial: median {}, min {min_f}, max {max_f}", median(&mut frames));
     println!("trials needing more than one planning attempt: {attempts_over_1}");
+    println!("trials whose transfer needed the RRT (direct edge blocked): {rrt_used}");
+    println!("collision checks per trial: median {}", median(&mut checks));
     for f in failures.iter().take(30) {
         println!("FAIL {f}");
     }

@@ -287,7 +287,8 @@ impl CollisionWorld {
         // Tool radius: farthest corner of a gripper box or of the carried brick
         // from the flange.
         let flange_to_tcp = bricklay_schema::kinematics::pose_to_isometry(&robot.tcp_offset);
-        let mut tool = links::carried_brick(&flange_to_tcp).corners().iter().map(|c| c.coords.norm()).fold(0.0, f64::max);
+        let mut tool =
+            links::carried_brick(&flange_to_tcp).corners().iter().map(|c| c.coords.norm()).fold(0.0, f64::max);
         for p in &gripper.parts {
             let obb = Obb::new(bricklay_schema::kinematics::pose_to_isometry(&p.pose), p.size, Material::Gripper);
             tool = obb.corners().iter().map(|c| c.coords.norm()).fold(tool, f64::max);

@@ -215,7 +215,9 @@ pub enum TrialError {
     Discontinuous { stage: &'static str, xyz: [f64; 3] },
     #[error("{stage}: in collision: {contact}")]
     Blocked { stage: &'static str, contact: Contact },
-    #[error("brick {brick}: none of {candidates} IK solutions at the target has a free descent and retreat; last: {last}")]
+    #[error(
+        "brick {brick}: none of {candidates} IK solutions at the target has a free descent and retreat; last: {last}"
+    )]
     NoFreePlacement { brick: usize, candidates: usize, last: Box<TrialError> },
     #[error("brick {brick}: planning failed after {attempts} attempt(s): {last}")]
     Planning { brick: usize, attempts: u32, last: PlanError },
@@ -285,8 +287,14 @@ pub fn run_trial(
     let mut found = None;
     for attempt in 0..config.max_attempts {
         let mut stream = rng::plan_stream(seed, task_index, k as u64, attempt);
-        match planner::plan(ctx.world, CheckPhase::Transit, &q_lift, &placement.descent[0], &config.planner, &mut stream)
-        {
+        match planner::plan(
+            ctx.world,
+            CheckPhase::Transit,
+            &q_lift,
+            &placement.descent[0],
+            &config.planner,
+            &mut stream,
+        ) {
             Ok(plan) => {
                 found = Some((plan, attempt + 1));
                 break;
@@ -489,7 +497,8 @@ impl Timeline<'_> {
                     piece_start += durations[piece];
                     piece += 1;
                 }
-                let s = if durations[piece] > 0.0 { ((t - piece_start) / durations[piece]).clamp(0.0, 1.0) } else { 1.0 };
+                let s =
+                    if durations[piece] > 0.0 { ((t - piece_start) / durations[piece]).clamp(0.0, 1.0) } else { 1.0 };
                 crate::collision::lerp(&path[piece], &path[piece + 1], s)
             };
             self.joints.push(q);

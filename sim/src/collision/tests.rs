@@ -232,7 +232,8 @@ fn edge_with_a_blocked_middle_is_not_free() {
     let b = [0.6, 0.2, 0.0, 0.0, 1.3, 0.0];
     assert!(world.edge_free(&a, &b, CheckPhase::Transit).is_ok());
     let mid = tcp_pose(&s.robot, &lerp(&a, &b, 0.5));
-    let obstacle = Obb::new(Isometry3::from_parts(mid.translation, Default::default()), [0.2, 0.2, 0.2], Material::Feeder);
+    let obstacle =
+        Obb::new(Isometry3::from_parts(mid.translation, Default::default()), [0.2, 0.2, 0.2], Material::Feeder);
     let part = world.add_obstacle(&obstacle, 0.0);
     assert_eq!(world.in_collision(&a, CheckPhase::Transit), None);
     assert_eq!(world.in_collision(&b, CheckPhase::Transit), None);

@@ -17,7 +17,8 @@ fn pose_of(xyz: [f64; 3], quat: [f64; 4]) -> Isometry3<f64> {
 }
 
 fn close(a: &Isometry3<f64>, b: &Isometry3<f64>, metres: f64, degrees: f64) -> bool {
-    (a.translation.vector - b.translation.vector).norm() <= metres && a.rotation.angle_to(&b.rotation) <= degrees.to_radians()
+    (a.translation.vector - b.translation.vector).norm() <= metres
+        && a.rotation.angle_to(&b.rotation) <= degrees.to_radians()
 }
 
 fn trial(wall: &WallParams, k: usize, seed: u64) -> Trial {
@@ -72,8 +73,15 @@ fn frames_respect_speed_limits_and_the_script() {
             assert!(close(&tcp_pose(&robot, &f[release].joints), &t.target, 1e-3, 0.1));
             assert!(close(&pose_of(f[release].target_xyz, f[release].target_quat), &t.target, 1e-9, 1e-6));
             // The target is the brick's pose, up to the brick's half-turn symmetry.
-            assert!(close(&t.target, &SceneLayout::place_pose(&t.brick), 1e-9, 1e-6)
-                || close(&t.target, &Isometry3::from_parts(t.target.translation, tool_down(t.brick.yaw + PI)), 1e-9, 1e-6));
+            assert!(
+                close(&t.target, &SceneLayout::place_pose(&t.brick), 1e-9, 1e-6)
+                    || close(
+                        &t.target,
+                        &Isometry3::from_parts(t.target.translation, tool_down(t.brick.yaw + PI)),
+                        1e-9,
+                        1e-6
+                    )
+            );
             assert_eq!(f[release - 1].joints, f[release].joints, "the release holds still");
             // Phases in script order.
             let order = [
