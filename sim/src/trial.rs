@@ -19,7 +19,10 @@
 //!   in order of joint distance from the configuration after the lift, and the
 //!   first whose descent and retreat are collision-free (and whose pre-place
 //!   configuration is free under transit rules) is used. Its descent is the
-//!   chain up from the target, reversed.
+//!   chain up from the target, reversed. Where the pre-place (or retreat) pose
+//!   at the configured height is out of reach — bricks close to the base and
+//!   high on the wall meet the J3 limit — 2/3 and then 1/3 of the height is
+//!   used ([`APPROACH_FRACTIONS`]).
 //! * Planning uses the stream [`crate::rng::plan_stream`]`(seed, task, k,
 //!   attempt)`; a failed attempt is retried with the next attempt's stream, up to
 //!   [`TrialConfig::max_attempts`].
@@ -439,21 +442,50 @@ impl Ctx<'_> {
     }
 
     fn try_placement(&mut self, yaw: f64, target: &Isometry3<f64>, q: &Joints) -> Result<Placement, TrialError> {
-        let pre_place = above(target, self.config.place_approach);
         self.world.set_carrying(true);
         if let Some(contact) = self.world.in_collision(q, CheckPhase::Place) {
             return Err(TrialError::Blocked { stage: "target", contact });
         }
-        let mut descent = self.line("place descent", q, target, &pre_place, CheckPhase::Place)?;
-        descent.reverse();
-        if let Some(contact) = self.world.in_collision(&descent[0], CheckPhase::Transit) {
-            return Err(TrialError::Blocked { stage: "pre-place", contact });
+        let descent = self.up_from_target("place descent", q, target, self.config.place_approach, true)?;
+        let retreat = self.up_from_target("retreat", q, target, self.config.retreat, false)?;
+        let mut descent_down = descent.clone();
+        descent_down.reverse();
+        Ok(Placement { yaw, target: *target, descent: descent_down, retreat })
+    }
+
+    /// The straight line up from the target by `height`, or by a lower height
+    /// ([`APPROACH_FRACTIONS`]) where the full one is out of reach (bricks close
+    /// to the base, high on the wall, meet the J3 limit before 15 cm). The end
+    /// must be free under transit rules.
+    fn up_from_target(
+        &mut self,
+        stage: &'static str,
+        q: &Joints,
+        target: &Isometry3<f64>,
+        height: f64,
+        carrying: bool,
+    ) -> Result<Vec<Joints>, TrialError> {
+        self.world.set_carrying(carrying);
+        let mut last = None;
+        for fraction in APPROACH_FRACTIONS {
+            let line = match self.line(stage, q, target, &above(target, height * fraction), CheckPhase::Place) {
+                Ok(line) => line,
+                Err(e) => {
+                    last = Some(e);
+                    continue;
+                }
+            };
+            match self.world.in_collision(line.last().unwrap(), CheckPhase::Transit) {
+                None => return Ok(line),
+                Some(contact) => last = Some(TrialError::Blocked { stage, contact }),
+            }
         }
-        self.world.set_carrying(false);
-        let retreat = self.line("retreat", q, target, &above(target, self.config.retreat), CheckPhase::Place)?;
-        Ok(Placement { yaw, target: *target, descent, retreat })
+        Err(last.unwrap())
     }
 }
+
+/// Fractions of the configured approach and retreat heights tried in turn.
+pub const APPROACH_FRACTIONS: [f64; 3] = [1.0, 2.0 / 3.0, 1.0 / 3.0];
 
 /// Frames as they are laid down.
 struct Timeline<'a> {

@@ -197,3 +197,16 @@ fn config_round_trips_and_rejects_unknown_fields() {
     let partial: TrialConfig = serde_json::from_str(r#"{"fps": 15}"#).unwrap();
     assert_eq!(partial.fps, 15.0);
 }
+
+/// A `rotated` design whose last brick is 0.43 m from the base axis, on the top
+/// course: 15 cm above it J3 would pass its +75° limit, so the approach is
+/// lowered and the trial is still planned (found by the 400-design benchmark).
+#[test]
+fn close_high_brick_uses_a_lower_approach() {
+    let (class, wall) = sample_balanced(11, 400)[307];
+    assert_eq!(class, DesignClass::Rotated);
+    let t = trial(&wall, 14, 11);
+    let pre_place = t.frames.iter().rev().find(|f| f.phase == Phase::Transfer).unwrap();
+    let height = pre_place.tcp_xyz[2] - t.target.translation.vector.z;
+    assert!(height < TrialConfig::default().place_approach - 1e-3, "{height}");
+}
