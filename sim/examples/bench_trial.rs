@@ -3,8 +3,10 @@
 //! trial and per IK call, the frame counts and any failures.
 //!
 //! ```text
-//! cargo run --release -p bricklay-sim --example bench_trial -- [N] [seed]
+//! cargo run --release -p bricklay-sim --example bench_trial -- [N] [seed] [corners]
 //! ```
+//!
+//! With `corners`, the 256 corners of the design box are planned as well.
 
 use std::time::Instant;
 
@@ -31,7 +33,18 @@ fn main() {
     let layout = SceneLayout::default();
     let model = RobotDescription::irb2600_12_185();
     let config = TrialConfig::default();
-    let designs = sample_balanced(seed, n);
+    let mut designs = sample_balanced(seed, n);
+    if args.next().as_deref() == Some("corners") {
+        use bricklay_sim::wall::{Param, WallParams};
+        for mask in 0..(1u32 << Param::ALL.len()) {
+            let mut w = WallParams::from_array([0.0; 8]);
+            for (i, p) in Param::ALL.iter().enumerate() {
+                let r = p.range();
+                w.set(*p, if mask & (1 << i) != 0 { r.max } else { r.min });
+            }
+            designs.push((bricklay_schema::design::DesignClass::WaveRotated, w));
+        }
+    }
     let mut times = Vec::new();
     let mut frames = Vec::new();
     let mut attempts_over_1 = 0;
@@ -50,7 +63,11 @@ fn main() {
                     rrt_used += usize::from(trial.stats.plan.iterations > 0);
                     checks.push(trial.stats.checks as f64);
                 }
-                Err(e) => failures.push(format!("task {task} ({class:?}) brick {k}: {e}")),
+                Err(e) => failures.push(format!(
+                    "task {task} ({class:?}, min gap {:.4} m, spacing {:.3}) brick {k}: {e}",
+                    wall.clearance().min_gap,
+                    wall.spacing
+                )),
             }
         }
     }
@@ -86,7 +103,7 @@ fn main() {
     println!("trials needing more than one planning attempt: {attempts_over_1}");
     println!("trials whose transfer needed the RRT (direct edge blocked): {rrt_used}");
     println!("collision checks per trial: median {}", median(&mut checks));
-    for f in failures.iter().take(30) {
+    for f in failures.iter().take(std::env::var("BENCH_SHOW").ok().and_then(|v| v.parse().ok()).unwrap_or(30)) {
         println!("FAIL {f}");
     }
 }
