@@ -15,21 +15,37 @@
 //!   their ±2π equivalents, nearest solution to the current configuration). The
 //!   forward kinematics it inverts is [`bricklay_schema::kinematics`], which a
 //!   dataset reader can use without this crate.
+//! * [`scene`] — the scene layout (robot base, feeder, camera) and its
+//!   reachability study, pick and place poses.
 //! * [`shapes`] — oriented boxes with materials, the one primitive of the world.
 //! * [`links`] — the robot, gripper and carried brick as boxes at a joint
 //!   configuration, and the gripper description with its TCP.
+//! * [`convert`] — the one boundary between nalgebra (f64) and parry3d's glam
+//!   types.
+//! * [`collision`] — the collision world of a trial (scene, placed bricks with
+//!   clearance, robot, gripper, carried brick), its per-phase rules, and edge
+//!   checks subdivided so no tool point moves more than 1 cm between checks.
+//! * [`planner`] — seeded RRT-Connect in joint space with goal bias, a bounded
+//!   budget and shortcut smoothing.
+//! * [`trial`] — the expert motion of one trial, from home to the retreat after
+//!   placing brick k, time-parameterised into frames within the joint speed
+//!   limits.
 //! * [`render`] — a z-buffer rasteriser producing aligned RGB and metric depth
 //!   from a pinhole camera.
 //! * [`physics`] — rapier3d settling of a released brick on the floor and the
 //!   placed bricks (fixed by default): final pose, displacement, yaw change,
 //!   tilt, what it rests on, and a documented stability flag; deterministic.
 
+pub mod collision;
+pub mod convert;
 pub mod ik;
 pub mod lhs;
 pub mod links;
 pub mod physics;
+pub mod planner;
 pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod shapes;
+pub mod trial;
 pub mod wall;
