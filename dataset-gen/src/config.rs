@@ -7,6 +7,7 @@ use bricklay_schema::design::PartitionRule;
 use bricklay_schema::meta::{paper_tolerances, Tolerance};
 use bricklay_sim::physics::SettleConfig;
 use bricklay_sim::scene::SceneLayout;
+use bricklay_sim::trial::TrialConfig;
 use serde::{Deserialize, Serialize};
 
 /// Image size of the rendered frames.
@@ -44,6 +45,8 @@ pub struct GenerationConfig {
     pub partition: PartitionRule,
     pub scene: SceneLayout,
     pub tolerances: Vec<Tolerance>,
+    /// The expert motion (speeds, approach heights, planner budget, retries).
+    pub trial: TrialConfig,
     pub settle: SettleConfig,
 }
 
@@ -85,6 +88,7 @@ impl Preset {
             },
             scene: SceneLayout::default(),
             tolerances: paper_tolerances(),
+            trial: TrialConfig::default(),
             settle: SettleConfig::default(),
         }
     }
@@ -175,7 +179,11 @@ impl GenerationConfig {
                 return Err(bad(field, format!("{v:?}"), "coordinates must be finite and within ±20 m"));
             }
         }
-        self.settle.validate().map_err(|e| bad("settle", "…", e.to_string()))?;
+        if self.trial.fps != self.fps as f64 {
+            return Err(bad("trial.fps", self.trial.fps, format!("must equal fps ({})", self.fps)));
+        }
+        self.trial.validate().map_err(|e| bad("trial", "(see reason)", e.to_string()))?;
+        self.settle.validate().map_err(|e| bad("settle", "(see reason)", e.to_string()))?;
         Ok(())
     }
 

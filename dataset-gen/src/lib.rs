@@ -8,4 +8,7 @@
 //! ([`synthetic`]).
 
 pub mod config;
+pub mod generate;
+pub mod merge;
+pub mod record;
 pub mod synthetic;

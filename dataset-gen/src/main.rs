@@ -6,6 +6,8 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
 
+use bricklay_dataset_gen::config::{GenerationConfig, Preset};
+use bricklay_dataset_gen::generate::{self, RunOptions, Shard};
 use bricklay_dataset_gen::synthetic::{write_synthetic, SyntheticOptions};
 
 #[derive(Parser)]
@@ -17,6 +19,48 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Generate a dataset: sample wall designs, plan and record the expert trials,
+    /// render RGB-D frames, write the LeRobot v3.0 layout.
+    Generate {
+        /// A named preset (default: tiny).
+        #[arg(long, value_enum, conflicts_with = "config")]
+        preset: Option<Preset>,
+        /// A TOML config (see --print-config for every key).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Output folder.
+        #[arg(long, required_unless_present = "print_config")]
+        out: Option<PathBuf>,
+        /// Random seed (overrides the config's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Worker threads (default: all cores). The output does not depend on it.
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Generate only shard k of n (e.g. 0/4); join shards with `merge`.
+        #[arg(long)]
+        shard: Option<Shard>,
+        /// Continue an interrupted run in --out.
+        #[arg(long)]
+        resume: bool,
+        /// Replace a non-empty --out.
+        #[arg(long)]
+        force: bool,
+        /// Print the effective config as TOML and exit.
+        #[arg(long)]
+        print_config: bool,
+        /// Where to write the run report (default: beside --out, <name>.run.json).
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+    /// Join the shards of a sharded run into the single-run dataset.
+    Merge {
+        /// Output folder; must not exist or be empty.
+        out: PathBuf,
+        /// Shard folders.
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+    },
     /// Check a dataset folder against the bricklay/LeRobot v3.0 contract.
     Validate {
         /// The dataset folder.
@@ -52,8 +96,75 @@ fn ensure_empty(dir: &std::path::Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn load_config(
+    preset: Option<Preset>,
+    config: Option<&std::path::Path>,
+    seed: Option<u64>,
+) -> anyhow::Result<GenerationConfig> {
+    let mut c = match config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot be read", path.display()))?;
+            GenerationConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+        }
+        None => preset.unwrap_or(Preset::Tiny).config(),
+    };
+    if let Some(seed) = seed {
+        c.seed = seed;
+    }
+    let origin = config.map(|p| p.display().to_string()).unwrap_or_else(|| "preset".into());
+    c.validate().map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+    Ok(c)
+}
+
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
+        Command::Generate { preset, config, out, seed, jobs, shard, resume, force, print_config, report } => {
+            let config = load_config(preset, config.as_deref(), seed)?;
+            if print_config {
+                print!("{}", config.to_toml());
+                return Ok(ExitCode::SUCCESS);
+            }
+            let out = out.expect("clap requires --out");
+            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+            let report = report.unwrap_or_else(|| generate::default_report_path(&out));
+            let opts = RunOptions {
+                out,
+                jobs,
+                shard,
+                resume,
+                force,
+                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+                report: report.clone(),
+            };
+            let r = generate::run(&config, &opts)?;
+            println!(
+                "{}: {} episodes, {} frames, {} failed trials{}, {} tight designs, {:.1} MB in {:.1} s ({:.1} episodes/s, {:.0} frames/s); report: {}",
+                r.dataset,
+                r.episodes,
+                r.frames,
+                r.failures,
+                if r.failures_by_reason.is_empty() { String::new() } else { format!(" {:?}", r.failures_by_reason) },
+                r.tight_designs,
+                r.bytes as f64 / 1e6,
+                r.seconds,
+                r.episodes_per_second,
+                r.frames_per_second,
+                report.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Merge { out, shards } => {
+            let s = bricklay_dataset_gen::merge::merge(&out, &shards)?;
+            println!(
+                "{}: merged {} shards: {} episodes, {} frames, {} files",
+                out.display(),
+                shards.len(),
+                s.episodes,
+                s.frames,
+                s.files
+            );
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Validate { dir } => {
             let report = bricklay_schema::validate(&dir);
             for p in &report.problems {
