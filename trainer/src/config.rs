@@ -1,0 +1,231 @@
+//! Run configuration: every hyper-parameter of a training run, its default
+//! (Table 1 of the paper where the paper gives one) and its allowed range.
+//!
+//! A config is read from TOML ([`TrainConfig::from_toml`]); unknown keys are
+//! refused, missing keys take their defaults. [`TrainConfig::validate`] checks
+//! every value before anything is trained and names the field, the value and the
+//! allowed range of the first one that is out of range.
+
+use serde::{Deserialize, Serialize};
+
+/// Activation of the conv and hidden layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    Relu,
+    /// Smooth; useful where second derivatives matter (tests of second-order MAML).
+    Tanh,
+}
+
+/// The training algorithm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// MAML with behaviour cloning in the inner loop (the paper's method).
+    Maml,
+    /// Multi-task behaviour cloning: the same network and sampling, no inner loop.
+    MultitaskBc,
+}
+
+/// Sizes of the policy network (paper §2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// Output channels of the four conv layers.
+    pub channels: [usize; 4],
+    /// Kernel sizes of the four conv layers (odd; padding keeps them centred).
+    pub kernels: [usize; 4],
+    /// Reduction ratio of the Squeeze-and-Excitation block after conv 1.
+    pub se_reduction: usize,
+    /// Kernel size of the spatial-attention conv after conv 2 (odd).
+    pub attention_kernel: usize,
+    /// Width of the first fully connected layer (the second outputs the 6 joint increments).
+    pub hidden: usize,
+    pub activation: Activation,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self { channels: [16, 32, 32, 32], kernels: [5, 3, 3, 3], se_reduction: 4, attention_kernel: 7, hidden: 128, activation: Activation::Relu }
+    }
+}
+
+/// Everything that determines a training run (with the dataset, the seed and the
+/// thread count).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub mode: Mode,
+    /// Passes over the train tasks (each pass is split into meta-batches).
+    pub epochs: usize,
+    /// Tasks per meta-step (Table 1: 7, searched over 3–8).
+    pub meta_batch: usize,
+    /// Support trajectories per task (5-shot).
+    pub support: usize,
+    /// Query trajectories per task, disjoint from the support ones.
+    pub query: usize,
+    /// Frames sampled from each trajectory per meta-step (all of them if the
+    /// trajectory is shorter).
+    pub frames_per_trajectory: usize,
+    /// Inner-loop SGD steps (Table 1: 1, searched over 1–5).
+    pub inner_steps: usize,
+    /// Inner-loop learning rate (Table 1: 0.0011).
+    pub inner_lr: f64,
+    /// Outer-loop Adam learning rate (Table 1: 0.00078).
+    pub outer_lr: f64,
+    /// First-order MAML (inner gradients detached). `false`: second order.
+    pub first_order: bool,
+    /// Add the pose loss to the behaviour-cloning loss of the query set.
+    pub pose_loss: bool,
+    /// Weight of the TCP position error (Table 1: 1.482).
+    pub position_weight: f64,
+    /// Weight of the TCP orientation error (Table 1: 1.054).
+    pub orientation_weight: f64,
+    /// The position error is measured in units of this many metres (squared).
+    pub position_unit_m: f64,
+    /// The orientation error is measured in units of this many radians (squared).
+    pub orientation_unit_rad: f64,
+    /// Images are the dataset's frames box-downscaled by this integer factor.
+    pub image_downscale: usize,
+    pub policy: PolicyConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Maml,
+            epochs: 60,
+            meta_batch: 7,
+            support: 5,
+            query: 5,
+            frames_per_trajectory: 8,
+            inner_steps: 1,
+            inner_lr: 0.0011,
+            outer_lr: 0.00078,
+            first_order: true,
+            pose_loss: true,
+            position_weight: 1.482,
+            orientation_weight: 1.054,
+            position_unit_m: 0.01,
+            orientation_unit_rad: 0.01,
+            image_downscale: 1,
+            policy: PolicyConfig::default(),
+        }
+    }
+}
+
+/// A config or input value outside what the trainer accepts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// The field, e.g. `inner_lr` or `policy.channels[2]`.
+    pub field: String,
+    /// The value found.
+    pub value: String,
+    /// What is allowed, e.g. `1 ..= 64`.
+    pub allowed: String,
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "`{}` = {} is out of range (allowed: {})", self.field, self.value, self.allowed)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+impl ConfigError {
+    pub fn new(field: impl Into<String>, value: impl ToString, allowed: impl Into<String>) -> Self {
+        Self { field: field.into(), value: value.to_string(), allowed: allowed.into() }
+    }
+}
+
+fn int(field: &str, v: usize, lo: usize, hi: usize) -> Result<(), ConfigError> {
+    if v < lo || v > hi {
+        return Err(ConfigError::new(field, v, format!("{lo} ..= {hi}")));
+    }
+    Ok(())
+}
+
+fn float(field: &str, v: f64, lo_open: f64, hi: f64) -> Result<(), ConfigError> {
+    if !(v.is_finite() && v > lo_open && v <= hi) {
+        return Err(ConfigError::new(field, v, format!("greater than {lo_open} and at most {hi}")));
+    }
+    Ok(())
+}
+
+fn odd(field: &str, v: usize, hi: usize) -> Result<(), ConfigError> {
+    if v % 2 == 0 || v > hi {
+        return Err(ConfigError::new(field, v, format!("an odd number 1 ..= {hi}")));
+    }
+    Ok(())
+}
+
+impl TrainConfig {
+    /// Parse a TOML config; missing keys take their defaults, unknown keys are refused.
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        toml::from_str(text).map_err(|e| e.to_string())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a config serialises")
+    }
+
+    /// Check every value against its allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        int("epochs", self.epochs, 1, 100_000)?;
+        int("meta_batch", self.meta_batch, 1, 256)?;
+        int("support", self.support, 1, 100)?;
+        int("query", self.query, 1, 100)?;
+        int("frames_per_trajectory", self.frames_per_trajectory, 1, 10_000)?;
+        if self.mode == Mode::Maml {
+            int("inner_steps", self.inner_steps, 1, 20)?;
+        }
+        float("inner_lr", self.inner_lr, 0.0, 1.0)?;
+        float("outer_lr", self.outer_lr, 0.0, 1.0)?;
+        float("position_weight", self.position_weight, -f64::MIN_POSITIVE, 100.0)?;
+        float("orientation_weight", self.orientation_weight, -f64::MIN_POSITIVE, 100.0)?;
+        float("position_unit_m", self.position_unit_m, 0.0, 10.0)?;
+        float("orientation_unit_rad", self.orientation_unit_rad, 0.0, 10.0)?;
+        int("image_downscale", self.image_downscale, 1, 16)?;
+        let p = &self.policy;
+        for (i, &c) in p.channels.iter().enumerate() {
+            int(&format!("policy.channels[{i}]"), c, 1, 1024)?;
+        }
+        for (i, &k) in p.kernels.iter().enumerate() {
+            odd(&format!("policy.kernels[{i}]"), k, 15)?;
+        }
+        int("policy.se_reduction", p.se_reduction, 1, p.channels[0])?;
+        odd("policy.attention_kernel", p.attention_kernel, 15)?;
+        int("policy.hidden", p.hidden, 1, 65_536)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_table_1_and_valid() {
+        let c = TrainConfig::default();
+        assert_eq!((c.epochs, c.meta_batch, c.inner_steps, c.support, c.query), (60, 7, 1, 5, 5));
+        assert_eq!((c.inner_lr, c.outer_lr, c.first_order), (0.0011, 0.00078, true));
+        assert_eq!((c.position_weight, c.orientation_weight), (1.482, 1.054));
+        c.validate().unwrap();
+        assert_eq!(TrainConfig::from_toml(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn out_of_range_values_name_field_value_and_range() {
+        let c = TrainConfig::from_toml("inner_lr = 5.0\n[policy]\nhidden = 8\n").unwrap();
+        assert_eq!(c.policy.hidden, 8);
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.field, "inner_lr");
+        let msg = e.to_string();
+        assert!(msg.contains("inner_lr") && msg.contains('5') && msg.contains("at most 1"), "{msg}");
+        let mut c = TrainConfig::default();
+        c.policy.kernels[1] = 4;
+        assert_eq!(c.validate().unwrap_err().field, "policy.kernels[1]");
+        assert!(TrainConfig::from_toml("no_such_key = 1").unwrap_err().contains("no_such_key"));
+    }
+}

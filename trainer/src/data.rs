@@ -1,0 +1,357 @@
+//! Loading a dataset for training: partitions from the tasks, low-dimensional
+//! inputs and actions normalised with `meta/stats.json`, RGB-D frames decoded to
+//! 4-channel images at the model's input size, and a decoded-frame cache keyed
+//! by the dataset's content hash.
+//!
+//! Everything is read through `bricklay-schema` (which checks the schema version
+//! when the dataset is opened).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use bricklay_schema::features::{ACTION, DEPTH, EE_POSE, RGB, STATE, TARGET_POSE, WALL_PARAMS};
+use bricklay_schema::robot::RobotDescription;
+use bricklay_schema::{Dataset, Split};
+use candle_core::{DType, Device, Tensor};
+
+use crate::rng::SplitMix64;
+
+/// Width of the low-dimensional input: wall parameters (8), current TCP pose (7),
+/// target pose (7) and current joint state (6), in that order, each normalised.
+pub const LOW_DIM: usize = 8 + 7 + 7 + 6;
+/// Image channels: R, G, B, depth, each scaled to [0, 1].
+pub const CHANNELS: usize = 4;
+
+/// Mean and standard deviation of one feature (std ≈ 0 replaced by 1).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeatureNorm {
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+impl FeatureNorm {
+    fn from_stats(stats: &serde_json::Value, feature: &str, width: usize) -> Result<Self> {
+        let get = |key: &str| -> Result<Vec<f32>> {
+            let v = stats
+                .get(feature)
+                .and_then(|f| f.get(key))
+                .and_then(|v| v.as_array())
+                .with_context(|| format!("meta/stats.json has no `{feature}.{key}`"))?;
+            let out: Vec<f32> = v.iter().filter_map(|x| x.as_f64()).map(|x| x as f32).collect();
+            if out.len() != width {
+                bail!("meta/stats.json: `{feature}.{key}` has {} numbers, expected {width}", out.len());
+            }
+            Ok(out)
+        };
+        let mean = get("mean")?;
+        // A constant component (e.g. an inactive wall parameter) is centred but not scaled.
+        let std = get("std")?.into_iter().map(|s| if s.is_finite() && s > 1e-6 { s } else { 1.0 }).collect();
+        Ok(Self { mean, std })
+    }
+
+    fn apply(&self, values: &[f32], out: &mut Vec<f32>) {
+        out.extend(values.iter().zip(self.mean.iter().zip(&self.std)).map(|(v, (m, s))| (v - m) / s));
+    }
+}
+
+/// Normalisation of every low-dimensional feature the policy reads or predicts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Normaliser {
+    pub wall_params: FeatureNorm,
+    pub ee_pose: FeatureNorm,
+    pub target_pose: FeatureNorm,
+    pub state: FeatureNorm,
+    pub action: FeatureNorm,
+}
+
+impl Normaliser {
+    /// Read `meta/stats.json` of a dataset.
+    pub fn from_dataset(ds: &Dataset) -> Result<Self> {
+        let path = ds.root().join("meta").join("stats.json");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        let stats: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        Ok(Self {
+            wall_params: FeatureNorm::from_stats(&stats, WALL_PARAMS, 8)?,
+            ee_pose: FeatureNorm::from_stats(&stats, EE_POSE, 7)?,
+            target_pose: FeatureNorm::from_stats(&stats, TARGET_POSE, 7)?,
+            state: FeatureNorm::from_stats(&stats, STATE, 6)?,
+            action: FeatureNorm::from_stats(&stats, ACTION, 6)?,
+        })
+    }
+}
+
+/// One episode, ready for batching.
+#[derive(Debug, Clone)]
+pub struct EpisodeData {
+    pub episode_index: u64,
+    pub task_index: u64,
+    pub len: usize,
+    /// `len × LOW_DIM` normalised inputs.
+    pub low_dim: Vec<f32>,
+    /// Joint angles (rad), `len × 6`.
+    pub q: Vec<f32>,
+    /// Expert joint increments (rad), `len × 6`.
+    pub action: Vec<f32>,
+    /// Normalised expert increments, `len × 6`.
+    pub action_norm: Vec<f32>,
+    /// `len × 4 × height × width` bytes (channel-major per frame).
+    pub pixels: Vec<u8>,
+}
+
+/// A task (wall design) and its episodes (indices into [`TrainingData::episodes`]).
+#[derive(Debug, Clone)]
+pub struct TaskData {
+    pub task_index: u64,
+    pub split: Split,
+    pub episodes: Vec<usize>,
+}
+
+/// A dataset in memory, as the trainer uses it.
+#[derive(Debug, Clone)]
+pub struct TrainingData {
+    pub episodes: Vec<EpisodeData>,
+    pub tasks: Vec<TaskData>,
+    pub width: usize,
+    pub height: usize,
+    pub norm: Normaliser,
+    pub robot: RobotDescription,
+    pub content_hash: String,
+    pub dataset_version: String,
+    /// Whether the frames came from the cache (no GIF was decoded).
+    pub from_cache: bool,
+}
+
+/// One (episode, frame) pick.
+pub type Pick = (usize, usize);
+
+/// A batch of frames as tensors.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// `[N, 4, H, W]` in [0, 1].
+    pub images: Tensor,
+    /// `[N, LOW_DIM]`.
+    pub low_dim: Tensor,
+    /// Normalised expert increments `[N, 6]`.
+    pub action_norm: Tensor,
+    /// Joint angles `[N, 6]` (rad).
+    pub q: Tensor,
+    /// Expert increments `[N, 6]` (rad).
+    pub action: Tensor,
+}
+
+/// Box-downscale one RGB-D frame to `CHANNELS × h × w` bytes (channel-major).
+fn frame_pixels(rgb: &[u8], depth: &[u8], width: usize, factor: usize, out: &mut Vec<u8>) {
+    let (w, h) = (width / factor, (rgb.len() / 3 / width) / factor);
+    let area = (factor * factor) as u32;
+    for c in 0..CHANNELS {
+        for y in 0..h {
+            for x in 0..w {
+                let mut sum = 0u32;
+                for dy in 0..factor {
+                    for dx in 0..factor {
+                        let i = (y * factor + dy) * width + x * factor + dx;
+                        // Depth GIFs are grey: take the red channel.
+                        sum += if c < 3 { rgb[3 * i + c] } else { depth[3 * i] } as u32;
+                    }
+                }
+                out.push(((sum + area / 2) / area) as u8);
+            }
+        }
+    }
+}
+
+const CACHE_MAGIC: &[u8] = b"bricklay-trainer frame cache 1\n";
+
+fn cache_path(dir: &Path, hash: &str, w: usize, h: usize) -> PathBuf {
+    dir.join(format!("frames-{}-{w}x{h}.bin", &hash[..hash.len().min(16)]))
+}
+
+fn read_cache(path: &Path, hash: &str, w: usize, h: usize, lens: &[(u64, usize)]) -> Option<Vec<Vec<u8>>> {
+    let bytes = std::fs::read(path).ok()?;
+    let mut rest = bytes.strip_prefix(CACHE_MAGIC)?;
+    let mut take = |n: usize| -> Option<&[u8]> {
+        if rest.len() < n {
+            return None;
+        }
+        let (a, b) = rest.split_at(n);
+        rest = b;
+        Some(a)
+    };
+    let u64_ = |b: &[u8]| u64::from_le_bytes(b.try_into().unwrap());
+    let hash_len = u64_(take(8)?) as usize;
+    if take(hash_len)? != hash.as_bytes() || u64_(take(8)?) != w as u64 || u64_(take(8)?) != h as u64 {
+        return None;
+    }
+    if u64_(take(8)?) != lens.len() as u64 {
+        return None;
+    }
+    let mut out = Vec::with_capacity(lens.len());
+    for &(ep, len) in lens {
+        if u64_(take(8)?) != ep || u64_(take(8)?) != len as u64 {
+            return None;
+        }
+        out.push(take(len * CHANNELS * w * h)?.to_vec());
+    }
+    Some(out)
+}
+
+fn write_cache(path: &Path, hash: &str, w: usize, h: usize, eps: &[EpisodeData]) -> Result<()> {
+    let mut b = CACHE_MAGIC.to_vec();
+    let put = |v: u64, b: &mut Vec<u8>| b.extend_from_slice(&v.to_le_bytes());
+    put(hash.len() as u64, &mut b);
+    b.extend_from_slice(hash.as_bytes());
+    put(w as u64, &mut b);
+    put(h as u64, &mut b);
+    put(eps.len() as u64, &mut b);
+    for e in eps {
+        put(e.episode_index, &mut b);
+        put(e.len as u64, &mut b);
+        b.extend_from_slice(&e.pixels);
+    }
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let tmp = path.with_extension("bin.tmp");
+    std::fs::write(&tmp, &b).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+impl TrainingData {
+    /// Open the dataset in `dir` and load every episode, images downscaled by
+    /// `downscale`. With `cache_dir`, decoded frames are read from (or written to)
+    /// a cache file named by the dataset's content hash and the image size.
+    pub fn load(dir: &Path, downscale: usize, cache_dir: Option<&Path>) -> Result<Self> {
+        if !dir.is_dir() {
+            bail!("--dataset {}: no such dataset folder", dir.display());
+        }
+        let ds = Dataset::open(dir).with_context(|| format!("opening dataset {}", dir.display()))?;
+        let content_hash = ds.content_hash()?;
+        let norm = Normaliser::from_dataset(&ds)?;
+        let cam = &ds.meta.camera;
+        let (full_w, full_h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
+        let (width, height) = (full_w / downscale.max(1), full_h / downscale.max(1));
+        if width == 0 || height == 0 {
+            bail!("`image_downscale` = {downscale} is out of range for {full_w}×{full_h} images (allowed: 1 ..= {})", full_w.min(full_h));
+        }
+        let lens: Vec<(u64, usize)> = ds.episodes.iter().map(|e| (e.episode_index, e.length as usize)).collect();
+        let cache_file = cache_dir.map(|d| cache_path(d, &content_hash, width, height));
+        let cached = cache_file.as_deref().and_then(|p| read_cache(p, &content_hash, width, height, &lens));
+        let from_cache = cached.is_some();
+        let mut cached = cached.map(|v| v.into_iter());
+        let mut episodes = Vec::with_capacity(ds.episodes.len());
+        for row in &ds.episodes {
+            let rows = ds.read_frames(row.episode_index)?;
+            let f = &rows.frames;
+            let len = f.len();
+            let mut low_dim = Vec::with_capacity(len * LOW_DIM);
+            let mut action_norm = Vec::with_capacity(len * 6);
+            for t in 0..len {
+                norm.wall_params.apply(&f.wall_params[t], &mut low_dim);
+                norm.ee_pose.apply(&f.ee_pose[t], &mut low_dim);
+                norm.target_pose.apply(&f.target_pose[t], &mut low_dim);
+                norm.state.apply(&f.state[t], &mut low_dim);
+                norm.action.apply(&f.action[t], &mut action_norm);
+            }
+            let pixels = match cached.as_mut() {
+                Some(it) => it.next().expect("cache holds every episode"),
+                None => {
+                    let rgb = ds.read_video(row.episode_index, RGB)?;
+                    let depth = ds.read_video(row.episode_index, DEPTH)?;
+                    if rgb.frames.len() != len || depth.frames.len() != len {
+                        bail!("episode {}: {len} frames but {} RGB and {} depth video frames", row.episode_index, rgb.frames.len(), depth.frames.len());
+                    }
+                    if rgb.width as usize != full_w || rgb.height as usize != full_h {
+                        bail!("episode {}: video is {}×{}, camera says {full_w}×{full_h}", row.episode_index, rgb.width, rgb.height);
+                    }
+                    let mut px = Vec::with_capacity(len * CHANNELS * width * height);
+                    for t in 0..len {
+                        frame_pixels(&rgb.frames[t], &depth.frames[t], full_w, downscale, &mut px);
+                    }
+                    px
+                }
+            };
+            episodes.push(EpisodeData {
+                episode_index: row.episode_index,
+                task_index: row.task_index,
+                len,
+                low_dim,
+                q: f.state.iter().flatten().copied().collect(),
+                action: f.action.iter().flatten().copied().collect(),
+                action_norm,
+                pixels,
+            });
+        }
+        if let (Some(path), false) = (&cache_file, from_cache) {
+            write_cache(path, &content_hash, width, height, &episodes)?;
+        }
+        let tasks = ds
+            .tasks
+            .iter()
+            .map(|t| TaskData {
+                task_index: t.task_index,
+                split: t.split,
+                episodes: episodes.iter().enumerate().filter(|(_, e)| e.task_index == t.task_index).map(|(i, _)| i).collect(),
+            })
+            .collect();
+        Ok(Self {
+            episodes,
+            tasks,
+            width,
+            height,
+            norm,
+            robot: ds.meta.robot.clone(),
+            content_hash,
+            dataset_version: ds.meta.dataset_version.clone(),
+            from_cache,
+        })
+    }
+
+    /// The tasks of one partition.
+    pub fn tasks_in(&self, split: Split) -> Vec<&TaskData> {
+        self.tasks.iter().filter(|t| t.split == split).collect()
+    }
+
+    /// Sample `support` and `query` disjoint trajectories of a task and
+    /// `frames` frames of each (all frames of shorter ones).
+    pub fn sample_task(&self, task: &TaskData, support: usize, query: usize, frames: usize, rng: &mut SplitMix64) -> (Vec<Pick>, Vec<Pick>) {
+        let chosen = rng.choose(task.episodes.len(), support + query);
+        let mut pick = |eps: &[usize]| -> Vec<Pick> {
+            let mut out = Vec::new();
+            for &k in eps {
+                let e = task.episodes[k];
+                let mut f = rng.choose(self.episodes[e].len, frames);
+                f.sort_unstable();
+                out.extend(f.into_iter().map(|t| (e, t)));
+            }
+            out
+        };
+        let s = pick(&chosen[..support.min(chosen.len())]);
+        let q = pick(&chosen[support.min(chosen.len())..]);
+        (s, q)
+    }
+
+    /// Tensors of the picked frames.
+    pub fn batch(&self, picks: &[Pick], dtype: DType, device: &Device) -> candle_core::Result<Batch> {
+        let n = picks.len();
+        let frame = CHANNELS * self.width * self.height;
+        let mut images = Vec::with_capacity(n * frame);
+        let (mut low, mut an, mut q, mut a) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for &(e, t) in picks {
+            let ep = &self.episodes[e];
+            images.extend(ep.pixels[t * frame..(t + 1) * frame].iter().map(|&p| p as f32 / 255.0));
+            low.extend_from_slice(&ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM]);
+            an.extend_from_slice(&ep.action_norm[t * 6..(t + 1) * 6]);
+            q.extend_from_slice(&ep.q[t * 6..(t + 1) * 6]);
+            a.extend_from_slice(&ep.action[t * 6..(t + 1) * 6]);
+        }
+        let t = |v: Vec<f32>, shape: &[usize]| Tensor::from_vec(v, shape, &Device::Cpu)?.to_dtype(dtype)?.to_device(device);
+        Ok(Batch {
+            images: t(images, &[n, CHANNELS, self.height, self.width])?,
+            low_dim: t(low, &[n, LOW_DIM])?,
+            action_norm: t(an, &[n, 6])?,
+            q: t(q, &[n, 6])?,
+            action: t(a, &[n, 6])?,
+        })
+    }
+}

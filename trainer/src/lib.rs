@@ -1,0 +1,52 @@
+//! # bricklay-trainer — meta-imitation learning of bricklaying policies
+//!
+//! Reads a bricklay dataset (only through `bricklay-schema`) and meta-trains the
+//! paper's policy with MAML, behaviour cloning in the inner loop, in candle.
+//!
+//! * [`data`]: partitions from the tasks, normalisation from `meta/stats.json`,
+//!   RGB-D frames as 4-channel `[0, 1]` images at the model's input size, and a
+//!   decoded-frame cache keyed by the dataset's content hash.
+//! * [`model`]: the policy — four conv layers, Squeeze-and-Excitation after the
+//!   first, spatial attention after the second, two fully connected layers; the
+//!   image features fused with wall parameters, TCP pose, target pose and joint
+//!   state; output the next joint increment.
+//! * [`fk`]: differentiable OPW forward kinematics from the dataset's robot.
+//! * [`loss`]: BC + weighted pose loss.
+//! * [`maml`]: functional inner loop (first or second order), Adam, the
+//!   multi-task BC baseline.
+//! * [`train()`]: the run — metrics CSV, loss plot, `.safetensors` checkpoints
+//!   with JSON sidecars, resume.
+//!
+//! ```no_run
+//! use bricklay_trainer::{train, TrainConfig, TrainOptions};
+//! let summary = train(&TrainOptions {
+//!     dataset: "datasets/sample".into(),
+//!     out: "runs/demo".into(),
+//!     config: TrainConfig { support: 1, query: 1, epochs: 3, ..TrainConfig::default() },
+//!     seed: 0,
+//!     resume: false,
+//!     cache_dir: None,
+//!     progress: true,
+//!     cuda: false,
+//! })?;
+//! println!("{:?}", summary.metrics.last());
+//! # Ok::<(), anyhow::Error>(())
+//! ```
+//!
+//! Reproducibility: the same dataset, config, seed and thread count
+//! (`RAYON_NUM_THREADS`) give byte-identical checkpoints.
+
+pub mod config;
+pub mod data;
+pub mod fk;
+pub mod loss;
+pub mod maml;
+pub mod model;
+pub mod plot;
+pub mod rng;
+pub mod train;
+
+pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
+pub use data::TrainingData;
+pub use model::Policy;
+pub use train::{train, EpochMetrics, TrainOptions, TrainSummary};

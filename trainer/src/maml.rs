@@ -1,0 +1,277 @@
+//! MAML with behaviour cloning in the inner loop, the multi-task BC baseline, and
+//! Adam for the outer loop.
+//!
+//! Inner loop: `inner_steps` of SGD (`inner_lr`) on the support set's BC loss,
+//! computed functionally: `θ' = θ − α·∇θ L_support(θ)`, the parameters `θ`
+//! themselves untouched. First-order (the default) detaches the inner
+//! gradients, so the meta-gradient is `∇θ' L_query(θ')`; second order keeps
+//! them in the graph, which needs candle's `CANDLE_GRAD_DO_NOT_DETACH` in the
+//! thread that runs backward ([`with_second_order_grads`] arranges that).
+//! Outer loop: Adam (`outer_lr`) on the mean over the meta-batch of the query
+//! loss (BC + pose) after adaptation.
+
+use candle_core::{Device, Result, Tensor, Var};
+
+use crate::config::TrainConfig;
+use crate::data::Batch;
+use crate::loss::Loss;
+use crate::model::Policy;
+
+/// Gradients of `loss` with respect to each of `params` (zeros where it does
+/// not depend on one).
+pub fn grads(loss: &Tensor, params: &[Tensor]) -> Result<Vec<Tensor>> {
+    let store = loss.backward()?;
+    params.iter().map(|p| match store.get(p) { Some(g) => Ok(g.clone()), None => p.zeros_like() }).collect()
+}
+
+/// Whether backward in this thread keeps gradients in the graph (so that they
+/// can be differentiated again).
+pub fn second_order_grads_enabled() -> bool {
+    let probe = || -> Result<bool> {
+        // (3x)²: the gradient passes an intermediate node, which is where candle
+        // detaches unless told not to.
+        let x = Var::new(2f64, &Device::Cpu)?;
+        let g = grads(&(x.as_tensor() * 3.0)?.sqr()?, &[x.as_tensor().clone()])?.remove(0);
+        Ok(g.backward()?.get(x.as_tensor()).is_some())
+    };
+    probe().unwrap_or(false)
+}
+
+/// Run `f` where backward keeps gradients differentiable: in this thread if it
+/// already does, else in a new thread started after setting
+/// `CANDLE_GRAD_DO_NOT_DETACH=1` (candle reads it once per thread). First-order
+/// code detaches explicitly, so the setting does not change its results.
+pub fn with_second_order_grads<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    if second_order_grads_enabled() {
+        return f();
+    }
+    std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1");
+    std::thread::scope(|s| s.spawn(f).join().expect("training thread panicked"))
+}
+
+/// The losses of one task in one meta-step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TaskLosses {
+    /// Support BC loss before adaptation.
+    pub support: f32,
+    /// Query BC loss after adaptation.
+    pub query: f32,
+    /// Query BC + pose loss after adaptation (the meta-objective).
+    pub meta: f32,
+}
+
+/// The policy, its loss and the run's hyper-parameters.
+#[derive(Debug, Clone)]
+pub struct Learner {
+    pub policy: Policy,
+    pub loss: Loss,
+    pub inner_steps: usize,
+    pub inner_lr: f64,
+    pub first_order: bool,
+}
+
+impl Learner {
+    pub fn new(policy: Policy, loss: Loss, cfg: &TrainConfig) -> Self {
+        Self { policy, loss, inner_steps: cfg.inner_steps, inner_lr: cfg.inner_lr, first_order: cfg.first_order }
+    }
+
+    /// Adapted parameters after the inner loop on `support`, and the support BC
+    /// loss before adaptation.
+    pub fn adapt(&self, params: &[Tensor], support: &Batch) -> Result<(Vec<Tensor>, f32)> {
+        let mut current = params.to_vec();
+        let mut before = f32::NAN;
+        for step in 0..self.inner_steps {
+            let pred = self.policy.forward(&current, &support.images, &support.low_dim)?;
+            let loss = self.loss.bc(&pred, support)?;
+            if step == 0 {
+                before = loss.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?;
+            }
+            let g = grads(&loss, &current)?;
+            current = current
+                .iter()
+                .zip(g)
+                .map(|(p, g)| {
+                    let g = if self.first_order { g.detach() } else { g };
+                    p - (g * self.inner_lr)?
+                })
+                .collect::<Result<_>>()?;
+        }
+        Ok((current, before))
+    }
+
+    /// The meta-objective of one task: query loss (BC + pose) at the parameters
+    /// adapted on `support`. Returns the loss tensor (differentiable in `params`)
+    /// and the task's losses as numbers.
+    pub fn task_objective(&self, params: &[Tensor], support: &Batch, query: &Batch) -> Result<(Tensor, TaskLosses)> {
+        let (adapted, support_loss) = self.adapt(params, support)?;
+        let pred = self.policy.forward(&adapted, &query.images, &query.low_dim)?;
+        let parts = self.loss.parts(&pred, query)?;
+        let num = |t: &Tensor| -> Result<f32> { t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>() };
+        let losses = TaskLosses { support: support_loss, query: num(&parts.bc)?, meta: num(&parts.total)? };
+        Ok((parts.total, losses))
+    }
+
+    /// The baseline's objective for one task: BC + pose loss on support and
+    /// query frames together, without adaptation.
+    pub fn multitask_objective(&self, params: &[Tensor], support: &Batch, query: &Batch) -> Result<(Tensor, TaskLosses)> {
+        let ps = self.loss.parts(&self.policy.forward(params, &support.images, &support.low_dim)?, support)?;
+        let pq = self.loss.parts(&self.policy.forward(params, &query.images, &query.low_dim)?, query)?;
+        let total = ((&ps.total + &pq.total)? * 0.5)?;
+        let num = |t: &Tensor| -> Result<f32> { t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>() };
+        let losses = TaskLosses { support: num(&ps.bc)?, query: num(&pq.bc)?, meta: num(&total)? };
+        Ok((total, losses))
+    }
+}
+
+/// Adam (Kingma and Ba, 2015) with bias correction; its state is plain tensors
+/// so that checkpoints can store it.
+#[derive(Debug, Clone)]
+pub struct Adam {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    /// Updates taken so far.
+    pub step: u64,
+    pub m: Vec<Tensor>,
+    pub v: Vec<Tensor>,
+}
+
+impl Adam {
+    pub fn new(lr: f64, params: &[Var]) -> Result<Self> {
+        let zeros = params.iter().map(|p| p.as_tensor().zeros_like()).collect::<Result<Vec<_>>>()?;
+        Ok(Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, step: 0, m: zeros.clone(), v: zeros })
+    }
+
+    /// One update of `params` with `grads` (one per parameter).
+    pub fn update(&mut self, params: &[Var], grads: &[Tensor]) -> Result<()> {
+        self.step += 1;
+        let t = self.step as i32;
+        let c1 = 1.0 - self.beta1.powi(t);
+        let c2 = 1.0 - self.beta2.powi(t);
+        for (i, (p, g)) in params.iter().zip(grads).enumerate() {
+            let g = g.detach();
+            let m = ((&self.m[i] * self.beta1)? + (&g * (1.0 - self.beta1))?)?;
+            let v = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
+            let denom = ((&v * (1.0 / c2))?.sqrt()? + self.eps)?;
+            let delta = ((&m * (self.lr / c1))? / denom)?;
+            p.set(&(p.as_tensor().detach() - delta)?)?;
+            self.m[i] = m;
+            self.v[i] = v;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Activation, PolicyConfig};
+    use crate::data::{FeatureNorm, CHANNELS, LOW_DIM};
+    use crate::fk::TensorFk;
+    use crate::rng::SplitMix64;
+    use bricklay_schema::robot::RobotDescription;
+    use candle_core::DType;
+
+    fn random(shape: &[usize], scale: f64, rng: &mut SplitMix64) -> Tensor {
+        let n: usize = shape.iter().product();
+        let v: Vec<f64> = (0..n).map(|_| (2.0 * rng.next_f64() - 1.0) * scale).collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn batch(n: usize, h: usize, w: usize, rng: &mut SplitMix64) -> Batch {
+        let images = (random(&[n, CHANNELS, h, w], 0.5, rng) + 0.5).unwrap();
+        Batch {
+            images,
+            low_dim: random(&[n, LOW_DIM], 1.0, rng),
+            action_norm: random(&[n, 6], 1.0, rng),
+            q: random(&[n, 6], 1.0, rng),
+            action: random(&[n, 6], 0.02, rng),
+        }
+    }
+
+    fn learner(cfg: &TrainConfig, w: usize, h: usize) -> Learner {
+        let policy = Policy::new(&cfg.policy, w, h).unwrap();
+        let norm = FeatureNorm { mean: vec![0.0; 6], std: vec![0.01; 6] };
+        let loss = Loss::new(cfg, TensorFk::new(&RobotDescription::irb2600_12_185()), &norm);
+        Learner::new(policy, loss, cfg)
+    }
+
+    fn tiny(activation: Activation) -> TrainConfig {
+        TrainConfig {
+            policy: PolicyConfig { channels: [3, 4, 4, 3], hidden: 8, se_reduction: 1, activation, ..PolicyConfig::default() },
+            ..TrainConfig::default()
+        }
+    }
+
+    /// Every parameter receives a non-zero meta-gradient (first order, the default).
+    #[test]
+    fn every_parameter_gets_a_gradient() {
+        let cfg = tiny(Activation::Relu);
+        let l = learner(&cfg, 24, 16);
+        let mut rng = SplitMix64::new(5);
+        let params = l.policy.init(1, DType::F64, &Device::Cpu).unwrap();
+        let vars: Vec<Var> = params.iter().map(|p| Var::from_tensor(p).unwrap()).collect();
+        let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let (s, q) = (batch(6, 16, 24, &mut rng), batch(6, 16, 24, &mut rng));
+        let (obj, _) = l.task_objective(&ts, &s, &q).unwrap();
+        let store = obj.backward().unwrap();
+        for ((name, _), t) in l.policy.params.iter().zip(&ts) {
+            let g = store.get(t).unwrap_or_else(|| panic!("no gradient for {name}"));
+            let norm = g.sqr().unwrap().sum_all().unwrap().to_scalar::<f64>().unwrap();
+            assert!(norm > 0.0 && norm.is_finite(), "{name}: |g|² = {norm}");
+        }
+    }
+
+    /// The second-order meta-gradient matches central finite differences of the
+    /// meta-objective L_query(θ − α∇L_support(θ)) on a small smooth network (f64).
+    #[test]
+    fn second_order_meta_gradient_matches_finite_differences() {
+        with_second_order_grads(|| {
+            let mut cfg = tiny(Activation::Tanh);
+            cfg.inner_lr = 0.3;
+            cfg.inner_steps = 1;
+            cfg.first_order = false;
+            let l = learner(&cfg, 12, 10);
+            let mut rng = SplitMix64::new(9);
+            let params = l.policy.init(3, DType::F64, &Device::Cpu).unwrap();
+            let (s, q) = (batch(4, 10, 12, &mut rng), batch(4, 10, 12, &mut rng));
+            let objective = |p: &[Tensor], first_order: bool| -> (f64, Vec<Tensor>) {
+                let mut l2 = l.clone();
+                l2.first_order = first_order;
+                let vars: Vec<Var> = p.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
+                let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+                let (obj, _) = l2.task_objective(&ts, &s, &q).unwrap();
+                let g = grads(&obj, &ts).unwrap();
+                (obj.to_scalar::<f64>().unwrap(), g)
+            };
+            let (_, second) = objective(&params, false);
+            let (_, first) = objective(&params, true);
+            let eps = 1e-5;
+            let mut gap_second = 0f64;
+            let mut gap_first = 0f64;
+            let mut scale = 0f64;
+            for (i, (name, shape)) in l.policy.params.iter().enumerate() {
+                let n: usize = shape.iter().product();
+                for k in [0, n / 2, n - 1] {
+                    let at = |d: f64| -> f64 {
+                        let mut p = params.clone();
+                        let mut v: Vec<f64> = p[i].flatten_all().unwrap().to_vec1().unwrap();
+                        v[k] += d;
+                        p[i] = Tensor::from_vec(v, shape.as_slice(), &Device::Cpu).unwrap();
+                        objective(&p, true).0
+                    };
+                    let fd = (at(eps) - at(-eps)) / (2.0 * eps);
+                    let g2: f64 = second[i].flatten_all().unwrap().to_vec1::<f64>().unwrap()[k];
+                    let g1: f64 = first[i].flatten_all().unwrap().to_vec1::<f64>().unwrap()[k];
+                    assert!((fd - g2).abs() <= 1e-5 * (1.0 + fd.abs()), "{name}[{k}]: finite difference {fd}, second order {g2}");
+                    gap_second = gap_second.max((fd - g2).abs());
+                    gap_first = gap_first.max((fd - g1).abs());
+                    scale = scale.max(fd.abs());
+                }
+            }
+            // The check can tell the two apart: first order misses the Hessian term.
+            assert!(gap_first > 100.0 * gap_second && gap_first > 1e-4 * scale, "first {gap_first}, second {gap_second}");
+        });
+    }
+}

@@ -1,0 +1,179 @@
+//! The policy network (paper §2), written functionally: [`Policy::forward`]
+//! takes the parameters as a slice of tensors, so MAML can evaluate the network
+//! at adapted parameters `θ' = θ − α∇L` without mutating `θ`.
+//!
+//! ```text
+//! RGB-D [B,4,H,W] ─ conv1 (stride 2) ─ act ─ Squeeze-and-Excitation
+//!                 ─ conv2 (stride 2) ─ act ─ spatial attention
+//!                 ─ conv3 (stride 2) ─ act ─ conv4 (stride 2) ─ act ─ flatten ─┐
+//! wall params (8), TCP pose (7), target pose (7), joint state (6) ───────────────┴ concat
+//!                 ─ fc1 ─ act ─ fc2 ─ normalised joint increment (6)
+//! ```
+//!
+//! The paper fuses wall parameters and the current and target poses; the current
+//! joint state is added because the increment that moves the TCP depends on it.
+//! Squeeze-and-Excitation: channel means → fc (C→C/r) → act → fc (C/r→C) →
+//! sigmoid → per-channel scale. Spatial attention (as in CBAM): channel mean and
+//! max → conv (2→1, k×k) → sigmoid → per-pixel scale. Only ops whose gradients
+//! candle tracks are used (sigmoid is written as `1 / (1 + e^−x)`; there is no
+//! normalisation layer with in-place running statistics).
+
+use candle_core::{DType, Device, Result, Tensor, D};
+
+use crate::config::{Activation, PolicyConfig};
+use crate::data::{CHANNELS, LOW_DIM};
+use crate::rng::SplitMix64;
+
+/// Output width: the six joint increments.
+pub const ACTION_DIM: usize = 6;
+
+/// The shapes of the policy for one input size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Policy {
+    pub config: PolicyConfig,
+    pub width: usize,
+    pub height: usize,
+    /// Parameter names and shapes, in the order [`Policy::forward`] expects.
+    pub params: Vec<(String, Vec<usize>)>,
+    feature_hw: (usize, usize),
+}
+
+/// Output size of a stride-2 conv with padding `k / 2` on an input of size `n`
+/// (first padded to an even size, see [`Policy::forward`]).
+fn conv_out(n: usize, k: usize) -> usize {
+    let n = n + n % 2;
+    (n + 2 * (k / 2)).saturating_sub(k) / 2 + 1
+}
+
+fn sigmoid(x: &Tensor) -> Result<Tensor> {
+    (x.neg()?.exp()? + 1.0)?.recip()
+}
+
+fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+    x.matmul(&w.t()?)?.broadcast_add(b)
+}
+
+impl Policy {
+    /// The policy for `width × height` inputs. Fails if the image is too small for
+    /// four stride-2 convolutions.
+    pub fn new(config: &PolicyConfig, width: usize, height: usize) -> std::result::Result<Self, String> {
+        let (mut h, mut w) = (height, width);
+        for &k in &config.kernels {
+            if h < 2 || w < 2 || h + 2 * (k / 2) < k || w + 2 * (k / 2) < k {
+                return Err(format!("a {width}×{height} image is too small for the conv kernels {:?}", config.kernels));
+            }
+            h = conv_out(h, k);
+            w = conv_out(w, k);
+        }
+        let c = config.channels;
+        let k = config.kernels;
+        let se = (c[0] / config.se_reduction).max(1);
+        let ka = config.attention_kernel;
+        let feat = c[3] * h * w;
+        let p = |n: &str, s: &[usize]| (n.to_string(), s.to_vec());
+        let params = vec![
+            p("conv1.weight", &[c[0], CHANNELS, k[0], k[0]]),
+            p("conv1.bias", &[c[0]]),
+            p("se.fc1.weight", &[se, c[0]]),
+            p("se.fc1.bias", &[se]),
+            p("se.fc2.weight", &[c[0], se]),
+            p("se.fc2.bias", &[c[0]]),
+            p("conv2.weight", &[c[1], c[0], k[1], k[1]]),
+            p("conv2.bias", &[c[1]]),
+            p("attention.weight", &[1, 2, ka, ka]),
+            p("attention.bias", &[1]),
+            p("conv3.weight", &[c[2], c[1], k[2], k[2]]),
+            p("conv3.bias", &[c[2]]),
+            p("conv4.weight", &[c[3], c[2], k[3], k[3]]),
+            p("conv4.bias", &[c[3]]),
+            p("fc1.weight", &[config.hidden, feat + LOW_DIM]),
+            p("fc1.bias", &[config.hidden]),
+            p("fc2.weight", &[ACTION_DIM, config.hidden]),
+            p("fc2.bias", &[ACTION_DIM]),
+        ];
+        Ok(Self { config: config.clone(), width, height, params, feature_hw: (h, w) })
+    }
+
+    /// Number of scalar parameters.
+    pub fn num_parameters(&self) -> usize {
+        self.params.iter().map(|(_, s)| s.iter().product::<usize>()).sum()
+    }
+
+    /// Seeded initialisation: weights uniform in ±√(3·gain²/fan_in) (variance
+    /// preserving; gain √2 before ReLU, 1 otherwise and on the output layer),
+    /// biases zero.
+    pub fn init(&self, seed: u64, dtype: DType, device: &Device) -> Result<Vec<Tensor>> {
+        let mut rng = SplitMix64::derive(seed, &[0x1417]);
+        let gain: f64 = match self.config.activation {
+            Activation::Relu => 2f64.sqrt(),
+            Activation::Tanh => 1.0,
+        };
+        self.params
+            .iter()
+            .map(|(name, shape)| {
+                let n: usize = shape.iter().product();
+                let values: Vec<f64> = if name.ends_with(".bias") {
+                    vec![0.0; n]
+                } else {
+                    let fan_in: usize = shape[1..].iter().product();
+                    let g = if name.starts_with("fc2") || name.starts_with("attention") || name.starts_with("se.fc2") { 1.0 } else { gain };
+                    let bound = g * (3.0 / fan_in as f64).sqrt();
+                    (0..n).map(|_| (2.0 * rng.next_f64() - 1.0) * bound).collect()
+                };
+                Tensor::from_vec(values, shape.as_slice(), &Device::Cpu)?.to_dtype(dtype)?.to_device(device)
+            })
+            .collect()
+    }
+
+    fn act(&self, x: &Tensor) -> Result<Tensor> {
+        match self.config.activation {
+            Activation::Relu => x.relu(),
+            Activation::Tanh => x.tanh(),
+        }
+    }
+
+    /// A conv with padding `k / 2`. Before a stride-2 conv an odd height or width
+    /// gets one more zero row or column at the end: candle 0.11's conv2d backward
+    /// derives the transposed conv's output padding from the height alone, so it
+    /// fails unless height and width have the same parity.
+    fn conv(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize) -> Result<Tensor> {
+        let k = w.dim(2)?;
+        let c = w.dim(0)?;
+        let mut x = x.clone();
+        if stride == 2 {
+            for d in [2, 3] {
+                if x.dim(d)? % 2 == 1 {
+                    x = x.pad_with_zeros(d, 0, 1)?;
+                }
+            }
+        }
+        x.conv2d(w, k / 2, stride, 1, 1)?.broadcast_add(&b.reshape((1, c, 1, 1))?)
+    }
+
+    /// Normalised joint increments `[B, 6]` for images `[B, 4, H, W]` and
+    /// low-dimensional inputs `[B, LOW_DIM]`, at parameters `p`.
+    pub fn forward(&self, p: &[Tensor], images: &Tensor, low_dim: &Tensor) -> Result<Tensor> {
+        assert_eq!(p.len(), self.params.len(), "parameter count");
+        let b = images.dim(0)?;
+        // conv1 + Squeeze-and-Excitation
+        let x = self.act(&Self::conv(images, &p[0], &p[1], 2)?)?;
+        let c1 = x.dim(1)?;
+        let squeeze = x.mean_keepdim((2, 3))?.reshape((b, c1))?;
+        let e = self.act(&linear(&squeeze, &p[2], &p[3])?)?;
+        let scale = sigmoid(&linear(&e, &p[4], &p[5])?)?.reshape((b, c1, 1, 1))?;
+        let x = x.broadcast_mul(&scale)?;
+        // conv2 + spatial attention
+        let x = self.act(&Self::conv(&x, &p[6], &p[7], 2)?)?;
+        let pooled = Tensor::cat(&[x.mean_keepdim(1)?, x.max_keepdim(1)?], 1)?;
+        let attention = sigmoid(&Self::conv(&pooled, &p[8], &p[9], 1)?)?;
+        let x = x.broadcast_mul(&attention)?;
+        // conv3, conv4
+        let x = self.act(&Self::conv(&x, &p[10], &p[11], 2)?)?;
+        let x = self.act(&Self::conv(&x, &p[12], &p[13], 2)?)?;
+        debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
+        // fuse and decode
+        let fused = Tensor::cat(&[x.flatten_from(1)?, low_dim.clone()], D::Minus1)?;
+        let h = self.act(&linear(&fused, &p[14], &p[15])?)?;
+        linear(&h, &p[16], &p[17])
+    }
+}

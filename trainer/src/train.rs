@@ -1,0 +1,404 @@
+//! The training run: checks, the epoch loop, metrics, plot, checkpoints and
+//! resuming.
+//!
+//! An epoch is one pass over the train tasks in a seeded random order, cut into
+//! meta-batches of `meta_batch` tasks (the last one may be smaller); each
+//! meta-batch is one meta-step (one Adam update). Every random choice of epoch
+//! `e` comes from a stream derived from `(seed, e)`, and the validation sample
+//! from `(seed)` alone (the same frames every epoch, so its curve is
+//! comparable), so a resumed run continues exactly as an uninterrupted one.
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use bricklay_schema::Split;
+use candle_core::{DType, Device, Tensor, Var};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ConfigError, Mode, TrainConfig};
+use crate::data::TrainingData;
+use crate::fk::TensorFk;
+use crate::loss::Loss;
+use crate::maml::{grads, with_second_order_grads, Adam, Learner, TaskLosses};
+use crate::model::Policy;
+use crate::rng::SplitMix64;
+
+const TAG_EPOCH: u64 = 0xE90C;
+const TAG_VAL: u64 = 0x7A1;
+
+/// What to train, from what, into where.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    pub dataset: PathBuf,
+    /// The run folder: metrics, plot and checkpoints.
+    pub out: PathBuf,
+    pub config: TrainConfig,
+    pub seed: u64,
+    /// Continue from the last checkpoint in `out` (its config and seed; `epochs`
+    /// from `config`).
+    pub resume: bool,
+    /// Where decoded frames are cached (none: decode every run).
+    pub cache_dir: Option<PathBuf>,
+    /// Show a progress bar on stderr.
+    pub progress: bool,
+    /// Train on CUDA device 0 (needs the `cuda` feature; bytes are reproducible on CPU only).
+    pub cuda: bool,
+}
+
+/// One row of `metrics.csv`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpochMetrics {
+    pub epoch: usize,
+    /// Mean over meta-steps of the meta-objective (query BC + pose after adaptation).
+    pub meta_loss: f32,
+    /// Mean support BC loss before adaptation.
+    pub support_loss: f32,
+    /// Mean query BC loss after adaptation.
+    pub query_loss: f32,
+    /// Mean validation query loss (BC + pose) after adaptation on the validation support sets.
+    pub val_query_loss: f32,
+    /// Wall-clock seconds per meta-step (not stored in checkpoints: it varies run to run).
+    #[serde(skip)]
+    pub seconds_per_step: f64,
+}
+
+/// The JSON sidecar of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    pub format: String,
+    pub format_version: u32,
+    pub trainer_version: String,
+    pub epoch: usize,
+    pub seed: u64,
+    pub threads: usize,
+    pub config: TrainConfig,
+    pub dataset_content_hash: String,
+    pub dataset_version: String,
+    pub image_width: usize,
+    pub image_height: usize,
+    pub parameters: usize,
+    /// Adam's hyper-parameters and step count (its moments are in the tensors file).
+    pub optimiser: serde_json::Value,
+    pub metrics: Vec<EpochMetrics>,
+    /// The tensors file beside this one.
+    pub tensors: String,
+}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub metrics: Vec<EpochMetrics>,
+    pub last_checkpoint: Option<PathBuf>,
+    pub warnings: Vec<String>,
+    pub frames_from_cache: bool,
+}
+
+/// The checkpoint files of epoch `epoch` in `run`.
+pub fn checkpoint_paths(run: &Path, epoch: usize) -> (PathBuf, PathBuf) {
+    (run.join(format!("checkpoint-{epoch:04}.safetensors")), run.join(format!("checkpoint-{epoch:04}.json")))
+}
+
+/// The epoch of the last checkpoint in `run`, if any.
+pub fn last_checkpoint_epoch(run: &Path) -> Option<usize> {
+    std::fs::read_dir(run)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            name.strip_prefix("checkpoint-")?.strip_suffix(".json")?.parse().ok()
+        })
+        .max()
+}
+
+fn check_partitions(data: &TrainingData, cfg: &TrainConfig) -> Result<(), ConfigError> {
+    let need = cfg.support + cfg.query;
+    for split in [Split::Train, Split::Val] {
+        let tasks = data.tasks_in(split);
+        if tasks.is_empty() {
+            return Err(ConfigError::new(format!("dataset {split} partition"), "0 tasks", "at least 1 task"));
+        }
+        for t in tasks {
+            if t.episodes.len() < need {
+                return Err(ConfigError::new(
+                    "support + query",
+                    format!("{} + {} = {need}", cfg.support, cfg.query),
+                    format!("at most {} (the trajectories of {split} task {})", t.episodes.len(), t.task_index),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn write_metrics(run: &Path, rows: &[EpochMetrics]) -> Result<()> {
+    let mut s = String::from("epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step\n");
+    for r in rows {
+        s.push_str(&format!(
+            "{},{},{},{},{},{:.6}\n",
+            r.epoch, r.meta_loss, r.support_loss, r.query_loss, r.val_query_loss, r.seconds_per_step
+        ));
+    }
+    let path = run.join("metrics.csv");
+    std::fs::write(&path, s).with_context(|| format!("writing {}", path.display()))
+}
+
+fn read_metric_times(run: &Path) -> HashMap<usize, f64> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap_or_default();
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((f.first()?.parse().ok()?, f.get(5)?.parse().ok()?))
+        })
+        .collect()
+}
+
+/// The state of a run between epochs.
+struct State {
+    vars: Vec<Var>,
+    adam: Adam,
+    metrics: Vec<EpochMetrics>,
+    epoch: usize,
+}
+
+fn save_checkpoint(run: &Path, policy: &Policy, state: &State, meta: &CheckpointMeta) -> Result<PathBuf> {
+    let (tensors, sidecar) = checkpoint_paths(run, state.epoch);
+    let mut map: HashMap<String, Tensor> = HashMap::new();
+    for (i, (name, _)) in policy.params.iter().enumerate() {
+        map.insert(format!("policy.{name}"), state.vars[i].as_tensor().detach());
+        map.insert(format!("adam.m.{name}"), state.adam.m[i].clone());
+        map.insert(format!("adam.v.{name}"), state.adam.v[i].clone());
+    }
+    candle_core::safetensors::save(&map, &tensors).with_context(|| format!("writing {}", tensors.display()))?;
+    let json = serde_json::to_string_pretty(meta)? + "\n";
+    std::fs::write(&sidecar, json).with_context(|| format!("writing {}", sidecar.display()))?;
+    Ok(sidecar)
+}
+
+/// Read a checkpoint's sidecar.
+pub fn read_checkpoint_meta(run: &Path, epoch: usize) -> Result<CheckpointMeta> {
+    let (_, sidecar) = checkpoint_paths(run, epoch);
+    let text = std::fs::read_to_string(&sidecar).with_context(|| format!("reading {}", sidecar.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", sidecar.display()))
+}
+
+/// Load a checkpoint's policy parameters, in [`Policy::params`] order.
+pub fn load_policy_params(run: &Path, epoch: usize, policy: &Policy, device: &Device) -> Result<(Vec<Tensor>, Vec<Tensor>, Vec<Tensor>)> {
+    let (tensors, _) = checkpoint_paths(run, epoch);
+    let map = candle_core::safetensors::load(&tensors, device).with_context(|| format!("reading {}", tensors.display()))?;
+    let get = |key: String, shape: &[usize]| -> Result<Tensor> {
+        let t = map.get(&key).with_context(|| format!("{}: no tensor `{key}`", tensors.display()))?;
+        if t.dims() != shape {
+            bail!("{}: `{key}` has shape {:?}, the policy needs {shape:?}", tensors.display(), t.dims());
+        }
+        Ok(t.clone())
+    };
+    let mut p = Vec::new();
+    let mut m = Vec::new();
+    let mut v = Vec::new();
+    for (name, shape) in &policy.params {
+        p.push(get(format!("policy.{name}"), shape)?);
+        m.push(get(format!("adam.m.{name}"), shape)?);
+        v.push(get(format!("adam.v.{name}"), shape)?);
+    }
+    Ok((p, m, v))
+}
+
+fn mean(v: &[f32]) -> f32 {
+    if v.is_empty() {
+        f32::NAN
+    } else {
+        (v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64) as f32
+    }
+}
+
+/// Train (or resume) a run. Every check of the inputs happens before the first step.
+pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
+    let mut cfg = opts.config.clone();
+    let mut seed = opts.seed;
+    let mut warnings = Vec::new();
+    let resume_from = if opts.resume {
+        let epoch = last_checkpoint_epoch(&opts.out)
+            .with_context(|| format!("--resume: no checkpoint in {}", opts.out.display()))?;
+        let meta = read_checkpoint_meta(&opts.out, epoch)?;
+        let epochs = cfg.epochs;
+        cfg = meta.config.clone();
+        cfg.epochs = epochs;
+        seed = meta.seed;
+        Some(meta)
+    } else {
+        if last_checkpoint_epoch(&opts.out).is_some() {
+            bail!("{} already holds checkpoints: pass --resume to continue, or choose another --out", opts.out.display());
+        }
+        None
+    };
+    cfg.validate()?;
+    let data = TrainingData::load(&opts.dataset, cfg.image_downscale, opts.cache_dir.as_deref())?;
+    check_partitions(&data, &cfg)?;
+    let policy = Policy::new(&cfg.policy, data.width, data.height)
+        .map_err(|e| ConfigError::new("image_downscale", cfg.image_downscale, format!("a factor that leaves a large enough image: {e}")))?;
+    if let Some(meta) = &resume_from {
+        if meta.dataset_content_hash != data.content_hash {
+            let w = format!(
+                "warning: the dataset's content hash {} differs from the checkpoint's {} (resuming anyway)",
+                data.content_hash, meta.dataset_content_hash
+            );
+            eprintln!("{w}");
+            warnings.push(w);
+        }
+    }
+    std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
+    let run = || run_epochs(opts, &cfg, seed, &data, policy.clone(), resume_from.as_ref(), warnings.clone());
+    if cfg.first_order || cfg.mode == Mode::MultitaskBc {
+        run()
+    } else {
+        with_second_order_grads(run)
+    }
+}
+
+fn run_epochs(
+    opts: &TrainOptions,
+    cfg: &TrainConfig,
+    seed: u64,
+    data: &TrainingData,
+    policy: Policy,
+    resume_from: Option<&CheckpointMeta>,
+    warnings: Vec<String>,
+) -> Result<TrainSummary> {
+    let device = if opts.cuda { Device::new_cuda(0).context("--cuda")? } else { Device::Cpu };
+    let dtype = DType::F32;
+    let loss = Loss::new(cfg, TensorFk::new(&data.robot), &data.norm.action);
+    let learner = Learner::new(policy.clone(), loss, cfg);
+    let mut state = match resume_from {
+        None => {
+            let vars = policy.init(seed, dtype, &device)?.iter().map(Var::from_tensor).collect::<candle_core::Result<Vec<_>>>()?;
+            let adam = Adam::new(cfg.outer_lr, &vars)?;
+            State { vars, adam, metrics: Vec::new(), epoch: 0 }
+        }
+        Some(meta) => {
+            let (p, m, v) = load_policy_params(&opts.out, meta.epoch, &policy, &device)?;
+            let vars = p.iter().map(Var::from_tensor).collect::<candle_core::Result<Vec<_>>>()?;
+            let mut adam = Adam::new(cfg.outer_lr, &vars)?;
+            adam.m = m;
+            adam.v = v;
+            adam.step = meta.optimiser.get("step").and_then(|s| s.as_u64()).unwrap_or(0);
+            let times = read_metric_times(&opts.out);
+            let metrics = meta
+                .metrics
+                .iter()
+                .map(|m| EpochMetrics { seconds_per_step: times.get(&m.epoch).copied().unwrap_or(f64::NAN), ..*m })
+                .collect();
+            State { vars, adam, metrics, epoch: meta.epoch }
+        }
+    };
+    let train_tasks = data.tasks_in(Split::Train);
+    let val_tasks = data.tasks_in(Split::Val);
+    let steps_per_epoch = train_tasks.len().div_ceil(cfg.meta_batch);
+    let remaining = cfg.epochs.saturating_sub(state.epoch);
+    let bar = if opts.progress { ProgressBar::new((remaining * steps_per_epoch) as u64) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} meta-steps {msg}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    let mut last = None;
+    let objective = |params: &[Tensor], s: &crate::data::Batch, q: &crate::data::Batch| match cfg.mode {
+        Mode::Maml => learner.task_objective(params, s, q),
+        Mode::MultitaskBc => learner.multitask_objective(params, s, q),
+    };
+    while state.epoch < cfg.epochs {
+        let epoch = state.epoch + 1;
+        let mut rng = SplitMix64::derive(seed, &[TAG_EPOCH, epoch as u64]);
+        let mut order: Vec<usize> = (0..train_tasks.len()).collect();
+        rng.shuffle(&mut order);
+        let mut step_losses: Vec<TaskLosses> = Vec::new();
+        let mut meta_losses = Vec::new();
+        let started = Instant::now();
+        for chunk in order.chunks(cfg.meta_batch) {
+            let params: Vec<Tensor> = state.vars.iter().map(|v| v.as_tensor().clone()).collect();
+            let mut total: Option<Vec<Tensor>> = None;
+            let mut step_meta = Vec::new();
+            for &k in chunk {
+                let (s, q) = data.sample_task(train_tasks[k], cfg.support, cfg.query, cfg.frames_per_trajectory, &mut rng);
+                let (sb, qb) = (data.batch(&s, dtype, &device)?, data.batch(&q, dtype, &device)?);
+                let (obj, losses) = objective(&params, &sb, &qb)?;
+                let g = grads(&(obj * (1.0 / chunk.len() as f64))?, &params)?;
+                total = Some(match total {
+                    None => g.into_iter().map(|g| g.detach()).collect(),
+                    Some(acc) => acc.iter().zip(g).map(|(a, g)| a + g.detach()).collect::<candle_core::Result<_>>()?,
+                });
+                step_meta.push(losses.meta);
+                step_losses.push(losses);
+            }
+            state.adam.update(&state.vars, &total.expect("a meta-batch has a task"))?;
+            meta_losses.push(mean(&step_meta));
+            bar.inc(1);
+        }
+        let seconds_per_step = started.elapsed().as_secs_f64() / steps_per_epoch as f64;
+        // Validation: adapt on each validation task's support set, score its query set.
+        let mut vrng = SplitMix64::derive(seed, &[TAG_VAL]);
+        let params: Vec<Tensor> = state.vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let mut val = Vec::new();
+        for t in &val_tasks {
+            let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, &mut vrng);
+            let (sb, qb) = (data.batch(&s, dtype, &device)?, data.batch(&q, dtype, &device)?);
+            let adapted = match cfg.mode {
+                Mode::Maml => learner.adapt(&params, &sb)?.0,
+                Mode::MultitaskBc => params.clone(),
+            };
+            let pred = learner.policy.forward(&adapted, &qb.images, &qb.low_dim)?;
+            val.push(learner.loss.parts(&pred, &qb)?.total.to_scalar::<f32>()?);
+        }
+        let row = EpochMetrics {
+            epoch,
+            meta_loss: mean(&meta_losses),
+            support_loss: mean(&step_losses.iter().map(|l| l.support).collect::<Vec<_>>()),
+            query_loss: mean(&step_losses.iter().map(|l| l.query).collect::<Vec<_>>()),
+            val_query_loss: mean(&val),
+            seconds_per_step,
+        };
+        state.metrics.push(row);
+        state.epoch = epoch;
+        bar.set_message(format!("epoch {epoch}: meta {:.4} val {:.4}", row.meta_loss, row.val_query_loss));
+        let meta = CheckpointMeta {
+            format: "bricklay-trainer checkpoint".into(),
+            format_version: 1,
+            trainer_version: env!("CARGO_PKG_VERSION").into(),
+            epoch,
+            seed,
+            threads: candle_core::utils::get_num_threads(),
+            config: cfg.clone(),
+            dataset_content_hash: data.content_hash.clone(),
+            dataset_version: data.dataset_version.clone(),
+            image_width: data.width,
+            image_height: data.height,
+            parameters: policy.num_parameters(),
+            optimiser: serde_json::json!({
+                "kind": "adam", "lr": state.adam.lr, "beta1": state.adam.beta1, "beta2": state.adam.beta2,
+                "eps": state.adam.eps, "step": state.adam.step,
+            }),
+            metrics: state.metrics.clone(),
+            tensors: checkpoint_paths(&opts.out, epoch).0.file_name().unwrap().to_string_lossy().into_owned(),
+        };
+        last = Some(save_checkpoint(&opts.out, &policy, &state, &meta)?);
+        write_metrics(&opts.out, &state.metrics)?;
+        let col = |f: fn(&EpochMetrics) -> f32| state.metrics.iter().map(f).collect::<Vec<f32>>();
+        crate::plot::loss_plot(
+            &opts.out.join("loss.png"),
+            &col(|m| m.meta_loss),
+            &col(|m| m.val_query_loss),
+            &col(|m| m.support_loss),
+            &col(|m| m.query_loss),
+        )
+        .with_context(|| format!("writing {}", opts.out.join("loss.png").display()))?;
+    }
+    bar.finish_and_clear();
+    if opts.progress {
+        let _ = std::io::stderr().flush();
+    }
+    Ok(TrainSummary { metrics: state.metrics, last_checkpoint: last, warnings, frames_from_cache: data.from_cache })
+}

@@ -1,0 +1,172 @@
+//! End-to-end behaviour of `train()` on the committed synthetic sample
+//! (3 tasks × 2 episodes × 12 frames: one train, one validation, one test task).
+
+use std::path::{Path, PathBuf};
+
+use bricklay_trainer::{train, PolicyConfig, TrainConfig, TrainOptions, TrainingData};
+
+fn sample() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/sample")
+}
+
+/// A config small enough for seconds-long tests: 32×18 images, tiny layers.
+fn small(epochs: usize) -> TrainConfig {
+    TrainConfig {
+        epochs,
+        support: 1,
+        query: 1,
+        frames_per_trajectory: 6,
+        image_downscale: 4,
+        outer_lr: 0.003,
+        inner_lr: 0.01,
+        policy: PolicyConfig { channels: [4, 8, 8, 8], hidden: 16, se_reduction: 2, ..PolicyConfig::default() },
+        ..TrainConfig::default()
+    }
+}
+
+fn opts(out: &Path, config: TrainConfig, cache: &Path) -> TrainOptions {
+    TrainOptions {
+        dataset: sample(),
+        out: out.to_path_buf(),
+        config,
+        seed: 42,
+        resume: false,
+        cache_dir: Some(cache.to_path_buf()),
+        progress: false,
+        cuda: false,
+    }
+}
+
+#[test]
+fn a_few_epochs_lower_the_query_loss() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = train(&opts(&dir.path().join("run"), small(12), dir.path())).unwrap();
+    let m = &s.metrics;
+    assert_eq!(m.len(), 12);
+    let first = (m[0].meta_loss + m[1].meta_loss) / 2.0;
+    let last = (m[10].meta_loss + m[11].meta_loss) / 2.0;
+    assert!(last < 0.8 * first, "meta loss {first} -> {last}");
+    assert!(m[11].query_loss < m[0].query_loss, "query loss {} -> {}", m[0].query_loss, m[11].query_loss);
+    // metrics.csv: a header and one row per epoch; the plot and checkpoints exist.
+    let csv = std::fs::read_to_string(dir.path().join("run/metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 13);
+    assert!(csv.starts_with("epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step\n"));
+    let png = image::open(dir.path().join("run/loss.png")).unwrap();
+    assert!(png.width() > 100);
+    assert!(dir.path().join("run/checkpoint-0012.safetensors").is_file());
+}
+
+#[test]
+fn same_inputs_give_identical_checkpoint_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let read = |run: &str, ext: &str| std::fs::read(dir.path().join(run).join(format!("checkpoint-0002.{ext}"))).unwrap();
+    train(&opts(&dir.path().join("a"), small(2), dir.path())).unwrap();
+    train(&opts(&dir.path().join("b"), small(2), dir.path())).unwrap();
+    assert_eq!(read("a", "safetensors"), read("b", "safetensors"));
+    assert_eq!(read("a", "json"), read("b", "json"));
+    let mut other = opts(&dir.path().join("c"), small(2), dir.path());
+    other.seed = 43;
+    train(&other).unwrap();
+    assert_ne!(read("a", "safetensors"), read("c", "safetensors"));
+}
+
+#[test]
+fn resume_continues_exactly_where_it_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    train(&opts(&dir.path().join("full"), small(3), dir.path())).unwrap();
+    train(&opts(&dir.path().join("split"), small(2), dir.path())).unwrap();
+    let mut more = opts(&dir.path().join("split"), small(3), dir.path());
+    more.resume = true;
+    more.seed = 999; // ignored: the checkpoint's seed is used
+    let s = train(&more).unwrap();
+    assert_eq!(s.metrics.len(), 3);
+    assert!(s.warnings.is_empty());
+    let read = |run: &str| std::fs::read(dir.path().join(run).join("checkpoint-0003.safetensors")).unwrap();
+    assert_eq!(read("full"), read("split"));
+    let csv = std::fs::read_to_string(dir.path().join("split/metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4);
+    // Without --resume an existing run is refused.
+    let err = train(&opts(&dir.path().join("split"), small(4), dir.path())).unwrap_err();
+    assert!(format!("{err:#}").contains("--resume"), "{err:#}");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).unwrap();
+        }
+    }
+}
+
+#[test]
+fn resuming_on_a_different_dataset_warns_with_both_hashes() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    train(&opts(&run, small(1), dir.path())).unwrap();
+    let copy = dir.path().join("changed");
+    copy_dir(&sample(), &copy);
+    let sums = copy.join("SHA256SUMS");
+    let mut text = std::fs::read_to_string(&sums).unwrap();
+    text.push('\n');
+    std::fs::write(&sums, text).unwrap();
+    let old = TrainingData::load(&sample(), 4, None).unwrap().content_hash;
+    let mut o = opts(&run, small(2), dir.path());
+    o.dataset = copy;
+    o.resume = true;
+    let s = train(&o).unwrap();
+    assert_eq!(s.warnings.len(), 1, "{:?}", s.warnings);
+    let w = &s.warnings[0];
+    assert!(w.contains(&old), "{w}");
+    let new = TrainingData::load(&o.dataset, 4, None).unwrap().content_hash;
+    assert_ne!(old, new);
+    assert!(w.contains(&new), "{w}");
+}
+
+#[test]
+fn bad_inputs_are_refused_before_training_with_field_value_and_range() {
+    let dir = tempfile::tempdir().unwrap();
+    let msg = |o: TrainOptions| format!("{:#}", train(&o).unwrap_err());
+    // The sample's tasks have 2 trajectories; the default 5 + 5 does not fit.
+    let m = msg(opts(&dir.path().join("a"), TrainConfig { epochs: 1, ..TrainConfig::default() }, dir.path()));
+    assert!(m.contains("support + query") && m.contains("10") && m.contains("at most 2"), "{m}");
+    let mut o = opts(&dir.path().join("b"), small(1), dir.path());
+    o.dataset = dir.path().join("no-such-dataset");
+    let m = msg(o);
+    assert!(m.contains("no-such-dataset"), "{m}");
+    let m = msg(opts(&dir.path().join("c"), TrainConfig { meta_batch: 0, ..small(1) }, dir.path()));
+    assert!(m.contains("meta_batch") && m.contains("0") && m.contains("1 ..= 256"), "{m}");
+    let m = msg(opts(&dir.path().join("d"), TrainConfig { image_downscale: 16, ..small(1) }, dir.path()));
+    assert!(m.contains("image_downscale"), "{m}");
+    assert!(!dir.path().join("c/metrics.csv").exists());
+}
+
+#[test]
+fn decoded_frames_are_cached_by_content_hash() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = TrainingData::load(&sample(), 2, Some(dir.path())).unwrap();
+    assert!(!a.from_cache);
+    let b = TrainingData::load(&sample(), 2, Some(dir.path())).unwrap();
+    assert!(b.from_cache);
+    assert_eq!((a.width, a.height), (64, 36));
+    assert_eq!(a.episodes.len(), 6);
+    for (x, y) in a.episodes.iter().zip(&b.episodes) {
+        assert_eq!(x.pixels, y.pixels);
+        assert_eq!(x.pixels.len(), x.len * 4 * 64 * 36);
+    }
+    let full = TrainingData::load(&sample(), 1, Some(dir.path())).unwrap();
+    assert!(!full.from_cache, "another image size is another cache file");
+    assert_eq!((full.width, full.height), (128, 72));
+}
+
+#[test]
+fn multitask_bc_baseline_trains() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = TrainConfig { mode: bricklay_trainer::Mode::MultitaskBc, ..small(6) };
+    let s = train(&opts(&dir.path().join("bc"), cfg, dir.path())).unwrap();
+    assert!(s.metrics[5].meta_loss < s.metrics[0].meta_loss, "{:?}", s.metrics);
+}
