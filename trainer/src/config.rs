@@ -82,6 +82,8 @@ pub struct TrainConfig {
     /// Weight of the TCP orientation error (Table 1: 1.054).
     pub orientation_weight: f64,
     /// The position error is measured in units of this many metres (squared).
+    /// The paper gives weights but no units; 0.1 m makes the pose loss of an
+    /// untrained policy about as large as its BC loss.
     pub position_unit_m: f64,
     /// The orientation error is measured in units of this many radians (squared).
     pub orientation_unit_rad: f64,
@@ -106,8 +108,8 @@ impl Default for TrainConfig {
             pose_loss: true,
             position_weight: 1.482,
             orientation_weight: 1.054,
-            position_unit_m: 0.01,
-            orientation_unit_rad: 0.01,
+            position_unit_m: 0.1,
+            orientation_unit_rad: 0.1,
             image_downscale: 1,
             policy: PolicyConfig::default(),
         }
