@@ -80,9 +80,9 @@ impl Preset {
             robot_model: "irb2600-12/1.85".into(),
             data_file_mb: 100,
             chunks_size: 1000,
-            // The tiny preset's 2 tasks per class would round to no test task.
+            // 5 % of the tiny preset's 10 tasks would round to no test task.
             partition: if self == Preset::Tiny {
-                PartitionRule { test_fraction: 0.25, ..PartitionRule::default() }
+                PartitionRule { test_fraction: 0.1, ..PartitionRule::default() }
             } else {
                 PartitionRule::default()
             },

@@ -163,10 +163,14 @@ impl FromStr for Split {
     }
 }
 
-/// How tasks are divided into partitions (the paper's rule by default): per design
-/// class, `round(test_fraction · n)` tasks go to test and, of the rest,
-/// `round(val_fraction · rest)` to validation. Tasks are then ordered train, val,
-/// test (each in generation order), so that the LeRobot `splits` are episode ranges.
+/// How tasks are divided into partitions (the paper's rule by default):
+/// `round(test_fraction · n)` tasks go to test and, of the rest,
+/// `round(val_fraction · rest)` to validation, shared out over the design
+/// classes in proportion to their sizes by largest remainder (ties to the class
+/// that comes first). Within a class the last tasks go to test and the ones
+/// before them to val. Tasks are then ordered train, val, test (each in
+/// generation order), so that the LeRobot `splits` are episode ranges. For the
+/// paper's 400 tasks this gives 20 test tasks (4 per class), 76 val and 304 train.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PartitionRule {
@@ -188,19 +192,23 @@ impl Default for PartitionRule {
 }
 
 impl PartitionRule {
-    /// The split of each task, given the tasks' classes in generation order. Within
-    /// a class the last tasks go to test and the ones before them to val.
+    /// The split of each task, given the tasks' classes in generation order.
     pub fn assign(&self, classes: &[DesignClass]) -> Vec<Split> {
-        let mut splits = vec![Split::Train; classes.len()];
-        for class in DesignClass::ALL {
-            let members: Vec<usize> = (0..classes.len()).filter(|&i| classes[i] == class).collect();
-            let n = members.len();
-            let n_test = (self.test_fraction * n as f64).round() as usize;
-            let n_val = (self.val_fraction * (n - n_test) as f64).round() as usize;
+        let n = classes.len();
+        let sizes: Vec<usize> = DesignClass::ALL.iter().map(|c| classes.iter().filter(|x| *x == c).count()).collect();
+        let n_test = (self.test_fraction * n as f64).round() as usize;
+        let n_val = (self.val_fraction * (n - n_test) as f64).round() as usize;
+        let test = share(n_test, &sizes);
+        let rest: Vec<usize> = sizes.iter().zip(&test).map(|(s, t)| s - t).collect();
+        let val = share(n_val, &rest);
+        let mut splits = vec![Split::Train; n];
+        for (c, class) in DesignClass::ALL.iter().enumerate() {
+            let members: Vec<usize> = (0..n).filter(|&i| classes[i] == *class).collect();
+            let m = members.len();
             for (rank, &i) in members.iter().enumerate() {
-                splits[i] = if rank >= n - n_test {
+                splits[i] = if rank >= m - test[c] {
                     Split::Test
-                } else if rank >= n - n_test - n_val {
+                } else if rank >= m - test[c] - val[c] {
                     Split::Val
                 } else {
                     Split::Train
@@ -219,9 +227,48 @@ impl PartitionRule {
     }
 }
 
+/// Share `total` among groups of the given sizes in proportion to them, by
+/// largest remainder (ties to the earlier group); no group gets more than its size.
+fn share(total: usize, sizes: &[usize]) -> Vec<usize> {
+    let all: usize = sizes.iter().sum();
+    if all == 0 {
+        return vec![0; sizes.len()];
+    }
+    let total = total.min(all);
+    let mut out: Vec<usize> = sizes.iter().map(|&s| total * s / all).collect();
+    let mut order: Vec<usize> = (0..sizes.len()).collect();
+    // Remainders compared exactly as fractions of `all`.
+    order.sort_by_key(|&i| (std::cmp::Reverse((total * sizes[i]) % all), i));
+    let mut left = total - out.iter().sum::<usize>();
+    for &i in order.iter().cycle().take(sizes.len() * 2) {
+        if left == 0 {
+            break;
+        }
+        if out[i] < sizes[i] {
+            out[i] += 1;
+            left -= 1;
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn small_task_counts_still_get_a_test_task_and_every_task_a_split() {
+        let classes: Vec<DesignClass> = (0..10).map(|i| DesignClass::ALL[i % 5]).collect();
+        let rule = PartitionRule { test_fraction: 0.1, ..PartitionRule::default() };
+        let splits = rule.assign(&classes);
+        let count = |s| splits.iter().filter(|&&x| x == s).count();
+        assert_eq!((count(Split::Train), count(Split::Val), count(Split::Test)), (7, 2, 1));
+        // Never more of a split in a class than the class has.
+        let one = [DesignClass::Wave];
+        assert_eq!(PartitionRule { test_fraction: 0.9, ..PartitionRule::default() }.assign(&one), vec![Split::Test]);
+        assert_eq!(share(3, &[1, 1, 0]), vec![1, 1, 0]);
+        assert_eq!(share(2, &[3, 3, 3]), vec![1, 1, 0]);
+    }
 
     #[test]
     fn paper_rule_gives_20_test_and_an_80_20_split_of_the_rest() {
@@ -229,8 +276,8 @@ mod tests {
         let splits = PartitionRule::default().assign(&classes);
         let count = |s| splits.iter().filter(|&&x| x == s).count();
         assert_eq!(count(Split::Test), 20);
-        assert_eq!(count(Split::Val), 75);
-        assert_eq!(count(Split::Train), 305);
+        assert_eq!(count(Split::Val), 76);
+        assert_eq!(count(Split::Train), 304);
         for class in DesignClass::ALL {
             let test = (0..400).filter(|&i| classes[i] == class && splits[i] == Split::Test).count();
             assert_eq!(test, 4, "{class}");

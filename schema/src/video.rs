@@ -2,7 +2,10 @@
 //! palette (a 6 × 7 × 6 colour cube for RGB, 256 grey levels for depth), so
 //! encoding is fast, exactly reproducible, and the per-channel statistics of what a
 //! decoder will see are known at encoding time. The frame delay is `100 / fps`
-//! centiseconds, so fps must divide 100.
+//! centiseconds, so fps must divide 100. After the first frame, each frame stores
+//! only the rectangle that changed since the previous one (drawn over it, GIF
+//! disposal "keep"), which decoders compose back into full frames; only the robot
+//! and the brick move, so this keeps the files small.
 
 use std::borrow::Cow;
 
@@ -87,18 +90,49 @@ fn encode(
     {
         let mut enc = gif::Encoder::new(&mut out, width as u16, height as u16, palette).map_err(gif_err)?;
         enc.set_repeat(gif::Repeat::Infinite).map_err(gif_err)?;
-        let mut indices = Vec::with_capacity((width * height) as usize);
+        let (w, h) = (width as usize, height as usize);
+        let mut indices = Vec::with_capacity(w * h);
+        let mut previous: Vec<u8> = Vec::with_capacity(w * h);
+        let mut rect = Vec::with_capacity(w * h);
         for f in 0..frames {
             indices.clear();
             indices_of(f, &mut indices);
+            // The bounding box of the pixels that changed (the whole frame first).
+            let (mut x0, mut y0, mut x1, mut y1) = (0, 0, w, h);
+            if f > 0 {
+                (x0, y0, x1, y1) = (w, h, 0, 0);
+                for y in 0..h {
+                    let row = y * w;
+                    for x in 0..w {
+                        if indices[row + x] != previous[row + x] {
+                            x0 = x0.min(x);
+                            x1 = x1.max(x + 1);
+                            y0 = y0.min(y);
+                            y1 = y1.max(y + 1);
+                        }
+                    }
+                }
+                if x0 >= x1 {
+                    // Nothing changed: a one-pixel frame keeps the timing.
+                    (x0, y0, x1, y1) = (0, 0, 1, 1);
+                }
+            }
+            rect.clear();
+            for y in y0..y1 {
+                rect.extend_from_slice(&indices[y * w + x0..y * w + x1]);
+            }
             let frame = gif::Frame {
-                width: width as u16,
-                height: height as u16,
+                left: x0 as u16,
+                top: y0 as u16,
+                width: (x1 - x0) as u16,
+                height: (y1 - y0) as u16,
                 delay,
-                buffer: Cow::Borrowed(&indices),
+                dispose: gif::DisposalMethod::Keep,
+                buffer: Cow::Borrowed(&rect),
                 ..gif::Frame::default()
             };
             enc.write_frame(&frame).map_err(gif_err)?;
+            std::mem::swap(&mut previous, &mut indices);
         }
     }
     Ok(out)
@@ -212,6 +246,31 @@ mod tests {
         assert_eq!(dec.delays_cs, vec![5]);
         let grey: Vec<u8> = dec.frames[0].chunks_exact(3).map(|p| p[0]).collect();
         assert_eq!(grey, frame);
+    }
+
+    #[test]
+    fn changed_rectangles_decode_to_the_full_frames() {
+        let (w, h) = (20u32, 10u32);
+        let mut frames: Vec<Vec<u8>> = Vec::new();
+        for f in 0..5u8 {
+            let mut frame = vec![60u8; (w * h) as usize];
+            // A small square that moves; frame 3 repeats frame 2.
+            let x = f.min(2) as usize * 4;
+            for y in 2..5 {
+                for dx in 0..3 {
+                    frame[y * w as usize + x + dx] = 200;
+                }
+            }
+            frames.push(frame);
+        }
+        let refs: Vec<&[u8]> = frames.iter().map(|f| f.as_slice()).collect();
+        let enc = encode_depth(w, h, 10, &refs).unwrap();
+        let dec = decode(&enc.bytes).unwrap();
+        assert_eq!(dec.frames.len(), 5);
+        for (orig, got) in frames.iter().zip(&dec.frames) {
+            let grey: Vec<u8> = got.chunks_exact(3).map(|p| p[0]).collect();
+            assert_eq!(&grey, orig);
+        }
     }
 
     #[test]

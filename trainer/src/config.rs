@@ -46,7 +46,14 @@ pub struct PolicyConfig {
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        Self { channels: [16, 32, 32, 32], kernels: [5, 3, 3, 3], se_reduction: 4, attention_kernel: 7, hidden: 128, activation: Activation::Relu }
+        Self {
+            channels: [16, 32, 32, 32],
+            kernels: [5, 3, 3, 3],
+            se_reduction: 4,
+            attention_kernel: 7,
+            hidden: 128,
+            activation: Activation::Relu,
+        }
     }
 }
 

@@ -69,7 +69,8 @@ impl Normaliser {
     pub fn from_dataset(ds: &Dataset) -> Result<Self> {
         let path = ds.root().join("meta").join("stats.json");
         let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-        let stats: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let stats: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
         Ok(Self {
             wall_params: FeatureNorm::from_stats(&stats, WALL_PARAMS, 8)?,
             ee_pose: FeatureNorm::from_stats(&stats, EE_POSE, 7)?,
@@ -232,7 +233,10 @@ impl TrainingData {
         let (full_w, full_h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
         let (width, height) = (full_w / downscale.max(1), full_h / downscale.max(1));
         if width == 0 || height == 0 {
-            bail!("`image_downscale` = {downscale} is out of range for {full_w}×{full_h} images (allowed: 1 ..= {})", full_w.min(full_h));
+            bail!(
+                "`image_downscale` = {downscale} is out of range for {full_w}×{full_h} images (allowed: 1 ..= {})",
+                full_w.min(full_h)
+            );
         }
         let lens: Vec<(u64, usize)> = ds.episodes.iter().map(|e| (e.episode_index, e.length as usize)).collect();
         let cache_file = cache_dir.map(|d| cache_path(d, &content_hash, width, height));
@@ -259,10 +263,20 @@ impl TrainingData {
                     let rgb = ds.read_video(row.episode_index, RGB)?;
                     let depth = ds.read_video(row.episode_index, DEPTH)?;
                     if rgb.frames.len() != len || depth.frames.len() != len {
-                        bail!("episode {}: {len} frames but {} RGB and {} depth video frames", row.episode_index, rgb.frames.len(), depth.frames.len());
+                        bail!(
+                            "episode {}: {len} frames but {} RGB and {} depth video frames",
+                            row.episode_index,
+                            rgb.frames.len(),
+                            depth.frames.len()
+                        );
                     }
                     if rgb.width as usize != full_w || rgb.height as usize != full_h {
-                        bail!("episode {}: video is {}×{}, camera says {full_w}×{full_h}", row.episode_index, rgb.width, rgb.height);
+                        bail!(
+                            "episode {}: video is {}×{}, camera says {full_w}×{full_h}",
+                            row.episode_index,
+                            rgb.width,
+                            rgb.height
+                        );
                     }
                     let mut px = Vec::with_capacity(len * CHANNELS * width * height);
                     for t in 0..len {
@@ -291,7 +305,12 @@ impl TrainingData {
             .map(|t| TaskData {
                 task_index: t.task_index,
                 split: t.split,
-                episodes: episodes.iter().enumerate().filter(|(_, e)| e.task_index == t.task_index).map(|(i, _)| i).collect(),
+                episodes: episodes
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, e)| e.task_index == t.task_index)
+                    .map(|(i, _)| i)
+                    .collect(),
             })
             .collect();
         Ok(Self {
@@ -314,7 +333,14 @@ impl TrainingData {
 
     /// Sample `support` and `query` disjoint trajectories of a task and
     /// `frames` frames of each (all frames of shorter ones).
-    pub fn sample_task(&self, task: &TaskData, support: usize, query: usize, frames: usize, rng: &mut SplitMix64) -> (Vec<Pick>, Vec<Pick>) {
+    pub fn sample_task(
+        &self,
+        task: &TaskData,
+        support: usize,
+        query: usize,
+        frames: usize,
+        rng: &mut SplitMix64,
+    ) -> (Vec<Pick>, Vec<Pick>) {
         let chosen = rng.choose(task.episodes.len(), support + query);
         let mut pick = |eps: &[usize]| -> Vec<Pick> {
             let mut out = Vec::new();
@@ -345,7 +371,8 @@ impl TrainingData {
             q.extend_from_slice(&ep.q[t * 6..(t + 1) * 6]);
             a.extend_from_slice(&ep.action[t * 6..(t + 1) * 6]);
         }
-        let t = |v: Vec<f32>, shape: &[usize]| Tensor::from_vec(v, shape, &Device::Cpu)?.to_dtype(dtype)?.to_device(device);
+        let t =
+            |v: Vec<f32>, shape: &[usize]| Tensor::from_vec(v, shape, &Device::Cpu)?.to_dtype(dtype)?.to_device(device);
         Ok(Batch {
             images: t(images, &[n, CHANNELS, self.height, self.width])?,
             low_dim: t(low, &[n, LOW_DIM])?,

@@ -101,7 +101,8 @@ impl TensorFk {
         let base_r = constant(&self.base.0, &[1, 3, 3], q)?;
         let base_t = constant(&self.base.1, &[1, 3], q)?;
         let world_r = base_r.broadcast_matmul(&rot)?;
-        let world_p = base_r.broadcast_matmul(&flange_p.reshape((b, 3, 1))?)?.reshape((b, 3))?.broadcast_add(&base_t)?;
+        let world_p =
+            base_r.broadcast_matmul(&flange_p.reshape((b, 3, 1))?)?.reshape((b, 3))?.broadcast_add(&base_t)?;
         let tcp_r = constant(&self.tcp.0, &[1, 3, 3], q)?;
         let tcp_t = constant(&self.tcp.1, &[1, 3, 1], q)?;
         let rotation = world_r.broadcast_matmul(&tcp_r)?;
@@ -134,11 +135,13 @@ mod tests {
         let mut rng = SplitMix64::new(11);
         let n = 64;
         let qs: Vec<[f64; 6]> = (0..n)
-            .map(|_| std::array::from_fn(|j| {
-                let l = robot.joint_limits[j];
-                let (lo, hi) = (l.min.max(-3.0), l.max.min(3.0));
-                lo + (hi - lo) * rng.next_f64()
-            }))
+            .map(|_| {
+                std::array::from_fn(|j| {
+                    let l = robot.joint_limits[j];
+                    let (lo, hi) = (l.min.max(-3.0), l.max.min(3.0));
+                    lo + (hi - lo) * rng.next_f64()
+                })
+            })
             .collect();
         let flat: Vec<f64> = qs.iter().flatten().copied().collect();
         for (dtype, tol) in [(DType::F64, 1e-9), (DType::F32, 1e-5)] {
@@ -164,7 +167,9 @@ mod tests {
     #[test]
     fn fk_is_differentiable_in_q() {
         let fk = TensorFk::new(&robot());
-        let q = candle_core::Var::from_tensor(&Tensor::new(&[[0.1f64, -0.3, 0.2, 0.5, 0.7, -0.4]], &Device::Cpu).unwrap()).unwrap();
+        let q =
+            candle_core::Var::from_tensor(&Tensor::new(&[[0.1f64, -0.3, 0.2, 0.5, 0.7, -0.4]], &Device::Cpu).unwrap())
+                .unwrap();
         let poses = fk.tcp(q.as_tensor()).unwrap();
         let loss = (poses.position.sum_all().unwrap() + poses.rotation.sum_all().unwrap()).unwrap();
         let g = loss.backward().unwrap();

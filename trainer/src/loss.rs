@@ -59,7 +59,8 @@ impl Loss {
 
     /// De-normalised joint increments (rad) of a prediction.
     pub fn increments(&self, pred: &Tensor) -> Result<Tensor> {
-        let c = |v: &[f32]| Tensor::from_slice(v, (1, 6), &Device::Cpu)?.to_dtype(pred.dtype())?.to_device(pred.device());
+        let c =
+            |v: &[f32]| Tensor::from_slice(v, (1, 6), &Device::Cpu)?.to_dtype(pred.dtype())?.to_device(pred.device());
         pred.broadcast_mul(&c(&self.action_std)?)?.broadcast_add(&c(&self.action_mean)?)
     }
 

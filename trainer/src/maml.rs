@@ -21,7 +21,13 @@ use crate::model::Policy;
 /// not depend on one).
 pub fn grads(loss: &Tensor, params: &[Tensor]) -> Result<Vec<Tensor>> {
     let store = loss.backward()?;
-    params.iter().map(|p| match store.get(p) { Some(g) => Ok(g.clone()), None => p.zeros_like() }).collect()
+    params
+        .iter()
+        .map(|p| match store.get(p) {
+            Some(g) => Ok(g.clone()),
+            None => p.zeros_like(),
+        })
+        .collect()
 }
 
 /// Whether backward in this thread keeps gradients in the graph (so that they
@@ -113,7 +119,12 @@ impl Learner {
 
     /// The baseline's objective for one task: BC + pose loss on support and
     /// query frames together, without adaptation.
-    pub fn multitask_objective(&self, params: &[Tensor], support: &Batch, query: &Batch) -> Result<(Tensor, TaskLosses)> {
+    pub fn multitask_objective(
+        &self,
+        params: &[Tensor],
+        support: &Batch,
+        query: &Batch,
+    ) -> Result<(Tensor, TaskLosses)> {
         let ps = self.loss.parts(&self.policy.forward(params, &support.images, &support.low_dim)?, support)?;
         let pq = self.loss.parts(&self.policy.forward(params, &query.images, &query.low_dim)?, query)?;
         let total = ((&ps.total + &pq.total)? * 0.5)?;
@@ -199,7 +210,13 @@ mod tests {
 
     fn tiny(activation: Activation) -> TrainConfig {
         TrainConfig {
-            policy: PolicyConfig { channels: [3, 4, 4, 3], hidden: 8, se_reduction: 1, activation, ..PolicyConfig::default() },
+            policy: PolicyConfig {
+                channels: [3, 4, 4, 3],
+                hidden: 8,
+                se_reduction: 1,
+                activation,
+                ..PolicyConfig::default()
+            },
             ..TrainConfig::default()
         }
     }
@@ -264,14 +281,20 @@ mod tests {
                     let fd = (at(eps) - at(-eps)) / (2.0 * eps);
                     let g2: f64 = second[i].flatten_all().unwrap().to_vec1::<f64>().unwrap()[k];
                     let g1: f64 = first[i].flatten_all().unwrap().to_vec1::<f64>().unwrap()[k];
-                    assert!((fd - g2).abs() <= 1e-5 * (1.0 + fd.abs()), "{name}[{k}]: finite difference {fd}, second order {g2}");
+                    assert!(
+                        (fd - g2).abs() <= 1e-5 * (1.0 + fd.abs()),
+                        "{name}[{k}]: finite difference {fd}, second order {g2}"
+                    );
                     gap_second = gap_second.max((fd - g2).abs());
                     gap_first = gap_first.max((fd - g1).abs());
                     scale = scale.max(fd.abs());
                 }
             }
             // The check can tell the two apart: first order misses the Hessian term.
-            assert!(gap_first > 100.0 * gap_second && gap_first > 1e-4 * scale, "first {gap_first}, second {gap_second}");
+            assert!(
+                gap_first > 100.0 * gap_second && gap_first > 1e-4 * scale,
+                "first {gap_first}, second {gap_second}"
+            );
         });
     }
 }

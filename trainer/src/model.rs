@@ -116,7 +116,11 @@ impl Policy {
                     vec![0.0; n]
                 } else {
                     let fan_in: usize = shape[1..].iter().product();
-                    let g = if name.starts_with("fc2") || name.starts_with("attention") || name.starts_with("se.fc2") { 1.0 } else { gain };
+                    let g = if name.starts_with("fc2") || name.starts_with("attention") || name.starts_with("se.fc2") {
+                        1.0
+                    } else {
+                        gain
+                    };
                     let bound = g * (3.0 / fan_in as f64).sqrt();
                     (0..n).map(|_| (2.0 * rng.next_f64() - 1.0) * bound).collect()
                 };

@@ -65,7 +65,8 @@ fn panel(img: &mut RgbImage, x_off: u32, series: &[([u8; 3], &[f32])]) {
         (x, top + h - ((v / ymax).clamp(0.0, 1.0) as f64 * h as f64).round() as i64)
     };
     for (c, s) in series {
-        let pts: Vec<(i64, i64)> = s.iter().enumerate().filter(|(_, v)| v.is_finite()).map(|(i, &v)| at(i, v)).collect();
+        let pts: Vec<(i64, i64)> =
+            s.iter().enumerate().filter(|(_, v)| v.is_finite()).map(|(i, &v)| at(i, v)).collect();
         for p in &pts {
             line(img, (p.0 - 2, p.1), (p.0 + 2, p.1), *c);
         }
@@ -76,7 +77,13 @@ fn panel(img: &mut RgbImage, x_off: u32, series: &[([u8; 3], &[f32])]) {
 }
 
 /// Write the two-panel loss plot.
-pub fn loss_plot(path: &Path, meta: &[f32], val: &[f32], support: &[f32], query: &[f32]) -> Result<(), image::ImageError> {
+pub fn loss_plot(
+    path: &Path,
+    meta: &[f32],
+    val: &[f32],
+    support: &[f32],
+    query: &[f32],
+) -> Result<(), image::ImageError> {
     let mut img = RgbImage::from_pixel(2 * PANEL_W, PANEL_H, Rgb([255, 255, 255]));
     panel(&mut img, 0, &[(GREY, val), (BLUE, meta)]);
     panel(&mut img, PANEL_W, &[(ORANGE, support), (GREEN, query)]);

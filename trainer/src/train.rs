@@ -187,9 +187,15 @@ pub fn read_checkpoint_meta(run: &Path, epoch: usize) -> Result<CheckpointMeta> 
 }
 
 /// Load a checkpoint's policy parameters, in [`Policy::params`] order.
-pub fn load_policy_params(run: &Path, epoch: usize, policy: &Policy, device: &Device) -> Result<(Vec<Tensor>, Vec<Tensor>, Vec<Tensor>)> {
+pub fn load_policy_params(
+    run: &Path,
+    epoch: usize,
+    policy: &Policy,
+    device: &Device,
+) -> Result<(Vec<Tensor>, Vec<Tensor>, Vec<Tensor>)> {
     let (tensors, _) = checkpoint_paths(run, epoch);
-    let map = candle_core::safetensors::load(&tensors, device).with_context(|| format!("reading {}", tensors.display()))?;
+    let map =
+        candle_core::safetensors::load(&tensors, device).with_context(|| format!("reading {}", tensors.display()))?;
     let get = |key: String, shape: &[usize]| -> Result<Tensor> {
         let t = map.get(&key).with_context(|| format!("{}: no tensor `{key}`", tensors.display()))?;
         if t.dims() != shape {
@@ -232,15 +238,23 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         Some(meta)
     } else {
         if last_checkpoint_epoch(&opts.out).is_some() {
-            bail!("{} already holds checkpoints: pass --resume to continue, or choose another --out", opts.out.display());
+            bail!(
+                "{} already holds checkpoints: pass --resume to continue, or choose another --out",
+                opts.out.display()
+            );
         }
         None
     };
     cfg.validate()?;
     let data = TrainingData::load(&opts.dataset, cfg.image_downscale, opts.cache_dir.as_deref())?;
     check_partitions(&data, &cfg)?;
-    let policy = Policy::new(&cfg.policy, data.width, data.height)
-        .map_err(|e| ConfigError::new("image_downscale", cfg.image_downscale, format!("a factor that leaves a large enough image: {e}")))?;
+    let policy = Policy::new(&cfg.policy, data.width, data.height).map_err(|e| {
+        ConfigError::new(
+            "image_downscale",
+            cfg.image_downscale,
+            format!("a factor that leaves a large enough image: {e}"),
+        )
+    })?;
     if let Some(meta) = &resume_from {
         if meta.dataset_content_hash != data.content_hash {
             let w = format!(
@@ -275,7 +289,11 @@ fn run_epochs(
     let learner = Learner::new(policy.clone(), loss, cfg);
     let mut state = match resume_from {
         None => {
-            let vars = policy.init(seed, dtype, &device)?.iter().map(Var::from_tensor).collect::<candle_core::Result<Vec<_>>>()?;
+            let vars = policy
+                .init(seed, dtype, &device)?
+                .iter()
+                .map(Var::from_tensor)
+                .collect::<candle_core::Result<Vec<_>>>()?;
             let adam = Adam::new(cfg.outer_lr, &vars)?;
             State { vars, adam, metrics: Vec::new(), epoch: 0 }
         }
@@ -299,7 +317,8 @@ fn run_epochs(
     let val_tasks = data.tasks_in(Split::Val);
     let steps_per_epoch = train_tasks.len().div_ceil(cfg.meta_batch);
     let remaining = cfg.epochs.saturating_sub(state.epoch);
-    let bar = if opts.progress { ProgressBar::new((remaining * steps_per_epoch) as u64) } else { ProgressBar::hidden() };
+    let bar =
+        if opts.progress { ProgressBar::new((remaining * steps_per_epoch) as u64) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} meta-steps {msg}")
             .expect("a valid template")
@@ -323,7 +342,8 @@ fn run_epochs(
             let mut total: Option<Vec<Tensor>> = None;
             let mut step_meta = Vec::new();
             for &k in chunk {
-                let (s, q) = data.sample_task(train_tasks[k], cfg.support, cfg.query, cfg.frames_per_trajectory, &mut rng);
+                let (s, q) =
+                    data.sample_task(train_tasks[k], cfg.support, cfg.query, cfg.frames_per_trajectory, &mut rng);
                 let (sb, qb) = (data.batch(&s, dtype, &device)?, data.batch(&q, dtype, &device)?);
                 let (obj, losses) = objective(&params, &sb, &qb)?;
                 let g = grads(&(obj * (1.0 / chunk.len() as f64))?, &params)?;

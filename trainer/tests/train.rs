@@ -59,7 +59,8 @@ fn a_few_epochs_lower_the_query_loss() {
 #[test]
 fn same_inputs_give_identical_checkpoint_bytes() {
     let dir = tempfile::tempdir().unwrap();
-    let read = |run: &str, ext: &str| std::fs::read(dir.path().join(run).join(format!("checkpoint-0002.{ext}"))).unwrap();
+    let read =
+        |run: &str, ext: &str| std::fs::read(dir.path().join(run).join(format!("checkpoint-0002.{ext}"))).unwrap();
     train(&opts(&dir.path().join("a"), small(2), dir.path())).unwrap();
     train(&opts(&dir.path().join("b"), small(2), dir.path())).unwrap();
     assert_eq!(read("a", "safetensors"), read("b", "safetensors"));
