@@ -113,14 +113,30 @@ fn unknown_schema_major_is_refused_with_both_versions_named() {
 }
 
 #[test]
-fn committed_sample_is_what_the_sample_writer_writes_today() {
-    let committed = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/sample");
-    let fresh = write(&SyntheticOptions::default());
+fn committed_sample_is_what_the_generator_writes_today() {
+    use bricklay_dataset_gen::config::GenerationConfig;
+    use bricklay_dataset_gen::generate::{run, RunOptions};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let committed = root.join("datasets/sample");
+    let config =
+        GenerationConfig::from_toml(&std::fs::read_to_string(root.join("datasets/sample.toml")).unwrap()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        out: dir.path().join("sample"),
+        jobs: 2,
+        shard: None,
+        resume: false,
+        force: false,
+        progress: false,
+        report: dir.path().join("sample.run.json"),
+    };
+    run(&config, &opts).unwrap();
     let sums = |d: &std::path::Path| std::fs::read_to_string(d.join("SHA256SUMS")).unwrap();
     assert_eq!(
         sums(&committed),
-        sums(fresh.path()),
-        "datasets/sample is stale: regenerate it with `dataset-gen sample --out datasets/sample`"
+        sums(&opts.out),
+        "datasets/sample is stale: regenerate it with \
+         `dataset-gen generate --config datasets/sample.toml --out datasets/sample --force`"
     );
     let report = validate(&committed);
     assert!(report.is_valid(), "{:?}", report.problems);

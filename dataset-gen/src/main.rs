@@ -66,8 +66,9 @@ enum Command {
         /// The dataset folder.
         dir: PathBuf,
     },
-    /// Write the small synthetic sample dataset (made-up motion, real layout).
-    Sample {
+    /// Write a small synthetic dataset (closed-form motion and images, real layout
+    /// and metadata): a fast fixture for tests of readers.
+    Synthetic {
         /// Output folder; must not exist or be empty.
         #[arg(long)]
         out: PathBuf,
@@ -184,7 +185,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Ok(ExitCode::FAILURE)
             }
         }
-        Command::Sample { out, tasks, trials, frames, data_file_bytes } => {
+        Command::Synthetic { out, tasks, trials, frames, data_file_bytes } => {
             for (name, v) in [
                 ("--tasks", tasks),
                 ("--trials", trials),

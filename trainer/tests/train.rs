@@ -1,4 +1,4 @@
-//! End-to-end behaviour of `train()` on the committed synthetic sample
+//! End-to-end behaviour of `train()` on the committed sample
 //! (3 tasks × 2 episodes × 12 frames: one train, one validation, one test task).
 
 use std::path::{Path, PathBuf};
@@ -132,9 +132,13 @@ fn resuming_on_a_different_dataset_warns_with_both_hashes() {
 fn bad_inputs_are_refused_before_training_with_field_value_and_range() {
     let dir = tempfile::tempdir().unwrap();
     let msg = |o: TrainOptions| format!("{:#}", train(&o).unwrap_err());
-    // The sample's tasks have 2 trajectories; the default 5 + 5 does not fit.
+    // The sample's tasks have fewer than 10 trajectories; the default 5 + 5 does not fit.
+    let ds = bricklay_schema::Dataset::open(sample()).unwrap();
+    let fewest =
+        ds.tasks_in(bricklay_schema::Split::Train).map(|t| ds.episodes_of_task(t.task_index).count()).min().unwrap();
+    assert!(fewest < 10);
     let m = msg(opts(&dir.path().join("a"), TrainConfig { epochs: 1, ..TrainConfig::default() }, dir.path()));
-    assert!(m.contains("support + query") && m.contains("10") && m.contains("at most 2"), "{m}");
+    assert!(m.contains("support + query") && m.contains("10") && m.contains(&format!("at most {fewest}")), "{m}");
     let mut o = opts(&dir.path().join("b"), small(1), dir.path());
     o.dataset = dir.path().join("no-such-dataset");
     let m = msg(o);
@@ -154,7 +158,7 @@ fn decoded_frames_are_cached_by_content_hash() {
     let b = TrainingData::load(&sample(), 2, Some(dir.path())).unwrap();
     assert!(b.from_cache);
     assert_eq!((a.width, a.height), (64, 36));
-    assert_eq!(a.episodes.len(), 6);
+    assert_eq!(a.episodes.len() as u64, bricklay_schema::Dataset::open(sample()).unwrap().info.total_episodes);
     for (x, y) in a.episodes.iter().zip(&b.episodes) {
         assert_eq!(x.pixels, y.pixels);
         assert_eq!(x.pixels.len(), x.len * 4 * 64 * 36);
