@@ -1,18 +1,30 @@
 #!/usr/bin/env bash
-# The main job on the embedded default: write a dataset and validate it.
-# (Until the simulator-backed generator lands, the dataset is the synthetic
-# sample; the generate → validate → train → evaluate pipeline grows here.)
+# The main job on the embedded default (the `tiny` preset): generate a dataset,
+# validate it, and meta-train the policy on it for a few epochs.
+# (Evaluation on the held-out walls joins this pipeline when it lands.)
 #
-#   scripts/pipeline.sh [OUT_DIR]      (default: datasets/demo)
+#   scripts/pipeline.sh [WORK_DIR]      (default: runs/default)
+#
+# Writes WORK_DIR/dataset (LeRobot v3.0 layout), WORK_DIR/dataset.run.json (the
+# generator's run report) and WORK_DIR/train (metrics.csv, loss.png, checkpoints).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
-out=${1:-datasets/demo}
-cargo build --release -q -p bricklay-dataset-gen
-run() { cargo run --release -q -p bricklay-dataset-gen -- "$@"; }
-if [[ -e $out ]]; then
-    echo "pipeline: $out exists; remove it or pass another folder" >&2
+work=${1:-runs/default}
+epochs=${BRICKLAY_EPOCHS:-3}
+if [[ -e $work ]]; then
+    echo "pipeline: $work exists; remove it or pass another folder" >&2
     exit 2
 fi
-run sample --out "$out"
-run validate "$out"
-echo "pipeline: done; open $out/README.md for the dataset card"
+mkdir -p "$work"
+cargo build --release -q -p bricklay-dataset-gen -p bricklay-trainer
+gen() { cargo run --release -q -p bricklay-dataset-gen -- "$@"; }
+trainer() { cargo run --release -q -p bricklay-trainer -- "$@"; }
+
+echo "== generate (preset tiny)" >&2
+gen generate --preset tiny --out "$work/dataset"
+echo "== validate" >&2
+gen validate "$work/dataset"
+echo "== train ($epochs epochs; BRICKLAY_EPOCHS changes it)" >&2
+trainer inspect --dataset "$work/dataset"
+trainer train --dataset "$work/dataset" --out "$work/train" --epochs "$epochs"
+echo "pipeline: done — dataset card $work/dataset/README.md, losses $work/train/metrics.csv and $work/train/loss.png"

@@ -7,8 +7,10 @@
 //! across machines ([`generate`], [`merge`]). Also the synthetic sample writer
 //! ([`synthetic`]).
 
+pub mod bench;
 pub mod config;
 pub mod generate;
 pub mod merge;
+pub mod preview;
 pub mod record;
 pub mod synthetic;

@@ -53,6 +53,38 @@ enum Command {
         #[arg(long)]
         report: Option<PathBuf>,
     },
+    /// Pictures of one design: the finished wall from the camera and from above
+    /// (PNG) and one trial as an animated GIF.
+    Preview {
+        #[arg(long, value_enum, conflicts_with = "config")]
+        preset: Option<Preset>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Task index in dataset order.
+        #[arg(long, default_value_t = 0)]
+        task: usize,
+        /// Trial (brick) to animate, 0–14.
+        #[arg(long, default_value_t = 7)]
+        trial: usize,
+        /// Output folder for the pictures.
+        #[arg(long, default_value = "preview")]
+        out: PathBuf,
+    },
+    /// Measure IK, trial planning, rendering, settling and end-to-end generation
+    /// (medians), as quoted in the README.
+    Bench {
+        /// Tasks (× 15 trials) of the end-to-end generation workload.
+        #[arg(long, default_value_t = 40)]
+        tasks: usize,
+        /// Worker threads for the generation workload (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Join the shards of a sharded run into the single-run dataset.
     Merge {
         /// Output folder; must not exist or be empty.
@@ -117,6 +149,13 @@ fn load_config(
     Ok(c)
 }
 
+/// A fresh scratch folder under the system temp dir.
+fn tempfile_dir() -> anyhow::Result<PathBuf> {
+    let dir = std::env::temp_dir().join(format!("bricklay-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot be created", dir.display()))?;
+    Ok(dir)
+}
+
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Generate { preset, config, out, seed, jobs, shard, resume, force, print_config, report } => {
@@ -152,6 +191,30 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 r.frames_per_second,
                 report.display()
             );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Preview { preset, config, seed, task, trial, out } => {
+            let config = load_config(preset, config.as_deref(), seed)?;
+            for f in bricklay_dataset_gen::preview::preview(&config, task, trial, &out)? {
+                println!("{}", f.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { tasks, jobs, json } => {
+            if tasks == 0 {
+                bail!("--tasks 0: the generation workload needs at least one task");
+            }
+            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+            let scratch = tempfile_dir()?;
+            let results = bricklay_dataset_gen::bench::bench(tasks, jobs, &scratch)?;
+            std::fs::remove_dir_all(&scratch).ok();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&results)?);
+            } else {
+                for r in results {
+                    println!("{:<60} {:>12.2} {}", r.name, r.value, r.unit);
+                }
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Merge { out, shards } => {
