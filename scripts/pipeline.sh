@@ -16,9 +16,9 @@ if [[ -e $work ]]; then
     exit 2
 fi
 mkdir -p "$work"
-cargo build --release -q -p bricklay-dataset-gen -p bricklay-trainer
-gen() { cargo run --release -q -p bricklay-dataset-gen -- "$@"; }
-trainer() { cargo run --release -q -p bricklay-trainer -- "$@"; }
+. scripts/build.sh
+gen() { "$BIN/dataset-gen" "$@"; }
+trainer() { "$BIN/trainer" "$@"; }
 
 echo "== generate (preset tiny)" >&2
 gen generate --preset tiny --out "$work/dataset"

@@ -1,11 +1,21 @@
 #!/usr/bin/env bash
-# Set up (once) and locate the Python venv used by tests/python/.
+# Set up (once) and locate a cached Python venv; by default the one used by
+# tests/python/ (pinned lock scripts/requirements-test.txt: LeRobot, pyarrow,
+# polars).
 #
 #   PY=$(scripts/python-env.sh | tail -1)
 #   "$PY" -m pytest tests/python
 #
-# * Finds a Python >= 3.12 (lerobot 0.6 needs it): $BRICKLAY_PYTHON, then
-#   python3.12 / python3.13 / python3 on PATH, then pyenv's versions.
+# Other venvs (e.g. bench/python-env.sh) set, before calling it:
+#   BRICKLAY_PY_REQUIREMENTS  requirements file (default scripts/requirements-test.txt)
+#   BRICKLAY_PY_VERSIONS      acceptable minor versions, preferred first ("3.12 3.13 3.14")
+#   BRICKLAY_PY_NAME          venv folder prefix in the cache ("venv")
+#   BRICKLAY_PY_SMOKE         Python statements that must run in the finished venv
+#   BRICKLAY_PY_FFMPEG        1 to make sure Debian's FFmpeg libraries are there (1)
+#   BRICKLAY_PY_SDIST         1 to build wheels from sdists where none exist (0)
+#
+# * Finds a Python of the accepted versions (>= 3.12 by default: lerobot 0.6
+#   needs it): $BRICKLAY_PYTHON, then pythonX.Y / python3 on PATH, then pyenv's.
 # * The venv lives in ${BRICKLAY_CACHE:-$HOME/.cache/bricklay}/venv-<hash>,
 #   keyed by scripts/requirements-test.txt and the Python version, and is
 #   only marked ready once fully installed, so a second run takes ~1 s.
@@ -21,8 +31,11 @@ log() { printf 'python-env: %s\n' "$*" >&2; }
 die() { log "error: $*"; exit 1; }
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
-req="$here/requirements-test.txt"
+req="${BRICKLAY_PY_REQUIREMENTS:-$here/requirements-test.txt}"
 [[ -f $req ]] || die "missing $req"
+versions=(${BRICKLAY_PY_VERSIONS:-3.12 3.13 3.14})
+name="${BRICKLAY_PY_NAME:-venv}"
+smoke="${BRICKLAY_PY_SMOKE:-import torch, torchcodec.decoders, pyarrow, polars, lerobot.datasets.lerobot_dataset}"
 
 cache="${BRICKLAY_CACHE:-$HOME/.cache/bricklay}"
 mkdir -p "$cache"
@@ -76,26 +89,28 @@ ensure_ffmpeg() {
 }
 
 # -------------------------------------------------------------- find a Python
-py_ok() { # usable if it runs, is >= 3.12 and can make venvs
-    "$1" -c 'import sys, venv, ensurepip; sys.exit(0 if sys.version_info >= (3, 12) else 1)' >/dev/null 2>&1
+py_ok() { # usable if it runs, is one of the accepted versions and can make venvs
+    local v
+    v=$("$1" -c 'import sys, venv, ensurepip; print("%d.%d" % sys.version_info[:2])' 2>/dev/null) || return 1
+    [[ " ${versions[*]} " == *" $v "* ]]
 }
 
 find_python() {
-    local c
+    local c v
     local cands=()
     [[ -n ${BRICKLAY_PYTHON:-} ]] && cands+=("$BRICKLAY_PYTHON")
-    cands+=(python3.12 python3.13 python3.14 python3)
+    for v in "${versions[@]}"; do cands+=("python$v"); done
+    cands+=(python3)
     if command -v pyenv >/dev/null 2>&1 || [[ -d ${PYENV_ROOT:-$HOME/.pyenv} ]]; then
         local proot
         proot=$(pyenv root 2>/dev/null || echo "${PYENV_ROOT:-$HOME/.pyenv}")
-        # newest patch release of 3.12 first, then 3.13, 3.14
-        local v
-        for v in 3.12 3.13 3.14; do
+        # newest patch release of the preferred version first
+        for v in "${versions[@]}"; do
             while IFS= read -r c; do cands+=("$c"); done < <(
                 ls -d "$proot"/versions/"$v".*/bin/python3 2>/dev/null | sort -rV)
         done
     fi
-    cands+=(/usr/bin/python3.12 /usr/local/bin/python3.12 /usr/bin/python3.13 /usr/local/bin/python3.13)
+    for v in "${versions[@]}"; do cands+=("/usr/bin/python$v" "/usr/local/bin/python$v"); done
     for c in "${cands[@]}"; do
         if [[ $c != */* ]]; then
             c=$(command -v "$c" 2>/dev/null) || continue
@@ -111,17 +126,17 @@ find_python() {
 }
 
 # ----------------------------------------------------------------------- main
-ensure_ffmpeg
+[[ ${BRICKLAY_PY_FFMPEG:-1} == 1 ]] && ensure_ffmpeg
 
-base_py=$(find_python) || die "no Python >= 3.12 with venv support found (set BRICKLAY_PYTHON)"
+base_py=$(find_python) || die "no Python ${versions[*]} with venv support found (set BRICKLAY_PYTHON)"
 py_ver=$("$base_py" -c 'import sys; print("%d.%d" % sys.version_info[:2])')
 key=$( { cat "$req"; echo "python=$py_ver"; } | sha256sum | cut -c1-16)
-venv="$cache/venv-$key-py$py_ver"
+venv="$cache/$name-$key-py$py_ver"
 stamp="$venv/.bricklay-ready"
 
 if [[ ! -f $stamp ]]; then
     # serialise concurrent set-ups
-    exec 9>"$cache/.python-env.lock"
+    exec 9>"$cache/.$name.lock"
     command -v flock >/dev/null && flock 9
 fi
 
@@ -136,18 +151,30 @@ else
     # so keep an explicit wheelhouse: `pip download` skips files already there.
     wheels="$cache/wheels"
     mkdir -p "$wheels"
-    common=(--no-input --retries 10 --timeout 60 --cache-dir "$cache/pip" --no-deps --only-binary=:all:)
+    common=(--no-input --retries 10 --timeout 60 --cache-dir "$cache/pip" --no-deps)
+    # Wheels only, unless sdists may be built (then wheels where they exist).
+    if [[ ${BRICKLAY_PY_SDIST:-0} == 1 ]]; then fetch=(--prefer-binary); else fetch=(--only-binary=:all:); fi
     ok=0
     for try in 1 2 3; do
-        if "$venv/bin/python" -m pip download "${common[@]}" -d "$wheels" -r "$req" >&2; then ok=1; break; fi
+        if "$venv/bin/python" -m pip download "${common[@]}" "${fetch[@]}" -d "$wheels" -r "$req" >&2; then
+            ok=1; break
+        fi
         log "pip download failed (try $try); retrying"; sleep $((try * 10))
     done
     [[ $ok -eq 1 ]] || die "pip download -r $req failed"
-    "$venv/bin/python" -m pip install "${common[@]}" --no-index --find-links "$wheels" -r "$req" >&2 \
-        || die "pip install -r $req failed"
-    # Smoke test: torch + the video decoder LeRobot uses must actually load.
-    "$venv/bin/python" -c 'import torch, torchcodec.decoders, pyarrow, polars, lerobot.datasets.lerobot_dataset' >&2 \
-        || die "venv built but imports fail"
+    install=("$venv/bin/python" -m pip install "${common[@]}" --only-binary=:all: --no-index --find-links "$wheels")
+    if ! "${install[@]}" -r "$req" >&2; then
+        [[ ${BRICKLAY_PY_SDIST:-0} == 1 ]] || die "pip install -r $req failed"
+        # Some requirement came as an sdist: build its wheel once and keep it.
+        command -v c++ >/dev/null || die "a requirement has no wheel for Python $py_ver and there is no C++ compiler"
+        log "building wheels from source (this takes minutes, once)"
+        "$venv/bin/python" -m pip install "${common[@]}" setuptools wheel >&2
+        "$venv/bin/python" -m pip wheel "${common[@]}" --no-build-isolation --no-index \
+            --find-links "$wheels" -w "$wheels" -r "$req" >&2 || die "building wheels failed"
+        "${install[@]}" -r "$req" >&2 || die "pip install -r $req failed"
+    fi
+    # Smoke test: what the venv is for must actually load.
+    "$venv/bin/python" -c "$smoke" >&2 || die "venv built but \`$smoke\` fails"
     touch "$stamp"
     log "venv ready in $(( $(date +%s) - start )) s ($(du -sh "$venv" | cut -f1))"
 fi

@@ -7,6 +7,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 echo "== cargo test (release profile, the one profile for tests and runs)" >&2
+. scripts/build.sh
 cargo test --release --workspace
 
 echo "== Python reader tests" >&2
@@ -14,7 +15,7 @@ PY=$(scripts/python-env.sh | tail -1)
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 # A second dataset whose episodes span several data files.
-cargo run --release -q -p bricklay-dataset-gen -- synthetic --out "$work/multi" --tasks 5 --trials 3 --frames 20 \
+"$BIN/dataset-gen" synthetic --out "$work/multi" --tasks 5 --trials 3 --frames 20 \
     --data-file-bytes 20000 >&2
 status=0
 BRICKLAY_DATASET=datasets/sample "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?

@@ -13,4 +13,5 @@ pub mod generate;
 pub mod merge;
 pub mod preview;
 pub mod record;
+pub mod summary;
 pub mod synthetic;

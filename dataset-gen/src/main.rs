@@ -85,6 +85,15 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// A human summary of a dataset: counts per class and split, episode lengths,
+    /// feasibility, settling; optional PNG plots.
+    Stats {
+        /// The dataset folder.
+        dir: PathBuf,
+        /// Write design-space.png and episode-lengths.png into this folder.
+        #[arg(long)]
+        plots: Option<PathBuf>,
+    },
     /// Join the shards of a sharded run into the single-run dataset.
     Merge {
         /// Output folder; must not exist or be empty.
@@ -213,6 +222,16 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             } else {
                 for r in results {
                     println!("{:<60} {:>12.2} {}", r.name, r.value, r.unit);
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Stats { dir, plots } => {
+            let ds = bricklay_schema::Dataset::open(&dir)?;
+            print!("{}", bricklay_dataset_gen::summary::summary(&ds));
+            if let Some(plots) = plots {
+                for f in bricklay_dataset_gen::summary::plots(&ds, &plots)? {
+                    println!("wrote {}", f.display());
                 }
             }
             Ok(ExitCode::SUCCESS)
