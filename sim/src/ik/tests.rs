@@ -281,30 +281,3 @@ fn wrist_singularity_keeps_the_current_j4() {
     let (dp, dr) = pose_error(&tcp_pose(&robot, &found), &target);
     assert!(dp < 1e-12 && dr < 1e-7);
 }
-
-/// Time per `nearest` call; run with
-/// `cargo test --release -p bricklay-sim -- --ignored --nocapture ik_timing`.
-#[test]
-#[ignore]
-fn ik_timing() {
-    let robot = RobotDescription::irb2600_12_185();
-    let solver = IkSolver::new(&robot);
-    let mut rng = rng::stream(9, 0, 0);
-    let cases: Vec<(Isometry3<f64>, Joints)> = (0..10_000)
-        .map(|_| {
-            let q = random_in(&mut rng, &robot.joint_limits);
-            (tcp_pose(&robot, &q), q)
-        })
-        .collect();
-    for (name, rounds) in [("warm-up", 1), ("measured", 20)] {
-        let start = std::time::Instant::now();
-        let mut checksum = 0.0;
-        for _ in 0..rounds {
-            for (pose, q) in &cases {
-                checksum += solver.nearest(std::hint::black_box(pose), q).map_or(0.0, |s| s[0]);
-            }
-        }
-        let per_call = start.elapsed().as_secs_f64() / (rounds * cases.len()) as f64;
-        eprintln!("{name}: IkSolver::nearest {:.3} µs per call (checksum {checksum:.3})", per_call * 1e6);
-    }
-}
