@@ -12,6 +12,7 @@ pub mod config;
 pub mod generate;
 pub mod merge;
 pub mod preview;
+pub mod query;
 pub mod record;
 pub mod summary;
 pub mod synthetic;

@@ -94,6 +94,20 @@ enum Command {
         #[arg(long)]
         plots: Option<PathBuf>,
     },
+    /// Polars SQL over the tables `frames`, `episodes` and `tasks`, e.g.
+    /// "SELECT design_class, AVG(length) FROM episodes GROUP BY design_class".
+    Query {
+        /// The dataset folder.
+        dir: PathBuf,
+        /// The SQL query.
+        sql: String,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "table")]
+        format: bricklay_dataset_gen::query::Format,
+        /// Write the result to this file (required for parquet).
+        #[arg(long)]
+        output: Option<PathBuf>,
+    },
     /// Join the shards of a sharded run into the single-run dataset.
     Merge {
         /// Output folder; must not exist or be empty.
@@ -234,6 +248,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     println!("wrote {}", f.display());
                 }
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Query { dir, sql, format, output } => {
+            let mut df = bricklay_dataset_gen::query::run_query(&dir, &sql)?;
+            bricklay_dataset_gen::query::write(&mut df, format, output.as_ref())?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Merge { out, shards } => {
