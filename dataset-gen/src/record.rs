@@ -6,7 +6,7 @@ use bricklay_schema::meta::{GripperDescription, TrialFailure};
 use bricklay_schema::robot::RobotDescription;
 use bricklay_schema::video::{encode_depth, encode_rgb};
 use bricklay_schema::{DesignClass, EpisodeFrames, EpisodeInput, EpisodeOutcome, Split};
-use bricklay_sim::links::{carried_brick, gripper, robot_boxes_into};
+use bricklay_sim::links::{carried_brick, gripper, robot_boxes_into, BRICK_GRIP};
 use bricklay_sim::physics::{settle, SettleOutcome};
 use bricklay_sim::render::{Camera, Renderer};
 use bricklay_sim::scene::{brick_box, SceneLayout};
@@ -175,8 +175,8 @@ impl Recorder {
         let mut scene: Vec<Obb> = self.layout.static_boxes().to_vec();
         scene.extend(placed.iter().map(|b| brick_box(b, Material::PlacedBrick)));
         let fixed = scene.len();
-        let waiting = Obb::new(flip_to_brick(&self.layout.pick_pose()), [0.113, 0.230, 0.059], Material::Brick);
-        let resting = Obb::new(settled.final_pose, [0.113, 0.230, 0.059], Material::Brick);
+        let waiting = Obb::new(flip_to_brick(&self.layout.pick_pose()), BRICK_GRIP, Material::Brick);
+        let resting = Obb::new(settled.final_pose, BRICK_GRIP, Material::Brick);
         let mut arm = Vec::new();
         let (mut rgb, mut depth) = (Vec::new(), Vec::new());
         for (t, f) in trial.frames.iter().enumerate() {

@@ -12,10 +12,11 @@ use bricklay_schema::robot::{PoseXyzQuat, RobotDescription};
 use nalgebra::{Isometry3, Vector3};
 
 use crate::shapes::{Material, Obb};
+use crate::wall::{BRICK_HEIGHT, BRICK_LENGTH, BRICK_WIDTH};
 
 /// Brick size (m): along the gripper's closing direction (113 mm), across (230 mm),
 /// height (59 mm).
-pub const BRICK_GRIP: [f64; 3] = [0.113, 0.230, 0.059];
+pub const BRICK_GRIP: [f64; 3] = [BRICK_WIDTH, BRICK_LENGTH, BRICK_HEIGHT];
 
 /// Flange to TCP: the TCP is the centre of the grasped brick, 0.16 m out along the
 /// tool z axis.
