@@ -6,14 +6,14 @@ use bricklay_schema::meta::{GripperDescription, TrialFailure};
 use bricklay_schema::robot::RobotDescription;
 use bricklay_schema::video::{encode_depth, encode_rgb};
 use bricklay_schema::{DesignClass, EpisodeFrames, EpisodeInput, EpisodeOutcome, Split};
-use bricklay_sim::links::{carried_brick, gripper, robot_boxes_into, BRICK_GRIP};
+use bricklay_sim::links::gripper;
 use bricklay_sim::physics::{settle, SettleOutcome};
 use bricklay_sim::render::{Camera, Renderer};
-use bricklay_sim::scene::{brick_box, SceneLayout};
-use bricklay_sim::shapes::{Material, Obb};
+use bricklay_sim::scene::SceneLayout;
+use bricklay_sim::snapshot::{brick_frame_at_tcp, BrickState, SceneSnapshot};
 use bricklay_sim::trial::{run_trial, Trial, TrialConfig, TrialError};
 use bricklay_sim::wall::{Clearance, WallParams};
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, UnitQuaternion};
 
 use crate::config::GenerationConfig;
 
@@ -116,7 +116,7 @@ impl Recorder {
         let placed = &bricks[..k];
         // The brick leaves the gripper at the last closed frame's TCP pose; the
         // brick frame has z up where the tool's points down.
-        let release_pose = flip_to_brick(&frame_tcp(&trial, release - 1));
+        let release_pose = brick_frame_at_tcp(&frame_tcp(&trial, release - 1));
         let settled = settle(placed, &release_pose, &self.settle).map_err(|e| fail(format!("physics: {e}"), 1))?;
 
         let frames = self.frames(task, &trial);
@@ -172,25 +172,17 @@ impl Recorder {
         settled: &SettleOutcome,
         renderer: &mut Renderer,
     ) -> (Vec<Vec<u8>>, Vec<Vec<u8>>) {
-        let mut scene: Vec<Obb> = self.layout.static_boxes().to_vec();
-        scene.extend(placed.iter().map(|b| brick_box(b, Material::PlacedBrick)));
-        let fixed = scene.len();
-        let waiting = Obb::new(flip_to_brick(&self.layout.pick_pose()), BRICK_GRIP, Material::Brick);
-        let resting = Obb::new(settled.final_pose, BRICK_GRIP, Material::Brick);
-        let mut arm = Vec::new();
+        let mut snapshot = SceneSnapshot::new(&self.layout, placed);
         let (mut rgb, mut depth) = (Vec::new(), Vec::new());
         for (t, f) in trial.frames.iter().enumerate() {
-            scene.truncate(fixed);
-            robot_boxes_into(&self.robot, &self.gripper, &f.joints, &mut arm);
-            scene.extend_from_slice(&arm);
-            if f.gripper_closed {
-                scene.push(carried_brick(&frame_tcp(trial, t)));
+            let brick = if f.gripper_closed {
+                BrickState::Carried(frame_tcp(trial, t))
             } else if t >= release {
-                scene.push(resting);
+                BrickState::Resting(settled.final_pose)
             } else {
-                scene.push(waiting);
-            }
-            renderer.render(&self.camera, &scene);
+                BrickState::OnFeeder
+            };
+            renderer.render(&self.camera, snapshot.at(&self.robot, &self.gripper, &f.joints, brick));
             rgb.push(renderer.rgb().to_vec());
             depth.push(renderer.depth_codes(&self.depth));
         }
@@ -205,9 +197,4 @@ fn frame_tcp(trial: &Trial, t: usize) -> Isometry3<f64> {
         nalgebra::Translation3::new(f.tcp_xyz[0], f.tcp_xyz[1], f.tcp_xyz[2]),
         UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
     )
-}
-
-fn flip_to_brick(tcp: &Isometry3<f64>) -> Isometry3<f64> {
-    let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
-    Isometry3::from_parts(tcp.translation, tcp.rotation * flip)
 }

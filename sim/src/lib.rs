@@ -30,6 +30,8 @@
 //! * [`trial`] — the expert motion of one trial, from home to the retreat after
 //!   placing brick k, time-parameterised into frames within the joint speed
 //!   limits.
+//! * [`snapshot`] — the boxes the camera sees at one instant (scene, placed
+//!   bricks, robot, and the brick on the feeder, carried or resting).
 //! * [`render`] — a z-buffer rasteriser producing aligned RGB and metric depth
 //!   from a pinhole camera.
 //! * [`physics`] — rapier3d settling of a released brick on the floor and the
@@ -47,5 +49,6 @@ pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod shapes;
+pub mod snapshot;
 pub mod trial;
 pub mod wall;

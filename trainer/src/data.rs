@@ -10,8 +10,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use bricklay_schema::features::{ACTION, DEPTH, EE_POSE, RGB, STATE, TARGET_POSE, WALL_PARAMS};
+use bricklay_schema::meta::BricklayMeta;
 use bricklay_schema::robot::RobotDescription;
-use bricklay_schema::{Dataset, Split};
+use bricklay_schema::{Dataset, DesignClass, Split};
 use candle_core::{DType, Device, Tensor};
 
 use crate::rng::SplitMix64;
@@ -97,6 +98,13 @@ pub struct EpisodeData {
     pub action_norm: Vec<f32>,
     /// `len × 4 × height × width` bytes (channel-major per frame).
     pub pixels: Vec<u8>,
+    /// The brick this trial places (its index on the wall).
+    pub brick_index: u32,
+    /// The target TCP pose of the trial (`observation.target_pose` of frame 0:
+    /// xyz in m, quaternion x, y, z, w).
+    pub target_pose: [f64; 7],
+    /// `observation.gripper` per frame: whether the gripper is closed.
+    pub gripper_closed: Vec<bool>,
 }
 
 /// A task (wall design) and its episodes (indices into [`TrainingData::episodes`]).
@@ -104,6 +112,9 @@ pub struct EpisodeData {
 pub struct TaskData {
     pub task_index: u64,
     pub split: Split,
+    pub design_class: DesignClass,
+    /// The wall design vector (`meta/tasks.parquet` `params`).
+    pub params: [f64; 8],
     pub episodes: Vec<usize>,
 }
 
@@ -116,6 +127,10 @@ pub struct TrainingData {
     pub height: usize,
     pub norm: Normaliser,
     pub robot: RobotDescription,
+    /// The dataset's own metadata (`meta/bricklay.json`): camera, gripper, tolerances, config.
+    pub meta: BricklayMeta,
+    /// The factor the frames were box-downscaled by.
+    pub downscale: usize,
     pub content_hash: String,
     pub dataset_version: String,
     /// Whether the frames came from the cache (no GIF was decoded).
@@ -141,7 +156,7 @@ pub struct Batch {
 }
 
 /// Box-downscale one RGB-D frame to `CHANNELS × h × w` bytes (channel-major).
-fn frame_pixels(rgb: &[u8], depth: &[u8], width: usize, factor: usize, out: &mut Vec<u8>) {
+pub fn frame_pixels(rgb: &[u8], depth: &[u8], width: usize, factor: usize, out: &mut Vec<u8>) {
     let (w, h) = (width / factor, (rgb.len() / 3 / width) / factor);
     let area = (factor * factor) as u32;
     for c in 0..CHANNELS {
@@ -294,6 +309,9 @@ impl TrainingData {
                 action: f.action.iter().flatten().copied().collect(),
                 action_norm,
                 pixels,
+                brick_index: row.brick_index,
+                target_pose: std::array::from_fn(|i| f.target_pose.first().map_or(f64::NAN, |p| p[i] as f64)),
+                gripper_closed: f.gripper.iter().map(|&g| g > 0.5).collect(),
             });
         }
         if let (Some(path), false) = (&cache_file, from_cache) {
@@ -305,6 +323,8 @@ impl TrainingData {
             .map(|t| TaskData {
                 task_index: t.task_index,
                 split: t.split,
+                design_class: t.design_class,
+                params: t.params,
                 episodes: episodes
                     .iter()
                     .enumerate()
@@ -320,6 +340,8 @@ impl TrainingData {
             height,
             norm,
             robot: ds.meta.robot.clone(),
+            meta: ds.meta.clone(),
+            downscale,
             content_hash,
             dataset_version: ds.meta.dataset_version.clone(),
             from_cache,

@@ -14,6 +14,10 @@
 //! * [`loss`]: BC + weighted pose loss.
 //! * [`maml`]: functional inner loop (first or second order), Adam, the
 //!   multi-task BC baseline.
+//! * [`rollout`]: open-loop and closed-loop rollouts with the gripper
+//!   activation rule and the tolerance settings.
+//! * [`eval`]: adaptation on held-out tasks, the baselines, scores,
+//!   `eval.json`, `eval.md` and plots.
 //! * [`train()`]: the run — metrics CSV, loss plot, `.safetensors` checkpoints
 //!   with JSON sidecars, resume.
 //!
@@ -38,15 +42,18 @@
 
 pub mod config;
 pub mod data;
+pub mod eval;
 pub mod fk;
 pub mod loss;
 pub mod maml;
 pub mod model;
 pub mod plot;
 pub mod rng;
+pub mod rollout;
 pub mod train;
 
 pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
 pub use data::TrainingData;
+pub use eval::{evaluate, EvalOptions, EvalReport, LoopMode};
 pub use model::Policy;
 pub use train::{train, EpochMetrics, TrainOptions, TrainSummary};

@@ -2,14 +2,14 @@
 //!
 //! The trainer reads datasets only through `bricklay-schema`. `train` meta-trains
 //! a policy (see the library docs); `inspect` shows what the trainer sees of a
-//! dataset. Evaluation is being built.
+//! dataset; `eval` scores a run on held-out walls (open- or closed-loop).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use bricklay_schema::{Dataset, DesignClass, Split};
-use bricklay_trainer::{TrainConfig, TrainOptions};
+use bricklay_trainer::{EvalOptions, LoopMode, TrainConfig, TrainOptions};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -56,8 +56,87 @@ enum Command {
         #[arg(long)]
         cuda: bool,
     },
+    /// Evaluate a run on held-out walls: adapt on `--shots` trials of each task,
+    /// roll out `--rollouts` of the others, score at the dataset's tolerance
+    /// settings. Writes eval.json, eval.md, eval-success.png and eval-errors.png.
+    Eval {
+        /// The run folder (its last checkpoint unless --epoch).
+        #[arg(long)]
+        run: PathBuf,
+        /// The dataset folder.
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long, default_value = "test", value_parser = parse_split)]
+        split: Split,
+        #[arg(long, value_enum, default_value_t = ModeArg::OpenLoop)]
+        mode: ModeArg,
+        /// Trials per task to adapt on.
+        #[arg(long, default_value_t = 5)]
+        shots: usize,
+        /// Trials per task to roll out (of those not used as shots).
+        #[arg(long, default_value_t = 5)]
+        rollouts: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// A multi-task behaviour-cloning run (`mode = "multitask-bc"`) to report beside.
+        #[arg(long)]
+        baseline: Option<PathBuf>,
+        /// The checkpoint epoch of --run [default: the last].
+        #[arg(long)]
+        epoch: Option<usize>,
+        /// Output folder [default: the run folder].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Decoded-frame cache folder (as for train).
+        #[arg(long)]
+        cache_dir: Option<PathBuf>,
+    },
     /// Print the default config as TOML.
     Config,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ModeArg {
+    /// Recorded observations, the policy's own joint state (the paper's evaluation).
+    OpenLoop,
+    /// The simulator renders the policy's own motion, with collisions and physics.
+    ClosedLoop,
+}
+
+fn parse_split(s: &str) -> Result<Split, String> {
+    Split::ALL
+        .into_iter()
+        .find(|x| x.to_string() == s)
+        .ok_or_else(|| format!("`{s}` is not a partition (allowed: train, val, test)"))
+}
+
+fn eval(opts: EvalOptions) -> anyhow::Result<()> {
+    let out = opts.out.clone().unwrap_or_else(|| opts.run.clone());
+    let report = bricklay_trainer::evaluate(&opts)?;
+    let names: Vec<String> =
+        report.tolerances.iter().map(|t| format!("{} {}mm/{}°", t.name, t.position_mm, t.yaw_deg)).collect();
+    println!(
+        "{} on {} {} tasks, {} shots, {} rollouts each",
+        report.mode.as_str(),
+        report.policies.first().map_or(0, |p| p.tasks.len()),
+        report.split,
+        report.shots,
+        report.rollouts
+    );
+    print!("{:<14}", "policy");
+    for n in &names {
+        print!(" {n:>22}");
+    }
+    println!();
+    for p in &report.policies {
+        print!("{:<14}", p.name);
+        for s in &p.settings {
+            print!(" {:>21.1}%", 100.0 * s.mean_success);
+        }
+        println!();
+    }
+    println!("report {} and {}", out.join("eval.json").display(), out.join("eval.md").display());
+    Ok(())
 }
 
 fn default_cache_dir(run: &std::path::Path) -> PathBuf {
@@ -138,6 +217,27 @@ fn main() -> ExitCode {
         Command::Inspect { dataset } => inspect(dataset),
         Command::Train { dataset, out, config, epochs, seed, resume, cache_dir, cuda } => {
             train(dataset, out, config, epochs, seed, resume, cache_dir, cuda)
+        }
+        Command::Eval { run, dataset, split, mode, shots, rollouts, seed, baseline, epoch, out, cache_dir } => {
+            let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
+            let mode = match mode {
+                ModeArg::OpenLoop => LoopMode::OpenLoop,
+                ModeArg::ClosedLoop => LoopMode::ClosedLoop,
+            };
+            eval(EvalOptions {
+                run,
+                dataset,
+                split,
+                mode,
+                shots,
+                rollouts,
+                seed,
+                baseline,
+                epoch,
+                out,
+                cache_dir,
+                progress: true,
+            })
         }
         Command::Config => {
             print!("{}", TrainConfig::default().to_toml());

@@ -78,6 +78,10 @@ pub struct CheckpointMeta {
     pub config: TrainConfig,
     pub dataset_content_hash: String,
     pub dataset_version: String,
+    /// The dataset's `schema_version` (what its features mean).
+    pub dataset_schema_version: u64,
+    /// Width of the low-dimensional input the policy was trained on.
+    pub low_dim: usize,
     pub image_width: usize,
     pub image_height: usize,
     pub parameters: usize,
@@ -394,6 +398,8 @@ fn run_epochs(
             config: cfg.clone(),
             dataset_content_hash: data.content_hash.clone(),
             dataset_version: data.dataset_version.clone(),
+            dataset_schema_version: data.meta.schema_version,
+            low_dim: crate::data::LOW_DIM,
             image_width: data.width,
             image_height: data.height,
             parameters: policy.num_parameters(),

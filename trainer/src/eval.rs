@@ -1,0 +1,583 @@
+//! Evaluation on unseen walls (DESIGN §4): for each task of a partition, adapt
+//! on `shots` trials with the run's inner loop, then roll out `rollouts` of the
+//! remaining trials open-loop or closed-loop ([`crate::rollout`]) and score them
+//! at every tolerance setting of the dataset.
+//!
+//! Policies reported, each on the same support and rollout trials:
+//!
+//! * `maml` — the run's meta-learned initialisation adapted on the shots;
+//! * `meta-init` — the same initialisation without adaptation;
+//! * with a baseline run (multi-task behaviour cloning, `mode = "multitask-bc"`):
+//!   `multitask-bc` (as trained) and `bc-finetuned` (fine-tuned on the same
+//!   shots with the main run's inner loop: same steps and learning rate);
+//! * `expert` — the recorded expert increments replayed, the upper bound (in
+//!   open loop it succeeds by construction; in closed loop it checks the world).
+//!
+//! The choice of support and rollout trials of a task comes from
+//! `(seed, task index)`; nothing else is random, so the same run, dataset and
+//! seed (and thread count) give an identical `eval.json`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use bricklay_schema::kinematics::Joints;
+use bricklay_schema::meta::Tolerance;
+use bricklay_schema::Split;
+use candle_core::{DType, Device, Tensor};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use crate::config::Mode;
+use crate::data::{Pick, TaskData, TrainingData, CHANNELS, LOW_DIM};
+use crate::fk::TensorFk;
+use crate::loss::Loss;
+use crate::maml::Learner;
+use crate::model::Policy;
+use crate::rng::SplitMix64;
+use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, SimWorld, StepInputs};
+use crate::train::{last_checkpoint_epoch, load_policy_params, read_checkpoint_meta, CheckpointMeta};
+
+const TAG_EVAL: u64 = 0xE7A1;
+
+/// How the rollouts see the world.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoopMode {
+    /// Recorded observations; the policy's own joint state (the paper's).
+    OpenLoop,
+    /// The simulator renders what the policy's motion produces, with collisions and physics.
+    ClosedLoop,
+}
+
+impl LoopMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LoopMode::OpenLoop => "open-loop",
+            LoopMode::ClosedLoop => "closed-loop",
+        }
+    }
+}
+
+/// What to evaluate, on what, into where.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// The run folder (its last checkpoint, or `epoch`).
+    pub run: PathBuf,
+    pub dataset: PathBuf,
+    pub split: Split,
+    pub mode: LoopMode,
+    pub shots: usize,
+    pub rollouts: usize,
+    pub seed: u64,
+    /// A multi-task behaviour-cloning run to report beside.
+    pub baseline: Option<PathBuf>,
+    /// The checkpoint epoch (default: the last).
+    pub epoch: Option<usize>,
+    /// Where `eval.json`, `eval.md` and the plots go (default: the run folder).
+    pub out: Option<PathBuf>,
+    pub cache_dir: Option<PathBuf>,
+    pub progress: bool,
+}
+
+/// Summary of a distribution.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Distribution {
+    pub count: usize,
+    pub mean: f64,
+    pub median: f64,
+    pub p90: f64,
+    pub max: f64,
+}
+
+impl Distribution {
+    pub fn of(values: &[f64]) -> Option<Self> {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        Some(Self {
+            count: v.len(),
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+            median: q(0.5),
+            p90: q(0.9),
+            max: q(1.0),
+        })
+    }
+}
+
+/// Position and yaw error distributions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorSummary {
+    pub position_mm: Option<Distribution>,
+    pub yaw_deg: Option<Distribution>,
+}
+
+/// The score at one tolerance setting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SettingScore {
+    pub tolerance: String,
+    pub position_mm: f64,
+    pub yaw_deg: f64,
+    /// Mean over tasks of the per-task success factor.
+    pub mean_success: f64,
+    /// Errors of the placements that happened (TCP at release, or the settled brick).
+    pub placement_errors: ErrorSummary,
+    /// How the rollouts ended: (ending, count).
+    pub endings: Vec<(String, usize)>,
+}
+
+/// One task's result for one policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskResult {
+    pub task_index: u64,
+    pub design_class: String,
+    pub support_episodes: Vec<u64>,
+    /// Success factor (fraction of rollouts placed) per setting, in the tolerances' order.
+    pub success: Vec<f64>,
+    pub rollouts: Vec<RolloutResult>,
+}
+
+/// One policy's results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyResult {
+    pub name: String,
+    pub description: String,
+    pub settings: Vec<SettingScore>,
+    /// The TCP's closest approach to the target while holding the brick.
+    pub closest_approach: ErrorSummary,
+    pub tasks: Vec<TaskResult>,
+}
+
+/// The checkpoint evaluated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointRef {
+    pub epoch: usize,
+    pub mode: Mode,
+    pub seed: u64,
+    pub dataset_content_hash: String,
+    pub inner_steps: usize,
+    pub inner_lr: f64,
+}
+
+/// `eval.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub format: String,
+    pub format_version: u32,
+    pub mode: LoopMode,
+    pub split: Split,
+    pub shots: usize,
+    pub rollouts: usize,
+    pub seed: u64,
+    pub dataset_content_hash: String,
+    pub dataset_version: String,
+    pub checkpoint: CheckpointRef,
+    pub baseline: Option<CheckpointRef>,
+    pub tolerances: Vec<Tolerance>,
+    pub policies: Vec<PolicyResult>,
+    pub warnings: Vec<String>,
+}
+
+/// A policy at fixed parameters as a [`Controller`].
+struct PolicyController<'a> {
+    policy: &'a Policy,
+    loss: &'a Loss,
+    params: Vec<Tensor>,
+    device: &'a Device,
+}
+
+impl Controller for PolicyController<'_> {
+    fn increments(&mut self, inputs: &StepInputs) -> Result<Vec<Joints>> {
+        let n = inputs.rows.len();
+        let (h, w) = (self.policy.height, self.policy.width);
+        let images = Tensor::from_slice(inputs.images, (n, CHANNELS, h, w), &Device::Cpu)?.to_device(self.device)?;
+        let low = Tensor::from_slice(inputs.low_dim, (n, LOW_DIM), &Device::Cpu)?.to_device(self.device)?;
+        let pred = self.policy.forward(&self.params, &images, &low)?;
+        let a: Vec<Vec<f32>> = self.loss.increments(&pred)?.to_device(&Device::Cpu)?.to_vec2()?;
+        Ok(a.into_iter().map(|r| std::array::from_fn(|j| r[j] as f64)).collect())
+    }
+}
+
+/// A loaded checkpoint.
+struct Loaded {
+    meta: CheckpointMeta,
+    learner: Learner,
+    params: Vec<Tensor>,
+}
+
+fn load(
+    run: &Path,
+    epoch: Option<usize>,
+    data: &TrainingData,
+    device: &Device,
+    warnings: &mut Vec<String>,
+) -> Result<Loaded> {
+    let epoch = match epoch {
+        Some(e) => e,
+        None => last_checkpoint_epoch(run).with_context(|| format!("--run {}: no checkpoint in it", run.display()))?,
+    };
+    let meta = read_checkpoint_meta(run, epoch)?;
+    let sidecar = crate::train::checkpoint_paths(run, epoch).1;
+    if meta.dataset_schema_version != data.meta.schema_version {
+        bail!(
+            "{}: the checkpoint was trained on schema_version {} data; the dataset has schema_version {} (allowed: {})",
+            sidecar.display(),
+            meta.dataset_schema_version,
+            data.meta.schema_version,
+            meta.dataset_schema_version
+        );
+    }
+    if meta.low_dim != LOW_DIM || (meta.image_width, meta.image_height) != (data.width, data.height) {
+        bail!(
+            "{}: the checkpoint's inputs ({}×{} images, {} low-dimensional values) do not match the dataset's \
+             ({}×{} at image_downscale {}, {LOW_DIM})",
+            sidecar.display(),
+            meta.image_width,
+            meta.image_height,
+            meta.low_dim,
+            data.width,
+            data.height,
+            meta.config.image_downscale
+        );
+    }
+    if meta.dataset_content_hash != data.content_hash {
+        let w = format!(
+            "warning: {} was trained on a dataset with content hash {}; this dataset's is {}",
+            sidecar.display(),
+            meta.dataset_content_hash,
+            data.content_hash
+        );
+        eprintln!("{w}");
+        warnings.push(w);
+    }
+    let policy = Policy::new(&meta.config.policy, data.width, data.height)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", sidecar.display()))?;
+    let (params, _, _) = load_policy_params(run, epoch, &policy, device)?;
+    let loss = Loss::new(&meta.config, TensorFk::new(&data.robot), &data.norm.action);
+    let learner = Learner::new(policy, loss, &meta.config);
+    Ok(Loaded { meta, learner, params })
+}
+
+fn checkpoint_ref(m: &CheckpointMeta) -> CheckpointRef {
+    CheckpointRef {
+        epoch: m.epoch,
+        mode: m.config.mode,
+        seed: m.seed,
+        dataset_content_hash: m.dataset_content_hash.clone(),
+        inner_steps: m.config.inner_steps,
+        inner_lr: m.config.inner_lr,
+    }
+}
+
+/// Support and rollout episodes of a task (indices into `data.episodes`).
+fn choose_trials(task: &TaskData, shots: usize, rollouts: usize, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let mut rng = SplitMix64::derive(seed, &[TAG_EVAL, task.task_index]);
+    let chosen = rng.choose(task.episodes.len(), shots + rollouts);
+    let pick = |s: &[usize]| {
+        let mut v: Vec<usize> = s.iter().map(|&k| task.episodes[k]).collect();
+        v.sort_unstable();
+        v
+    };
+    (pick(&chosen[..shots]), pick(&chosen[shots..]))
+}
+
+/// Evaluate, write `eval.json`, `eval.md`, `eval-success.png` and
+/// `eval-errors.png`, and return the report.
+pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
+    if opts.shots == 0 || opts.rollouts == 0 {
+        bail!("--shots {} --rollouts {}: both must be at least 1", opts.shots, opts.rollouts);
+    }
+    let epoch_of = |run: &Path| -> Result<usize> {
+        match opts.epoch.filter(|_| run == opts.run) {
+            Some(e) => Ok(e),
+            None => last_checkpoint_epoch(run).with_context(|| format!("{}: no checkpoint in it", run.display())),
+        }
+    };
+    let main_meta = read_checkpoint_meta(&opts.run, epoch_of(&opts.run)?)?;
+    let data = TrainingData::load(&opts.dataset, main_meta.config.image_downscale, opts.cache_dir.as_deref())?;
+    let tasks = data.tasks_in(opts.split);
+    if tasks.is_empty() {
+        bail!("dataset {}: the {} partition has no tasks", opts.dataset.display(), opts.split);
+    }
+    for t in &tasks {
+        if t.episodes.len() <= opts.shots {
+            bail!(
+                "--shots {}: {} task {} has {} trials; it needs at least one more than the shots to roll out",
+                opts.shots,
+                opts.split,
+                t.task_index,
+                t.episodes.len()
+            );
+        }
+    }
+    let tolerances = data.meta.tolerances.clone();
+    if tolerances.is_empty() {
+        bail!("meta/bricklay.json lists no tolerance settings");
+    }
+    let sim = match opts.mode {
+        LoopMode::ClosedLoop => Some(SimWorld::from_dataset(&data)?),
+        LoopMode::OpenLoop => None,
+    };
+    let device = Device::Cpu;
+    let mut warnings = Vec::new();
+    let main = load(&opts.run, Some(main_meta.epoch), &data, &device, &mut warnings)?;
+    let baseline = match &opts.baseline {
+        Some(run) => {
+            let b = load(run, Some(epoch_of(run)?), &data, &device, &mut warnings)?;
+            if b.meta.config.mode != Mode::MultitaskBc {
+                bail!("--baseline {}: its mode is {:?}, expected multitask-bc", run.display(), b.meta.config.mode);
+            }
+            Some(b)
+        }
+        None => None,
+    };
+    let out = opts.out.clone().unwrap_or_else(|| opts.run.clone());
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+
+    // (name, description, parameters source, adapt?)
+    let mut policies: Vec<(&str, String, Option<&Loaded>, bool)> = vec![
+        ("maml", format!("the run's initialisation adapted on {} shots", opts.shots), Some(&main), true),
+        ("meta-init", "the run's initialisation without adaptation".into(), Some(&main), false),
+    ];
+    if main.meta.config.mode == Mode::MultitaskBc {
+        policies[0].0 = "bc-finetuned";
+        policies[1].0 = "multitask-bc";
+    }
+    if let Some(b) = &baseline {
+        policies.push(("multitask-bc", "multi-task behaviour cloning, no adaptation".into(), Some(b), false));
+        policies.push((
+            "bc-finetuned",
+            format!("multi-task behaviour cloning fine-tuned on the {} shots with the run's inner loop", opts.shots),
+            Some(b),
+            true,
+        ));
+    }
+    policies.push(("expert", "the recorded expert increments replayed".into(), None, false));
+
+    let bar =
+        if opts.progress { ProgressBar::new((policies.len() * tasks.len()) as u64) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} task rollouts {msg}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    let run_all = || -> Result<Vec<PolicyResult>> {
+        let mut results = Vec::new();
+        for (name, description, source, adapt) in &policies {
+            bar.set_message(name.to_string());
+            let mut task_results = Vec::new();
+            for task in &tasks {
+                let (support, roll) = choose_trials(task, opts.shots, opts.rollouts, opts.seed);
+                let rollouts = match source {
+                    None => run_rollouts(&mut ExpertReplay(&data), &data, sim.as_ref(), task, &roll, &tolerances)?,
+                    Some(src) => {
+                        let params = if *adapt {
+                            let picks: Vec<Pick> =
+                                support.iter().flat_map(|&e| (0..data.episodes[e].len).map(move |t| (e, t))).collect();
+                            let batch = data.batch(&picks, DType::F32, &device)?;
+                            // The main run's inner loop (also for fine-tuning the baseline).
+                            let mut learner = src.learner.clone();
+                            learner.inner_steps = main.learner.inner_steps;
+                            learner.inner_lr = main.learner.inner_lr;
+                            learner.first_order = true;
+                            learner.adapt(&src.params, &batch)?.0.into_iter().map(|t| t.detach()).collect()
+                        } else {
+                            src.params.clone()
+                        };
+                        let mut ctrl = PolicyController {
+                            policy: &src.learner.policy,
+                            loss: &src.learner.loss,
+                            params,
+                            device: &device,
+                        };
+                        run_rollouts(&mut ctrl, &data, sim.as_ref(), task, &roll, &tolerances)?
+                    }
+                };
+                let success = (0..tolerances.len())
+                    .map(|s| rollouts.iter().filter(|r| r.settings[s].success).count() as f64 / rollouts.len() as f64)
+                    .collect();
+                task_results.push(TaskResult {
+                    task_index: task.task_index,
+                    design_class: task.design_class.as_str().to_string(),
+                    support_episodes: support.iter().map(|&e| data.episodes[e].episode_index).collect(),
+                    success,
+                    rollouts,
+                });
+                bar.inc(1);
+            }
+            results.push(summarise(name, description, &tolerances, task_results));
+        }
+        Ok(results)
+    };
+    // Adaptation needs the adapted values only, so it is first order whatever the run trained with.
+    let results = run_all()?;
+    bar.finish_and_clear();
+    let report = EvalReport {
+        format: "bricklay-trainer eval".into(),
+        format_version: 1,
+        mode: opts.mode,
+        split: opts.split,
+        shots: opts.shots,
+        rollouts: opts.rollouts,
+        seed: opts.seed,
+        dataset_content_hash: data.content_hash.clone(),
+        dataset_version: data.dataset_version.clone(),
+        checkpoint: checkpoint_ref(&main.meta),
+        baseline: baseline.as_ref().map(|b| checkpoint_ref(&b.meta)),
+        tolerances,
+        policies: results,
+        warnings,
+    };
+    write_outputs(&out, &report)?;
+    Ok(report)
+}
+
+fn run_rollouts(
+    ctrl: &mut dyn Controller,
+    data: &TrainingData,
+    sim: Option<&SimWorld>,
+    task: &TaskData,
+    episodes: &[usize],
+    tolerances: &[Tolerance],
+) -> Result<Vec<RolloutResult>> {
+    match sim {
+        None => open_loop(ctrl, data, episodes, tolerances),
+        Some(sim) => closed_loop(ctrl, data, sim, task, episodes, tolerances),
+    }
+}
+
+fn summarise(name: &str, description: &str, tolerances: &[Tolerance], tasks: Vec<TaskResult>) -> PolicyResult {
+    let rollouts: Vec<&RolloutResult> = tasks.iter().flat_map(|t| t.rollouts.iter()).collect();
+    let errors = |v: Vec<crate::rollout::PoseError>| ErrorSummary {
+        position_mm: Distribution::of(&v.iter().map(|e| e.position_mm).collect::<Vec<_>>()),
+        yaw_deg: Distribution::of(&v.iter().map(|e| e.yaw_deg).collect::<Vec<_>>()),
+    };
+    let settings = tolerances
+        .iter()
+        .enumerate()
+        .map(|(s, tol)| {
+            let mut endings: Vec<(String, usize)> = Vec::new();
+            for r in &rollouts {
+                let key = serde_json::to_value(r.settings[s].ending)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_string))
+                    .unwrap_or_default();
+                match endings.iter_mut().find(|(k, _)| *k == key) {
+                    Some((_, n)) => *n += 1,
+                    None => endings.push((key, 1)),
+                }
+            }
+            endings.sort();
+            SettingScore {
+                tolerance: tol.name.clone(),
+                position_mm: tol.position_mm,
+                yaw_deg: tol.yaw_deg,
+                mean_success: tasks.iter().map(|t| t.success[s]).sum::<f64>() / tasks.len() as f64,
+                placement_errors: errors(rollouts.iter().filter_map(|r| r.settings[s].error).collect()),
+                endings,
+            }
+        })
+        .collect();
+    PolicyResult {
+        name: name.to_string(),
+        description: description.to_string(),
+        settings,
+        closest_approach: errors(rollouts.iter().filter_map(|r| r.closest).collect()),
+        tasks,
+    }
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+}
+
+fn write_outputs(out: &Path, report: &EvalReport) -> Result<()> {
+    write_atomic(&out.join("eval.json"), (serde_json::to_string_pretty(report)? + "\n").as_bytes())?;
+    write_atomic(&out.join("eval.md"), markdown(report).as_bytes())?;
+    crate::plot::eval_plots(out, report).with_context(|| format!("writing the plots in {}", out.display()))?;
+    Ok(())
+}
+
+fn pct(v: f64) -> String {
+    format!("{:.1} %", 100.0 * v)
+}
+
+fn dist(d: &Option<Distribution>) -> String {
+    match d {
+        Some(d) => format!("{:.1} / {:.1}", d.median, d.p90),
+        None => "–".into(),
+    }
+}
+
+/// `eval.md`: the tables of a report.
+pub fn markdown(r: &EvalReport) -> String {
+    let mut s = format!(
+        "# Evaluation: {} on the {} partition\n\n\
+         Checkpoint epoch {} ({:?}, seed {}), {} shots, {} rollouts per task, seed {}; dataset {} (content hash {}).\n\n",
+        r.mode.as_str(),
+        r.split,
+        r.checkpoint.epoch,
+        r.checkpoint.mode,
+        r.checkpoint.seed,
+        r.shots,
+        r.rollouts,
+        r.seed,
+        r.dataset_version,
+        &r.dataset_content_hash[..r.dataset_content_hash.len().min(16)]
+    );
+    let head: Vec<String> =
+        r.tolerances.iter().map(|t| format!("{} ({} mm / {}°)", t.name, t.position_mm, t.yaw_deg)).collect();
+    s += "## Success (mean over tasks of the fraction of rollouts placed)\n\n";
+    s += &format!("| policy | {} |\n|---|{}\n", head.join(" | "), "---|".repeat(head.len()));
+    for p in &r.policies {
+        let v: Vec<String> = p.settings.iter().map(|x| pct(x.mean_success)).collect();
+        s += &format!("| {} | {} |\n", p.name, v.join(" | "));
+    }
+    s += "\n## Errors (median / 90th percentile)\n\n";
+    s += "Closest approach: the TCP's smallest distance to the target while holding the brick, and its yaw \
+          error there. Placement: at the release (open loop: the TCP; closed loop: the brick at rest), \
+          at the last setting.\n\n";
+    s += "| policy | closest: position mm | closest: yaw ° | placement: position mm | placement: yaw ° |\n\
+          |---|---|---|---|---|\n";
+    for p in &r.policies {
+        let last = p.settings.last();
+        s += &format!(
+            "| {} | {} | {} | {} | {} |\n",
+            p.name,
+            dist(&p.closest_approach.position_mm),
+            dist(&p.closest_approach.yaw_deg),
+            last.map_or("–".into(), |x| dist(&x.placement_errors.position_mm)),
+            last.map_or("–".into(), |x| dist(&x.placement_errors.yaw_deg)),
+        );
+    }
+    s += "\n## How rollouts ended\n\n| policy | setting | endings |\n|---|---|---|\n";
+    for p in &r.policies {
+        for x in &p.settings {
+            let e: Vec<String> = x.endings.iter().map(|(k, n)| format!("{k} {n}")).collect();
+            s += &format!("| {} | {} | {} |\n", p.name, x.tolerance, e.join(", "));
+        }
+    }
+    if let Some(p) = r.policies.first() {
+        s += &format!(
+            "\n## Per task ({})\n\n| task | class | {} |\n|---|---|{}\n",
+            p.name,
+            r.tolerances.iter().map(|t| t.name.as_str()).collect::<Vec<_>>().join(" | "),
+            "---|".repeat(r.tolerances.len())
+        );
+        for t in &p.tasks {
+            let v: Vec<String> = t.success.iter().map(|&x| pct(x)).collect();
+            s += &format!("| {} | {} | {} |\n", t.task_index, t.design_class, v.join(" | "));
+        }
+    }
+    s += "\nPlots: `eval-success.png` (per-task success at each setting, one panel per setting, one bar per \
+          policy in the order of the first table) and `eval-errors.png` (histograms of the closest-approach \
+          position and yaw errors, tolerances as vertical lines).\n";
+    for w in &r.warnings {
+        s += &format!("\n> {w}\n");
+    }
+    s
+}

@@ -1,0 +1,464 @@
+//! Rollouts of a controller on recorded trials: open-loop (the paper's) and
+//! closed-loop (in the simulator), with the gripper activation rule and the
+//! tolerance settings of DESIGN §2.
+//!
+//! A rollout of an episode of length `T` starts at the recorded first joint
+//! state `q₀` and takes `T − 1` steps `q_{t+1} = q_t + a_t`, `a_t` the
+//! controller's joint increment. The low-dimensional input of step `t` is the
+//! recorded wall parameters and target pose with the controller's own TCP pose
+//! `FK(q_t)` and joint state `q_t` (normalised as in training).
+//!
+//! * **Open-loop**: the image of step `t` is the recorded frame `t`. The brick
+//!   is held while the recorded gripper is closed; the gripper opens the first
+//!   time, while the brick is held, the TCP `FK(q_{t+1})` is within a setting's
+//!   position and yaw tolerance of the target, and that placement succeeds.
+//! * **Closed-loop**: the image is rendered from the rollout's own state (robot
+//!   at `q_t`, the brick on the feeder, carried or at rest), quantised exactly
+//!   as the dataset's GIFs are. The gripper closes the first time the TCP is
+//!   within the setting's tolerance of the pick pose, and opens the first time,
+//!   holding the brick, it is within tolerance of the target; the released brick
+//!   (brick frame at the TCP) is settled by physics with the dataset's settle
+//!   config, and the placement succeeds when the brick at rest is within the
+//!   tolerance of the design's brick pose. Every step is collision-checked along
+//!   the joint-space edge (subdivided as the planner's edges are); a contact
+//!   under both the grasp and the place rules of [`CheckPhase`] (the most
+//!   permissive of the expert's rules: the feeder may be touched, the brick may
+//!   rest on the bricks below, 1 cm clearance elsewhere) ends the rollout as a
+//!   failure. The rollout ends at the release.
+//!
+//! Errors: the position error is the distance between TCP and target (open
+//! loop) or between the settled brick's centre and the design's (closed loop);
+//! the yaw error is the angle between the horizontal directions of the two x
+//! axes, modulo a half turn (a brick is symmetric under it).
+
+use anyhow::{bail, Context, Result};
+use bricklay_schema::camera::DepthQuantisation;
+use bricklay_schema::kinematics::{pose_to_isometry, tcp_pose, to_xyz_quat, Joints};
+use bricklay_schema::meta::{GripperDescription, Tolerance};
+use bricklay_schema::robot::PoseXyzQuat;
+use bricklay_schema::video::quantise_rgb;
+use bricklay_sim::collision::{CheckPhase, CollisionWorld};
+use bricklay_sim::physics::{settle, SettleConfig};
+use bricklay_sim::render::{Camera, Renderer};
+use bricklay_sim::scene::SceneLayout;
+use bricklay_sim::snapshot::{brick_frame_at_tcp, BrickState, SceneSnapshot};
+use bricklay_sim::wall::WallParams;
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+use crate::data::{frame_pixels, TaskData, TrainingData, CHANNELS, LOW_DIM};
+
+/// What a controller sees at one step of a batch of rollouts.
+pub struct StepInputs<'a> {
+    /// `[B, 4, H, W]` in [0, 1], flattened.
+    pub images: &'a [f32],
+    /// `[B, LOW_DIM]` normalised, flattened.
+    pub low_dim: &'a [f32],
+    /// For each row: the episode (index into [`TrainingData::episodes`]) and the step.
+    pub rows: &'a [(usize, usize)],
+}
+
+/// Something that chooses joint increments: a policy, or the expert's recording.
+pub trait Controller {
+    /// Joint increments (rad), one per row of `inputs`.
+    fn increments(&mut self, inputs: &StepInputs) -> Result<Vec<Joints>>;
+}
+
+/// Replays the recorded expert increments (a test oracle and an upper bound).
+pub struct ExpertReplay<'a>(pub &'a TrainingData);
+
+impl Controller for ExpertReplay<'_> {
+    fn increments(&mut self, inputs: &StepInputs) -> Result<Vec<Joints>> {
+        Ok(inputs
+            .rows
+            .iter()
+            .map(|&(e, t)| std::array::from_fn(|j| self.0.episodes[e].action[t * 6 + j] as f64))
+            .collect())
+    }
+}
+
+/// Position and yaw error of a pose against a target.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseError {
+    pub position_mm: f64,
+    pub yaw_deg: f64,
+}
+
+impl PoseError {
+    /// Error of `pose` against `target` (see the module docs).
+    pub fn between(pose: &Isometry3<f64>, target: &Isometry3<f64>) -> Self {
+        let d = pose.translation.vector - target.translation.vector;
+        let yaw = |iso: &Isometry3<f64>| {
+            let x = iso.rotation * nalgebra::Vector3::x();
+            x.y.atan2(x.x)
+        };
+        let half = std::f64::consts::PI;
+        let mut e = (yaw(pose) - yaw(target)).rem_euclid(half);
+        if e > half / 2.0 {
+            e = half - e;
+        }
+        Self { position_mm: d.norm() * 1000.0, yaw_deg: e.to_degrees() }
+    }
+
+    pub fn within(&self, tol: &Tolerance) -> bool {
+        self.position_mm <= tol.position_mm && self.yaw_deg <= tol.yaw_deg
+    }
+}
+
+/// How a rollout ended at one tolerance setting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Ending {
+    /// Released and placed within tolerance.
+    Placed,
+    /// Released (closed loop), but the brick came to rest outside the tolerance.
+    Misplaced,
+    /// Never within tolerance of the target while holding the brick.
+    NoRelease,
+    /// Never within tolerance of the pick pose (closed loop).
+    NotGrasped,
+    /// Hit something (closed loop).
+    Collision,
+    /// The released brick could not be simulated (closed loop).
+    PhysicsFailed,
+}
+
+/// One rollout at one tolerance setting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SettingResult {
+    pub tolerance: String,
+    pub success: bool,
+    pub ending: Ending,
+    /// The frame at which the gripper opened (or the collision happened).
+    pub frame: Option<usize>,
+    /// The placement error: the TCP's at the release (open loop) or the settled
+    /// brick's (closed loop).
+    pub error: Option<PoseError>,
+    /// What was hit (closed loop).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub contact: Option<String>,
+}
+
+/// One rollout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RolloutResult {
+    pub episode_index: u64,
+    pub steps: usize,
+    /// The TCP's closest approach to the target while holding the brick (open
+    /// loop; in closed loop, of the rollout at the first setting), and its frame.
+    pub closest: Option<PoseError>,
+    pub closest_frame: Option<usize>,
+    /// One per tolerance setting, in the dataset's order.
+    pub settings: Vec<SettingResult>,
+}
+
+/// Normalised low-dimensional input of episode `e` at step `t` with the
+/// controller's own joint state `q`.
+fn low_dim_input(data: &TrainingData, e: usize, t: usize, q: &Joints, out: &mut Vec<f32>) {
+    let ep = &data.episodes[e];
+    let t = t.min(ep.len - 1);
+    let rec = &ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM];
+    let (xyz, quat) = to_xyz_quat(&tcp_pose(&data.robot, q));
+    let pose: Vec<f32> = xyz.iter().chain(quat.iter()).map(|&v| v as f32).collect();
+    let qf: Vec<f32> = q.iter().map(|&v| v as f32).collect();
+    let norm = &data.norm;
+    out.extend_from_slice(&rec[..8]);
+    let n = |f: &crate::data::FeatureNorm, v: &[f32], out: &mut Vec<f32>| {
+        out.extend(v.iter().zip(f.mean.iter().zip(&f.std)).map(|(v, (m, s))| (v - m) / s))
+    };
+    n(&norm.ee_pose, &pose, out);
+    out.extend_from_slice(&rec[15..22]);
+    n(&norm.state, &qf, out);
+}
+
+fn start_state(data: &TrainingData, e: usize) -> Joints {
+    std::array::from_fn(|j| data.episodes[e].q[j] as f64)
+}
+
+fn target_of(data: &TrainingData, e: usize) -> Isometry3<f64> {
+    let p = data.episodes[e].target_pose;
+    pose_to_isometry(&PoseXyzQuat { xyz: [p[0], p[1], p[2]], quat: [p[3], p[4], p[5], p[6]] })
+}
+
+fn add(q: &Joints, a: &Joints) -> Joints {
+    std::array::from_fn(|j| q[j] + a[j])
+}
+
+/// Open-loop rollouts of `episodes` (indices into [`TrainingData::episodes`]).
+pub fn open_loop(
+    ctrl: &mut dyn Controller,
+    data: &TrainingData,
+    episodes: &[usize],
+    tolerances: &[Tolerance],
+) -> Result<Vec<RolloutResult>> {
+    let frame = CHANNELS * data.width * data.height;
+    let mut q: Vec<Joints> = episodes.iter().map(|&e| start_state(data, e)).collect();
+    let targets: Vec<Isometry3<f64>> = episodes.iter().map(|&e| target_of(data, e)).collect();
+    let mut out: Vec<RolloutResult> = episodes
+        .iter()
+        .map(|&e| RolloutResult {
+            episode_index: data.episodes[e].episode_index,
+            steps: data.episodes[e].len - 1,
+            closest: None,
+            closest_frame: None,
+            settings: tolerances
+                .iter()
+                .map(|t| SettingResult {
+                    tolerance: t.name.clone(),
+                    success: false,
+                    ending: Ending::NoRelease,
+                    frame: None,
+                    error: None,
+                    contact: None,
+                })
+                .collect(),
+        })
+        .collect();
+    let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
+    let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for t in 0..longest.saturating_sub(1) {
+        images.clear();
+        low.clear();
+        rows.clear();
+        who.clear();
+        for (r, &e) in episodes.iter().enumerate() {
+            let ep = &data.episodes[e];
+            if t + 1 >= ep.len {
+                continue;
+            }
+            images.extend(ep.pixels[t * frame..(t + 1) * frame].iter().map(|&p| p as f32 / 255.0));
+            low_dim_input(data, e, t, &q[r], &mut low);
+            rows.push((e, t));
+            who.push(r);
+        }
+        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows })?;
+        for (k, &r) in who.iter().enumerate() {
+            q[r] = add(&q[r], &a[k]);
+            if !data.episodes[episodes[r]].gripper_closed[t] {
+                continue;
+            }
+            let err = PoseError::between(&tcp_pose(&data.robot, &q[r]), &targets[r]);
+            let res = &mut out[r];
+            if res.closest.is_none_or(|c| err.position_mm < c.position_mm) {
+                res.closest = Some(err);
+                res.closest_frame = Some(t + 1);
+            }
+            for (s, tol) in res.settings.iter_mut().zip(tolerances) {
+                if s.frame.is_none() && err.within(tol) {
+                    *s = SettingResult {
+                        tolerance: tol.name.clone(),
+                        success: true,
+                        ending: Ending::Placed,
+                        frame: Some(t + 1),
+                        error: Some(err),
+                        contact: None,
+                    };
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The simulated world of a dataset, for closed-loop rollouts: its scene layout
+/// and physics settings (the `scene` and `settle` sections of the recorded
+/// generator config, both simulator types), gripper, camera and depth encoding.
+#[derive(Debug, Clone)]
+pub struct SimWorld {
+    pub layout: SceneLayout,
+    pub settle: SettleConfig,
+    pub gripper: GripperDescription,
+    pub camera: Camera,
+    pub depth: DepthQuantisation,
+    pub full_width: usize,
+    pub full_height: usize,
+}
+
+impl SimWorld {
+    pub fn from_dataset(data: &TrainingData) -> Result<Self> {
+        let meta = &data.meta;
+        let section = |key: &str| {
+            meta.config.get(key).cloned().with_context(|| {
+                format!("meta/bricklay.json: the recorded config has no `{key}` section (closed-loop needs it)")
+            })
+        };
+        let layout: SceneLayout = serde_json::from_value(section("scene")?)
+            .context("meta/bricklay.json: `config.scene` is not a scene layout")?;
+        let settle: SettleConfig = serde_json::from_value(section("settle")?)
+            .context("meta/bricklay.json: `config.settle` is not a settle config")?;
+        let k = &meta.camera.intrinsics;
+        let camera = layout.camera(k.width, k.height);
+        if camera.intrinsics != *k {
+            bail!("meta/bricklay.json: the camera intrinsics differ from the scene layout's camera");
+        }
+        Ok(Self {
+            layout,
+            settle,
+            gripper: meta.gripper.clone(),
+            camera,
+            depth: meta.camera.depth_quantisation,
+            full_width: k.width as usize,
+            full_height: k.height as usize,
+        })
+    }
+}
+
+/// The state of one closed-loop rollout at one setting.
+struct Sim {
+    q: Joints,
+    world: CollisionWorld,
+    brick: BrickState,
+    done: bool,
+}
+
+/// Closed-loop rollouts of `episodes` (all of task `task`), one per episode and
+/// tolerance setting.
+pub fn closed_loop(
+    ctrl: &mut dyn Controller,
+    data: &TrainingData,
+    sim: &SimWorld,
+    task: &TaskData,
+    episodes: &[usize],
+    tolerances: &[Tolerance],
+) -> Result<Vec<RolloutResult>> {
+    let wall = WallParams::try_from_array(task.params)
+        .map_err(|e| anyhow::anyhow!("task {}: wall parameters {:?}: {e}", task.task_index, task.params))?;
+    let bricks = wall.bricks();
+    let robot = &data.robot;
+    let pick = sim.layout.pick_pose();
+    let mut renderer = Renderer::new(sim.full_width as u32, sim.full_height as u32);
+    let factor = data.downscale;
+    let mut out = Vec::new();
+    // One simulation per (episode, setting), stepped together.
+    let mut sims: Vec<(usize, usize, Sim, SceneSnapshot)> = Vec::new();
+    for (r, &e) in episodes.iter().enumerate() {
+        let k = data.episodes[e].brick_index as usize;
+        if k >= bricks.len() {
+            bail!("episode {}: brick_index {k} is not on the wall", data.episodes[e].episode_index);
+        }
+        for s in 0..tolerances.len() {
+            let world = CollisionWorld::for_trial(&sim.layout, robot, &sim.gripper, &bricks, k);
+            let state = Sim { q: start_state(data, e), world, brick: BrickState::OnFeeder, done: false };
+            sims.push((r, s, state, SceneSnapshot::new(&sim.layout, &bricks[..k])));
+        }
+        out.push(RolloutResult {
+            episode_index: data.episodes[e].episode_index,
+            steps: data.episodes[e].len - 1,
+            closest: None,
+            closest_frame: None,
+            settings: tolerances
+                .iter()
+                .map(|t| SettingResult {
+                    tolerance: t.name.clone(),
+                    success: false,
+                    ending: Ending::NotGrasped,
+                    frame: None,
+                    error: None,
+                    contact: None,
+                })
+                .collect(),
+        });
+    }
+    let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
+    let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut px, mut depth3) = (Vec::new(), Vec::new());
+    for t in 0..longest.saturating_sub(1) {
+        images.clear();
+        low.clear();
+        rows.clear();
+        who.clear();
+        for (i, (r, _, state, snapshot)) in sims.iter_mut().enumerate() {
+            let e = episodes[*r];
+            if state.done || t + 1 >= data.episodes[e].len {
+                continue;
+            }
+            renderer.render(&sim.camera, snapshot.at(robot, &sim.gripper, &state.q, state.brick));
+            let rgb: Vec<u8> = renderer.rgb().chunks(3).flat_map(|c| quantise_rgb([c[0], c[1], c[2]])).collect();
+            depth3.clear();
+            depth3.extend(renderer.depth_codes(&sim.depth).iter().flat_map(|&c| [c, c, c]));
+            px.clear();
+            frame_pixels(&rgb, &depth3, sim.full_width, factor, &mut px);
+            images.extend(px.iter().map(|&p| p as f32 / 255.0));
+            low_dim_input(data, e, t, &state.q, &mut low);
+            rows.push((e, t));
+            who.push(i);
+        }
+        if who.is_empty() {
+            break;
+        }
+        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows })?;
+        for (k, &i) in who.iter().enumerate() {
+            let (r, s, state, _) = &mut sims[i];
+            let (r, s) = (*r, *s);
+            let e = episodes[r];
+            let tol = &tolerances[s];
+            let next = add(&state.q, &a[k]);
+            let carrying = matches!(state.brick, BrickState::Carried(_));
+            let hit = state.world.edge_samples(&state.q, &next).iter().find_map(|q| {
+                let grasp = state.world.in_collision(q, CheckPhase::Grasp)?;
+                state.world.in_collision(q, CheckPhase::Place).map(|_| grasp)
+            });
+            let result = &mut out[r].settings[s];
+            if let Some(contact) = hit {
+                *result = SettingResult {
+                    tolerance: tol.name.clone(),
+                    success: false,
+                    ending: Ending::Collision,
+                    frame: Some(t + 1),
+                    error: None,
+                    contact: Some(contact.to_string()),
+                };
+                state.done = true;
+                continue;
+            }
+            state.q = next;
+            let tcp = tcp_pose(robot, &state.q);
+            if !carrying {
+                if PoseError::between(&tcp, &pick).within(tol) {
+                    state.brick = BrickState::Carried(tcp);
+                    state.world.set_carrying(true);
+                    result.ending = Ending::NoRelease;
+                }
+                continue;
+            }
+            state.brick = BrickState::Carried(tcp);
+            let target = target_of(data, e);
+            let err = PoseError::between(&tcp, &target);
+            if s == 0 && out[r].closest.is_none_or(|c| err.position_mm < c.position_mm) {
+                out[r].closest = Some(err);
+                out[r].closest_frame = Some(t + 1);
+            }
+            let result = &mut out[r].settings[s];
+            if !err.within(tol) {
+                continue;
+            }
+            state.done = true;
+            let brick = &bricks[data.episodes[e].brick_index as usize];
+            match settle(&bricks[..brick.index], &brick_frame_at_tcp(&tcp), &sim.settle) {
+                Ok(settled) => {
+                    let placed = PoseError::between(&settled.final_pose, &brick.isometry());
+                    let success = placed.within(tol);
+                    *result = SettingResult {
+                        tolerance: tol.name.clone(),
+                        success,
+                        ending: if success { Ending::Placed } else { Ending::Misplaced },
+                        frame: Some(t + 1),
+                        error: Some(placed),
+                        contact: None,
+                    };
+                }
+                Err(e) => {
+                    *result = SettingResult {
+                        tolerance: tol.name.clone(),
+                        success: false,
+                        ending: Ending::PhysicsFailed,
+                        frame: Some(t + 1),
+                        error: None,
+                        contact: Some(e.to_string()),
+                    };
+                }
+            }
+        }
+    }
+    Ok(out)
+}
