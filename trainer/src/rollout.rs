@@ -41,6 +41,7 @@ use bricklay_sim::collision::{CheckPhase, CollisionWorld};
 use bricklay_sim::physics::{settle, SettleConfig};
 use bricklay_sim::render::{Camera, Renderer};
 use bricklay_sim::scene::SceneLayout;
+use bricklay_sim::shapes::Obb;
 use bricklay_sim::snapshot::{brick_frame_at_tcp, BrickState, SceneSnapshot};
 use bricklay_sim::wall::WallParams;
 use nalgebra::Isometry3;
@@ -303,6 +304,20 @@ impl SimWorld {
     }
 }
 
+impl SimWorld {
+    /// What the policy sees of `boxes`: rendered, RGB quantised to the GIF
+    /// palette and depth to its 8-bit codes exactly as the dataset's videos are,
+    /// then box-downscaled by `factor` as the trainer's frames are
+    /// (`CHANNELS × h × w` bytes into `out`, cleared first).
+    pub fn observe(&self, renderer: &mut Renderer, boxes: &[Obb], factor: usize, out: &mut Vec<u8>) {
+        renderer.render(&self.camera, boxes);
+        let rgb: Vec<u8> = renderer.rgb().chunks(3).flat_map(|c| quantise_rgb([c[0], c[1], c[2]])).collect();
+        let depth3: Vec<u8> = renderer.depth_codes(&self.depth).iter().flat_map(|&c| [c, c, c]).collect();
+        out.clear();
+        frame_pixels(&rgb, &depth3, self.full_width, factor, out);
+    }
+}
+
 /// The state of one closed-loop rollout at one setting.
 struct Sim {
     q: Joints,
@@ -361,7 +376,7 @@ pub fn closed_loop(
     }
     let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
     let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut px, mut depth3) = (Vec::new(), Vec::new());
+    let mut px = Vec::new();
     for t in 0..longest.saturating_sub(1) {
         images.clear();
         low.clear();
@@ -372,12 +387,7 @@ pub fn closed_loop(
             if state.done || t + 1 >= data.episodes[e].len {
                 continue;
             }
-            renderer.render(&sim.camera, snapshot.at(robot, &sim.gripper, &state.q, state.brick));
-            let rgb: Vec<u8> = renderer.rgb().chunks(3).flat_map(|c| quantise_rgb([c[0], c[1], c[2]])).collect();
-            depth3.clear();
-            depth3.extend(renderer.depth_codes(&sim.depth).iter().flat_map(|&c| [c, c, c]));
-            px.clear();
-            frame_pixels(&rgb, &depth3, sim.full_width, factor, &mut px);
+            sim.observe(&mut renderer, snapshot.at(robot, &sim.gripper, &state.q, state.brick), factor, &mut px);
             images.extend(px.iter().map(|&p| p as f32 / 255.0));
             low_dim_input(data, e, t, &state.q, &mut low);
             rows.push((e, t));

@@ -1,0 +1,199 @@
+//! End-to-end behaviour of `evaluate()` on the committed sample (5 tasks × 4
+//! trials; one test task): reproducible reports, the expert's replay as the
+//! reference that the rollouts and the simulated world must get right, and the
+//! refusal of checkpoints that do not fit the dataset.
+
+use std::path::{Path, PathBuf};
+
+use bricklay_schema::kinematics::Joints;
+use bricklay_schema::Split;
+use bricklay_sim::render::Renderer;
+use bricklay_sim::snapshot::{BrickState, SceneSnapshot};
+use bricklay_sim::wall::WallParams;
+use bricklay_trainer::eval::{evaluate, EvalOptions, LoopMode};
+use bricklay_trainer::rollout::SimWorld;
+use bricklay_trainer::{train, PolicyConfig, TrainConfig, TrainOptions, TrainingData};
+
+fn sample() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/sample")
+}
+
+fn small(epochs: usize) -> TrainConfig {
+    TrainConfig {
+        epochs,
+        support: 1,
+        query: 1,
+        frames_per_trajectory: 6,
+        image_downscale: 4,
+        outer_lr: 0.003,
+        inner_lr: 0.01,
+        policy: PolicyConfig { channels: [4, 8, 8, 8], hidden: 16, se_reduction: 2, ..PolicyConfig::default() },
+        ..TrainConfig::default()
+    }
+}
+
+fn trained(dir: &Path) -> PathBuf {
+    let run = dir.join("run");
+    train(&TrainOptions {
+        dataset: sample(),
+        out: run.clone(),
+        config: small(2),
+        seed: 3,
+        resume: false,
+        cache_dir: Some(dir.join("cache")),
+        progress: false,
+        cuda: false,
+    })
+    .unwrap();
+    run
+}
+
+fn opts(run: &Path, out: &Path, mode: LoopMode, cache: &Path) -> EvalOptions {
+    EvalOptions {
+        run: run.to_path_buf(),
+        dataset: sample(),
+        split: Split::Test,
+        mode,
+        shots: 2,
+        rollouts: 2,
+        seed: 11,
+        baseline: None,
+        epoch: None,
+        out: Some(out.to_path_buf()),
+        cache_dir: Some(cache.to_path_buf()),
+        progress: false,
+    }
+}
+
+#[test]
+fn open_loop_report_is_reproducible_and_complete() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = trained(dir.path());
+    let cache = dir.path().join("cache");
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let report = evaluate(&opts(&run, &a, LoopMode::OpenLoop, &cache)).unwrap();
+    evaluate(&opts(&run, &b, LoopMode::OpenLoop, &cache)).unwrap();
+    let bytes = |d: &Path| std::fs::read(d.join("eval.json")).unwrap();
+    assert_eq!(bytes(&a), bytes(&b), "same run, dataset and seed give the same eval.json");
+
+    let names: Vec<&str> = report.policies.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["maml", "meta-init", "expert"]);
+    assert_eq!(report.tolerances.len(), 3);
+    for p in &report.policies {
+        assert_eq!(p.tasks.len(), 1, "one test task");
+        let t = &p.tasks[0];
+        assert_eq!(t.support_episodes.len(), 2);
+        assert_eq!(t.rollouts.len(), 2);
+        for r in &t.rollouts {
+            assert!(!t.support_episodes.contains(&r.episode_index), "rollouts are not shots");
+            assert_eq!(r.settings.len(), 3);
+        }
+    }
+    // Replaying the expert reaches the target exactly: every setting succeeds,
+    // with a closest approach far inside the tolerance.
+    let expert = report.policies.iter().find(|p| p.name == "expert").unwrap();
+    for s in &expert.settings {
+        assert_eq!(s.mean_success, 1.0, "{}", s.tolerance);
+    }
+    let closest = expert.closest_approach.position_mm.unwrap();
+    assert!(closest.max < 0.1, "expert's closest approach {closest:?} mm");
+    // Stricter settings never succeed where looser ones fail.
+    for p in &report.policies {
+        for r in p.tasks.iter().flat_map(|t| &t.rollouts) {
+            let s: Vec<bool> = r.settings.iter().map(|x| x.success).collect();
+            assert!(!s[0] || s[1], "strict ⇒ medium");
+            assert!(!s[1] || s[2], "medium ⇒ relaxed");
+        }
+    }
+    let md = std::fs::read_to_string(a.join("eval.md")).unwrap();
+    assert!(md.contains("strict (42.5 mm / 3.5°)") && md.contains("| expert | 100.0 % | 100.0 % | 100.0 % |"), "{md}");
+    for png in ["eval-success.png", "eval-errors.png"] {
+        assert!(image::open(a.join(png)).unwrap().width() > 100, "{png}");
+    }
+    // The seed chooses the shots; another seed may choose others but keeps them apart.
+    let other =
+        evaluate(&EvalOptions { seed: 12, ..opts(&run, &dir.path().join("c"), LoopMode::OpenLoop, &cache) }).unwrap();
+    let t = &other.policies[0].tasks[0];
+    assert!(t.rollouts.iter().all(|r| !t.support_episodes.contains(&r.episode_index)));
+}
+
+#[test]
+fn closed_loop_expert_replay_grasps_carries_and_places() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = trained(dir.path());
+    let cache = dir.path().join("cache");
+    let report = evaluate(&opts(&run, &dir.path().join("closed"), LoopMode::ClosedLoop, &cache)).unwrap();
+    let expert = report.policies.iter().find(|p| p.name == "expert").unwrap();
+    for s in &expert.settings {
+        assert_eq!(s.mean_success, 1.0, "{}: {:?}", s.tolerance, s.endings);
+        let placed = s.placement_errors.position_mm.unwrap();
+        assert!(placed.max < s.position_mm, "{}: settled brick {placed:?} mm", s.tolerance);
+    }
+}
+
+/// The closed-loop camera sees what the dataset recorded: at the first frame
+/// (before anything moves) the rendered, quantised, downscaled image equals the
+/// recorded one byte for byte.
+#[test]
+fn closed_loop_observation_matches_the_recorded_first_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = TrainingData::load(&sample(), 2, Some(dir.path())).unwrap();
+    let sim = SimWorld::from_dataset(&data).unwrap();
+    let mut renderer = Renderer::new(sim.full_width as u32, sim.full_height as u32);
+    let mut px = Vec::new();
+    let frame = 4 * data.width * data.height;
+    for task in &data.tasks {
+        let bricks = WallParams::try_from_array(task.params).unwrap().bricks();
+        for &e in &task.episodes {
+            let ep = &data.episodes[e];
+            let q: Joints = std::array::from_fn(|j| ep.q[j] as f64);
+            let mut snapshot = SceneSnapshot::new(&sim.layout, &bricks[..ep.brick_index as usize]);
+            let boxes = snapshot.at(&data.robot, &sim.gripper, &q, BrickState::OnFeeder);
+            sim.observe(&mut renderer, boxes, data.downscale, &mut px);
+            assert_eq!(px.as_slice(), &ep.pixels[..frame], "episode {}", ep.episode_index);
+        }
+    }
+}
+
+#[test]
+fn checkpoints_that_do_not_fit_the_dataset_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = trained(dir.path());
+    let cache = dir.path().join("cache");
+    let sidecar = run.join("checkpoint-0002.json");
+    let original = std::fs::read_to_string(&sidecar).unwrap();
+    let edit = |from: &str, to: &str| {
+        assert!(original.contains(from), "{from}");
+        std::fs::write(&sidecar, original.replace(from, to)).unwrap();
+    };
+    let out = dir.path().join("out");
+
+    edit("\"dataset_schema_version\": 1", "\"dataset_schema_version\": 2");
+    let e = format!("{:#}", evaluate(&opts(&run, &out, LoopMode::OpenLoop, &cache)).unwrap_err());
+    assert!(
+        e.contains("schema_version 2") && e.contains("schema_version 1") && e.contains("checkpoint-0002.json"),
+        "{e}"
+    );
+
+    edit("\"image_width\": 32", "\"image_width\": 64");
+    let e = format!("{:#}", evaluate(&opts(&run, &out, LoopMode::OpenLoop, &cache)).unwrap_err());
+    assert!(e.contains("64×18") && e.contains("32×18"), "{e}");
+    assert!(!out.join("eval.json").exists(), "nothing is written for a refused checkpoint");
+
+    // Another dataset's hash: evaluated, with a warning naming both hashes.
+    let hash = TrainingData::load(&sample(), 4, Some(&cache)).unwrap().content_hash;
+    edit(&hash, "0123456789abcdef");
+    let report = evaluate(&opts(&run, &out, LoopMode::OpenLoop, &cache)).unwrap();
+    assert!(
+        report.warnings.iter().any(|w| w.contains("0123456789abcdef") && w.contains(&hash)),
+        "{:?}",
+        report.warnings
+    );
+
+    std::fs::write(&sidecar, &original).unwrap();
+    let e = format!(
+        "{:#}",
+        evaluate(&EvalOptions { shots: 4, ..opts(&run, &out, LoopMode::OpenLoop, &cache) }).unwrap_err()
+    );
+    assert!(e.contains("--shots 4") && e.contains("4 trials"), "{e}");
+}
