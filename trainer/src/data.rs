@@ -18,8 +18,18 @@ use candle_core::{DType, Device, Tensor};
 use crate::rng::SplitMix64;
 
 /// Width of the low-dimensional input: wall parameters (8), current TCP pose (7),
-/// target pose (7) and current joint state (6), in that order, each normalised.
-pub const LOW_DIM: usize = 8 + 7 + 7 + 6;
+/// target pose (7) and current joint state (6), each normalised, and the gripper
+/// (−1 open, +1 closed), in that order.
+pub const LOW_DIM: usize = 8 + 7 + 7 + 6 + 1;
+
+/// The gripper's input value.
+pub fn gripper_input(closed: bool) -> f32 {
+    if closed {
+        1.0
+    } else {
+        -1.0
+    }
+}
 /// Image channels: R, G, B, depth, each scaled to [0, 1].
 pub const CHANNELS: usize = 4;
 
@@ -270,6 +280,7 @@ impl TrainingData {
                 norm.ee_pose.apply(&f.ee_pose[t], &mut low_dim);
                 norm.target_pose.apply(&f.target_pose[t], &mut low_dim);
                 norm.state.apply(&f.state[t], &mut low_dim);
+                low_dim.push(gripper_input(f.gripper[t] > 0.5));
                 norm.action.apply(&f.action[t], &mut action_norm);
             }
             let pixels = match cached.as_mut() {

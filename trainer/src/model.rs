@@ -6,12 +6,15 @@
 //! RGB-D [B,4,H,W] ─ conv1 (stride 2) ─ act ─ Squeeze-and-Excitation
 //!                 ─ conv2 (stride 2) ─ act ─ spatial attention
 //!                 ─ conv3 (stride 2) ─ act ─ conv4 (stride 2) ─ act ─ flatten ─┐
-//! wall params (8), TCP pose (7), target pose (7), joint state (6) ───────────────┴ concat
+//! wall params (8), TCP pose (7), target pose (7), joint state (6), gripper (1) ──┴ concat
 //!                 ─ fc1 ─ act ─ fc2 ─ normalised joint increment (6)
 //! ```
 //!
 //! The paper fuses wall parameters and the current and target poses; the current
-//! joint state is added because the increment that moves the TCP depends on it.
+//! joint state is added because the increment that moves the TCP depends on it,
+//! and the gripper state because descending to the grasp and lifting off pass
+//! through the same poses in opposite directions (as do the place descent and
+//! the retreat).
 //! Squeeze-and-Excitation: channel means → fc (C→C/r) → act → fc (C/r→C) →
 //! sigmoid → per-channel scale. Spatial attention (as in CBAM): channel mean and
 //! max → conv (2→1, k×k) → sigmoid → per-pixel scale. Only ops whose gradients

@@ -6,7 +6,8 @@
 //! state `q₀` and takes `T − 1` steps `q_{t+1} = q_t + a_t`, `a_t` the
 //! controller's joint increment. The low-dimensional input of step `t` is the
 //! recorded wall parameters and target pose with the controller's own TCP pose
-//! `FK(q_t)` and joint state `q_t` (normalised as in training).
+//! `FK(q_t)`, joint state `q_t` (normalised as in training) and gripper state
+//! (open loop: the recorded one; closed loop: the rollout's own).
 //!
 //! * **Open-loop**: the image of step `t` is the recorded frame `t`. The brick
 //!   is held while the recorded gripper is closed; the gripper opens the first
@@ -47,7 +48,7 @@ use bricklay_sim::wall::WallParams;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{frame_pixels, TaskData, TrainingData, CHANNELS, LOW_DIM};
+use crate::data::{frame_pixels, gripper_input, TaskData, TrainingData, CHANNELS, LOW_DIM};
 
 /// What a controller sees at one step of a batch of rollouts.
 pub struct StepInputs<'a> {
@@ -154,8 +155,8 @@ pub struct RolloutResult {
 }
 
 /// Normalised low-dimensional input of episode `e` at step `t` with the
-/// controller's own joint state `q`.
-fn low_dim_input(data: &TrainingData, e: usize, t: usize, q: &Joints, out: &mut Vec<f32>) {
+/// controller's own joint state `q` and gripper state.
+fn low_dim_input(data: &TrainingData, e: usize, t: usize, q: &Joints, gripper_closed: bool, out: &mut Vec<f32>) {
     let ep = &data.episodes[e];
     let t = t.min(ep.len - 1);
     let rec = &ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM];
@@ -170,6 +171,7 @@ fn low_dim_input(data: &TrainingData, e: usize, t: usize, q: &Joints, out: &mut 
     n(&norm.ee_pose, &pose, out);
     out.extend_from_slice(&rec[15..22]);
     n(&norm.state, &qf, out);
+    out.push(gripper_input(gripper_closed));
 }
 
 fn start_state(data: &TrainingData, e: usize) -> Joints {
@@ -228,7 +230,7 @@ pub fn open_loop(
                 continue;
             }
             images.extend(ep.pixels[t * frame..(t + 1) * frame].iter().map(|&p| p as f32 / 255.0));
-            low_dim_input(data, e, t, &q[r], &mut low);
+            low_dim_input(data, e, t, &q[r], ep.gripper_closed[t], &mut low);
             rows.push((e, t));
             who.push(r);
         }
@@ -389,7 +391,8 @@ pub fn closed_loop(
             }
             sim.observe(&mut renderer, snapshot.at(robot, &sim.gripper, &state.q, state.brick), factor, &mut px);
             images.extend(px.iter().map(|&p| p as f32 / 255.0));
-            low_dim_input(data, e, t, &state.q, &mut low);
+            let closed = matches!(state.brick, BrickState::Carried(_));
+            low_dim_input(data, e, t, &state.q, closed, &mut low);
             rows.push((e, t));
             who.push(i);
         }
