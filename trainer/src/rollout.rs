@@ -475,3 +475,39 @@ pub fn closed_loop(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    fn tool(x: f64, y: f64, z: f64, yaw_deg: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_deg.to_radians())
+                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        )
+    }
+
+    #[test]
+    fn yaw_error_is_taken_modulo_a_half_turn() {
+        let target = tool(1.0, 0.5, 0.2, 30.0);
+        for (yaw, expected) in
+            [(30.0, 0.0), (33.5, 3.5), (26.0, 4.0), (210.0, 0.0), (208.0, 2.0), (-150.0, 0.0), (120.0, 90.0)]
+        {
+            let e = PoseError::between(&tool(1.0, 0.5, 0.2, yaw), &target);
+            assert!((e.yaw_deg - expected).abs() < 1e-9, "yaw {yaw}: {} expected {expected}", e.yaw_deg);
+            assert!(e.position_mm.abs() < 1e-9);
+        }
+        let e = PoseError::between(&tool(1.03, 0.54, 0.2, 30.0), &target);
+        assert!((e.position_mm - 50.0).abs() < 1e-9, "{}", e.position_mm);
+    }
+
+    #[test]
+    fn tolerances_are_inclusive_and_need_both_position_and_yaw() {
+        let strict = Tolerance { name: "strict".into(), position_mm: 42.5, yaw_deg: 3.5 };
+        let at = |p, y| PoseError { position_mm: p, yaw_deg: y }.within(&strict);
+        assert!(at(42.5, 3.5) && at(0.0, 0.0));
+        assert!(!at(42.6, 0.0) && !at(0.0, 3.6) && !at(f64::NAN, 0.0));
+    }
+}
