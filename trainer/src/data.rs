@@ -192,53 +192,62 @@ fn cache_path(dir: &Path, hash: &str, w: usize, h: usize) -> PathBuf {
     dir.join(format!("frames-{}-{w}x{h}.bin", &hash[..hash.len().min(16)]))
 }
 
+fn read_u64(f: &mut impl std::io::Read) -> Option<u64> {
+    let mut b = [0u8; 8];
+    f.read_exact(&mut b).ok()?;
+    Some(u64::from_le_bytes(b))
+}
+
 fn read_cache(path: &Path, hash: &str, w: usize, h: usize, lens: &[(u64, usize)]) -> Option<Vec<Vec<u8>>> {
-    let bytes = std::fs::read(path).ok()?;
-    let mut rest = bytes.strip_prefix(CACHE_MAGIC)?;
-    let mut take = |n: usize| -> Option<&[u8]> {
-        if rest.len() < n {
-            return None;
-        }
-        let (a, b) = rest.split_at(n);
-        rest = b;
-        Some(a)
-    };
-    let u64_ = |b: &[u8]| u64::from_le_bytes(b.try_into().unwrap());
-    let hash_len = u64_(take(8)?) as usize;
-    if take(hash_len)? != hash.as_bytes() || u64_(take(8)?) != w as u64 || u64_(take(8)?) != h as u64 {
+    use std::io::Read;
+    // Streamed into the per-episode buffers: no second copy of gigabytes in memory.
+    let mut f = std::io::BufReader::new(std::fs::File::open(path).ok()?);
+    let mut magic = vec![0u8; CACHE_MAGIC.len()];
+    f.read_exact(&mut magic).ok()?;
+    if magic != CACHE_MAGIC || read_u64(&mut f)? != hash.len() as u64 {
         return None;
     }
-    if u64_(take(8)?) != lens.len() as u64 {
+    let mut stored = vec![0u8; hash.len()];
+    f.read_exact(&mut stored).ok()?;
+    let header = [read_u64(&mut f)?, read_u64(&mut f)?, read_u64(&mut f)?];
+    if stored != hash.as_bytes() || header != [w as u64, h as u64, lens.len() as u64] {
         return None;
     }
     let mut out = Vec::with_capacity(lens.len());
     for &(ep, len) in lens {
-        if u64_(take(8)?) != ep || u64_(take(8)?) != len as u64 {
+        if read_u64(&mut f)? != ep || read_u64(&mut f)? != len as u64 {
             return None;
         }
-        out.push(take(len * CHANNELS * w * h)?.to_vec());
+        let mut px = vec![0u8; len * CHANNELS * w * h];
+        f.read_exact(&mut px).ok()?;
+        out.push(px);
     }
     Some(out)
 }
 
 fn write_cache(path: &Path, hash: &str, w: usize, h: usize, eps: &[EpisodeData]) -> Result<()> {
-    let mut b = CACHE_MAGIC.to_vec();
-    let put = |v: u64, b: &mut Vec<u8>| b.extend_from_slice(&v.to_le_bytes());
-    put(hash.len() as u64, &mut b);
-    b.extend_from_slice(hash.as_bytes());
-    put(w as u64, &mut b);
-    put(h as u64, &mut b);
-    put(eps.len() as u64, &mut b);
-    for e in eps {
-        put(e.episode_index, &mut b);
-        put(e.len as u64, &mut b);
-        b.extend_from_slice(&e.pixels);
-    }
+    use std::io::Write;
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let tmp = path.with_extension("bin.tmp");
-    std::fs::write(&tmp, &b).with_context(|| format!("writing {}", tmp.display()))?;
+    let write = || -> std::io::Result<()> {
+        // Streamed: the paper preset's frames are gigabytes; no second copy in memory.
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+        f.write_all(CACHE_MAGIC)?;
+        f.write_all(&(hash.len() as u64).to_le_bytes())?;
+        f.write_all(hash.as_bytes())?;
+        for v in [w as u64, h as u64, eps.len() as u64] {
+            f.write_all(&v.to_le_bytes())?;
+        }
+        for e in eps {
+            f.write_all(&e.episode_index.to_le_bytes())?;
+            f.write_all(&(e.len as u64).to_le_bytes())?;
+            f.write_all(&e.pixels)?;
+        }
+        f.into_inner().map_err(|e| e.into_error())?.sync_all()
+    };
+    write().with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
@@ -269,7 +278,19 @@ impl TrainingData {
         let from_cache = cached.is_some();
         let mut cached = cached.map(|v| v.into_iter());
         let mut episodes = Vec::with_capacity(ds.episodes.len());
+        // Decoding the paper preset takes minutes; the bar hides itself when stderr is not a terminal.
+        let bar = indicatif::ProgressBar::new(ds.episodes.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(if from_cache {
+                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes read (frames from the cache)"
+            } else {
+                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes decoded, ETA {eta}"
+            })
+            .expect("a valid template")
+            .progress_chars("=> "),
+        );
         for row in &ds.episodes {
+            bar.inc(1);
             let rows = ds.read_frames(row.episode_index)?;
             let f = &rows.frames;
             let len = f.len();
@@ -325,6 +346,7 @@ impl TrainingData {
                 gripper_closed: f.gripper.iter().map(|&g| g > 0.5).collect(),
             });
         }
+        bar.finish_and_clear();
         if let (Some(path), false) = (&cache_file, from_cache) {
             write_cache(path, &content_hash, width, height, &episodes)?;
         }
