@@ -23,7 +23,7 @@ use anyhow::{bail, Context, Result};
 use bricklay_schema::kinematics::Joints;
 use bricklay_schema::meta::Tolerance;
 use bricklay_schema::Split;
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
@@ -255,6 +255,12 @@ fn load(
     let policy = Policy::new(&meta.config.policy, data.width, data.height)
         .map_err(|e| anyhow::anyhow!("{}: {e}", sidecar.display()))?;
     let (params, _, _) = load_policy_params(run, epoch, &policy, device)?;
+    // Gradients are only tracked for variables: without this the inner loop would see
+    // zero gradients and "adapt" to the same parameters.
+    let params = params
+        .iter()
+        .map(|p| Var::from_tensor(p).map(|v| v.as_tensor().clone()))
+        .collect::<candle_core::Result<Vec<_>>>()?;
     let loss = Loss::new(&meta.config, TensorFk::new(&data.robot), &data.norm.action);
     let learner = Learner::new(policy, loss, &meta.config);
     Ok(Loaded { meta, learner, params })
@@ -384,7 +390,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
                             learner.first_order = true;
                             learner.adapt(&src.params, &batch)?.0.into_iter().map(|t| t.detach()).collect()
                         } else {
-                            src.params.clone()
+                            src.params.iter().map(|t| t.detach()).collect()
                         };
                         let mut ctrl = PolicyController {
                             policy: &src.learner.policy,

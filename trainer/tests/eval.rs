@@ -89,6 +89,12 @@ fn open_loop_report_is_reproducible_and_complete() {
             assert_eq!(r.settings.len(), 3);
         }
     }
+    // Adaptation changes the policy: the adapted and the unadapted rollouts differ.
+    let closest = |name: &str| -> Vec<Option<f64>> {
+        let p = report.policies.iter().find(|p| p.name == name).unwrap();
+        p.tasks[0].rollouts.iter().map(|r| r.closest.map(|c| c.position_mm)).collect()
+    };
+    assert_ne!(closest("maml"), closest("meta-init"), "the shots changed nothing");
     // Replaying the expert reaches the target exactly: every setting succeeds,
     // with a closest approach far inside the tolerance.
     let expert = report.policies.iter().find(|p| p.name == "expert").unwrap();
