@@ -114,6 +114,8 @@ pub struct TrainingData {
     pub tasks: Vec<TaskData>,
     pub width: usize,
     pub height: usize,
+    /// The factor the dataset's frames were box-downscaled by (`image_downscale`).
+    pub downscale: usize,
     pub norm: Normaliser,
     pub robot: RobotDescription,
     pub content_hash: String,
@@ -318,6 +320,7 @@ impl TrainingData {
             tasks,
             width,
             height,
+            downscale: downscale.max(1),
             norm,
             robot: ds.meta.robot.clone(),
             content_hash,

@@ -15,7 +15,10 @@
 //! * [`maml`]: functional inner loop (first or second order), Adam, the
 //!   multi-task BC baseline.
 //! * [`train()`]: the run — metrics CSV, loss plot, `.safetensors` checkpoints
-//!   with JSON sidecars, resume.
+//!   with JSON sidecars, resume; [`train_with_data`] trains from a dataset
+//!   already in memory.
+//! * [`tune()`](tune::tune): hyper-parameter search over Table 1's ranges
+//!   ([`SearchSpace`]), scored on the validation partition.
 //!
 //! ```no_run
 //! use bricklay_trainer::{train, TrainConfig, TrainOptions};
@@ -45,8 +48,10 @@ pub mod model;
 pub mod plot;
 pub mod rng;
 pub mod train;
+pub mod tune;
 
 pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
 pub use data::TrainingData;
 pub use model::Policy;
-pub use train::{train, EpochMetrics, TrainOptions, TrainSummary};
+pub use train::{train, train_with_data, EpochMetrics, TrainOptions, TrainSummary};
+pub use tune::{tune, SearchSpace, TrialParams, TrialResult, TuneOptions, TuneSummary};

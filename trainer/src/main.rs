@@ -2,14 +2,15 @@
 //!
 //! The trainer reads datasets only through `bricklay-schema`. `train` meta-trains
 //! a policy (see the library docs); `inspect` shows what the trainer sees of a
-//! dataset. Evaluation is being built.
+//! dataset; `tune` searches hyper-parameters over Table 1's ranges. Evaluation is
+//! being built.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use bricklay_schema::{Dataset, DesignClass, Split};
-use bricklay_trainer::{TrainConfig, TrainOptions};
+use bricklay_trainer::{SearchSpace, TrainConfig, TrainOptions, TuneOptions};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -50,6 +51,42 @@ enum Command {
         resume: bool,
         /// Decoded-frame cache folder [default: $XDG_CACHE_HOME/bricklay/trainer or
         /// ~/.cache/bricklay/trainer, else RUN/cache].
+        #[arg(long)]
+        cache_dir: Option<PathBuf>,
+        /// Train on CUDA device 0 (a build with `--features cuda`).
+        #[arg(long)]
+        cuda: bool,
+    },
+    /// Hyper-parameter search over Table 1's ranges (meta-batch, inner steps, inner and
+    /// outer learning rate, first order, pose weights): trains every trial into
+    /// OUT/trial-NNN, scores it on the validation partition, writes OUT/results.csv
+    /// (best first) and OUT/best.toml (a config for `train --config`).
+    Tune {
+        /// The dataset folder.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// The search folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of trials (sampled as a Latin hypercube).
+        #[arg(long, default_value_t = 16)]
+        trials: usize,
+        /// Epochs per trial [default: the base config's].
+        #[arg(long)]
+        epochs: Option<usize>,
+        /// Seeds the sampler and every trial's training.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The base config (everything not searched; see `trainer config`).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// A TOML search space overriding the Table 1 ranges, e.g. `inner_steps = [1, 3]`.
+        #[arg(long)]
+        space: Option<PathBuf>,
+        /// Continue the search in the search folder (finished trials are kept).
+        #[arg(long)]
+        resume: bool,
+        /// Decoded-frame cache folder [default: as for `train`].
         #[arg(long)]
         cache_dir: Option<PathBuf>,
         /// Train on CUDA device 0 (a build with `--features cuda`).
@@ -107,6 +144,62 @@ fn train(
     Ok(())
 }
 
+fn read_config(path: Option<&std::path::Path>) -> anyhow::Result<TrainConfig> {
+    match path {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("reading --config {}", path.display()))?;
+            TrainConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("--config {}: {e}", path.display()))
+        }
+        None => Ok(TrainConfig::default()),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn tune(
+    dataset: PathBuf,
+    out: PathBuf,
+    trials: usize,
+    epochs: Option<usize>,
+    seed: u64,
+    config: Option<PathBuf>,
+    space: Option<PathBuf>,
+    resume: bool,
+    cache_dir: Option<PathBuf>,
+    cuda: bool,
+) -> anyhow::Result<()> {
+    let mut base = read_config(config.as_deref())?;
+    if let Some(e) = epochs {
+        base.epochs = e;
+    }
+    if let (Some(path), Err(e)) = (&config, base.validate()) {
+        anyhow::bail!("--config {}: {e}", path.display());
+    }
+    let space = match &space {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("reading --space {}", path.display()))?;
+            let space =
+                SearchSpace::from_toml(&text).map_err(|e| anyhow::anyhow!("--space {}: {e}", path.display()))?;
+            space.validate().map_err(|e| anyhow::anyhow!("--space {}: {e}", path.display()))?;
+            space
+        }
+        None => SearchSpace::default(),
+    };
+    let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&out)));
+    let opts =
+        TuneOptions { dataset, out: out.clone(), base, space, trials, seed, resume, cache_dir, progress: true, cuda };
+    let summary = bricklay_trainer::tune(&opts)?;
+    for w in &summary.warnings {
+        eprintln!("{w}");
+    }
+    print!("{}", bricklay_trainer::tune::results_table(&summary.ranked));
+    if summary.reused > 0 {
+        println!("{} of {} trials reused from the previous run", summary.reused, summary.ranked.len());
+    }
+    println!("results {}", out.join("results.csv").display());
+    println!("best config {}", out.join("best.toml").display());
+    Ok(())
+}
+
 fn inspect(dir: PathBuf) -> anyhow::Result<()> {
     let ds = Dataset::open(&dir)?;
     println!(
@@ -138,6 +231,9 @@ fn main() -> ExitCode {
         Command::Inspect { dataset } => inspect(dataset),
         Command::Train { dataset, out, config, epochs, seed, resume, cache_dir, cuda } => {
             train(dataset, out, config, epochs, seed, resume, cache_dir, cuda)
+        }
+        Command::Tune { dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda } => {
+            tune(dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda)
         }
         Command::Config => {
             print!("{}", TrainConfig::default().to_toml());

@@ -222,11 +222,12 @@ fn mean(v: &[f32]) -> f32 {
     }
 }
 
-/// Train (or resume) a run. Every check of the inputs happens before the first step.
-pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
+/// The config, seed and checkpoint a run starts from: `opts.config` and
+/// `opts.seed`, or with `resume` the last checkpoint's (with `epochs` from
+/// `opts.config`). The config is validated.
+fn resolve(opts: &TrainOptions) -> Result<(TrainConfig, u64, Option<CheckpointMeta>)> {
     let mut cfg = opts.config.clone();
     let mut seed = opts.seed;
-    let mut warnings = Vec::new();
     let resume_from = if opts.resume {
         let epoch = last_checkpoint_epoch(&opts.out)
             .with_context(|| format!("--resume: no checkpoint in {}", opts.out.display()))?;
@@ -246,15 +247,55 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         None
     };
     cfg.validate()?;
-    let data = TrainingData::load(&opts.dataset, cfg.image_downscale, opts.cache_dir.as_deref())?;
-    check_partitions(&data, &cfg)?;
-    let policy = Policy::new(&cfg.policy, data.width, data.height).map_err(|e| {
+    Ok((cfg, seed, resume_from))
+}
+
+/// Check a valid config against a loaded dataset (every partition it trains or
+/// validates on has tasks with enough trajectories; the images are large enough
+/// for the policy) and build the policy.
+pub fn check_data(data: &TrainingData, cfg: &TrainConfig) -> Result<Policy, ConfigError> {
+    check_partitions(data, cfg)?;
+    Policy::new(&cfg.policy, data.width, data.height).map_err(|e| {
         ConfigError::new(
             "image_downscale",
             cfg.image_downscale,
             format!("a factor that leaves a large enough image: {e}"),
         )
-    })?;
+    })
+}
+
+/// Train (or resume) a run. Every check of the inputs happens before the first step.
+pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
+    let (cfg, seed, resume_from) = resolve(opts)?;
+    let data = TrainingData::load(&opts.dataset, cfg.image_downscale, opts.cache_dir.as_deref())?;
+    train_loaded(opts, cfg, seed, resume_from, &data)
+}
+
+/// [`train`] on a dataset already in memory, loaded with the run's
+/// `image_downscale` (`opts.dataset` and `opts.cache_dir` are not read): several
+/// runs from one load, e.g. the trials of a hyper-parameter search.
+pub fn train_with_data(opts: &TrainOptions, data: &TrainingData) -> Result<TrainSummary> {
+    let (cfg, seed, resume_from) = resolve(opts)?;
+    if data.downscale != cfg.image_downscale {
+        return Err(ConfigError::new(
+            "image_downscale",
+            cfg.image_downscale,
+            format!("{} (the factor the dataset in memory was loaded with)", data.downscale),
+        )
+        .into());
+    }
+    train_loaded(opts, cfg, seed, resume_from, data)
+}
+
+fn train_loaded(
+    opts: &TrainOptions,
+    cfg: TrainConfig,
+    seed: u64,
+    resume_from: Option<CheckpointMeta>,
+    data: &TrainingData,
+) -> Result<TrainSummary> {
+    let mut warnings = Vec::new();
+    let policy = check_data(data, &cfg)?;
     if let Some(meta) = &resume_from {
         if meta.dataset_content_hash != data.content_hash {
             let w = format!(
@@ -266,12 +307,47 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         }
     }
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
-    let run = || run_epochs(opts, &cfg, seed, &data, policy.clone(), resume_from.as_ref(), warnings.clone());
+    let run = || run_epochs(opts, &cfg, seed, data, policy.clone(), resume_from.as_ref(), warnings.clone());
     if cfg.first_order || cfg.mode == Mode::MultitaskBc {
         run()
     } else {
         with_second_order_grads(run)
     }
+}
+
+/// Mean validation query loss after adaptation: `learner`'s inner loop adapts
+/// `params` on each validation task's support set (not in `multitask-bc` mode)
+/// and `loss` scores the adapted policy on the task's query set. The frames come
+/// from a stream derived from `seed` alone, so every epoch of a run — and every
+/// run with the same seed, `support`, `query` and `frames_per_trajectory` — is
+/// scored on the same frames. `params` need not be variables (e.g. loaded from
+/// a checkpoint): the inner loop differentiates with respect to variables made
+/// from them.
+pub fn validation_loss(
+    data: &TrainingData,
+    cfg: &TrainConfig,
+    seed: u64,
+    learner: &Learner,
+    loss: &Loss,
+    params: &[Tensor],
+    device: &Device,
+) -> Result<f32> {
+    // Gradients flow only from variables; a tensor that is one already is shared, not copied.
+    let vars = params.iter().map(Var::from_tensor).collect::<candle_core::Result<Vec<_>>>()?;
+    let params: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+    let mut vrng = SplitMix64::derive(seed, &[TAG_VAL]);
+    let mut val = Vec::new();
+    for t in data.tasks_in(Split::Val) {
+        let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, &mut vrng);
+        let (sb, qb) = (data.batch(&s, DType::F32, device)?, data.batch(&q, DType::F32, device)?);
+        let adapted = match cfg.mode {
+            Mode::Maml => learner.adapt(&params, &sb)?.0,
+            Mode::MultitaskBc => params.clone(),
+        };
+        let pred = learner.policy.forward(&adapted, &qb.images, &qb.low_dim)?;
+        val.push(loss.parts(&pred, &qb)?.total.to_scalar::<f32>()?);
+    }
+    Ok(mean(&val))
 }
 
 fn run_epochs(
@@ -314,7 +390,6 @@ fn run_epochs(
         }
     };
     let train_tasks = data.tasks_in(Split::Train);
-    let val_tasks = data.tasks_in(Split::Val);
     let steps_per_epoch = train_tasks.len().div_ceil(cfg.meta_batch);
     let remaining = cfg.epochs.saturating_sub(state.epoch);
     let bar =
@@ -360,25 +435,14 @@ fn run_epochs(
         }
         let seconds_per_step = started.elapsed().as_secs_f64() / steps_per_epoch as f64;
         // Validation: adapt on each validation task's support set, score its query set.
-        let mut vrng = SplitMix64::derive(seed, &[TAG_VAL]);
         let params: Vec<Tensor> = state.vars.iter().map(|v| v.as_tensor().clone()).collect();
-        let mut val = Vec::new();
-        for t in &val_tasks {
-            let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, &mut vrng);
-            let (sb, qb) = (data.batch(&s, dtype, &device)?, data.batch(&q, dtype, &device)?);
-            let adapted = match cfg.mode {
-                Mode::Maml => learner.adapt(&params, &sb)?.0,
-                Mode::MultitaskBc => params.clone(),
-            };
-            let pred = learner.policy.forward(&adapted, &qb.images, &qb.low_dim)?;
-            val.push(learner.loss.parts(&pred, &qb)?.total.to_scalar::<f32>()?);
-        }
+        let val_query_loss = validation_loss(data, cfg, seed, &learner, &learner.loss, &params, &device)?;
         let row = EpochMetrics {
             epoch,
             meta_loss: mean(&meta_losses),
             support_loss: mean(&step_losses.iter().map(|l| l.support).collect::<Vec<_>>()),
             query_loss: mean(&step_losses.iter().map(|l| l.query).collect::<Vec<_>>()),
-            val_query_loss: mean(&val),
+            val_query_loss,
             seconds_per_step,
         };
         state.metrics.push(row);
