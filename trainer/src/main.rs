@@ -188,9 +188,6 @@ fn tune(
     let opts =
         TuneOptions { dataset, out: out.clone(), base, space, trials, seed, resume, cache_dir, progress: true, cuda };
     let summary = bricklay_trainer::tune(&opts)?;
-    for w in &summary.warnings {
-        eprintln!("{w}");
-    }
     print!("{}", bricklay_trainer::tune::results_table(&summary.ranked));
     if summary.reused > 0 {
         println!("{} of {} trials reused from the previous run", summary.reused, summary.ranked.len());

@@ -271,6 +271,7 @@ pub struct TuneSummary {
     pub best_config: TrainConfig,
     /// Trials taken from a previous run (`resume`).
     pub reused: usize,
+    /// Warnings (also printed to stderr when they arose).
     pub warnings: Vec<String>,
 }
 
@@ -388,7 +389,7 @@ fn first_difference(a: &str, b: &str) -> String {
     a.lines().zip(b.lines()).find(|(x, y)| x != y).map(|(x, y)| format!("`{y}`, not `{x}`")).unwrap_or_default()
 }
 
-/// Check that a resumed search is the one in `tune.json`.
+/// Check that a resumed search is the one in `tune.json` (the dataset aside).
 fn check_manifest(m: &Manifest, new: &Manifest, path: &Path) -> Result<()> {
     let p = path.display();
     if m.trials != new.trials {
@@ -448,32 +449,35 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
         }
         None
     };
-    let data = TrainingData::load(&opts.dataset, opts.base.image_downscale, opts.cache_dir.as_deref())?;
-    let policy = check_data(&data, &opts.base)?;
-    let manifest = Manifest {
+    let mut manifest = Manifest {
         format: "bricklay-trainer tune".into(),
         trainer_version: env!("CARGO_PKG_VERSION").into(),
         seed: opts.seed,
         trials: opts.trials,
         space: opts.space.clone(),
         base: opts.base.clone(),
-        dataset_content_hash: data.content_hash.clone(),
+        dataset_content_hash: String::new(),
         sampled: sampled.clone(),
     };
-    let mut warnings = Vec::new();
     if let Some(m) = &previous {
         check_manifest(m, &manifest, &manifest_path)?;
-        if m.dataset_content_hash != data.content_hash {
-            let w = format!(
-                "warning: the dataset's content hash {} differs from the search's {} (resuming anyway)",
-                data.content_hash, m.dataset_content_hash
-            );
-            eprintln!("{w}");
-            warnings.push(w);
-        }
+    }
+    let data = TrainingData::load(&opts.dataset, opts.base.image_downscale, opts.cache_dir.as_deref())?;
+    let policy = check_data(&data, &opts.base)?;
+    manifest.dataset_content_hash = data.content_hash.clone();
+    let mut warnings = Vec::new();
+    if let Some(m) = previous.as_ref().filter(|m| m.dataset_content_hash != data.content_hash) {
+        let w = format!(
+            "warning: the dataset's content hash {} differs from the search's {} (resuming anyway)",
+            data.content_hash, m.dataset_content_hash
+        );
+        eprintln!("{w}");
+        warnings.push(w);
     }
     if !opts.base.pose_loss {
-        warnings.push("warning: pose_loss = false: the sampled pose weights do not change training".into());
+        let w = "warning: pose_loss = false: the sampled pose weights do not change training".to_string();
+        eprintln!("{w}");
+        warnings.push(w);
     }
     let device = if opts.cuda { Device::new_cuda(0).context("--cuda")? } else { Device::Cpu };
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
@@ -535,7 +539,9 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
     rank(&mut results);
     let best = results[0];
     if best.score.is_nan() {
-        warnings.push("warning: every trial diverged (score NaN); best.toml is trial 0's config".into());
+        let w = "warning: every trial diverged (score NaN); best.toml is trial 0's config".to_string();
+        eprintln!("{w}");
+        warnings.push(w);
     }
     let best_config = best.params.apply(&opts.base);
     let header = format!(

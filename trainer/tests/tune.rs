@@ -181,7 +181,11 @@ fn same_seed_same_results_and_resume_finishes_an_interrupted_search() {
     o.resume = true;
     o.space.inner_steps = [1, 2];
     let err = format!("{:#}", tune(&o).unwrap_err());
-    assert!(err.contains("search space") && err.contains("inner_steps"), "{err}");
+    assert!(err.contains("search space") && err.contains("inner_steps = [1, 5]"), "{err}");
+    let mut o = opts(&b, 3, 3, dir.path());
+    o.resume = true;
+    let err = format!("{:#}", tune(&o).unwrap_err());
+    assert!(err.contains("base config") && err.contains("`epochs = 2`, not `epochs = 3`"), "{err}");
     let mut o = opts(&b, 3, 2, dir.path());
     o.resume = true;
     let s = tune(&o).unwrap();
