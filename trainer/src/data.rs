@@ -135,12 +135,12 @@ pub struct TrainingData {
     pub tasks: Vec<TaskData>,
     pub width: usize,
     pub height: usize,
+    /// The factor the dataset's frames were box-downscaled by (`image_downscale`).
+    pub downscale: usize,
     pub norm: Normaliser,
     pub robot: RobotDescription,
     /// The dataset's own metadata (`meta/bricklay.json`): camera, gripper, tolerances, config.
     pub meta: BricklayMeta,
-    /// The factor the frames were box-downscaled by.
-    pub downscale: usize,
     pub content_hash: String,
     pub dataset_version: String,
     /// Whether the frames came from the cache (no GIF was decoded).
@@ -371,10 +371,10 @@ impl TrainingData {
             tasks,
             width,
             height,
+            downscale: downscale.max(1),
             norm,
             robot: ds.meta.robot.clone(),
             meta: ds.meta.clone(),
-            downscale,
             content_hash,
             dataset_version: ds.meta.dataset_version.clone(),
             from_cache,

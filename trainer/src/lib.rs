@@ -19,7 +19,10 @@
 //! * [`eval`]: adaptation on held-out tasks, the baselines, scores,
 //!   `eval.json`, `eval.md` and plots.
 //! * [`train()`]: the run — metrics CSV, loss plot, `.safetensors` checkpoints
-//!   with JSON sidecars, resume.
+//!   with JSON sidecars, resume; [`train_with_data`] trains from a dataset
+//!   already in memory.
+//! * [`tune()`](tune::tune): hyper-parameter search over Table 1's ranges
+//!   ([`SearchSpace`]), scored on the validation partition.
 //!
 //! ```no_run
 //! use bricklay_trainer::{train, TrainConfig, TrainOptions};
@@ -51,9 +54,11 @@ pub mod plot;
 pub mod rng;
 pub mod rollout;
 pub mod train;
+pub mod tune;
 
 pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
 pub use data::TrainingData;
 pub use eval::{evaluate, EvalOptions, EvalReport, LoopMode};
 pub use model::Policy;
-pub use train::{train, EpochMetrics, TrainOptions, TrainSummary};
+pub use train::{train, train_with_data, EpochMetrics, TrainOptions, TrainSummary};
+pub use tune::{tune, SearchSpace, TrialParams, TrialResult, TuneOptions, TuneSummary};
