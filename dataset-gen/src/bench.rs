@@ -6,6 +6,7 @@
 use std::time::Instant;
 
 use anyhow::Result;
+use bricklay_schema::depth_image::{depth_to_mm, encode_png16};
 use bricklay_sim::ik::IkSolver;
 use bricklay_sim::links::robot_boxes;
 use bricklay_sim::physics::settle;
@@ -52,9 +53,16 @@ fn m(name: &str, value: f64, unit: &str) -> Measurement {
 }
 
 /// Run the benchmarks; `generation_tasks` sets the size of the end-to-end
-/// workload (tasks × 15 trials), written under `scratch`.
-pub fn bench(generation_tasks: usize, jobs: usize, scratch: &std::path::Path) -> Result<Vec<Measurement>> {
-    let config = Preset::Small.config();
+/// workload (tasks × 15 trials, with `depth_png16` the lossless depth images too),
+/// written under `scratch`.
+pub fn bench(
+    generation_tasks: usize,
+    jobs: usize,
+    depth_png16: bool,
+    scratch: &std::path::Path,
+) -> Result<Vec<Measurement>> {
+    let mut config = Preset::Small.config();
+    config.image.depth_png16 = depth_png16;
     let recorder = Recorder::new(&config);
     let tasks = plan(&config);
     let mut out = Vec::new();
@@ -128,6 +136,14 @@ pub fn bench(generation_tasks: usize, jobs: usize, scratch: &std::path::Path) ->
         }
     });
     out.push(m(&format!("RGB-D rendering {w}×{h}, {} boxes, one core", scene.len()), 1.0 / render, "frames/s"));
+    // The lossless depth of that frame as a 16-bit PNG (`--depth-png16`).
+    let mm: Vec<u16> = r.depth().iter().map(|&z| depth_to_mm(z)).collect();
+    let png = median_of(31, 200, || {
+        for _ in 0..200 {
+            std::hint::black_box(encode_png16(w, h, &mm).ok());
+        }
+    });
+    out.push(m(&format!("16-bit depth PNG encoding {w}×{h}, one core"), 1.0 / png, "frames/s"));
 
     // End to end: a fixed workload through the whole generator.
     let mut workload: GenerationConfig = config.clone();

@@ -10,12 +10,21 @@ use bricklay_sim::scene::SceneLayout;
 use bricklay_sim::trial::TrialConfig;
 use serde::{Deserialize, Serialize};
 
-/// Image size of the rendered frames.
+/// Image size of the rendered frames, and which depth encodings are written.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ImageConfig {
     pub width: u32,
     pub height: u32,
+    /// Also store every frame's depth losslessly, as a 16-bit PNG in millimetres
+    /// (`observation.images.depth_mm`). Off by default; written to configs only
+    /// when on, so datasets without it keep their bytes.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub depth_png16: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 /// Everything that determines a dataset (with the generator version).
@@ -76,7 +85,7 @@ impl Preset {
             tasks,
             trials_per_task: 15,
             fps: 10,
-            image: ImageConfig { width: 128, height: 72 },
+            image: ImageConfig { width: 128, height: 72, depth_png16: false },
             robot_model: "irb2600-12/1.85".into(),
             data_file_mb: 100,
             chunks_size: 1000,
@@ -225,6 +234,18 @@ mod tests {
         let mut c = Preset::Tiny.config();
         c.trials_per_task = 16;
         assert_eq!(c.validate().unwrap_err().field, "trials_per_task");
+    }
+
+    #[test]
+    fn depth_png16_round_trips_and_is_absent_when_off() {
+        let mut c = Preset::Tiny.config();
+        assert!(!c.to_toml().contains("depth_png16"));
+        c.image.depth_png16 = true;
+        let text = c.to_toml();
+        assert!(text.contains("depth_png16 = true"), "{text}");
+        assert_eq!(GenerationConfig::from_toml(&text).unwrap(), c);
+        let off = text.replace("depth_png16 = true", "depth_png16 = false");
+        assert!(!GenerationConfig::from_toml(&off).unwrap().image.depth_png16);
     }
 
     #[test]

@@ -75,6 +75,7 @@ pub fn spec(config: &GenerationConfig, tasks: &[PlannedTask]) -> DatasetSpec {
         chunks_size: config.chunks_size,
         data_file_bytes: config.data_file_mb * 1_000_000,
         meta,
+        depth_png16: config.image.depth_png16,
         tasks: tasks
             .iter()
             .map(|t| TaskRow {

@@ -40,6 +40,10 @@ enum Command {
         /// Generate only shard k of n (e.g. 0/4); join shards with `merge`.
         #[arg(long)]
         shard: Option<Shard>,
+        /// Also store every frame's depth losslessly: a 16-bit PNG in millimetres
+        /// (`observation.images.depth_mm`, config `image.depth_png16`).
+        #[arg(long)]
+        depth_png16: bool,
         /// Continue an interrupted run in --out.
         #[arg(long)]
         resume: bool,
@@ -84,6 +88,9 @@ enum Command {
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
+        /// Generate the workload with the lossless 16-bit depth images.
+        #[arg(long)]
+        depth_png16: bool,
     },
     /// A human summary of a dataset: counts per class and split, episode lengths,
     /// feasibility, settling; optional PNG plots.
@@ -139,6 +146,9 @@ enum Command {
         /// Start a new data file past this many bytes (LeRobot's default: 100 MB).
         #[arg(long, default_value_t = 100_000_000)]
         data_file_bytes: u64,
+        /// Also write the lossless 16-bit depth images.
+        #[arg(long)]
+        depth_png16: bool,
     },
 }
 
@@ -181,8 +191,21 @@ fn tempfile_dir() -> anyhow::Result<PathBuf> {
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Generate { preset, config, out, seed, jobs, shard, resume, force, print_config, report } => {
-            let config = load_config(preset, config.as_deref(), seed)?;
+        Command::Generate {
+            preset,
+            config,
+            out,
+            seed,
+            jobs,
+            shard,
+            depth_png16,
+            resume,
+            force,
+            print_config,
+            report,
+        } => {
+            let mut config = load_config(preset, config.as_deref(), seed)?;
+            config.image.depth_png16 |= depth_png16;
             if print_config {
                 print!("{}", config.to_toml());
                 return Ok(ExitCode::SUCCESS);
@@ -223,13 +246,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { tasks, jobs, json } => {
+        Command::Bench { tasks, jobs, json, depth_png16 } => {
             if tasks == 0 {
                 bail!("--tasks 0: the generation workload needs at least one task");
             }
             let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
             let scratch = tempfile_dir()?;
-            let results = bricklay_dataset_gen::bench::bench(tasks, jobs, &scratch)?;
+            let results = bricklay_dataset_gen::bench::bench(tasks, jobs, depth_png16, &scratch)?;
             std::fs::remove_dir_all(&scratch).ok();
             if json {
                 println!("{}", serde_json::to_string_pretty(&results)?);
@@ -286,7 +309,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Ok(ExitCode::FAILURE)
             }
         }
-        Command::Synthetic { out, tasks, trials, frames, data_file_bytes } => {
+        Command::Synthetic { out, tasks, trials, frames, data_file_bytes, depth_png16 } => {
             for (name, v) in [
                 ("--tasks", tasks),
                 ("--trials", trials),
@@ -303,6 +326,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 trials_per_task: trials,
                 frames_per_trial: frames,
                 data_file_bytes,
+                depth_png16,
                 ..Default::default()
             };
             let s = write_synthetic(&out, &opts)?;

@@ -6,7 +6,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use bricklay_schema::features::{DEPTH, RGB};
+use bricklay_schema::depth_image::DepthImages;
+use bricklay_schema::features::{DEPTH, DEPTH_MM, RGB};
 use bricklay_schema::meta::TrialFailure;
 use bricklay_schema::stats::ImageHistogram;
 use bricklay_schema::video::{decode, EncodedVideo};
@@ -64,6 +65,15 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<WriteSummary> {
         let Some(ds) = holders.first() else { continue };
         for row in ds.episodes_of_task(task.task_index) {
             let rows = ds.read_frames(row.episode_index)?;
+            let depth_mm = if ds.has_depth_png16() {
+                let k = &ds.meta.camera.intrinsics;
+                let pngs = ds.read_depth_png16_bytes(row.episode_index)?;
+                Some(DepthImages::from_pngs(k.width, k.height, pngs).map_err(|e| {
+                    anyhow::anyhow!("{}: episode {}: {DEPTH_MM}: {e}", ds.root().display(), row.episode_index)
+                })?)
+            } else {
+                None
+            };
             writer.add_episode(EpisodeInput {
                 task_index: row.task_index,
                 brick_index: row.brick_index,
@@ -73,6 +83,7 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<WriteSummary> {
                 frames: rows.frames,
                 rgb: video(ds, row.episode_index, RGB)?,
                 depth: video(ds, row.episode_index, DEPTH)?,
+                depth_mm,
             })?;
         }
     }

@@ -1,6 +1,8 @@
 //! Recording one episode: plan the expert trial in the simulator, settle the
-//! released brick with physics, render every frame and encode the videos.
+//! released brick with physics, render every frame and encode the videos (and,
+//! where configured, the lossless 16-bit depth images).
 
+use bricklay_schema::depth_image::{depth_to_mm, DepthImages};
 use bricklay_schema::kinematics::Joints;
 use bricklay_schema::meta::{GripperDescription, TrialFailure};
 use bricklay_schema::robot::RobotDescription;
@@ -62,7 +64,19 @@ pub struct Recorder {
     pub settle: bricklay_sim::physics::SettleConfig,
     pub camera: Camera,
     pub depth: bricklay_schema::camera::DepthQuantisation,
+    /// Whether episodes carry the lossless depth images.
+    pub depth_png16: bool,
     pub fps: u32,
+}
+
+/// The rendered frames of one episode.
+#[derive(Debug, Clone, Default)]
+pub struct RenderedFrames {
+    pub rgb: Vec<Vec<u8>>,
+    /// 8-bit depth codes (the GIF).
+    pub depth: Vec<Vec<u8>>,
+    /// Depth in millimetres (the PNGs); empty unless `depth_png16`.
+    pub depth_mm: Vec<Vec<u16>>,
 }
 
 /// The short name of a failure's cause, for reports.
@@ -94,6 +108,7 @@ impl Recorder {
             settle: config.settle,
             camera,
             depth: description.depth_quantisation,
+            depth_png16: config.image.depth_png16,
             fps: config.fps,
         }
     }
@@ -120,11 +135,17 @@ impl Recorder {
         let settled = settle(placed, &release_pose, &self.settle).map_err(|e| fail(format!("physics: {e}"), 1))?;
 
         let frames = self.frames(task, &trial);
-        let (rgb, depth) = self.render(&trial, placed, release, &settled, renderer);
+        let rendered = self.render(&trial, placed, release, &settled, renderer);
         let (w, h) = (self.camera.intrinsics.width, self.camera.intrinsics.height);
-        let rgb_refs: Vec<&[u8]> = rgb.iter().map(|f| f.as_slice()).collect();
-        let depth_refs: Vec<&[u8]> = depth.iter().map(|f| f.as_slice()).collect();
+        let rgb_refs: Vec<&[u8]> = rendered.rgb.iter().map(|f| f.as_slice()).collect();
+        let depth_refs: Vec<&[u8]> = rendered.depth.iter().map(|f| f.as_slice()).collect();
         let encode_err = |e: bricklay_schema::SchemaError| fail(format!("encoding: {e}"), 1);
+        let depth_mm = if self.depth_png16 {
+            let refs: Vec<&[u16]> = rendered.depth_mm.iter().map(|f| f.as_slice()).collect();
+            Some(DepthImages::encode(w, h, &refs).map_err(encode_err)?)
+        } else {
+            None
+        };
         Ok(EpisodeInput {
             task_index: task.task_index,
             brick_index: k as u32,
@@ -141,6 +162,7 @@ impl Recorder {
             frames,
             rgb: encode_rgb(w, h, self.fps, &rgb_refs).map_err(encode_err)?,
             depth: encode_depth(w, h, self.fps, &depth_refs).map_err(encode_err)?,
+            depth_mm,
         })
     }
 
@@ -171,14 +193,14 @@ impl Recorder {
         release: usize,
         settled: &SettleOutcome,
         renderer: &mut Renderer,
-    ) -> (Vec<Vec<u8>>, Vec<Vec<u8>>) {
+    ) -> RenderedFrames {
         let mut scene: Vec<Obb> = self.layout.static_boxes().to_vec();
         scene.extend(placed.iter().map(|b| brick_box(b, Material::PlacedBrick)));
         let fixed = scene.len();
         let waiting = Obb::new(flip_to_brick(&self.layout.pick_pose()), BRICK_GRIP, Material::Brick);
         let resting = Obb::new(settled.final_pose, BRICK_GRIP, Material::Brick);
         let mut arm = Vec::new();
-        let (mut rgb, mut depth) = (Vec::new(), Vec::new());
+        let mut out = RenderedFrames::default();
         for (t, f) in trial.frames.iter().enumerate() {
             scene.truncate(fixed);
             robot_boxes_into(&self.robot, &self.gripper, &f.joints, &mut arm);
@@ -191,10 +213,13 @@ impl Recorder {
                 scene.push(waiting);
             }
             renderer.render(&self.camera, &scene);
-            rgb.push(renderer.rgb().to_vec());
-            depth.push(renderer.depth_codes(&self.depth));
+            out.rgb.push(renderer.rgb().to_vec());
+            out.depth.push(renderer.depth_codes(&self.depth));
+            if self.depth_png16 {
+                out.depth_mm.push(renderer.depth().iter().map(|&z| depth_to_mm(z)).collect());
+            }
         }
-        (rgb, depth)
+        out
     }
 }
 
@@ -210,4 +235,60 @@ fn frame_tcp(trial: &Trial, t: usize) -> Isometry3<f64> {
 fn flip_to_brick(tcp: &Isometry3<f64>) -> Isometry3<f64> {
     let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
     Isometry3::from_parts(tcp.translation, tcp.rotation * flip)
+}
+
+#[cfg(test)]
+mod tests {
+    use bricklay_schema::depth_image::decode_png16;
+    use bricklay_schema::video::decode;
+
+    use super::*;
+    use crate::config::Preset;
+    use crate::generate::plan;
+
+    #[test]
+    fn lossless_depth_is_the_renderers_depth_rounded_to_millimetres() {
+        let mut config = Preset::Tiny.config();
+        config.image.depth_png16 = true;
+        let task = &plan(&config)[0];
+        let recorder = Recorder::new(&config);
+        let (w, h) = (config.image.width, config.image.height);
+        let mut renderer = Renderer::new(w, h);
+        let ep = recorder.record(task, 3, &mut renderer).unwrap();
+        let images = ep.depth_mm.as_ref().expect("depth images are on");
+        assert_eq!(images.frames(), ep.frames.len());
+        // The renderer still holds the last frame's depth (m, f32).
+        let last = decode_png16(images.pngs.last().unwrap(), w, h).unwrap();
+        let mut hits = 0;
+        for (&mm, &z) in last.iter().zip(renderer.depth()) {
+            if z.is_finite() {
+                assert!((mm as f64 / 1000.0 - z as f64).abs() <= 0.0005 + 1e-7, "z = {z} m stored as {mm} mm");
+                hits += 1;
+            } else {
+                assert_eq!(mm, 0, "no hit must be stored as 0");
+            }
+        }
+        assert!(hits > (w * h) as usize / 2, "the scene fills the view");
+        // Every frame: the GIF's 8-bit code is the PNG's depth quantised, up to one
+        // step (the millimetre rounding can cross a code boundary).
+        let gif = decode(&ep.depth.bytes).unwrap();
+        for (png, frame) in images.pngs.iter().zip(&gif.frames) {
+            let mm = decode_png16(png, w, h).unwrap();
+            for (&v, px) in mm.iter().zip(frame.chunks_exact(3)) {
+                let q = &recorder.depth;
+                let at_edge = |edge_m: f64| (v as f64 - edge_m * 1000.0).abs() <= 1.0;
+                if at_edge(q.near_m) || at_edge(q.far_m) {
+                    continue; // the rounding may cross the GIF's window
+                }
+                let code = recorder.depth.encode(v as f64 / 1000.0) as i32;
+                assert!((code - px[0] as i32).abs() <= 1, "{v} mm is code {code}, the GIF has {}", px[0]);
+            }
+        }
+        // Off: no depth images, the same GIFs.
+        config.image.depth_png16 = false;
+        let plain = Recorder::new(&config).record(task, 3, &mut renderer).unwrap();
+        assert!(plain.depth_mm.is_none());
+        assert_eq!(plain.depth.bytes, ep.depth.bytes);
+        assert_eq!(plain.rgb.bytes, ep.rgb.bytes);
+    }
 }

@@ -6,6 +6,7 @@
 use std::path::Path;
 
 use bricklay_schema::camera::{CameraDescription, DepthQuantisation};
+use bricklay_schema::depth_image::DepthImages;
 use bricklay_schema::design::{paper_wall_parameters, DesignClassSpec};
 use bricklay_schema::meta::{
     paper_tolerances, BoxPart, BrickDescription, BricklayMeta, FeasibilityReport, Generator, GripperDescription,
@@ -29,6 +30,8 @@ pub struct SyntheticOptions {
     pub fps: u32,
     /// Roll over to a new data file past this size (bytes).
     pub data_file_bytes: u64,
+    /// Also write the lossless 16-bit depth images.
+    pub depth_png16: bool,
 }
 
 impl Default for SyntheticOptions {
@@ -41,6 +44,7 @@ impl Default for SyntheticOptions {
             height: 72,
             fps: 10,
             data_file_bytes: 100_000_000,
+            depth_png16: false,
         }
     }
 }
@@ -64,6 +68,17 @@ fn design(i: usize) -> (DesignClass, [f64; 8]) {
 
 /// The dataset metadata the synthetic sample uses.
 pub fn synthetic_meta(opts: &SyntheticOptions) -> BricklayMeta {
+    let mut config = serde_json::json!({
+        "synthetic": true,
+        "tasks": opts.tasks,
+        "trials_per_task": opts.trials_per_task,
+        "frames_per_trial": opts.frames_per_trial,
+        "image": [opts.width, opts.height],
+        "fps": opts.fps,
+    });
+    if opts.depth_png16 {
+        config["depth_png16"] = true.into();
+    }
     let camera_pose = PoseXyzQuat { xyz: [0.3, -0.9, 1.6], quat: [0.9238795, 0.0, 0.0, 0.3826834] };
     BricklayMeta {
         schema_version: SCHEMA_VERSION,
@@ -73,14 +88,7 @@ pub fn synthetic_meta(opts: &SyntheticOptions) -> BricklayMeta {
             version: env!("CARGO_PKG_VERSION").into(),
         },
         seed: 0,
-        config: serde_json::json!({
-            "synthetic": true,
-            "tasks": opts.tasks,
-            "trials_per_task": opts.trials_per_task,
-            "frames_per_trial": opts.frames_per_trial,
-            "image": [opts.width, opts.height],
-            "fps": opts.fps,
-        }),
+        config,
         robot: RobotDescription::irb2600_12_185(),
         gripper: GripperDescription {
             model: "two-finger parallel gripper (OnRobot 2FGP20 stand-in)".into(),
@@ -104,6 +112,15 @@ pub fn synthetic_meta(opts: &SyntheticOptions) -> BricklayMeta {
             ..FeasibilityReport::default()
         },
     }
+}
+
+/// Frame `t`'s lossless depth (mm): a floor sloping away from the camera, with no
+/// depth (0) in the top four rows.
+pub fn depth_mm_frame(opts: &SyntheticOptions, t: usize) -> Vec<u16> {
+    let w = opts.width as usize;
+    (0..w * opts.height as usize)
+        .map(|i| if i / w < 4 { 0 } else { (900 + (i / w) * 25 + i % w + t * 3) as u16 })
+        .collect()
 }
 
 /// One synthetic episode: trial `trial` of `task`.
@@ -145,6 +162,13 @@ pub fn episode(opts: &SyntheticOptions, task: &TaskRow, trial: usize) -> Result<
     let depth: Vec<Vec<u8>> = (0..n).map(|t| (0..w * h).map(|i| (1 + (i / w) * 200 / h + t) as u8).collect()).collect();
     let rgb_refs: Vec<&[u8]> = rgb.iter().map(|f| f.as_slice()).collect();
     let depth_refs: Vec<&[u8]> = depth.iter().map(|f| f.as_slice()).collect();
+    let depth_mm = if opts.depth_png16 {
+        let frames: Vec<Vec<u16>> = (0..n).map(|t| depth_mm_frame(opts, t)).collect();
+        let refs: Vec<&[u16]> = frames.iter().map(|f| f.as_slice()).collect();
+        Some(DepthImages::encode(opts.width, opts.height, &refs)?)
+    } else {
+        None
+    };
     Ok(EpisodeInput {
         task_index: task.task_index,
         brick_index: trial as u32,
@@ -161,6 +185,7 @@ pub fn episode(opts: &SyntheticOptions, task: &TaskRow, trial: usize) -> Result<
         frames,
         rgb: encode_rgb(opts.width, opts.height, opts.fps, &rgb_refs)?,
         depth: encode_depth(opts.width, opts.height, opts.fps, &depth_refs)?,
+        depth_mm,
     })
 }
 
@@ -203,6 +228,7 @@ pub fn spec(opts: &SyntheticOptions) -> DatasetSpec {
         data_file_bytes: opts.data_file_bytes,
         meta: synthetic_meta(opts),
         tasks,
+        depth_png16: opts.depth_png16,
     }
 }
 

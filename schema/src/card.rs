@@ -63,8 +63,11 @@ pub fn render(
     }
     let _ = writeln!(s, "\n## Features\n\n| feature | dtype | shape | entries |\n|---|---|---|---|");
     for f in features {
-        let entries =
-            if f.dtype == Dtype::Video { "GIF, one file per episode".to_string() } else { f.names.join(", ") };
+        let entries = match f.dtype {
+            Dtype::Video => "GIF, one file per episode".to_string(),
+            Dtype::Image => "16-bit greyscale PNG per frame in the data files, depth in mm".to_string(),
+            _ => f.names.join(", "),
+        };
         let _ = writeln!(s, "| `{}` | {} | {:?} | {} |", f.name, f.dtype.as_str(), f.shape, entries);
     }
     let q = &meta.camera.depth_quantisation;
@@ -80,6 +83,17 @@ pub fn render(
         q.near_m,
         q.far_m - q.near_m
     );
+    if features.iter().any(|f| f.dtype == Dtype::Image) {
+        let _ = writeln!(
+            s,
+            "\nLossless depth: `{}` holds each frame's depth as a 16-bit greyscale PNG inside the data \
+             files (a LeRobot `image` feature with `is_depth_map`, `depth_unit` mm): the value is the depth \
+             along the optical axis rounded to a millimetre, 0 means no depth (nothing hit, or beyond \
+             65.535 m); no near/far window. LeRobot returns it as float32 millimetres, shape (1, H, W); \
+             its statistics in `meta/stats.json` are in millimetres too.",
+            crate::features::DEPTH_MM
+        );
+    }
     let _ = writeln!(s, "\n| tolerance | position (mm) | yaw (deg) |\n|---|---|---|");
     for t in &meta.tolerances {
         let _ = writeln!(s, "| {} | {} | {} |", t.name, t.position_mm, t.yaw_deg);

@@ -1,15 +1,19 @@
 //! The frame features of a bricklay dataset: names, dtypes, shapes and the names of
 //! vector entries, and the arrow schema of the frame parquet files that follows from
 //! them. Vectors are `fixed_size_list<float32>`; shape-`[1]` features are plain
-//! scalar columns, as LeRobot stores them.
+//! scalar columns, as LeRobot stores them. The optional lossless depth image
+//! ([`DEPTH_MM`], see [`crate::depth_image`]) is a `struct<bytes, path>` column, as
+//! LeRobot stores `image` features.
 
 use std::sync::Arc;
 
-use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use arrow::datatypes::{DataType, Field, Fields, Schema, SchemaRef};
 use serde_json::{json, Map, Value};
 
 pub const RGB: &str = "observation.images.rgb";
 pub const DEPTH: &str = "observation.images.depth";
+/// Optional: depth in millimetres as a 16-bit PNG per frame, inside the data files.
+pub const DEPTH_MM: &str = "observation.images.depth_mm";
 pub const STATE: &str = "observation.state";
 pub const EE_POSE: &str = "observation.ee_pose";
 pub const TARGET_POSE: &str = "observation.target_pose";
@@ -39,6 +43,8 @@ pub enum Dtype {
     Float32,
     Int64,
     Video,
+    /// An encoded image per frame, stored in the parquet files.
+    Image,
 }
 
 impl Dtype {
@@ -47,6 +53,7 @@ impl Dtype {
             Dtype::Float32 => "float32",
             Dtype::Int64 => "int64",
             Dtype::Video => "video",
+            Dtype::Image => "image",
         }
     }
 }
@@ -73,6 +80,11 @@ impl Feature {
         self.dtype != Dtype::Video
     }
 
+    /// Whether the feature is a numeric parquet column (with per-entry statistics).
+    pub fn is_numeric(&self) -> bool {
+        matches!(self.dtype, Dtype::Float32 | Dtype::Int64)
+    }
+
     /// Number of scalar entries per frame (product of the shape).
     pub fn width(&self) -> usize {
         self.shape.iter().product()
@@ -83,6 +95,7 @@ impl Feature {
         let element = match self.dtype {
             Dtype::Float32 => DataType::Float32,
             Dtype::Int64 | Dtype::Video => DataType::Int64,
+            Dtype::Image => return image_struct_type(),
         };
         if self.shape == [1] {
             element
@@ -90,6 +103,15 @@ impl Feature {
             DataType::FixedSizeList(Arc::new(Field::new("item", element, true)), self.width() as i32)
         }
     }
+}
+
+/// The arrow type of an `image` column, as Hugging Face `datasets.Image()` stores
+/// it: the encoded file's bytes and a file name.
+pub fn image_struct_type() -> DataType {
+    DataType::Struct(Fields::from(vec![
+        Field::new("bytes", DataType::Binary, true),
+        Field::new("path", DataType::Utf8, true),
+    ]))
 }
 
 /// Size and rate of the video features.
@@ -101,29 +123,39 @@ pub struct VideoShape {
 }
 
 /// Every frame feature of a bricklay dataset, in column order: the two videos,
-/// then the parquet columns.
-pub fn frame_features(video: VideoShape) -> Vec<Feature> {
-    let image = |name| Feature {
-        name,
-        dtype: Dtype::Video,
-        shape: vec![video.height as usize, video.width as usize, 3],
+/// with `depth_png16` the lossless depth image, then the other parquet columns.
+pub fn frame_features(video: VideoShape, depth_png16: bool) -> Vec<Feature> {
+    let (h, w) = (video.height as usize, video.width as usize);
+    let image =
+        |name| Feature { name, dtype: Dtype::Video, shape: vec![h, w, 3], names: vec!["height", "width", "channels"] };
+    let depth_mm = Feature {
+        name: DEPTH_MM,
+        dtype: Dtype::Image,
+        shape: vec![h, w, 1],
         names: vec!["height", "width", "channels"],
     };
-    vec![
-        image(RGB),
-        image(DEPTH),
-        Feature::vector(STATE, &JOINT_NAMES),
-        Feature::vector(EE_POSE, &POSE_NAMES),
-        Feature::vector(TARGET_POSE, &POSE_NAMES),
-        Feature::vector(WALL_PARAMS, &WALL_PARAM_NAMES),
-        Feature { name: GRIPPER, dtype: Dtype::Float32, shape: vec![1], names: vec!["closed"] },
-        Feature::vector(ACTION, &JOINT_NAMES),
-        Feature::scalar(TIMESTAMP, Dtype::Float32),
-        Feature::scalar(FRAME_INDEX, Dtype::Int64),
-        Feature::scalar(EPISODE_INDEX, Dtype::Int64),
-        Feature::scalar(INDEX, Dtype::Int64),
-        Feature::scalar(TASK_INDEX, Dtype::Int64),
-    ]
+    [image(RGB), image(DEPTH)]
+        .into_iter()
+        .chain(depth_png16.then_some(depth_mm))
+        .chain([
+            Feature::vector(STATE, &JOINT_NAMES),
+            Feature::vector(EE_POSE, &POSE_NAMES),
+            Feature::vector(TARGET_POSE, &POSE_NAMES),
+            Feature::vector(WALL_PARAMS, &WALL_PARAM_NAMES),
+            Feature { name: GRIPPER, dtype: Dtype::Float32, shape: vec![1], names: vec!["closed"] },
+            Feature::vector(ACTION, &JOINT_NAMES),
+            Feature::scalar(TIMESTAMP, Dtype::Float32),
+            Feature::scalar(FRAME_INDEX, Dtype::Int64),
+            Feature::scalar(EPISODE_INDEX, Dtype::Int64),
+            Feature::scalar(INDEX, Dtype::Int64),
+            Feature::scalar(TASK_INDEX, Dtype::Int64),
+        ])
+        .collect()
+}
+
+/// Whether an `info.json` features object declares the lossless depth image.
+pub fn declares_depth_png16(features: &Value) -> bool {
+    features.get(DEPTH_MM).is_some()
 }
 
 /// The arrow schema of a frame parquet file.
@@ -153,6 +185,10 @@ pub fn info_features_json(features: &[Feature], video: VideoShape) -> Value {
                 "video.channels": 3,
                 "has_audio": false,
             });
+        }
+        if f.dtype == Dtype::Image {
+            // LeRobot: a depth map, returned as float32 (1, H, W) in this unit.
+            entry["info"] = json!({ "is_depth_map": true, "depth_unit": "mm" });
         }
         map.insert(f.name.to_string(), entry);
     }

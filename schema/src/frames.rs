@@ -4,7 +4,8 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Float32Array, Int64Array, RecordBatch};
+use arrow::array::{Array, ArrayRef, BinaryArray, Float32Array, Int64Array, RecordBatch, StringArray, StructArray};
+use arrow::datatypes::DataType;
 
 use crate::error::{Result, SchemaError};
 use crate::features::*;
@@ -71,25 +72,62 @@ pub fn timestamp(frame_index: u64, fps: u32) -> f32 {
     (frame_index as f64 / fps as f64) as f32
 }
 
-/// One episode's frames as a record batch with the frame parquet schema.
-pub fn frames_batch(frames: &EpisodeFrames, ix: FrameIndexing, features: &[Feature]) -> RecordBatch {
+/// An `image` column: one encoded file per row, named after its frame.
+pub fn image_array(images: &[Vec<u8>]) -> ArrayRef {
+    let DataType::Struct(fields) = image_struct_type() else { unreachable!("image columns are structs") };
+    let bytes = BinaryArray::from_iter_values(images.iter());
+    let names = StringArray::from_iter_values((0..images.len()).map(crate::depth_image::frame_image_name));
+    Arc::new(StructArray::new(fields, vec![Arc::new(bytes), Arc::new(names)], None))
+}
+
+/// One episode's frames as a record batch with the frame parquet schema of
+/// `features`; `depth_pngs` (one per frame) fills [`DEPTH_MM`] where declared.
+pub fn frames_batch(
+    frames: &EpisodeFrames,
+    ix: FrameIndexing,
+    features: &[Feature],
+    depth_pngs: Option<&[Vec<u8>]>,
+) -> RecordBatch {
     let n = frames.len() as u64;
     let int =
         |f: &dyn Fn(u64) -> u64| -> ArrayRef { Arc::new(Int64Array::from_iter_values((0..n).map(|i| f(i) as i64))) };
-    let cols: Vec<ArrayRef> = vec![
-        vector_array(&frames.state),
-        vector_array(&frames.ee_pose),
-        vector_array(&frames.target_pose),
-        vector_array(&frames.wall_params),
-        Arc::new(Float32Array::from(frames.gripper.clone())),
-        vector_array(&frames.action),
-        Arc::new(Float32Array::from_iter_values((0..n).map(|i| timestamp(i, ix.fps)))),
-        int(&|i| i),
-        int(&|_| ix.episode_index),
-        int(&|i| ix.first_index + i),
-        int(&|_| ix.task_index),
+    let mut cols: Vec<(&str, ArrayRef)> = vec![
+        (STATE, vector_array(&frames.state)),
+        (EE_POSE, vector_array(&frames.ee_pose)),
+        (TARGET_POSE, vector_array(&frames.target_pose)),
+        (WALL_PARAMS, vector_array(&frames.wall_params)),
+        (GRIPPER, Arc::new(Float32Array::from(frames.gripper.clone()))),
+        (ACTION, vector_array(&frames.action)),
+        (TIMESTAMP, Arc::new(Float32Array::from_iter_values((0..n).map(|i| timestamp(i, ix.fps))))),
+        (FRAME_INDEX, int(&|i| i)),
+        (EPISODE_INDEX, int(&|_| ix.episode_index)),
+        (INDEX, int(&|i| ix.first_index + i)),
+        (TASK_INDEX, int(&|_| ix.task_index)),
     ];
-    RecordBatch::try_new(frame_schema(features), cols).expect("frame columns match the frame schema")
+    if let Some(pngs) = depth_pngs {
+        cols.push((DEPTH_MM, image_array(pngs)));
+    }
+    let schema = frame_schema(features);
+    let ordered: Vec<ArrayRef> = schema
+        .fields()
+        .iter()
+        .map(|f| cols.iter().find(|(name, _)| name == f.name()).expect("every frame column is built").1.clone())
+        .collect();
+    RecordBatch::try_new(schema, ordered).expect("frame columns match the frame schema")
+}
+
+/// The encoded images of an `image` column (one per row), or an error naming the
+/// file, the column and the first bad row.
+pub fn images_from_batch(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<Vec<u8>>> {
+    let col: &StructArray = column(batch, name, path)?;
+    let bytes = col
+        .column_by_name("bytes")
+        .and_then(|b| b.as_any().downcast_ref::<BinaryArray>())
+        .ok_or_else(|| SchemaError::invalid(path, name, "has no binary `bytes` field"))?;
+    if let Some(i) = (0..col.len()).find(|&i| col.is_null(i) || bytes.is_null(i)) {
+        return Err(SchemaError::invalid(path, name, format!("row {i} has no image bytes")));
+    }
+    Ok((0..col.len()).map(|i| bytes.value(i).to_vec()).collect())
 }
 
 /// Frames and index columns read back from a frame parquet file.

@@ -4,7 +4,8 @@
 //! LeRobot v3.0 layout of a bricklay dataset, its frame features and arrow schemas,
 //! the meta files (`info.json`, `stats.json`, `tasks.parquet`, the episodes table,
 //! `bricklay.json`), versions, the robot and camera descriptions (with forward
-//! kinematics, so a reader needs no generator code), a streaming [`DatasetWriter`],
+//! kinematics, so a reader needs no generator code), the optional lossless depth
+//! images ([`depth_image`]), a streaming [`DatasetWriter`],
 //! a [`Dataset`] reader and [`validate()`].
 //!
 //! ```no_run
@@ -22,6 +23,7 @@
 pub mod camera;
 pub mod card;
 pub mod checksums;
+pub mod depth_image;
 pub mod design;
 pub mod error;
 pub mod features;

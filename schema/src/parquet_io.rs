@@ -11,13 +11,21 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
+use parquet::schema::types::ColumnPath;
 
 use crate::error::{Result, SchemaError};
 use crate::paths::temporary;
 
-/// Writer settings shared by every parquet file of a dataset.
+/// Writer settings shared by every parquet file of a dataset. The PNG bytes of
+/// the depth images are stored as they are: already deflated, each one unique.
 pub fn writer_properties() -> WriterProperties {
-    WriterProperties::builder().set_compression(Compression::SNAPPY).set_created_by("bricklay".to_string()).build()
+    let png = ColumnPath::new(vec![crate::features::DEPTH_MM.to_string(), "bytes".to_string()]);
+    WriterProperties::builder()
+        .set_compression(Compression::SNAPPY)
+        .set_created_by("bricklay".to_string())
+        .set_column_compression(png.clone(), Compression::UNCOMPRESSED)
+        .set_column_dictionary_enabled(png, false)
+        .build()
 }
 
 /// Write `batch` as one complete parquet file at `path`.

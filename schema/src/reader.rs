@@ -1,14 +1,19 @@
 //! Opening a dataset: its meta files, tasks, episodes and partitions, and one
-//! episode's frames and videos without touching the rest.
+//! episode's frames, videos and (where present) lossless depth images without
+//! touching the rest.
 
 use std::path::{Path, PathBuf};
 
+use arrow::array::{Int64Array, RecordBatch};
+
 use crate::checksums;
+use crate::depth_image::decode_png16;
 use crate::design::Split;
 use crate::error::{Result, SchemaError};
-use crate::frames::{frames_from_batch, FrameRows};
+use crate::features::{declares_depth_png16, DEPTH_MM};
+use crate::frames::{frames_from_batch, images_from_batch, FrameRows};
 use crate::meta::{BricklayMeta, Info, SUPPORTED_SCHEMA_VERSIONS};
-use crate::parquet_io::{read_all, read_row_group};
+use crate::parquet_io::{column, read_all, read_row_group};
 use crate::paths;
 use crate::tables::{episodes_from_batch, tasks_from_batch, EpisodeRow, TaskRow};
 use crate::video::{self, DecodedVideo};
@@ -90,22 +95,63 @@ impl Dataset {
         })
     }
 
-    /// Read one episode's frames: only its row group of its data file.
-    pub fn read_frames(&self, episode_index: u64) -> Result<FrameRows> {
+    /// One episode's row group of its data file, with the file's path.
+    fn episode_batch(&self, episode_index: u64) -> Result<(RecordBatch, PathBuf)> {
         let ep = self.episode(episode_index)?;
         let row_group =
             self.episodes[..episode_index as usize].iter().rev().take_while(|e| e.data_file == ep.data_file).count();
         let path = self.root.join(paths::data_file(ep.data_file));
         let batch = read_row_group(&path, row_group)?;
-        let rows = frames_from_batch(&batch, &path)?;
-        if rows.episode_index.iter().any(|&e| e != episode_index as i64) || rows.frames.len() as u64 != ep.length {
+        let episodes: &Int64Array = column(&batch, "episode_index", &path)?;
+        if episodes.values().iter().any(|&e| e != episode_index as i64) || batch.num_rows() as u64 != ep.length {
             return Err(SchemaError::invalid(
                 &path,
                 "episode_index",
                 format!("row group {row_group} does not hold the {} frames of episode {episode_index}", ep.length),
             ));
         }
-        Ok(rows)
+        Ok((batch, path))
+    }
+
+    /// Read one episode's frames: only its row group of its data file.
+    pub fn read_frames(&self, episode_index: u64) -> Result<FrameRows> {
+        let (batch, path) = self.episode_batch(episode_index)?;
+        frames_from_batch(&batch, &path)
+    }
+
+    /// Whether the dataset has the lossless depth images (`features::DEPTH_MM`).
+    pub fn has_depth_png16(&self) -> bool {
+        declares_depth_png16(&self.info.features)
+    }
+
+    /// One episode's lossless depth images as stored: a 16-bit greyscale PNG per
+    /// frame. An error if the dataset has none.
+    pub fn read_depth_png16_bytes(&self, episode_index: u64) -> Result<Vec<Vec<u8>>> {
+        if !self.has_depth_png16() {
+            return Err(SchemaError::input(
+                format!("{}: {DEPTH_MM}", self.root.display()),
+                "this dataset has no lossless depth images (generate it with --depth-png16)",
+            ));
+        }
+        let (batch, path) = self.episode_batch(episode_index)?;
+        images_from_batch(&batch, DEPTH_MM, &path)
+    }
+
+    /// One episode's lossless depth, decoded: per frame, `width · height` values in
+    /// millimetres, row-major; 0 = no depth (see [`crate::depth_image`]).
+    pub fn read_depth_png16(&self, episode_index: u64) -> Result<Vec<Vec<u16>>> {
+        let pngs = self.read_depth_png16_bytes(episode_index)?;
+        let ep = self.episode(episode_index)?;
+        let path = self.root.join(paths::data_file(ep.data_file));
+        let k = &self.meta.camera.intrinsics;
+        pngs.iter()
+            .enumerate()
+            .map(|(i, png)| {
+                decode_png16(png, k.width, k.height).map_err(|e| {
+                    SchemaError::invalid(&path, DEPTH_MM, format!("episode {episode_index}, frame {i}: {e}"))
+                })
+            })
+            .collect()
     }
 
     /// Decode one episode's video (`features::RGB` or `features::DEPTH`).

@@ -5,7 +5,8 @@
 //! LeRobot does (min of minima, max of maxima, count-weighted mean, pooled
 //! variance, count-weighted mean of the per-episode quantiles). Image features: per
 //! channel over every pixel of every frame, scaled to [0, 1], computed exactly
-//! from 256-bin histograms. Quantiles use linear interpolation between order
+//! from 256-bin histograms; the 16-bit depth images stay in millimetres, as LeRobot
+//! keeps depth maps in their stored unit (65,536 bins). Quantiles use linear interpolation between order
 //! statistics (NumPy's default). Memory stays bounded: only running sums are kept.
 
 use serde_json::{json, Map, Value};
@@ -196,42 +197,46 @@ impl ImageHistogram {
 
     /// Exact statistics of the pixel values scaled to [0, 1].
     pub fn stats(&self) -> FeatureStats {
-        let mut s = FeatureStats::empty(3);
-        for c in 0..3 {
-            let bins = &self.bins[c];
-            let n: u64 = bins.iter().sum();
-            s.count = n;
-            if n == 0 {
-                continue;
-            }
-            let value = |v: usize| v as f64 / 255.0;
-            let mean = bins.iter().enumerate().map(|(v, &k)| k as f64 * value(v)).sum::<f64>() / n as f64;
-            let var =
-                bins.iter().enumerate().map(|(v, &k)| k as f64 * (value(v) - mean).powi(2)).sum::<f64>() / n as f64;
-            // The k-th smallest value (0-based) from the cumulative counts.
-            let kth = |k: u64| -> f64 {
-                let mut seen = 0;
-                for (v, &cnt) in bins.iter().enumerate() {
-                    seen += cnt;
-                    if seen > k {
-                        return value(v);
-                    }
-                }
-                1.0
-            };
-            s.min[c] = kth(0);
-            s.max[c] = kth(n - 1);
-            s.mean[c] = mean;
-            s.std[c] = var.sqrt();
-            for (k, (q, _)) in QUANTILES.iter().enumerate() {
-                let pos = q * (n - 1) as f64;
-                let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
-                let (a, b) = (kth(lo), kth(hi));
-                s.quantiles[k][c] = a + (b - a) * (pos - lo as f64);
-            }
-        }
-        s
+        let channels: Vec<&[u64]> = self.bins.iter().map(|b| &b[..]).collect();
+        histogram_stats(&channels, |v| v as f64 / 255.0)
     }
+}
+
+/// Exact statistics of values given as per-channel histograms: bin `v` of a
+/// channel counts the values `value(v)` (increasing in `v`).
+pub(crate) fn histogram_stats(channels: &[&[u64]], value: impl Fn(usize) -> f64) -> FeatureStats {
+    let mut s = FeatureStats::empty(channels.len());
+    for (c, bins) in channels.iter().enumerate() {
+        let n: u64 = bins.iter().sum();
+        s.count = n;
+        if n == 0 {
+            continue;
+        }
+        let mean = bins.iter().enumerate().map(|(v, &k)| k as f64 * value(v)).sum::<f64>() / n as f64;
+        let var = bins.iter().enumerate().map(|(v, &k)| k as f64 * (value(v) - mean).powi(2)).sum::<f64>() / n as f64;
+        // The k-th smallest value (0-based) from the cumulative counts.
+        let kth = |k: u64| -> f64 {
+            let mut seen = 0;
+            for (v, &cnt) in bins.iter().enumerate() {
+                seen += cnt;
+                if seen > k {
+                    return value(v);
+                }
+            }
+            value(bins.len() - 1)
+        };
+        s.min[c] = kth(0);
+        s.max[c] = kth(n - 1);
+        s.mean[c] = mean;
+        s.std[c] = var.sqrt();
+        for (k, (q, _)) in QUANTILES.iter().enumerate() {
+            let pos = q * (n - 1) as f64;
+            let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
+            let (a, b) = (kth(lo), kth(hi));
+            s.quantiles[k][c] = a + (b - a) * (pos - lo as f64);
+        }
+    }
+    s
 }
 
 #[cfg(test)]

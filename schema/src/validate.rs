@@ -4,8 +4,10 @@
 //! Checks: layout (missing and stray files), `schema_version`, `info.json` fields,
 //! features and totals, the pandas metadata of `tasks.parquet`, the episodes table,
 //! every frame file's schema, the global `index` continuity, `timestamp ==
-//! frame_index / fps` exactly, each GIF's frame count, size and frame delay, the
-//! statistics in `stats.json` (recomputed), and `SHA256SUMS`.
+//! frame_index / fps` exactly, each GIF's frame count, size and frame delay, each
+//! lossless depth image (where `info.json` declares them: a 16-bit greyscale PNG
+//! of the camera's size), the statistics in `stats.json` (recomputed), and
+//! `SHA256SUMS`.
 
 use std::collections::{BTreeSet, HashMap};
 use std::fs::File;
@@ -14,9 +16,10 @@ use std::path::Path;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
 use crate::checksums;
+use crate::depth_image::{decode_png16, DepthHistogram};
 use crate::error::SchemaError;
 use crate::features::{self, VideoShape, VIDEO_KEYS};
-use crate::frames::{frames_from_batch, numeric_rows, timestamp};
+use crate::frames::{frames_from_batch, images_from_batch, numeric_rows, timestamp};
 use crate::meta::{BricklayMeta, Info, CODEBASE_VERSION};
 use crate::paths;
 use crate::reader::{check_schema_version, parse_json};
@@ -156,7 +159,8 @@ pub fn validate(root: &Path) -> Report {
 
     let k = &meta.camera.intrinsics;
     let shape = VideoShape { width: k.width, height: k.height, fps: info.fps };
-    check_info(&mut c, &info, &tasks, &episodes, shape);
+    let depth_png16 = features::declares_depth_png16(&info.features);
+    check_info(&mut c, &info, &tasks, &episodes, shape, depth_png16);
     check_episodes(&mut c, &tasks, &episodes, info.fps);
 
     // Expected files.
@@ -173,7 +177,7 @@ pub fn validate(root: &Path) -> Report {
         }
     }
 
-    let stats = check_frames(&mut c, &episodes, &data_files, info.fps);
+    let (stats, depth_mm) = check_frames(&mut c, &episodes, &data_files, shape, depth_png16);
     let histograms = check_videos(&mut c, &episodes, shape);
     if let Some(stats_json) = c.json(paths::STATS) {
         let compare = |c: &mut Checker, name: &str, s: &FeatureStats, image: bool| match stats_json.get(name) {
@@ -192,6 +196,9 @@ pub fn validate(root: &Path) -> Report {
         if let Some([rgb, depth]) = histograms {
             compare(&mut c, features::RGB, &rgb.stats(), true);
             compare(&mut c, features::DEPTH, &depth.stats(), true);
+        }
+        if let Some(h) = depth_mm {
+            compare(&mut c, features::DEPTH_MM, &h.stats(), true);
         }
     }
     check_sums(&mut c, &expected, true);
@@ -244,7 +251,14 @@ fn read_tasks(c: &mut Checker) -> Option<Vec<TaskRow>> {
     Some(tasks)
 }
 
-fn check_info(c: &mut Checker, info: &Info, tasks: &[TaskRow], episodes: &[EpisodeRow], shape: VideoShape) {
+fn check_info(
+    c: &mut Checker,
+    info: &Info,
+    tasks: &[TaskRow],
+    episodes: &[EpisodeRow],
+    shape: VideoShape,
+    depth_png16: bool,
+) {
     let f = paths::INFO;
     if info.codebase_version != CODEBASE_VERSION {
         c.problem(f, format!("codebase_version is {:?}, expected {CODEBASE_VERSION:?}", info.codebase_version));
@@ -252,7 +266,7 @@ fn check_info(c: &mut Checker, info: &Info, tasks: &[TaskRow], episodes: &[Episo
     if let Err(e) = frame_delay_cs(info.fps) {
         c.error(f, e);
     }
-    let expected = features::info_features_json(&features::frame_features(shape), shape);
+    let expected = features::info_features_json(&features::frame_features(shape, depth_png16), shape);
     if info.features != expected {
         c.problem(f, "features differ from the bricklay feature list for this image size and fps");
     }
@@ -323,16 +337,22 @@ fn check_episodes(c: &mut Checker, tasks: &[TaskRow], episodes: &[EpisodeRow], f
 
 type NumericStats = Vec<(&'static str, StatsAggregator)>;
 
+/// Check the frame files; returns the statistics of their numeric columns and the
+/// histogram of the depth images (each `None` where something could not be read).
 fn check_frames(
     c: &mut Checker,
     episodes: &[EpisodeRow],
     data_files: &BTreeSet<paths::FileId>,
-    fps: u32,
-) -> Option<NumericStats> {
+    shape: VideoShape,
+    depth_png16: bool,
+) -> (Option<NumericStats>, Option<DepthHistogram>) {
+    let fps = shape.fps;
     let by_index: HashMap<u64, &EpisodeRow> = episodes.iter().map(|e| (e.episode_index, e)).collect();
     let mut next_index: i64 = 0;
     let mut aggs: Option<NumericStats> = None;
     let mut complete = true;
+    let mut depth_mm = depth_png16.then(DepthHistogram::default);
+    let mut depth_complete = true;
     for &id in data_files {
         let rel = paths::data_file(id);
         let path = c.root.join(&rel);
@@ -352,7 +372,7 @@ fn check_frames(
                 continue;
             }
         };
-        let frame_schema = features::frame_schema(&features::frame_features(VideoShape { width: 1, height: 1, fps }));
+        let frame_schema = features::frame_schema(&features::frame_features(shape, depth_png16));
         let got: Vec<_> = builder.schema().fields().iter().map(|f| (f.name().clone(), f.data_type().clone())).collect();
         let want: Vec<_> = frame_schema.fields().iter().map(|f| (f.name().clone(), f.data_type().clone())).collect();
         if got != want {
@@ -391,6 +411,9 @@ fn check_frames(
                 continue;
             }
         };
+        if let Some(hist) = &mut depth_mm {
+            depth_complete &= check_depth_images(c, &rel, &path, &batch, &rows.frame_index, shape, hist);
+        }
         let eps_here = episodes.iter().filter(|e| e.data_file == id).count();
         if groups != eps_here {
             c.problem(&rel, format!("has {groups} row groups for {eps_here} episodes (one row group per episode)"));
@@ -449,10 +472,52 @@ fn check_frames(
         c.problem(paths::INFO, format!("the data files hold {next_index} frames, the episodes table more"));
     }
     if complete {
-        aggs
+        (aggs, depth_mm.filter(|_| depth_complete))
     } else {
-        None
+        (None, None)
     }
+}
+
+/// Decode every depth image of one data file into `hist`; false (with a problem
+/// naming the first bad row) if any is missing or not a 16-bit greyscale PNG of
+/// the camera's size.
+fn check_depth_images(
+    c: &mut Checker,
+    rel: &str,
+    path: &Path,
+    batch: &arrow::array::RecordBatch,
+    frame_index: &[i64],
+    shape: VideoShape,
+    hist: &mut DepthHistogram,
+) -> bool {
+    let key = features::DEPTH_MM;
+    let pngs = match images_from_batch(batch, key, path) {
+        Ok(p) => p,
+        Err(e) => {
+            c.error(rel, e);
+            return false;
+        }
+    };
+    let mut bad = Vec::new();
+    for (i, png) in pngs.iter().enumerate() {
+        match decode_png16(png, shape.width, shape.height) {
+            Ok(mm) => hist.add(&mm),
+            Err(e) => bad.push((i, e)),
+        }
+    }
+    if let Some((i, e)) = bad.first() {
+        c.problem(
+            rel,
+            format!(
+                "row {i} (frame_index {}): `{key}` {e}; {} of {} depth images are bad",
+                frame_index.get(*i).copied().unwrap_or(-1),
+                bad.len(),
+                pngs.len()
+            ),
+        );
+        return false;
+    }
+    true
 }
 
 fn check_videos(c: &mut Checker, episodes: &[EpisodeRow], shape: VideoShape) -> Option<[ImageHistogram; 2]> {

@@ -2,7 +2,8 @@
 //!
 //! Frames go to `data/chunk-CCC/file-FFF.parquet`, one row group per episode, a new
 //! file once the current one passes the size limit. Each episode's RGB and depth
-//! GIFs are their own files. `finish()` writes the meta files, the dataset card and
+//! GIFs are their own files; with [`DatasetSpec::depth_png16`] each frame also
+//! carries its depth as a 16-bit PNG in the data files. `finish()` writes the meta files, the dataset card and
 //! `SHA256SUMS`. Every file is written under a `.partial` name and renamed when
 //! complete; memory holds only the open data file's writer, running statistics and
 //! one small row per episode.
@@ -27,10 +28,13 @@ use parquet::arrow::ArrowWriter;
 
 use crate::card;
 use crate::checksums;
+use crate::depth_image::{DepthHistogram, DepthImages};
 use crate::design::Split;
 use crate::error::{Result, SchemaError};
 use crate::features::{self, Feature, VideoShape};
-use crate::frames::{frames_batch, frames_from_batch, numeric_rows, EpisodeFrames, FrameIndexing, FrameRows};
+use crate::frames::{
+    frames_batch, frames_from_batch, images_from_batch, numeric_rows, EpisodeFrames, FrameIndexing, FrameRows,
+};
 use crate::meta::{BricklayMeta, Info, CODEBASE_VERSION, SCHEMA_VERSION};
 use crate::parquet_io::{read_all, read_row_group, write_batch, writer_properties};
 use crate::paths::{self, temporary, FileId};
@@ -57,6 +61,9 @@ pub struct DatasetSpec {
     /// All tasks, in dataset order: `task_index` equals the position, and splits
     /// come in the order train, val, test.
     pub tasks: Vec<TaskRow>,
+    /// Whether every frame also carries lossless depth, `features::DEPTH_MM`
+    /// (16-bit PNG in millimetres, see [`crate::depth_image`]).
+    pub depth_png16: bool,
 }
 
 impl DatasetSpec {
@@ -113,6 +120,8 @@ pub struct EpisodeInput {
     pub frames: EpisodeFrames,
     pub rgb: EncodedVideo,
     pub depth: EncodedVideo,
+    /// The lossless depth images: present exactly when the spec asks for them.
+    pub depth_mm: Option<DepthImages>,
 }
 
 /// What `finish()` wrote.
@@ -142,6 +151,7 @@ pub struct DatasetWriter {
     numeric: Vec<(&'static str, StatsAggregator)>,
     rgb_histogram: ImageHistogram,
     depth_histogram: ImageHistogram,
+    depth_mm_histogram: Option<DepthHistogram>,
     hashes: Vec<(String, String)>,
     bytes: u64,
     journal: File,
@@ -202,9 +212,10 @@ impl DatasetWriter {
             .truncate(fresh)
             .open(&journal_path)
             .map_err(|e| SchemaError::io(&journal_path, e))?;
-        let features = features::frame_features(spec.video_shape());
+        let features = features::frame_features(spec.video_shape(), spec.depth_png16);
         let numeric =
-            features.iter().filter(|f| f.in_parquet()).map(|f| (f.name, StatsAggregator::new(f.width()))).collect();
+            features.iter().filter(|f| f.is_numeric()).map(|f| (f.name, StatsAggregator::new(f.width()))).collect();
+        let depth_mm_histogram = spec.depth_png16.then(DepthHistogram::default);
         Ok(Self {
             root,
             spec,
@@ -216,6 +227,7 @@ impl DatasetWriter {
             numeric,
             rgb_histogram: ImageHistogram::default(),
             depth_histogram: ImageHistogram::default(),
+            depth_mm_histogram,
             hashes: Vec::new(),
             bytes: 0,
             journal,
@@ -293,20 +305,34 @@ impl DatasetWriter {
                         let rg = row_groups.entry(row.data_file).or_insert(0);
                         let b = read_row_group(&w.root.join(paths::data_file(row.data_file)), *rg)?;
                         *rg += 1;
+                        w.check_columns(&b, &what())?;
                         b
                     } else {
                         let b = read_all(&w.root.join(paths::staging_file(row.episode_index)))?;
+                        w.check_columns(&b, &what())?;
                         let open = w.data_file()?;
                         open.writer.write(&b).map_err(|e| SchemaError::parquet(&open.path, e))?;
                         open.writer.flush().map_err(|e| SchemaError::parquet(&open.path, e))?;
                         w.staged.push(row.episode_index);
                         b
                     };
-                    let rows = frames_from_batch(&batch, &w.root.join(paths::data_file(row.data_file)))?;
+                    let data_path = w.root.join(paths::data_file(row.data_file));
+                    let rows = frames_from_batch(&batch, &data_path)?;
                     let bad = || SchemaError::input(what(), "bad image histogram");
                     let rgb = ImageHistogram::from_sparse(&rgb).ok_or_else(bad)?;
                     let depth = ImageHistogram::from_sparse(&depth).ok_or_else(bad)?;
-                    w.account(&rows, &rgb, &depth);
+                    // The depth images' statistics are recounted from the stored PNGs.
+                    let depth_mm = match w.spec.depth_png16 {
+                        false => None,
+                        true => {
+                            let pngs = images_from_batch(&batch, features::DEPTH_MM, &data_path)?;
+                            let k = &w.spec.meta.camera.intrinsics;
+                            let images = DepthImages::from_pngs(k.width, k.height, pngs)
+                                .map_err(|e| SchemaError::invalid(&data_path, features::DEPTH_MM, e))?;
+                            Some(images.histogram)
+                        }
+                    };
+                    w.account(&rows, &rgb, &depth, depth_mm.as_ref());
                     w.next_index += row.length;
                     let data_file = row.data_file;
                     w.episodes.push(row);
@@ -318,6 +344,31 @@ impl DatasetWriter {
         }
         w.remove_closed_staging()?;
         Ok((w, notes))
+    }
+
+    /// Refuse to continue a dataset whose frames have other columns than this spec
+    /// gives (e.g. started with another `depth_png16`).
+    fn check_columns(&self, batch: &arrow::array::RecordBatch, what: &str) -> Result<()> {
+        let want = features::frame_schema(&self.features);
+        let names = |s: &arrow::datatypes::Schema| -> Vec<String> {
+            s.fields().iter().map(|f| format!("{}: {}", f.name(), f.data_type())).collect()
+        };
+        if names(&batch.schema()) != names(&want) {
+            let has = batch.schema().column_with_name(features::DEPTH_MM).is_some();
+            if has == self.spec.depth_png16 {
+                return Err(SchemaError::input(what, "its frame columns differ from this version's frame schema"));
+            }
+            return Err(SchemaError::input(
+                what,
+                format!(
+                    "its frames were written {} {}, the spec says {}; resume with the config the run was started with",
+                    if has { "with" } else { "without" },
+                    features::DEPTH_MM,
+                    if has { "without" } else { "with" }
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// Record a note of the caller's in the journal; [`DatasetWriter::resume`]
@@ -357,7 +408,13 @@ impl DatasetWriter {
     }
 
     /// Add an episode's frames to the running statistics.
-    fn account(&mut self, rows: &FrameRows, rgb: &ImageHistogram, depth: &ImageHistogram) {
+    fn account(
+        &mut self,
+        rows: &FrameRows,
+        rgb: &ImageHistogram,
+        depth: &ImageHistogram,
+        depth_mm: Option<&DepthHistogram>,
+    ) {
         for ((name, values), (agg_name, agg)) in numeric_rows(rows).iter().zip(&mut self.numeric) {
             debug_assert_eq!(name, agg_name);
             let refs: Vec<&[f64]> = values.iter().map(|r| r.as_slice()).collect();
@@ -365,6 +422,9 @@ impl DatasetWriter {
         }
         self.rgb_histogram.merge(rgb);
         self.depth_histogram.merge(depth);
+        if let (Some(total), Some(h)) = (&mut self.depth_mm_histogram, depth_mm) {
+            total.merge(h);
+        }
     }
 
     /// The frame features of this dataset.
@@ -465,13 +525,37 @@ impl DatasetWriter {
                 return Err(SchemaError::input(&what, format!("{key} has {} frames, the episode {n}", video.frames)));
             }
         }
+        let key = features::DEPTH_MM;
+        match (&ep.depth_mm, self.spec.depth_png16) {
+            (None, false) => {}
+            (Some(_), false) => {
+                return Err(SchemaError::input(&what, format!("has {key}, which the dataset spec does not declare")))
+            }
+            (None, true) => return Err(SchemaError::input(&what, format!("lacks {key}, which the dataset declares"))),
+            (Some(d), true) => {
+                let k = &self.spec.meta.camera.intrinsics;
+                if d.frames() as u64 != n || (d.width, d.height) != (k.width, k.height) {
+                    return Err(SchemaError::input(
+                        &what,
+                        format!(
+                            "{key} has {} frames of {}x{}, the episode {n} frames of {}x{}",
+                            d.frames(),
+                            d.width,
+                            d.height,
+                            k.width,
+                            k.height
+                        ),
+                    ));
+                }
+            }
+        }
         let ix = FrameIndexing {
             episode_index,
             first_index: self.next_index,
             task_index: ep.task_index,
             fps: self.spec.fps,
         };
-        let batch = frames_batch(&ep.frames, ix, &self.features);
+        let batch = frames_batch(&ep.frames, ix, &self.features, ep.depth_mm.as_ref().map(|d| d.pngs.as_slice()));
         let video_id = FileId::from_sequence(episode_index, self.spec.chunks_size);
         let mut videos = Vec::with_capacity(2);
         for (key, video) in [(features::RGB, &ep.rgb), (features::DEPTH, &ep.depth)] {
@@ -497,7 +581,7 @@ impl DatasetWriter {
             task_index: vec![ep.task_index as i64; n as usize],
             frames: ep.frames,
         };
-        self.account(&rows, &ep.rgb.histogram, &ep.depth.histogram);
+        self.account(&rows, &ep.rgb.histogram, &ep.depth.histogram, ep.depth_mm.as_ref().map(|d| &d.histogram));
         let row = EpisodeRow {
             episode_index,
             task_index: ep.task_index,
@@ -551,6 +635,9 @@ impl DatasetWriter {
         let mut m = serde_json::Map::new();
         m.insert(features::RGB.into(), self.rgb_histogram.stats().to_json(true));
         m.insert(features::DEPTH.into(), self.depth_histogram.stats().to_json(true));
+        if let Some(h) = &self.depth_mm_histogram {
+            m.insert(features::DEPTH_MM.into(), h.stats().to_json(true));
+        }
         for (name, agg) in &self.numeric {
             m.insert((*name).into(), agg.finish().to_json(false));
         }
