@@ -81,6 +81,51 @@ fn data_files_roll_over_at_the_size_limit_with_one_row_group_per_episode() {
 }
 
 #[test]
+fn lossless_depth_reads_back_exactly_with_its_statistics() {
+    use bricklay_dataset_gen::synthetic::depth_mm_frame;
+    use bricklay_schema::features::DEPTH_MM;
+    // Several data files, so episodes are read from more than one.
+    let opts = SyntheticOptions { depth_png16: true, data_file_bytes: 30_000, ..Default::default() };
+    let dir = write(&opts);
+    let ds = Dataset::open(dir.path()).unwrap();
+    assert!(ds.has_depth_png16());
+    assert!(ds.episodes.iter().map(|e| e.data_file).collect::<std::collections::BTreeSet<_>>().len() > 1);
+    let mut all: Vec<f64> = Vec::new();
+    for ep in &ds.episodes {
+        let depth = ds.read_depth_png16(ep.episode_index).unwrap();
+        assert_eq!(depth.len() as u64, ep.length);
+        for (t, frame) in depth.iter().enumerate() {
+            assert_eq!(frame, &depth_mm_frame(&opts, t), "episode {}, frame {t}", ep.episode_index);
+        }
+        all.extend(depth.iter().flatten().map(|&v| v as f64));
+        // The other columns are unaffected.
+        assert_eq!(ds.read_frames(ep.episode_index).unwrap().frames.len() as u64, ep.length);
+    }
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("meta/stats.json")).unwrap()).unwrap();
+    let s = &stats[DEPTH_MM];
+    let mean = all.iter().sum::<f64>() / all.len() as f64;
+    let max = all.iter().copied().fold(0.0, f64::max);
+    assert_eq!(s["count"], serde_json::json!([all.len()]));
+    assert_eq!(s["min"], serde_json::json!([[[0.0]]]));
+    assert_eq!(s["max"], serde_json::json!([[[max]]]));
+    assert!((s["mean"][0][0][0].as_f64().unwrap() - mean).abs() < 1e-9 * mean);
+    let info = &ds.info.features[DEPTH_MM];
+    assert_eq!(info["dtype"], "image");
+    assert_eq!(info["shape"], serde_json::json!([opts.height, opts.width, 1]));
+    assert_eq!(info["info"], serde_json::json!({"is_depth_map": true, "depth_unit": "mm"}));
+    let report = validate(dir.path());
+    assert!(report.is_valid(), "{:?}", report.problems);
+
+    // Without the option: no column, no feature, and a clear error from the reader.
+    let plain = write(&SyntheticOptions::default());
+    let ds = Dataset::open(plain.path()).unwrap();
+    assert!(!ds.has_depth_png16() && ds.info.features.get(DEPTH_MM).is_none());
+    let e = ds.read_depth_png16(0).unwrap_err().to_string();
+    assert!(e.contains(DEPTH_MM) && e.contains("--depth-png16"), "{e}");
+}
+
+#[test]
 fn same_input_gives_byte_identical_files() {
     let opts = SyntheticOptions::default();
     let (a, b) = (write(&opts), write(&opts));
@@ -147,8 +192,6 @@ fn committed_sample_is_what_the_generator_writes_today() {
 /// dataset an uninterrupted run writes.
 #[test]
 fn resume_after_an_interruption_at_any_episode_is_byte_identical() {
-    use bricklay_dataset_gen::synthetic::{episode, spec};
-    use bricklay_schema::DatasetWriter;
     // Small data files, so interruptions fall before, at and after roll-overs.
     let opts = SyntheticOptions {
         tasks: 3,
@@ -157,6 +200,40 @@ fn resume_after_an_interruption_at_any_episode_is_byte_identical() {
         data_file_bytes: 9_000,
         ..Default::default()
     };
+    resume_at_any_episode(&opts);
+}
+
+#[test]
+fn resume_with_lossless_depth_is_byte_identical() {
+    let opts = SyntheticOptions {
+        tasks: 3,
+        trials_per_task: 2,
+        frames_per_trial: 10,
+        data_file_bytes: 40_000,
+        depth_png16: true,
+        ..Default::default()
+    };
+    resume_at_any_episode(&opts);
+    // Continuing it with the other setting is refused, naming the column.
+    use bricklay_dataset_gen::synthetic::{episode, spec};
+    let dir = tempfile::tempdir().unwrap();
+    let spec = spec(&opts);
+    {
+        let mut w = bricklay_schema::DatasetWriter::create(dir.path(), spec.clone()).unwrap();
+        w.add_episode(episode(&opts, &spec.tasks[0], 0).unwrap()).unwrap();
+    }
+    let e =
+        bricklay_schema::DatasetWriter::resume(dir.path(), bricklay_schema::DatasetSpec { depth_png16: false, ..spec })
+            .err()
+            .expect("resuming without the depth images must fail")
+            .to_string();
+    assert!(e.contains("written with observation.images.depth_mm"), "{e}");
+}
+
+fn resume_at_any_episode(opts: &SyntheticOptions) {
+    use bricklay_dataset_gen::synthetic::{episode, spec};
+    use bricklay_schema::DatasetWriter;
+    let opts = *opts;
     let reference = write(&opts);
     let want = std::fs::read_to_string(reference.path().join("SHA256SUMS")).unwrap();
     let spec = spec(&opts);

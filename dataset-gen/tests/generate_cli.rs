@@ -130,6 +130,45 @@ fn shards_merge_into_the_single_run_dataset() {
 }
 
 #[test]
+fn lossless_depth_keeps_thread_and_shard_invariance() {
+    let dir = tempfile::tempdir().unwrap();
+    let c = config(dir.path(), 4, 2);
+    let d = |name: &str| dir.path().join(name);
+    generate(&c, &d("one"), &["--jobs", "1", "--depth-png16"]);
+    generate(&c, &d("two"), &["--jobs", "2", "--depth-png16"]);
+    assert_eq!(sums(&d("one")), sums(&d("two")));
+    ok(run(&["validate", d("two").to_str().unwrap()]));
+    let info = std::fs::read_to_string(d("one").join("meta/info.json")).unwrap();
+    assert!(info.contains("observation.images.depth_mm") && info.contains("\"is_depth_map\": true"), "{info}");
+    // The option is off by default and changes nothing else about the run.
+    generate(&c, &d("plain"), &[]);
+    assert!(!std::fs::read_to_string(d("plain").join("meta/info.json")).unwrap().contains("depth_mm"));
+    let videos = |dir: &Path| -> Vec<String> {
+        sums(dir).lines().filter(|l| l.contains("videos/") || l.contains("tasks.parquet")).map(String::from).collect()
+    };
+    assert_eq!(videos(&d("one")), videos(&d("plain")));
+    // Shards merge into the single run, the depth images included.
+    let mut shards = Vec::new();
+    for k in 0..2 {
+        let out = d(&format!("shard-{k}"));
+        generate(&c, &out, &["--shard", &format!("{k}/2"), "--depth-png16"]);
+        shards.push(out.display().to_string());
+    }
+    let merged = d("merged");
+    let mut args = vec!["merge".to_string(), merged.display().to_string()];
+    args.extend(shards);
+    ok(bin().args(&args).output().unwrap());
+    assert_eq!(sums(&merged), sums(&d("one")));
+    // --print-config carries the option; the printed config alone gives the same dataset.
+    let printed = ok(run(&["generate", "--config", c.to_str().unwrap(), "--depth-png16", "--print-config"]));
+    assert!(printed.contains("depth_png16 = true"), "{printed}");
+    let file = d("printed.toml");
+    std::fs::write(&file, printed).unwrap();
+    generate(&file, &d("from-printed"), &[]);
+    assert_eq!(sums(&d("from-printed")), sums(&d("one")));
+}
+
+#[test]
 fn printed_config_gives_the_same_dataset_as_the_preset() {
     let dir = tempfile::tempdir().unwrap();
     let printed = ok(run(&["generate", "--preset", "tiny", "--print-config"]));

@@ -8,6 +8,9 @@ use std::sync::Arc;
 use arrow::array::{Array, ArrayRef, Float32Array, RecordBatch};
 use arrow::datatypes::Schema;
 use bricklay_dataset_gen::synthetic::{write_synthetic, SyntheticOptions};
+use bricklay_schema::depth_image::encode_png16;
+use bricklay_schema::features::DEPTH_MM;
+use bricklay_schema::frames::{image_array, images_from_batch};
 use bricklay_schema::parquet_io::{read_all, write_batch};
 use bricklay_schema::video::encode_rgb;
 
@@ -16,8 +19,12 @@ const RGB1: &str = "videos/observation.images.rgb/chunk-000/file-001.gif";
 const DEPTH0: &str = "videos/observation.images.depth/chunk-000/file-000.gif";
 
 fn sample() -> tempfile::TempDir {
+    sample_with(false)
+}
+
+fn sample_with(depth_png16: bool) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
-    write_synthetic(dir.path(), &SyntheticOptions::default()).unwrap();
+    write_synthetic(dir.path(), &SyntheticOptions { depth_png16, ..SyntheticOptions::default() }).unwrap();
     dir
 }
 
@@ -33,7 +40,10 @@ fn validate(dir: &Path) -> (i32, String, String) {
 
 /// Damage a fresh sample and check that validation names `file` with `reason`.
 fn assert_detects(damage: impl FnOnce(&Path), file: &str, reason: &str) {
-    let dir = sample();
+    assert_detects_in(sample(), damage, file, reason)
+}
+
+fn assert_detects_in(dir: tempfile::TempDir, damage: impl FnOnce(&Path), file: &str, reason: &str) {
     damage(dir.path());
     let (code, _, stderr) = validate(dir.path());
     assert_ne!(code, 0, "damage to {file} was not detected");
@@ -156,4 +166,103 @@ fn missing_dataset_folder_is_a_clear_error() {
     let (code, _, stderr) = validate(&dir.path().join("nope"));
     assert_ne!(code, 0);
     assert!(stderr.contains("nope") && stderr.contains("not a directory"), "{stderr}");
+}
+
+/// Replace the depth image of row `row` of the first data file.
+fn replace_depth_png(d: &Path, row: usize, png: &[u8]) {
+    rewrite_parquet(&d.join(DATA), |batch| {
+        let i = batch.schema().index_of(DEPTH_MM).unwrap();
+        let mut pngs = images_from_batch(&batch, DEPTH_MM, Path::new(DATA)).unwrap();
+        pngs[row] = png.to_vec();
+        let mut cols: Vec<ArrayRef> = batch.columns().to_vec();
+        cols[i] = image_array(&pngs);
+        RecordBatch::try_new(batch.schema(), cols).unwrap()
+    })
+}
+
+#[test]
+fn the_sample_with_lossless_depth_is_valid() {
+    let dir = sample_with(true);
+    let (code, stdout, stderr) = validate(dir.path());
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("valid (6 episodes, 72 frames"), "{stdout}");
+}
+
+#[test]
+fn corrupted_depth_png() {
+    assert_detects_in(
+        sample_with(true),
+        |d| {
+            let batch = read_all(&d.join(DATA)).unwrap();
+            let mut png = images_from_batch(&batch, DEPTH_MM, Path::new(DATA)).unwrap()[5].clone();
+            // Damage the compressed pixel data (IDAT), keep the header.
+            let n = png.len();
+            for b in &mut png[n / 2..n - 12] {
+                *b = !*b;
+            }
+            replace_depth_png(d, 5, &png);
+        },
+        DATA,
+        "row 5 (frame_index 5): `observation.images.depth_mm` is not a readable PNG",
+    );
+}
+
+#[test]
+fn depth_png_of_the_wrong_kind() {
+    let eight_bit = {
+        let img = image::GrayImage::from_pixel(128, 72, image::Luma([9]));
+        let mut png = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
+        png
+    };
+    assert_detects_in(sample_with(true), |d| replace_depth_png(d, 3, &eight_bit), DATA, "expected 16-bit greyscale");
+    let small = encode_png16(64, 72, &vec![1000; 64 * 72]).unwrap();
+    assert_detects_in(sample_with(true), |d| replace_depth_png(d, 0, &small), DATA, "is 64x72, the camera 128x72");
+}
+
+#[test]
+fn depth_column_present_iff_declared() {
+    // Declared in info.json, column dropped from the data.
+    assert_detects_in(
+        sample_with(true),
+        |d| {
+            rewrite_parquet(&d.join(DATA), |batch| {
+                let i = batch.schema().index_of(DEPTH_MM).unwrap();
+                let mut b = batch.clone();
+                b.remove_column(i);
+                b
+            })
+        },
+        DATA,
+        "columns or dtypes differ",
+    );
+    // Column in the data, not declared in info.json.
+    assert_detects_in(
+        sample_with(true),
+        |d| {
+            let p = d.join("meta/info.json");
+            let mut info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+            info["features"].as_object_mut().unwrap().remove(DEPTH_MM);
+            std::fs::write(&p, serde_json::to_string_pretty(&info).unwrap()).unwrap();
+        },
+        DATA,
+        "columns or dtypes differ",
+    );
+}
+
+#[test]
+fn depth_stats_that_do_not_match_the_images() {
+    assert_detects_in(
+        sample_with(true),
+        |d| {
+            let p = d.join("meta/stats.json");
+            let mut stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+            // Stats scaled to [0, 1] as for RGB are wrong for a depth map.
+            let max = stats[DEPTH_MM]["max"][0][0][0].as_f64().unwrap();
+            stats[DEPTH_MM]["max"] = serde_json::json!([[[max / 65535.0]]]);
+            std::fs::write(&p, serde_json::to_string_pretty(&stats).unwrap()).unwrap();
+        },
+        "meta/stats.json",
+        "`observation.images.depth_mm`: `max`",
+    );
 }

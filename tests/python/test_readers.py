@@ -8,77 +8,9 @@ Run with the venv from scripts/python-env.sh:
 BRICKLAY_DATASET defaults to datasets/sample under the repository root.
 """
 
-import atexit
-import json
-import os
-import shutil
-import tempfile
-from pathlib import Path
-
-# LeRobot must never go to the Hub: everything is local.
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
-os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
-os.environ.setdefault("HF_HUB_DISABLE_TELEMETRY", "1")
-# `datasets` copies the parquet data into an arrow cache under HF_HOME; keep
-# that (and any Hub token lookup) away from the user's real HF_HOME.
-if "HF_HOME" not in os.environ:
-    _hf_home = tempfile.mkdtemp(prefix="bricklay-hf-")
-    os.environ["HF_HOME"] = _hf_home
-    atexit.register(shutil.rmtree, _hf_home, ignore_errors=True)
-
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 VECTOR_DTYPES = {"float32", "float64", "int64", "int32", "bool"}
-
-
-def _dataset_dir() -> Path:
-    d = Path(os.environ.get("BRICKLAY_DATASET", "datasets/sample"))
-    if not d.is_absolute():
-        d = (Path.cwd() / d) if (Path.cwd() / d).exists() else (REPO_ROOT / d)
-    return d
-
-
-@pytest.fixture(scope="session")
-def root() -> Path:
-    d = _dataset_dir()
-    if not (d / "meta" / "info.json").is_file():
-        pytest.fail(f"no dataset at {d} (set BRICKLAY_DATASET; meta/info.json missing)")
-    return d
-
-
-@pytest.fixture(scope="session")
-def info(root) -> dict:
-    return json.loads((root / "meta" / "info.json").read_text())
-
-
-@pytest.fixture(scope="session")
-def data_files(root) -> list[Path]:
-    files = sorted((root / "data").glob("*/*.parquet"))
-    assert files, "no data/*/*.parquet files"
-    return files
-
-
-@pytest.fixture(scope="session")
-def episodes_files(root) -> list[Path]:
-    files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
-    assert files, "no meta/episodes/*/*.parquet files"
-    return files
-
-
-@pytest.fixture(scope="session")
-def episodes(episodes_files):
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    return pa.concat_tables([pq.read_table(f) for f in episodes_files]).to_pylist()
-
-
-@pytest.fixture(scope="session")
-def tasks_df(root):
-    import pandas as pd
-
-    return pd.read_parquet(root / "meta" / "tasks.parquet")
 
 
 def _frame_features(info):
@@ -174,22 +106,6 @@ def test_polars_reads_and_groups(root, info, data_files, episodes_files):
 # -------------------------------------------------------------------- LeRobot
 
 
-@pytest.fixture(scope="session")
-def lerobot_ds(root):
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    return LeRobotDataset("bricklay/local", root=root)
-
-
-def _probe_indices(episodes):
-    """First, second and last frame of each episode (crosses every boundary)."""
-    out = []
-    for ep in episodes:
-        lo, hi = ep["dataset_from_index"], ep["dataset_to_index"]
-        out += [lo, min(lo + 1, hi - 1), hi - 1]
-    return sorted(set(out))
-
-
 def test_lerobot_metadata(lerobot_ds, info):
     assert lerobot_ds.meta.info.codebase_version == info["codebase_version"] == "v3.0"
     assert len(lerobot_ds) == info["total_frames"]
@@ -198,8 +114,8 @@ def test_lerobot_metadata(lerobot_ds, info):
     assert len(lerobot_ds.meta.tasks) == info["total_tasks"]
 
 
-def test_lerobot_frames_cross_episode_boundaries(lerobot_ds, episodes):
-    for i in _probe_indices(episodes):
+def test_lerobot_frames_cross_episode_boundaries(lerobot_ds, episodes, probe):
+    for i in probe:
         item = lerobot_ds[i]
         ep_idx = item["episode_index"].item()
         ep = episodes[ep_idx]
@@ -208,10 +124,10 @@ def test_lerobot_frames_cross_episode_boundaries(lerobot_ds, episodes):
         assert item["frame_index"].item() == i - ep["dataset_from_index"]
 
 
-def test_lerobot_task_strings(lerobot_ds, episodes, tasks_df):
+def test_lerobot_task_strings(lerobot_ds, episodes, tasks_df, probe):
     # tasks.parquet: task strings are the pandas index, looked up by task_index
     by_index = {int(row.task_index): str(name) for name, row in tasks_df.iterrows()}
-    for i in _probe_indices(episodes):
+    for i in probe:
         item = lerobot_ds[i]
         task = item["task"]
         assert isinstance(task, str), f"task is {task!r}: tasks.parquet lacks its pandas index metadata?"
@@ -221,11 +137,11 @@ def test_lerobot_task_strings(lerobot_ds, episodes, tasks_df):
             assert task in ep["tasks"]
 
 
-def test_lerobot_decoded_visual_shapes(lerobot_ds, info, episodes):
+def test_lerobot_decoded_visual_shapes(lerobot_ds, info, probe):
     visual = _visual_features(info)
     if not visual:
         pytest.skip("dataset has no image/video features")
-    for i in _probe_indices(episodes)[:6]:
+    for i in probe[:6]:
         item = lerobot_ds[i]
         for key, ft in visual.items():
             h, w, c = ft["shape"]  # info.json is (height, width, channels)
