@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Run every test of bricklay: the Rust workspace (unit, integration and
 # end-to-end tests), then the Python reader tests (pyarrow, polars and LeRobot's
-# own LeRobotDataset) on the committed sample and on a multi-file dataset.
+# own LeRobotDataset) on the committed sample, on a multi-file dataset and on
+# the sample's config generated with the lossless 16-bit depth images.
 # The Python environment is set up on first use and cached (scripts/python-env.sh).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -17,7 +18,10 @@ trap 'rm -rf "$work"' EXIT
 # A second dataset whose episodes span several data files.
 "$BIN/dataset-gen" synthetic --out "$work/multi" --tasks 5 --trials 3 --frames 20 \
     --data-file-bytes 20000 >&2
+# The sample's config with --depth-png16 (20 episodes, about a second).
+"$BIN/dataset-gen" generate --config datasets/sample.toml --depth-png16 --out "$work/png16" >&2
 status=0
 BRICKLAY_DATASET=datasets/sample "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
 BRICKLAY_DATASET="$work/multi" "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
+BRICKLAY_DATASET="$work/png16" "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
 exit $status

@@ -30,16 +30,16 @@ pub fn frame_image_name(frame_index: usize) -> String {
 
 /// Metric depth (m) to the stored millimetres: `round(z · 1000)`, or
 /// [`NO_DEPTH`] where `z` is not finite or rounds outside 1…65535 mm.
+#[inline]
 pub fn depth_to_mm(z_m: f32) -> u16 {
-    if !z_m.is_finite() {
-        return NO_DEPTH;
+    let mm = z_m as f64 * 1000.0;
+    // `x.round()` for x >= 0 without the libm call (this runs for every pixel):
+    // the fraction `x - trunc(x)` is exact below 2^52.
+    if !(0.5..65535.5).contains(&mm) {
+        return NO_DEPTH; // also NaN and ±∞
     }
-    let mm = (z_m as f64 * 1000.0).round();
-    if (1.0..=u16::MAX as f64).contains(&mm) {
-        mm as u16
-    } else {
-        NO_DEPTH
-    }
+    let whole = mm as u32;
+    (if mm - whole as f64 >= 0.5 { whole + 1 } else { whole }) as u16
 }
 
 /// Stored millimetres back to metres; `None` for [`NO_DEPTH`].
@@ -47,27 +47,53 @@ pub fn mm_to_depth(mm: u16) -> Option<f64> {
     (mm != NO_DEPTH).then(|| mm as f64 / 1000.0)
 }
 
-/// Per-value counts of depth pixels (mm), for exact statistics.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// Per-value counts of depth pixels (mm), for exact statistics. Only the range
+/// of values seen is held (a few thousand bins for a scene a few metres deep).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct DepthHistogram {
+    /// The value counted by `bins[0]`; `bins` spans exactly the smallest to the
+    /// largest value seen, so equal counts have equal representations.
+    offset: usize,
     bins: Vec<u64>,
 }
 
-impl Default for DepthHistogram {
-    fn default() -> Self {
-        Self { bins: vec![0; 1 << 16] }
-    }
-}
-
 impl DepthHistogram {
+    /// Widen the range to hold `lo..=hi`.
+    fn cover(&mut self, lo: usize, hi: usize) {
+        if self.bins.is_empty() {
+            self.offset = lo;
+            self.bins = vec![0; hi - lo + 1];
+            return;
+        }
+        let (old_lo, old_hi) = (self.offset, self.offset + self.bins.len() - 1);
+        let (new_lo, new_hi) = (old_lo.min(lo), old_hi.max(hi));
+        if (new_lo, new_hi) != (old_lo, old_hi) {
+            let mut bins = vec![0; new_hi - new_lo + 1];
+            bins[old_lo - new_lo..=old_hi - new_lo].copy_from_slice(&self.bins);
+            self.offset = new_lo;
+            self.bins = bins;
+        }
+    }
+
     pub fn add(&mut self, mm: &[u16]) {
+        if mm.is_empty() {
+            return;
+        }
+        let (lo, hi) = mm.iter().fold((u16::MAX, 0), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+        self.cover(lo as usize, hi as usize);
+        let (bins, offset) = (&mut self.bins[..], self.offset);
         for &v in mm {
-            self.bins[v as usize] += 1;
+            bins[v as usize - offset] += 1;
         }
     }
 
     pub fn merge(&mut self, other: &DepthHistogram) {
-        for (a, b) in self.bins.iter_mut().zip(&other.bins) {
+        if other.bins.is_empty() {
+            return;
+        }
+        self.cover(other.offset, other.offset + other.bins.len() - 1);
+        let start = other.offset - self.offset;
+        for (a, b) in self.bins[start..].iter_mut().zip(&other.bins) {
             *a += b;
         }
     }
@@ -79,7 +105,7 @@ impl DepthHistogram {
 
     /// Exact statistics in millimetres (one channel).
     pub fn stats(&self) -> FeatureStats {
-        histogram_stats(&[&self.bins[..]], |v| v as f64)
+        histogram_stats(&[&self.bins[..]], |v| (self.offset + v) as f64)
     }
 }
 
@@ -135,7 +161,10 @@ pub fn encode_png16(width: u32, height: u32, mm: &[u16]) -> std::result::Result<
     if width == 0 || height == 0 || mm.len() != pixels {
         return Err(format!("{} values for a {width}x{height} image", mm.len()));
     }
-    let raw: Vec<u8> = mm.iter().flat_map(|v| v.to_ne_bytes()).collect();
+    let mut raw = Vec::with_capacity(pixels * 2);
+    for v in mm {
+        raw.extend_from_slice(&v.to_ne_bytes());
+    }
     let mut out = Vec::with_capacity(pixels);
     PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
         .write_image(&raw, width, height, image::ExtendedColorType::L16)
@@ -202,6 +231,40 @@ mod tests {
         let mut png = Vec::new();
         img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
         assert!(decode_png16(&png, 4, 3).unwrap_err().contains("16-bit"));
+    }
+
+    #[test]
+    fn fast_rounding_equals_f64_round() {
+        for i in 0..2_000_000u32 {
+            let z = f32::from_bits(0x3a83_126f + i * 67); // every 67th float from 1 mm to 64 m
+            let want = (z as f64 * 1000.0).round();
+            let want = if (1.0..=65535.0).contains(&want) { want as u16 } else { NO_DEPTH };
+            assert_eq!(depth_to_mm(z), want, "z = {z}");
+        }
+        for mm in [0.4999999, 0.5, 1.5, 2.5, 65535.4999, 65535.5] {
+            let z = (mm / 1000.0) as f32;
+            let want = (z as f64 * 1000.0).round();
+            assert_eq!(depth_to_mm(z) as f64, if (1.0..=65535.0).contains(&want) { want } else { 0.0 }, "{mm}");
+        }
+    }
+
+    #[test]
+    fn histograms_merge_over_disjoint_ranges() {
+        let (a, b): (Vec<u16>, Vec<u16>) = ((900..1000).collect(), (3000..3050).chain([0, 0]).collect());
+        let mut whole = DepthHistogram::default();
+        whole.add(&a.iter().chain(&b).copied().collect::<Vec<_>>());
+        let (mut ha, mut hb) = (DepthHistogram::default(), DepthHistogram::default());
+        ha.add(&a);
+        hb.add(&b);
+        let mut merged = DepthHistogram::default();
+        merged.merge(&ha);
+        merged.merge(&hb);
+        assert_eq!(merged, whole);
+        hb.merge(&ha);
+        assert_eq!(hb, whole);
+        assert_eq!(whole.count(), 152);
+        assert_eq!(whole.stats().min[0], 0.0);
+        assert_eq!(whole.stats().max[0], 3049.0);
     }
 
     #[test]
