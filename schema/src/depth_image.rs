@@ -169,6 +169,8 @@ pub fn encode_png16(width: u32, height: u32, mm: &[u16]) -> std::result::Result<
     PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
         .write_image(&raw, width, height, image::ExtendedColorType::L16)
         .map_err(|e| e.to_string())?;
+    // Episodes wait in memory for the writer: keep only the compressed bytes.
+    out.shrink_to_fit();
     Ok(out)
 }
 
