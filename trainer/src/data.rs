@@ -17,10 +17,36 @@ use candle_core::{DType, Device, Tensor};
 
 use crate::rng::SplitMix64;
 
-/// Width of the low-dimensional input: wall parameters (8), current TCP pose (7),
-/// target pose (7) and current joint state (6), each normalised, and the gripper
-/// (−1 open, +1 closed), in that order.
-pub const LOW_DIM: usize = 8 + 7 + 7 + 6 + 1;
+/// Width of the low-dimensional input: wall parameters (8), current TCP pose (9),
+/// target pose (9), current joint state (6) and the gripper (1), in that order.
+/// Wall parameters, positions and joints are normalised with `meta/stats.json`; a
+/// pose is its normalised position and the first two columns of its rotation
+/// matrix (not the stored quaternion: tool-down orientations have w ≈ 0, where the
+/// stored quaternion's sign convention flips between frames); the gripper is −1
+/// open, +1 closed.
+pub const LOW_DIM: usize = 8 + POSE_DIM + POSE_DIM + 6 + 1;
+/// Width of a pose in the input: position (3) and two rotation-matrix columns (6).
+pub const POSE_DIM: usize = 9;
+
+/// A stored pose (xyz, quaternion x, y, z, w) as policy input (see [`LOW_DIM`]).
+pub fn pose_input(norm: &FeatureNorm, pose: &[f32], out: &mut Vec<f32>) {
+    for i in 0..3 {
+        out.push((pose[i] - norm.mean[i]) / norm.std[i]);
+    }
+    let (x, y, z, w) = (pose[3] as f64, pose[4] as f64, pose[5] as f64, pose[6] as f64);
+    let n = (x * x + y * y + z * z + w * w).sqrt().max(f64::MIN_POSITIVE);
+    let (x, y, z, w) = (x / n, y / n, z / n, w / n);
+    // Columns 0 and 1 of the rotation matrix of (x, y, z, w); the same for −q.
+    let columns = [
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y + w * z),
+        2.0 * (x * z - w * y),
+        2.0 * (x * y - w * z),
+        1.0 - 2.0 * (x * x + z * z),
+        2.0 * (y * z + w * x),
+    ];
+    out.extend(columns.iter().map(|&v| v as f32));
+}
 
 /// The gripper's input value.
 pub fn gripper_input(closed: bool) -> f32 {
@@ -298,8 +324,8 @@ impl TrainingData {
             let mut action_norm = Vec::with_capacity(len * 6);
             for t in 0..len {
                 norm.wall_params.apply(&f.wall_params[t], &mut low_dim);
-                norm.ee_pose.apply(&f.ee_pose[t], &mut low_dim);
-                norm.target_pose.apply(&f.target_pose[t], &mut low_dim);
+                pose_input(&norm.ee_pose, &f.ee_pose[t], &mut low_dim);
+                pose_input(&norm.target_pose, &f.target_pose[t], &mut low_dim);
                 norm.state.apply(&f.state[t], &mut low_dim);
                 low_dim.push(gripper_input(f.gripper[t] > 0.5));
                 norm.action.apply(&f.action[t], &mut action_norm);
@@ -435,5 +461,26 @@ impl TrainingData {
             q: t(q, &[n, 6])?,
             action: t(a, &[n, 6])?,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pose_input_is_position_and_two_rotation_columns_whatever_the_quaternion_sign() {
+        let norm = FeatureNorm { mean: vec![1.0; 7], std: vec![2.0; 7] };
+        // Tool down at yaw 30°: Rz(30°)·Rx(180°), whose quaternion has w = 0.
+        let (c, s) = (15f32.to_radians().cos(), 15f32.to_radians().sin());
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        pose_input(&norm, &[3.0, 1.0, -1.0, c, s, 0.0, 1e-9], &mut a);
+        pose_input(&norm, &[3.0, 1.0, -1.0, -c, -s, 0.0, -1e-9], &mut b);
+        let yaw = 30f32.to_radians();
+        let expected = [1.0, 0.0, -1.0, yaw.cos(), yaw.sin(), 0.0, yaw.sin(), -yaw.cos(), 0.0];
+        for (i, ((x, y), e)) in a.iter().zip(&b).zip(expected).enumerate() {
+            assert!((x - e).abs() < 1e-6 && (y - e).abs() < 1e-6, "component {i}: {x}, {y}, expected {e}");
+        }
     }
 }

@@ -6,7 +6,7 @@
 //! RGB-D [B,4,H,W] ─ conv1 (stride 2) ─ act ─ Squeeze-and-Excitation
 //!                 ─ conv2 (stride 2) ─ act ─ spatial attention
 //!                 ─ conv3 (stride 2) ─ act ─ conv4 (stride 2) ─ act ─ flatten ─┐
-//! wall params (8), TCP pose (7), target pose (7), joint state (6), gripper (1) ──┴ concat
+//! wall params (8), TCP pose (9), target pose (9), joint state (6), gripper (1) ──┴ concat
 //!                 ─ fc1 ─ act ─ fc2 ─ normalised joint increment (6)
 //! ```
 //!

@@ -48,7 +48,7 @@ use bricklay_sim::wall::WallParams;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{frame_pixels, gripper_input, TaskData, TrainingData, CHANNELS, LOW_DIM};
+use crate::data::{frame_pixels, gripper_input, pose_input, TaskData, TrainingData, CHANNELS, LOW_DIM, POSE_DIM};
 
 /// What a controller sees at one step of a batch of rollouts.
 pub struct StepInputs<'a> {
@@ -156,21 +156,18 @@ pub struct RolloutResult {
 
 /// Normalised low-dimensional input of episode `e` at step `t` with the
 /// controller's own joint state `q` and gripper state.
-fn low_dim_input(data: &TrainingData, e: usize, t: usize, q: &Joints, gripper_closed: bool, out: &mut Vec<f32>) {
+pub fn low_dim_input(data: &TrainingData, e: usize, t: usize, q: &Joints, gripper_closed: bool, out: &mut Vec<f32>) {
     let ep = &data.episodes[e];
     let t = t.min(ep.len - 1);
     let rec = &ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM];
     let (xyz, quat) = to_xyz_quat(&tcp_pose(&data.robot, q));
     let pose: Vec<f32> = xyz.iter().chain(quat.iter()).map(|&v| v as f32).collect();
-    let qf: Vec<f32> = q.iter().map(|&v| v as f32).collect();
     let norm = &data.norm;
+    // Recorded: wall parameters and target pose; the rollout's own: TCP pose, joints, gripper.
     out.extend_from_slice(&rec[..8]);
-    let n = |f: &crate::data::FeatureNorm, v: &[f32], out: &mut Vec<f32>| {
-        out.extend(v.iter().zip(f.mean.iter().zip(&f.std)).map(|(v, (m, s))| (v - m) / s))
-    };
-    n(&norm.ee_pose, &pose, out);
-    out.extend_from_slice(&rec[15..22]);
-    n(&norm.state, &qf, out);
+    pose_input(&norm.ee_pose, &pose, out);
+    out.extend_from_slice(&rec[8 + POSE_DIM..8 + 2 * POSE_DIM]);
+    out.extend(q.iter().zip(norm.state.mean.iter().zip(&norm.state.std)).map(|(&v, (m, s))| (v as f32 - m) / s));
     out.push(gripper_input(gripper_closed));
 }
 

@@ -161,6 +161,26 @@ fn closed_loop_observation_matches_the_recorded_first_frame() {
     }
 }
 
+/// A rollout's first input is the training input of the recorded first frame:
+/// the TCP pose from forward kinematics of the recorded joints (same quaternion
+/// convention) and the same normalisation.
+#[test]
+fn rollout_inputs_at_the_start_equal_the_recorded_training_inputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = TrainingData::load(&sample(), 4, Some(dir.path())).unwrap();
+    for (e, ep) in data.episodes.iter().enumerate() {
+        for t in [0, ep.len / 2, ep.len - 1] {
+            let q: Joints = std::array::from_fn(|j| ep.q[t * 6 + j] as f64);
+            let mut low = Vec::new();
+            bricklay_trainer::rollout::low_dim_input(&data, e, t, &q, ep.gripper_closed[t], &mut low);
+            let recorded = &ep.low_dim[t * low.len()..(t + 1) * low.len()];
+            for (i, (a, b)) in low.iter().zip(recorded).enumerate() {
+                assert!((a - b).abs() < 1e-3, "episode {} frame {t} input {i}: {a} vs {b}", ep.episode_index);
+            }
+        }
+    }
+}
+
 #[test]
 fn checkpoints_that_do_not_fit_the_dataset_are_refused() {
     let dir = tempfile::tempdir().unwrap();
