@@ -36,6 +36,7 @@
 //! Reproducibility: the same dataset, config, seed and thread count
 //! (`RAYON_NUM_THREADS`) give byte-identical checkpoints.
 
+pub mod bench;
 pub mod config;
 pub mod data;
 pub mod fk;

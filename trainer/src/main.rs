@@ -58,6 +58,9 @@ enum Command {
     },
     /// Print the default config as TOML.
     Config,
+    /// Seconds per meta-step of a config on synthetic data of its shapes, through
+    /// the training code path (bench/trainer_compare.sh compares with PyTorch).
+    Bench(bricklay_trainer::bench::BenchArgs),
 }
 
 fn default_cache_dir(run: &std::path::Path) -> PathBuf {
@@ -139,6 +142,7 @@ fn main() -> ExitCode {
         Command::Train { dataset, out, config, epochs, seed, resume, cache_dir, cuda } => {
             train(dataset, out, config, epochs, seed, resume, cache_dir, cuda)
         }
+        Command::Bench(args) => bricklay_trainer::bench::main(args),
         Command::Config => {
             print!("{}", TrainConfig::default().to_toml());
             Ok(())

@@ -12,7 +12,7 @@
 
 use candle_core::{Device, Result, Tensor, Var};
 
-use crate::config::TrainConfig;
+use crate::config::{Mode, TrainConfig};
 use crate::data::Batch;
 use crate::loss::Loss;
 use crate::model::Policy;
@@ -130,6 +130,53 @@ impl Learner {
         let total = ((&ps.total + &pq.total)? * 0.5)?;
         let num = |t: &Tensor| -> Result<f32> { t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>() };
         let losses = TaskLosses { support: num(&ps.bc)?, query: num(&pq.bc)?, meta: num(&total)? };
+        Ok((total, losses))
+    }
+}
+
+impl Learner {
+    /// The objective of one task for `mode`.
+    pub fn objective(
+        &self,
+        mode: Mode,
+        params: &[Tensor],
+        support: &Batch,
+        query: &Batch,
+    ) -> Result<(Tensor, TaskLosses)> {
+        match mode {
+            Mode::Maml => self.task_objective(params, support, query),
+            Mode::MultitaskBc => self.multitask_objective(params, support, query),
+        }
+    }
+
+    /// The meta-gradient of one meta-step: the gradient of the mean over `tasks`
+    /// (support, query) of their objectives, detached, one per parameter, and each
+    /// task's losses.
+    ///
+    /// The tasks' gradients are summed in task order.
+    pub fn meta_gradient(
+        &self,
+        mode: Mode,
+        params: &[Tensor],
+        tasks: &[(Batch, Batch)],
+    ) -> Result<(Vec<Tensor>, Vec<TaskLosses>)> {
+        let n = tasks.len();
+        if n == 0 {
+            candle_core::bail!("a meta-batch needs at least one task");
+        }
+        let one = |(s, q): &(Batch, Batch)| -> Result<(Vec<Tensor>, TaskLosses)> {
+            let (obj, losses) = self.objective(mode, params, s, q)?;
+            let g = grads(&(obj * (1.0 / n as f64))?, params)?;
+            Ok((g.into_iter().map(|g| g.detach()).collect(), losses))
+        };
+        let per_task: Vec<(Vec<Tensor>, TaskLosses)> = tasks.iter().map(one).collect::<Result<_>>()?;
+        let mut it = per_task.into_iter();
+        let (mut total, first) = it.next().expect("at least one task");
+        let mut losses = vec![first];
+        for (g, l) in it {
+            total = total.iter().zip(g).map(|(a, g)| a + g).collect::<Result<_>>()?;
+            losses.push(l);
+        }
         Ok((total, losses))
     }
 }

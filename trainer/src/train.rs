@@ -20,10 +20,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, Mode, TrainConfig};
-use crate::data::TrainingData;
+use crate::data::{TaskData, TrainingData};
 use crate::fk::TensorFk;
 use crate::loss::Loss;
-use crate::maml::{grads, with_second_order_grads, Adam, Learner, TaskLosses};
+use crate::maml::{with_second_order_grads, Adam, Learner, TaskLosses};
 use crate::model::Policy;
 use crate::rng::SplitMix64;
 
@@ -222,6 +222,33 @@ fn mean(v: &[f32]) -> f32 {
     }
 }
 
+/// One meta-step (one Adam update) on `tasks`: samples each task's support and
+/// query frames from `rng` (in task order), computes the meta-gradient
+/// ([`Learner::meta_gradient`]) and updates `vars`. Returns the tasks' losses.
+#[allow(clippy::too_many_arguments)]
+pub fn meta_step(
+    learner: &Learner,
+    cfg: &TrainConfig,
+    data: &TrainingData,
+    tasks: &[&TaskData],
+    vars: &mut [Var],
+    adam: &mut Adam,
+    rng: &mut SplitMix64,
+    device: &Device,
+) -> Result<Vec<TaskLosses>> {
+    let batches = tasks
+        .iter()
+        .map(|t| {
+            let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, rng);
+            Ok((data.batch(&s, DType::F32, device)?, data.batch(&q, DType::F32, device)?))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let params: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+    let (total, losses) = learner.meta_gradient(cfg.mode, &params, &batches)?;
+    adam.update(vars, &total)?;
+    Ok(losses)
+}
+
 /// Train (or resume) a run. Every check of the inputs happens before the first step.
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     let mut cfg = opts.config.clone();
@@ -325,10 +352,6 @@ fn run_epochs(
             .progress_chars("=> "),
     );
     let mut last = None;
-    let objective = |params: &[Tensor], s: &crate::data::Batch, q: &crate::data::Batch| match cfg.mode {
-        Mode::Maml => learner.task_objective(params, s, q),
-        Mode::MultitaskBc => learner.multitask_objective(params, s, q),
-    };
     while state.epoch < cfg.epochs {
         let epoch = state.epoch + 1;
         let mut rng = SplitMix64::derive(seed, &[TAG_EPOCH, epoch as u64]);
@@ -338,24 +361,10 @@ fn run_epochs(
         let mut meta_losses = Vec::new();
         let started = Instant::now();
         for chunk in order.chunks(cfg.meta_batch) {
-            let params: Vec<Tensor> = state.vars.iter().map(|v| v.as_tensor().clone()).collect();
-            let mut total: Option<Vec<Tensor>> = None;
-            let mut step_meta = Vec::new();
-            for &k in chunk {
-                let (s, q) =
-                    data.sample_task(train_tasks[k], cfg.support, cfg.query, cfg.frames_per_trajectory, &mut rng);
-                let (sb, qb) = (data.batch(&s, dtype, &device)?, data.batch(&q, dtype, &device)?);
-                let (obj, losses) = objective(&params, &sb, &qb)?;
-                let g = grads(&(obj * (1.0 / chunk.len() as f64))?, &params)?;
-                total = Some(match total {
-                    None => g.into_iter().map(|g| g.detach()).collect(),
-                    Some(acc) => acc.iter().zip(g).map(|(a, g)| a + g.detach()).collect::<candle_core::Result<_>>()?,
-                });
-                step_meta.push(losses.meta);
-                step_losses.push(losses);
-            }
-            state.adam.update(&state.vars, &total.expect("a meta-batch has a task"))?;
-            meta_losses.push(mean(&step_meta));
+            let tasks: Vec<&TaskData> = chunk.iter().map(|&k| train_tasks[k]).collect();
+            let losses = meta_step(&learner, cfg, data, &tasks, &mut state.vars, &mut state.adam, &mut rng, &device)?;
+            meta_losses.push(mean(&losses.iter().map(|l| l.meta).collect::<Vec<_>>()));
+            step_losses.extend(losses);
             bar.inc(1);
         }
         let seconds_per_step = started.elapsed().as_secs_f64() / steps_per_epoch as f64;
