@@ -10,6 +10,8 @@
 //!   first, spatial attention after the second, two fully connected layers; the
 //!   image features fused with wall parameters, TCP pose, target pose and joint
 //!   state; output the next joint increment.
+//! * [`conv`]: the conv layers' op on CPU (im2col + gemm, fused bias and
+//!   activation, differentiable to any order).
 //! * [`fk`]: differentiable OPW forward kinematics from the dataset's robot.
 //! * [`loss`]: BC + weighted pose loss.
 //! * [`maml`]: functional inner loop (first or second order), Adam, the
@@ -38,6 +40,7 @@
 
 pub mod bench;
 pub mod config;
+pub mod conv;
 pub mod data;
 pub mod fk;
 pub mod loss;

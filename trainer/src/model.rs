@@ -21,6 +21,7 @@
 use candle_core::{DType, Device, Result, Tensor, D};
 
 use crate::config::{Activation, PolicyConfig};
+use crate::conv::Act;
 use crate::data::{CHANNELS, LOW_DIM};
 use crate::rng::SplitMix64;
 
@@ -38,10 +39,8 @@ pub struct Policy {
     feature_hw: (usize, usize),
 }
 
-/// Output size of a stride-2 conv with padding `k / 2` on an input of size `n`
-/// (first padded to an even size, see [`Policy::forward`]).
+/// Output size of a stride-2 conv with padding `k / 2` (`k` odd) on an input of size `n`.
 fn conv_out(n: usize, k: usize) -> usize {
-    let n = n + n % 2;
     (n + 2 * (k / 2)).saturating_sub(k) / 2 + 1
 }
 
@@ -136,12 +135,25 @@ impl Policy {
         }
     }
 
-    /// A conv with padding `k / 2`. Before a stride-2 conv an odd height or width
-    /// gets one more zero row or column at the end: candle 0.11's conv2d backward
-    /// derives the transposed conv's output padding from the height alone, so it
-    /// fails unless height and width have the same parity.
-    fn conv(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize) -> Result<Tensor> {
+    /// The fused activation of the conv layers.
+    fn conv_act(&self) -> Act {
+        match self.config.activation {
+            Activation::Relu => Act::Relu,
+            Activation::Tanh => Act::Tanh,
+        }
+    }
+
+    /// `act(conv(x, w) + b)` with padding `k / 2`: [`crate::conv::conv2d`] on CPU.
+    /// Elsewhere candle's conv2d, where an odd height or width first gets one more
+    /// zero row or column at the end before a stride-2 conv: candle 0.11's conv2d
+    /// backward derives the transposed conv's output padding from the height
+    /// alone, so it fails unless height and width have the same parity (for odd
+    /// kernels the extra zeros change neither the output size nor its values).
+    fn conv(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize, act: Act) -> Result<Tensor> {
         let k = w.dim(2)?;
+        if x.device().is_cpu() {
+            return crate::conv::conv2d(x, w, b, stride, k / 2, act);
+        }
         let c = w.dim(0)?;
         let mut x = x.clone();
         if stride == 2 {
@@ -151,7 +163,13 @@ impl Policy {
                 }
             }
         }
-        x.conv2d(w, k / 2, stride, 1, 1)?.broadcast_add(&b.reshape((1, c, 1, 1))?)
+        let y = x.conv2d(w, k / 2, stride, 1, 1)?.broadcast_add(&b.reshape((1, c, 1, 1))?)?;
+        match act {
+            Act::Identity => Ok(y),
+            Act::Relu => y.relu(),
+            Act::Tanh => y.tanh(),
+            Act::Sigmoid => sigmoid(&y),
+        }
     }
 
     /// Normalised joint increments `[B, 6]` for images `[B, 4, H, W]` and
@@ -160,20 +178,21 @@ impl Policy {
         assert_eq!(p.len(), self.params.len(), "parameter count");
         let b = images.dim(0)?;
         // conv1 + Squeeze-and-Excitation
-        let x = self.act(&Self::conv(images, &p[0], &p[1], 2)?)?;
+        let act = self.conv_act();
+        let x = Self::conv(images, &p[0], &p[1], 2, act)?;
         let c1 = x.dim(1)?;
         let squeeze = x.mean_keepdim((2, 3))?.reshape((b, c1))?;
         let e = self.act(&linear(&squeeze, &p[2], &p[3])?)?;
         let scale = sigmoid(&linear(&e, &p[4], &p[5])?)?.reshape((b, c1, 1, 1))?;
         let x = x.broadcast_mul(&scale)?;
         // conv2 + spatial attention
-        let x = self.act(&Self::conv(&x, &p[6], &p[7], 2)?)?;
+        let x = Self::conv(&x, &p[6], &p[7], 2, act)?;
         let pooled = Tensor::cat(&[x.mean_keepdim(1)?, x.max_keepdim(1)?], 1)?;
-        let attention = sigmoid(&Self::conv(&pooled, &p[8], &p[9], 1)?)?;
+        let attention = Self::conv(&pooled, &p[8], &p[9], 1, Act::Sigmoid)?;
         let x = x.broadcast_mul(&attention)?;
         // conv3, conv4
-        let x = self.act(&Self::conv(&x, &p[10], &p[11], 2)?)?;
-        let x = self.act(&Self::conv(&x, &p[12], &p[13], 2)?)?;
+        let x = Self::conv(&x, &p[10], &p[11], 2, act)?;
+        let x = Self::conv(&x, &p[12], &p[13], 2, act)?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
         // fuse and decode
         let fused = Tensor::cat(&[x.flatten_from(1)?, low_dim.clone()], D::Minus1)?;

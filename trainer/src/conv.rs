@@ -1,0 +1,1012 @@
+//! 2-D convolution for candle's CPU backend as custom ops: im2col + gemm
+//! forward, gemm + col2im backward, with the bias and the activation fused in.
+//!
+//! candle 0.11's CPU `conv2d` backward goes through `conv_transpose2d` and a
+//! batch-transposed `conv2d`, both direct loops; these ops cast all three
+//! products (output, input gradient, weight gradient) as matrix products on the
+//! `gemm` crate (the kernels candle's own `matmul` uses) and skip the input
+//! gradient where the input needs none (the images).
+//!
+//! [`conv2d`] computes `act(conv(x, w) + b)` for `x` `[B, C, H, W]`, `w`
+//! `[O, C, kh, kw]`, `b` `[O]`, zero padding `padding` on every side and stride
+//! `stride`: `[B, O, (H + 2p − kh) / s + 1, (W + 2p − kw) / s + 1]`. Any
+//! height/width parity works (no padding workaround needed), f32 and f64.
+//!
+//! Gradients of any order: the backward of the convolution is two more ops,
+//! the input gradient (a transposed convolution) and the weight gradient, and
+//! the backward of each of the three is made of the other two. Where candle
+//! detaches gradients (first order, its default) the backward is computed in
+//! one fused pass with no graph; where it keeps them
+//! (`CANDLE_GRAD_DO_NOT_DETACH`, second-order MAML) it is composed of these
+//! differentiable ops.
+//!
+//! Determinism: work is split over fixed groups of images (the group size
+//! depends on the shapes only), each computed by single-threaded gemm calls,
+//! and the weight and bias gradients are summed over the groups in order, so
+//! the results do not depend on the number of threads.
+
+use candle_core::backend::BackendStorage;
+use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Storage, Tensor, WithDType};
+use gemm::{gemm, Parallelism};
+use rayon::prelude::*;
+
+/// Activation fused after the bias.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Act {
+    Identity,
+    Relu,
+    Tanh,
+    Sigmoid,
+}
+
+impl Act {
+    #[inline(always)]
+    fn apply<T: WithDType>(self, v: T) -> T {
+        match self {
+            Act::Identity => v,
+            Act::Relu => {
+                if v > T::zero() {
+                    v
+                } else {
+                    T::zero()
+                }
+            }
+            Act::Tanh => T::from_f64(v.to_f64().tanh()),
+            Act::Sigmoid => T::from_f64(1.0 / (1.0 + (-v.to_f64()).exp())),
+        }
+    }
+
+    /// The derivative at the pre-activation, from the activation's output `y`.
+    #[inline(always)]
+    fn slope<T: WithDType>(self, y: T) -> T {
+        match self {
+            Act::Identity => T::one(),
+            Act::Relu => {
+                if y > T::zero() {
+                    T::one()
+                } else {
+                    T::zero()
+                }
+            }
+            Act::Tanh => T::one() - y * y,
+            Act::Sigmoid => y - y * y,
+        }
+    }
+
+    /// `grad · act'(pre-activation)` as differentiable tensor ops on the output `y`.
+    fn slope_tensor(self, grad: &Tensor, y: &Tensor) -> Result<Tensor> {
+        match self {
+            Act::Identity => Ok(grad.clone()),
+            // The mask is a constant: relu'' = 0 almost everywhere.
+            Act::Relu => grad * y.gt(0.0)?.to_dtype(y.dtype())?,
+            Act::Tanh => grad * y.sqr()?.affine(-1.0, 1.0)?,
+            Act::Sigmoid => grad * (y - y.sqr()?)?,
+        }
+    }
+}
+
+/// Shapes of one convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Geom {
+    b: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    o: usize,
+    kh: usize,
+    kw: usize,
+    oh: usize,
+    ow: usize,
+    stride: usize,
+    pad: usize,
+}
+
+/// Columns (output pixels) per gemm at least: smaller outputs are grouped.
+const MIN_COLUMNS: usize = 512;
+
+impl Geom {
+    fn new(
+        b: usize,
+        c: usize,
+        (h, w): (usize, usize),
+        o: usize,
+        (kh, kw): (usize, usize),
+        stride: usize,
+        pad: usize,
+    ) -> Result<Self> {
+        if stride == 0 || kh == 0 || kw == 0 || h + 2 * pad < kh || w + 2 * pad < kw {
+            bail!("conv2d: kernel {kh}×{kw} (stride {stride}, padding {pad}) does not fit a {h}×{w} input");
+        }
+        let oh = (h + 2 * pad - kh) / stride + 1;
+        let ow = (w + 2 * pad - kw) / stride + 1;
+        Ok(Self { b, c, h, w, o, kh, kw, oh, ow, stride, pad })
+    }
+
+    fn l(&self) -> usize {
+        self.oh * self.ow
+    }
+
+    fn k(&self) -> usize {
+        self.c * self.kh * self.kw
+    }
+
+    fn in_size(&self) -> usize {
+        self.c * self.h * self.w
+    }
+
+    fn out_size(&self) -> usize {
+        self.o * self.l()
+    }
+
+    /// Images per group.
+    fn group(&self) -> usize {
+        MIN_COLUMNS.div_ceil(self.l().max(1)).clamp(1, self.b.max(1))
+    }
+
+    fn groups(&self) -> usize {
+        self.b.div_ceil(self.group())
+    }
+
+    fn x_shape(&self) -> Shape {
+        (self.b, self.c, self.h, self.w).into()
+    }
+
+    fn w_shape(&self) -> Shape {
+        (self.o, self.c, self.kh, self.kw).into()
+    }
+
+    fn y_shape(&self) -> Shape {
+        (self.b, self.o, self.oh, self.ow).into()
+    }
+
+    /// The output columns `ox` whose input column `ox·s + kx − p` lies in `0..w`.
+    #[inline(always)]
+    fn ox_range(&self, kx: usize) -> (usize, usize) {
+        let (s, p) = (self.stride, self.pad);
+        let lo = if kx >= p { 0 } else { (p - kx).div_ceil(s) };
+        let hi = if self.w + p > kx { (self.w + p - kx).div_ceil(s).min(self.ow) } else { 0 };
+        (lo.min(hi), hi)
+    }
+
+    /// The input row of output row `oy` and kernel row `ky`, if inside the image.
+    #[inline(always)]
+    fn iy(&self, oy: usize, ky: usize) -> Option<usize> {
+        (oy * self.stride + ky).checked_sub(self.pad).filter(|&iy| iy < self.h)
+    }
+}
+
+/// Scratch buffers reused across calls in each thread: large fresh allocations
+/// would cost a page fault per 4 KiB on every call.
+trait Scratch: WithDType {
+    fn pool<R>(f: impl FnOnce(&mut Vec<Vec<Self>>) -> R) -> R;
+
+    /// A buffer of at least `n` elements (contents unspecified).
+    fn take(n: usize) -> Vec<Self> {
+        let mut v = Self::pool(|p| p.pop()).unwrap_or_default();
+        if v.len() < n {
+            v.resize(n, Self::zero());
+        }
+        v
+    }
+
+    fn give(v: Vec<Self>) {
+        Self::pool(|p| {
+            if p.len() < 8 {
+                p.push(v)
+            }
+        })
+    }
+}
+
+thread_local! {
+    static POOL_F32: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+    static POOL_F64: std::cell::RefCell<Vec<Vec<f64>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+impl Scratch for f32 {
+    fn pool<R>(f: impl FnOnce(&mut Vec<Vec<Self>>) -> R) -> R {
+        POOL_F32.with(|p| f(&mut p.borrow_mut()))
+    }
+}
+
+impl Scratch for f64 {
+    fn pool<R>(f: impl FnOnce(&mut Vec<Vec<Self>>) -> R) -> R {
+        POOL_F64.with(|p| f(&mut p.borrow_mut()))
+    }
+}
+
+/// im2col of one image `x` `[C, H, W]` into `cols` `[K, ld]` at column offset
+/// `col0`: row `(c, ky, kx)`, column `col0 + oy·ow + ox`.
+fn im2col<T: WithDType>(g: &Geom, x: &[T], cols: &mut [T], ld: usize, col0: usize) {
+    let (s, p, ow) = (g.stride, g.pad, g.ow);
+    for c in 0..g.c {
+        let plane = &x[c * g.h * g.w..(c + 1) * g.h * g.w];
+        for ky in 0..g.kh {
+            for kx in 0..g.kw {
+                let row = (c * g.kh + ky) * g.kw + kx;
+                let dst = &mut cols[row * ld + col0..row * ld + col0 + g.l()];
+                let (lo, hi) = g.ox_range(kx);
+                for oy in 0..g.oh {
+                    let out = &mut dst[oy * ow..(oy + 1) * ow];
+                    let Some(iy) = g.iy(oy, ky) else {
+                        out.fill(T::zero());
+                        continue;
+                    };
+                    let src = &plane[iy * g.w..(iy + 1) * g.w];
+                    out[..lo].fill(T::zero());
+                    out[hi..].fill(T::zero());
+                    if lo < hi {
+                        let ix0 = lo * s + kx - p;
+                        if s == 1 {
+                            out[lo..hi].copy_from_slice(&src[ix0..ix0 + (hi - lo)]);
+                        } else {
+                            for (o, &v) in out[lo..hi].iter_mut().zip(src[ix0..].iter().step_by(s)) {
+                                *o = v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The adjoint of [`im2col`]: adds `cols` `[K, ld]` (from column `col0`) into
+/// the image `dx` `[C, H, W]`.
+fn col2im<T: WithDType>(g: &Geom, cols: &[T], ld: usize, col0: usize, dx: &mut [T]) {
+    let (s, p, ow) = (g.stride, g.pad, g.ow);
+    for c in 0..g.c {
+        let plane = &mut dx[c * g.h * g.w..(c + 1) * g.h * g.w];
+        for ky in 0..g.kh {
+            for kx in 0..g.kw {
+                let row = (c * g.kh + ky) * g.kw + kx;
+                let src = &cols[row * ld + col0..row * ld + col0 + g.l()];
+                let (lo, hi) = g.ox_range(kx);
+                for oy in 0..g.oh {
+                    let Some(iy) = g.iy(oy, ky) else { continue };
+                    let dst = &mut plane[iy * g.w..(iy + 1) * g.w];
+                    let src = &src[oy * ow..(oy + 1) * ow];
+                    if lo < hi {
+                        let ix0 = lo * s + kx - p;
+                        for (d, &v) in dst[ix0..].iter_mut().step_by(s).zip(&src[lo..hi]) {
+                            *d += v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `dst[m×n] = lhs[m×k] · rhs[k×n]` (or `+=` with `accumulate`), single-threaded;
+/// each operand given by its row and column strides.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn matmul<T: WithDType>(
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [T],
+    (dst_rs, dst_cs): (usize, usize),
+    accumulate: bool,
+    lhs: &[T],
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: &[T],
+    (rhs_rs, rhs_cs): (usize, usize),
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let last = |rs: usize, cs: usize, r: usize, c: usize| (r - 1) * rs + (c - 1) * cs;
+    assert!(dst.len() > last(dst_rs, dst_cs, m, n));
+    if k == 0 {
+        if !accumulate {
+            for i in 0..m {
+                for j in 0..n {
+                    dst[i * dst_rs + j * dst_cs] = T::zero();
+                }
+            }
+        }
+        return;
+    }
+    assert!(lhs.len() > last(lhs_rs, lhs_cs, m, k) && rhs.len() > last(rhs_rs, rhs_cs, k, n));
+    // SAFETY: the asserts above keep every index gemm touches inside the slices;
+    // `dst` is borrowed mutably, so it overlaps neither operand.
+    unsafe {
+        gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            dst_cs as isize,
+            dst_rs as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            T::one(),
+            T::one(),
+            false,
+            false,
+            false,
+            Parallelism::None,
+        )
+    }
+}
+
+/// `act(conv(x, w) + bias)`, `[B, O, oh, ow]`.
+fn forward<T: Scratch>(g: &Geom, x: &[T], w: &[T], bias: Option<&[T]>, act: Act) -> Vec<T> {
+    let (l, k, o) = (g.l(), g.k(), g.o);
+    let mut y = vec![T::zero(); g.b * g.out_size()];
+    if y.is_empty() {
+        return y;
+    }
+    let group = g.group();
+    y.par_chunks_mut(group * g.out_size()).enumerate().for_each(|(gi, yg)| {
+        let n = yg.len() / g.out_size();
+        let ld = n * l;
+        let mut cols = T::take(k * ld);
+        for j in 0..n {
+            let b = gi * group + j;
+            im2col(g, &x[b * g.in_size()..(b + 1) * g.in_size()], &mut cols, ld, j * l);
+        }
+        if n == 1 {
+            matmul((o, l, k), yg, (l, 1), false, w, (k, 1), &cols, (ld, 1));
+        } else {
+            let mut tmp = T::take(o * ld);
+            matmul((o, ld, k), &mut tmp, (ld, 1), false, w, (k, 1), &cols, (ld, 1));
+            for j in 0..n {
+                for oc in 0..o {
+                    yg[(j * o + oc) * l..(j * o + oc + 1) * l]
+                        .copy_from_slice(&tmp[oc * ld + j * l..oc * ld + (j + 1) * l]);
+                }
+            }
+            T::give(tmp);
+        }
+        T::give(cols);
+        for (r, row) in yg.chunks_mut(l).enumerate() {
+            let bias = bias.map_or(T::zero(), |b| b[r % o]);
+            for v in row {
+                *v = act.apply(*v + bias);
+            }
+        }
+    });
+    y
+}
+
+/// What [`backward`] computes.
+#[derive(Debug, Clone, Copy)]
+struct Want {
+    dx: bool,
+    dw: bool,
+    db: bool,
+}
+
+/// Gradients of `act(conv(x, w) + b)` for the output gradient `grad`, `y` the
+/// output (needed unless `act` is the identity), `x` the input (needed for
+/// `dw`): `(dx [B,C,H,W], dw [O,C,kh,kw], db [O])` as asked for.
+#[allow(clippy::type_complexity)]
+fn backward<T: Scratch>(
+    g: &Geom,
+    x: Option<&[T]>,
+    w: &[T],
+    grad: &[T],
+    y: Option<&[T]>,
+    act: Act,
+    want: Want,
+) -> (Option<Vec<T>>, Option<Vec<T>>, Option<Vec<T>>) {
+    let (l, k, o) = (g.l(), g.k(), g.o);
+    let group = g.group();
+    let groups = g.groups();
+    let mut dx = vec![T::zero(); if want.dx { g.b * g.in_size() } else { 0 }];
+    let mut dx_parts: Vec<&mut [T]> = if want.dx && !dx.is_empty() {
+        dx.chunks_mut(group * g.in_size()).collect()
+    } else {
+        (0..groups).map(|_| <&mut [T]>::default()).collect()
+    };
+    dx_parts.truncate(groups);
+    let partials: Vec<(Vec<T>, Vec<T>)> = dx_parts
+        .into_par_iter()
+        .enumerate()
+        .map(|(gi, dxg)| {
+            let b0 = gi * group;
+            let n = group.min(g.b - b0);
+            let ld = n * l;
+            // The gradient at the pre-activation, images side by side: [O, n·l].
+            let mut gb = T::take(o * ld);
+            for j in 0..n {
+                for oc in 0..o {
+                    let at = ((b0 + j) * o + oc) * l;
+                    let dst = &mut gb[oc * ld + j * l..oc * ld + (j + 1) * l];
+                    match (act, y) {
+                        (Act::Identity, _) | (_, None) => dst.copy_from_slice(&grad[at..at + l]),
+                        (_, Some(y)) => {
+                            for ((d, &gr), &yv) in dst.iter_mut().zip(&grad[at..at + l]).zip(&y[at..at + l]) {
+                                *d = gr * act.slope(yv);
+                            }
+                        }
+                    }
+                }
+            }
+            let db = if want.db {
+                gb[..o * ld].chunks(ld).map(|row| row.iter().fold(T::zero(), |a, &v| a + v)).collect()
+            } else {
+                Vec::new()
+            };
+            let mut dw = Vec::new();
+            if want.dw {
+                let x = x.expect("the input is needed for the weight gradient");
+                let mut cols = T::take(k * ld);
+                for j in 0..n {
+                    let b = b0 + j;
+                    im2col(g, &x[b * g.in_size()..(b + 1) * g.in_size()], &mut cols, ld, j * l);
+                }
+                dw = vec![T::zero(); o * k];
+                // dw [O, K] = gb [O, ld] · colsᵀ [ld, K]
+                matmul((o, k, ld), &mut dw, (k, 1), false, &gb, (ld, 1), &cols, (1, ld));
+                T::give(cols);
+            }
+            if want.dx {
+                let mut dcols = T::take(k * ld);
+                // dcols [K, ld] = wᵀ [K, O] · gb [O, ld]
+                matmul((k, ld, o), &mut dcols, (ld, 1), false, w, (1, k), &gb, (ld, 1));
+                for j in 0..n {
+                    col2im(g, &dcols, ld, j * l, &mut dxg[j * g.in_size()..(j + 1) * g.in_size()]);
+                }
+                T::give(dcols);
+            }
+            T::give(gb);
+            (dw, db)
+        })
+        .collect();
+    let sum = |pick: fn(&(Vec<T>, Vec<T>)) -> &Vec<T>, len: usize| -> Vec<T> {
+        let mut acc = vec![T::zero(); len];
+        for p in &partials {
+            for (a, &v) in acc.iter_mut().zip(pick(p)) {
+                *a += v;
+            }
+        }
+        acc
+    };
+    let dw = want.dw.then(|| sum(|p| &p.0, o * k));
+    let db = want.db.then(|| sum(|p| &p.1, o));
+    (want.dx.then_some(dx), dw, db)
+}
+
+/// A contiguous CPU slice of a storage.
+fn slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [T]> {
+    let Some((a, b)) = l.contiguous_offsets() else { bail!("conv2d: {what} is not contiguous") };
+    Ok(&s.as_slice::<T>()?[a..b])
+}
+
+fn dims4(l: &Layout, what: &str) -> Result<(usize, usize, usize, usize)> {
+    match *l.dims() {
+        [a, b, c, d] => Ok((a, b, c, d)),
+        ref d => bail!("conv2d: {what} has shape {d:?}, expected 4 dimensions"),
+    }
+}
+
+fn storage<T: WithDType>(v: Vec<T>) -> CpuStorage {
+    T::to_cpu_storage_owned(v)
+}
+
+/// Run `f` on the contiguous CPU data of `t` (of dtype `T`).
+fn with_data<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> R) -> Result<R> {
+    let t = t.contiguous()?;
+    let (s, l) = t.storage_and_layout();
+    let Storage::Cpu(c) = &*s else { bail!("conv2d: CPU tensors only") };
+    Ok(f(slice(c, l, "a tensor")?))
+}
+
+/// Whether the backward being run keeps gradients differentiable.
+fn tracking(grad: &Tensor) -> bool {
+    grad.track_op() || std::env::var("CANDLE_GRAD_DO_NOT_DETACH").map(|s| !s.is_empty() && s != "0").unwrap_or(false)
+}
+
+fn apply2(a: &Tensor, b: &Tensor, op: impl CustomOp2 + Send + Sync + 'static, track: bool) -> Result<Tensor> {
+    if track {
+        a.apply_op2(b, op)
+    } else {
+        a.apply_op2_no_bwd(b, &op)
+    }
+}
+
+/// `act(conv(x, w) + b)`.
+#[derive(Debug, Clone, Copy)]
+struct ConvAct {
+    stride: usize,
+    pad: usize,
+    act: Act,
+}
+
+impl ConvAct {
+    fn geom(&self, xl: &Layout, wl: &Layout) -> Result<Geom> {
+        let (b, c, h, w) = dims4(xl, "the input")?;
+        let (o, c2, kh, kw) = dims4(wl, "the weight")?;
+        if c != c2 {
+            bail!("conv2d: input has {c} channels, weight expects {c2}");
+        }
+        Geom::new(b, c, (h, w), o, (kh, kw), self.stride, self.pad)
+    }
+}
+
+impl CustomOp3 for ConvAct {
+    fn name(&self) -> &'static str {
+        "bricklay-conv2d"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let g = self.geom(xl, wl)?;
+        if bl.dims() != [g.o] {
+            bail!("conv2d: bias has shape {:?}, expected [{}]", bl.dims(), g.o);
+        }
+        let out = match xs.dtype() {
+            DType::F32 => storage(forward::<f32>(
+                &g,
+                slice(xs, xl, "the input")?,
+                slice(ws, wl, "the weight")?,
+                Some(slice(bs, bl, "the bias")?),
+                self.act,
+            )),
+            DType::F64 => storage(forward::<f64>(
+                &g,
+                slice(xs, xl, "the input")?,
+                slice(ws, wl, "the weight")?,
+                Some(slice(bs, bl, "the bias")?),
+                self.act,
+            )),
+            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
+        };
+        Ok((out, g.y_shape()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let want = Want { dx: x.track_op(), dw: w.track_op(), db: b.track_op() };
+        if tracking(grad) {
+            let gp = self.act.slope_tensor(grad, y)?.contiguous()?;
+            let (_, _, h, wd) = x.dims4()?;
+            let (_, _, kh, kw) = w.dims4()?;
+            let dx = want
+                .dx
+                .then(|| gp.apply_op2(w, InputGrad { stride: self.stride, pad: self.pad, hw: (h, wd) }))
+                .transpose()?;
+            let dw = want
+                .dw
+                .then(|| x.apply_op2(&gp, WeightGrad { stride: self.stride, pad: self.pad, k: (kh, kw) }))
+                .transpose()?;
+            let db = want.db.then(|| gp.sum((0, 2, 3))).transpose()?;
+            return Ok((dx, dw, db));
+        }
+        let (xs, xl) = (x.contiguous()?, x.layout().clone());
+        let g = self.geom(&xl, w.layout())?;
+        let dev = x.device();
+        macro_rules! run {
+            ($t:ty) => {{
+                let (dx, dw, db) = with_data::<$t, _>(&xs, |xd| {
+                    with_data::<$t, _>(w, |wd| {
+                        with_data::<$t, _>(grad, |gd| {
+                            with_data::<$t, _>(y, |yd| backward(&g, Some(xd), wd, gd, Some(yd), self.act, want))
+                        })
+                    })
+                })????;
+                (
+                    dx.map(|v| Tensor::from_vec(v, g.x_shape(), dev)).transpose()?,
+                    dw.map(|v| Tensor::from_vec(v, g.w_shape(), dev)).transpose()?,
+                    db.map(|v| Tensor::from_vec(v, g.o, dev)).transpose()?,
+                )
+            }};
+        }
+        Ok(match x.dtype() {
+            DType::F32 => run!(f32),
+            DType::F64 => run!(f64),
+            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
+        })
+    }
+}
+
+/// `conv(x, w)`, no bias, no activation (in the backward of the gradient ops).
+#[derive(Debug, Clone, Copy)]
+struct Conv {
+    stride: usize,
+    pad: usize,
+}
+
+impl CustomOp2 for Conv {
+    fn name(&self) -> &'static str {
+        "bricklay-conv2d-plain"
+    }
+
+    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = ConvAct { stride: self.stride, pad: self.pad, act: Act::Identity }.geom(xl, wl)?;
+        let out = match xs.dtype() {
+            DType::F32 => storage(forward::<f32>(&g, slice(xs, xl, "x")?, slice(ws, wl, "w")?, None, Act::Identity)),
+            DType::F64 => storage(forward::<f64>(&g, slice(xs, xl, "x")?, slice(ws, wl, "w")?, None, Act::Identity)),
+            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
+        };
+        Ok((out, g.y_shape()))
+    }
+
+    fn bwd(&self, x: &Tensor, w: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let track = tracking(grad);
+        let grad = grad.contiguous()?;
+        let (_, _, h, wd) = x.dims4()?;
+        let (_, _, kh, kw) = w.dims4()?;
+        let (stride, pad) = (self.stride, self.pad);
+        let dx = x.track_op().then(|| apply2(&grad, w, InputGrad { stride, pad, hw: (h, wd) }, track)).transpose()?;
+        let dw = w.track_op().then(|| apply2(x, &grad, WeightGrad { stride, pad, k: (kh, kw) }, track)).transpose()?;
+        Ok((dx, dw))
+    }
+}
+
+/// The input gradient `convᵀ(g, w)` `[B, C, H, W]` of a convolution, for the
+/// output gradient `g` `[B, O, oh, ow]` (a transposed convolution).
+#[derive(Debug, Clone, Copy)]
+struct InputGrad {
+    stride: usize,
+    pad: usize,
+    /// The input's height and width (not implied by the output's for stride > 1).
+    hw: (usize, usize),
+}
+
+impl InputGrad {
+    fn geom(&self, gl: &Layout, wl: &Layout) -> Result<Geom> {
+        let (b, o, oh, ow) = dims4(gl, "the output gradient")?;
+        let (o2, c, kh, kw) = dims4(wl, "the weight")?;
+        let g = Geom::new(b, c, self.hw, o, (kh, kw), self.stride, self.pad)?;
+        if o != o2 || (oh, ow) != (g.oh, g.ow) {
+            bail!("conv2d input gradient: gradient {:?} does not match weight {:?}", gl.dims(), wl.dims());
+        }
+        Ok(g)
+    }
+}
+
+impl CustomOp2 for InputGrad {
+    fn name(&self) -> &'static str {
+        "bricklay-conv2d-input-grad"
+    }
+
+    fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = self.geom(gl, wl)?;
+        let want = Want { dx: true, dw: false, db: false };
+        let out = match gs.dtype() {
+            DType::F32 => storage(
+                backward::<f32>(&g, None, slice(ws, wl, "w")?, slice(gs, gl, "g")?, None, Act::Identity, want)
+                    .0
+                    .unwrap(),
+            ),
+            DType::F64 => storage(
+                backward::<f64>(&g, None, slice(ws, wl, "w")?, slice(gs, gl, "g")?, None, Act::Identity, want)
+                    .0
+                    .unwrap(),
+            ),
+            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
+        };
+        Ok((out, g.x_shape()))
+    }
+
+    /// `z = convᵀ(g, w)`: `∂/∂g = conv(dz, w)`, `∂/∂w = weight-grad(dz, g)`.
+    fn bwd(&self, g: &Tensor, w: &Tensor, _z: &Tensor, dz: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let track = tracking(dz);
+        let dz = dz.contiguous()?;
+        let (_, _, kh, kw) = w.dims4()?;
+        let (stride, pad) = (self.stride, self.pad);
+        let dg = g.track_op().then(|| apply2(&dz, w, Conv { stride, pad }, track)).transpose()?;
+        let dw = w.track_op().then(|| apply2(&dz, g, WeightGrad { stride, pad, k: (kh, kw) }, track)).transpose()?;
+        Ok((dg, dw))
+    }
+}
+
+/// The weight gradient `[O, C, kh, kw]` of a convolution of `x` `[B, C, H, W]`
+/// for the output gradient `g` `[B, O, oh, ow]`.
+#[derive(Debug, Clone, Copy)]
+struct WeightGrad {
+    stride: usize,
+    pad: usize,
+    k: (usize, usize),
+}
+
+impl WeightGrad {
+    fn geom(&self, xl: &Layout, gl: &Layout) -> Result<Geom> {
+        let (b, c, h, w) = dims4(xl, "the input")?;
+        let (b2, o, oh, ow) = dims4(gl, "the output gradient")?;
+        let g = Geom::new(b, c, (h, w), o, self.k, self.stride, self.pad)?;
+        if b != b2 || (oh, ow) != (g.oh, g.ow) {
+            bail!("conv2d weight gradient: input {:?} does not match gradient {:?}", xl.dims(), gl.dims());
+        }
+        Ok(g)
+    }
+}
+
+impl CustomOp2 for WeightGrad {
+    fn name(&self) -> &'static str {
+        "bricklay-conv2d-weight-grad"
+    }
+
+    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, gs: &CpuStorage, gl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = self.geom(xl, gl)?;
+        let want = Want { dx: false, dw: true, db: false };
+        let out = match xs.dtype() {
+            DType::F32 => storage(
+                backward::<f32>(&g, Some(slice(xs, xl, "x")?), &[], slice(gs, gl, "g")?, None, Act::Identity, want)
+                    .1
+                    .unwrap(),
+            ),
+            DType::F64 => storage(
+                backward::<f64>(&g, Some(slice(xs, xl, "x")?), &[], slice(gs, gl, "g")?, None, Act::Identity, want)
+                    .1
+                    .unwrap(),
+            ),
+            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
+        };
+        Ok((out, g.w_shape()))
+    }
+
+    /// `v = weight-grad(x, g)`: `∂/∂x = convᵀ(g, dv)`, `∂/∂g = conv(x, dv)`.
+    fn bwd(&self, x: &Tensor, g: &Tensor, _v: &Tensor, dv: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let track = tracking(dv);
+        let dv = dv.contiguous()?;
+        let (_, _, h, w) = x.dims4()?;
+        let (stride, pad) = (self.stride, self.pad);
+        let dx = x.track_op().then(|| apply2(g, &dv, InputGrad { stride, pad, hw: (h, w) }, track)).transpose()?;
+        let dg = g.track_op().then(|| apply2(x, &dv, Conv { stride, pad }, track)).transpose()?;
+        Ok((dx, dg))
+    }
+}
+
+/// `act(conv(x, w) + b)` on CPU tensors (f32 or f64): `x` `[B, C, H, W]`, `w`
+/// `[O, C, kh, kw]`, `b` `[O]`, zero padding `padding`, stride `stride`.
+pub fn conv2d(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize, padding: usize, act: Act) -> Result<Tensor> {
+    if !x.device().is_cpu() {
+        bail!("conv2d: CPU tensors only (use candle's conv2d on other devices)");
+    }
+    x.contiguous()?.apply_op3(&w.contiguous()?, &b.contiguous()?, ConvAct { stride, pad: padding, act })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::maml::{grads, with_second_order_grads};
+    use crate::rng::SplitMix64;
+    use candle_core::{Device, Var};
+
+    fn random(shape: &[usize], rng: &mut SplitMix64, dtype: DType) -> Tensor {
+        let n: usize = shape.iter().product();
+        let v: Vec<f64> = (0..n).map(|_| 2.0 * rng.next_f64() - 1.0).collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap().to_dtype(dtype).unwrap()
+    }
+
+    /// (batch, channels in, height, width, channels out, kernel h, kernel w, stride, padding)
+    type Case = (usize, usize, usize, usize, usize, usize, usize, usize, usize);
+
+    const CASES: [Case; 9] = [
+        (2, 3, 8, 10, 4, 3, 3, 1, 1),
+        (3, 4, 9, 11, 5, 5, 5, 2, 2),
+        (2, 2, 7, 7, 1, 7, 7, 1, 3),
+        (1, 3, 6, 6, 2, 3, 3, 2, 0),
+        (4, 2, 5, 9, 3, 1, 1, 1, 0),
+        (2, 3, 10, 6, 2, 3, 5, 3, 1),
+        (2, 1, 4, 4, 2, 3, 3, 1, 2),
+        // Small outputs: several images per gemm.
+        (40, 3, 5, 7, 4, 3, 3, 2, 1),
+        (9, 2, 3, 3, 3, 3, 3, 1, 1),
+    ];
+
+    /// candle's conv2d + bias + activation: the reference.
+    fn reference(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize, pad: usize, act: Act) -> Tensor {
+        let y = x
+            .conv2d(w, pad, stride, 1, 1)
+            .unwrap()
+            .broadcast_add(&b.reshape((1, b.dim(0).unwrap(), 1, 1)).unwrap())
+            .unwrap();
+        match act {
+            Act::Identity => y,
+            Act::Relu => y.relu().unwrap(),
+            Act::Tanh => y.tanh().unwrap(),
+            Act::Sigmoid => (y.neg().unwrap().exp().unwrap() + 1.0).unwrap().recip().unwrap(),
+        }
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
+        assert_eq!(a.dims(), b.dims());
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_dtype(DType::F64)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    fn scale(a: &Tensor) -> f64 {
+        a.abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_dtype(DType::F64)
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap()
+            .max(1.0)
+    }
+
+    /// Output and the gradients of Σ y·r for x, w, b.
+    fn run(
+        f: impl Fn(&Tensor, &Tensor, &Tensor) -> Tensor,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        r: &Tensor,
+    ) -> (Tensor, Vec<Tensor>) {
+        let vars: Vec<Var> = [x, w, b].iter().map(|t| Var::from_tensor(t).unwrap()).collect();
+        let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let y = f(&ts[0], &ts[1], &ts[2]);
+        let g = grads(&(&y * r).unwrap().sum_all().unwrap(), &ts).unwrap();
+        (y.detach(), g)
+    }
+
+    /// Forward and all three gradients equal candle's conv2d for many shapes,
+    /// strides, paddings and activations, f32 and f64. candle's backward needs
+    /// height and width of the same parity at stride > 1; where they differ the
+    /// reference input gets one more zero row or column (padding k/2, odd k: the
+    /// same result).
+    #[test]
+    fn matches_candle_conv2d() {
+        let mut rng = SplitMix64::new(3);
+        let mut compared = 0;
+        for (dtype, tol) in [(DType::F64, 1e-11), (DType::F32, 2e-5)] {
+            for (i, &(b, c, h, w, o, kh, kw, s, p)) in CASES.iter().enumerate() {
+                let mixed = s > 1 && h % 2 != w % 2;
+                if mixed && (kh % 2 == 0 || kw % 2 == 0 || p != kh / 2 || p != kw / 2) {
+                    continue; // no candle reference for this case (the finite differences cover it)
+                }
+                let pad_h = mixed && h % 2 == 1;
+                let pad_w = mixed && w % 2 == 1;
+                for act in [Act::Identity, Act::Relu, Act::Tanh, Act::Sigmoid] {
+                    let x = random(&[b, c, h, w], &mut rng, dtype);
+                    let wt = random(&[o, c, kh, kw], &mut rng, dtype);
+                    let bias = random(&[o], &mut rng, dtype);
+                    let ours = |xx: &Tensor, ww: &Tensor, bb: &Tensor| conv2d(xx, ww, bb, s, p, act).unwrap();
+                    let theirs = |xx: &Tensor, ww: &Tensor, bb: &Tensor| {
+                        let xx = if pad_h { xx.pad_with_zeros(2, 0, 1).unwrap() } else { xx.clone() };
+                        let xx = if pad_w { xx.pad_with_zeros(3, 0, 1).unwrap() } else { xx };
+                        reference(&xx, ww, bb, s, p, act)
+                    };
+                    let r = random(ours(&x, &wt, &bias).dims(), &mut rng, dtype);
+                    let (y, g) = run(ours, &x, &wt, &bias, &r);
+                    let (y2, g2) = run(theirs, &x, &wt, &bias, &r);
+                    let got = [&y, &g[0], &g[1], &g[2]];
+                    let want = [&y2, &g2[0], &g2[1], &g2[2]];
+                    for (k, (a, e)) in got.iter().zip(want).enumerate() {
+                        let d = max_diff(a, e);
+                        let what = ["y", "dx", "dw", "db"][k];
+                        assert!(d <= tol * scale(e), "{dtype:?} case {i} {act:?} {what}: max diff {d}");
+                    }
+                    compared += 1;
+                }
+            }
+        }
+        assert!(compared >= 60, "{compared}");
+    }
+
+    /// Central differences of Σ y·r agree with the gradients (f64), on shapes
+    /// candle's conv2d cannot differentiate (mixed parity, even kernels, more
+    /// padding than k/2).
+    #[test]
+    fn gradients_match_finite_differences() {
+        let mut rng = SplitMix64::new(17);
+        let cases: [Case; 4] = [
+            (2, 2, 5, 8, 3, 3, 3, 2, 1),
+            (1, 3, 7, 4, 2, 4, 2, 2, 1),
+            (2, 1, 6, 5, 2, 3, 3, 2, 2),
+            (45, 1, 3, 4, 2, 3, 3, 2, 1),
+        ];
+        for (i, &(b, c, h, w, o, kh, kw, s, p)) in cases.iter().enumerate() {
+            let act = Act::Tanh;
+            let x = random(&[b, c, h, w], &mut rng, DType::F64);
+            let wt = random(&[o, c, kh, kw], &mut rng, DType::F64);
+            let bias = random(&[o], &mut rng, DType::F64);
+            let f = |xx: &Tensor, ww: &Tensor, bb: &Tensor| conv2d(xx, ww, bb, s, p, act).unwrap();
+            let r = random(f(&x, &wt, &bias).dims(), &mut rng, DType::F64);
+            let (_, g) = run(f, &x, &wt, &bias, &r);
+            let objective = |args: &[Tensor]| -> f64 {
+                (f(&args[0], &args[1], &args[2]) * &r).unwrap().sum_all().unwrap().to_scalar().unwrap()
+            };
+            let args = [x, wt, bias];
+            for a in 0..3 {
+                let n = args[a].elem_count();
+                let analytic: Vec<f64> = g[a].flatten_all().unwrap().to_vec1().unwrap();
+                for k in [0, n / 3, n / 2, n - 1] {
+                    let at = |d: f64| {
+                        let mut v: Vec<f64> = args[a].flatten_all().unwrap().to_vec1().unwrap();
+                        v[k] += d;
+                        let mut moved = args.clone();
+                        moved[a] = Tensor::from_vec(v, args[a].dims(), &Device::Cpu).unwrap();
+                        objective(&moved)
+                    };
+                    let eps = 1e-6;
+                    let fd = (at(eps) - at(-eps)) / (2.0 * eps);
+                    assert!(
+                        (fd - analytic[k]).abs() <= 1e-6 * (1.0 + fd.abs()),
+                        "case {i} arg {a}[{k}]: finite difference {fd}, gradient {}",
+                        analytic[k]
+                    );
+                }
+            }
+        }
+    }
+
+    /// Gradients of gradients: with gradients kept in the graph, the gradient of
+    /// h = Σ r₁·∂L/∂x + Σ r₂·∂L/∂w (L = Σ y·r) matches central differences of h.
+    #[test]
+    fn second_order_gradients_match_finite_differences() {
+        with_second_order_grads(|| {
+            let mut rng = SplitMix64::new(23);
+            for &(b, c, h, w, o, kh, kw, s, p) in &[(2, 2, 5, 6, 3, 3, 3, 2, 1), (12, 2, 3, 3, 2, 3, 3, 1, 1)] {
+                let act = Act::Tanh;
+                let x = random(&[b, c, h, w], &mut rng, DType::F64);
+                let wt = random(&[o, c, kh, kw], &mut rng, DType::F64);
+                let bias = random(&[o], &mut rng, DType::F64);
+                let y0 = conv2d(&x, &wt, &bias, s, p, act).unwrap();
+                let r = random(y0.dims(), &mut rng, DType::F64);
+                let r1 = random(x.dims(), &mut rng, DType::F64);
+                let r2 = random(wt.dims(), &mut rng, DType::F64);
+                // h and its gradient for x, w, b.
+                let h_and_grad = |args: &[Tensor]| -> (f64, Vec<Tensor>) {
+                    let vars: Vec<Var> = args.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
+                    let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+                    let y = conv2d(&ts[0], &ts[1], &ts[2], s, p, act).unwrap();
+                    let g = grads(&(&y * &r).unwrap().sum_all().unwrap(), &ts).unwrap();
+                    let hv = ((&g[0] * &r1).unwrap().sum_all().unwrap() + (&g[1] * &r2).unwrap().sum_all().unwrap())
+                        .unwrap();
+                    let gh = grads(&hv, &ts).unwrap();
+                    (hv.to_scalar().unwrap(), gh)
+                };
+                let args = [x, wt, bias];
+                let (_, gh) = h_and_grad(&args);
+                for a in 0..3 {
+                    let n = args[a].elem_count();
+                    let analytic: Vec<f64> = gh[a].flatten_all().unwrap().to_vec1().unwrap();
+                    for k in [0, n / 2, n - 1] {
+                        let at = |d: f64| {
+                            let mut v: Vec<f64> = args[a].flatten_all().unwrap().to_vec1().unwrap();
+                            v[k] += d;
+                            let mut moved = args.clone();
+                            moved[a] = Tensor::from_vec(v, args[a].dims(), &Device::Cpu).unwrap();
+                            h_and_grad(&moved).0
+                        };
+                        let eps = 1e-6;
+                        let fd = (at(eps) - at(-eps)) / (2.0 * eps);
+                        assert!(
+                            (fd - analytic[k]).abs() <= 1e-6 * (1.0 + fd.abs()),
+                            "arg {a}[{k}]: finite difference {fd}, second-order gradient {}",
+                            analytic[k]
+                        );
+                    }
+                }
+            }
+        });
+    }
+}
