@@ -11,6 +11,7 @@
 //! loss (BC + pose) after adaptation.
 
 use candle_core::{Device, Result, Tensor, Var};
+use rayon::prelude::*;
 
 use crate::config::{Mode, TrainConfig};
 use crate::data::Batch;
@@ -53,6 +54,21 @@ pub fn with_second_order_grads<T: Send>(f: impl FnOnce() -> T + Send) -> T {
     }
     std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1");
     std::thread::scope(|s| s.spawn(f).join().expect("training thread panicked"))
+}
+
+/// Run candle's large elementwise ops in the calling thread, unless the user set
+/// `CANDLE_NUM_THREADS`: candle 0.11 otherwise hands them to its own spinning
+/// thread pool, one op at a time, which fights with the trainer's parallelism
+/// over the tasks of a meta-batch ([`Learner::meta_gradient`]) for the same
+/// cores. Results do not change (elementwise ops only). Takes effect only before
+/// candle's first such op in the process.
+pub fn inline_candle_elementwise_ops() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+            std::env::set_var("CANDLE_NUM_THREADS", "1");
+        }
+    });
 }
 
 /// The losses of one task in one meta-step.
@@ -153,7 +169,11 @@ impl Learner {
     /// (support, query) of their objectives, detached, one per parameter, and each
     /// task's losses.
     ///
-    /// The tasks' gradients are summed in task order.
+    /// Where no gradient of a gradient is needed (first order, the baseline) the
+    /// tasks run in parallel on rayon's pool; each task's gradient is computed as
+    /// it would be alone and the sum is taken in task order, so the result does
+    /// not depend on how the tasks were scheduled. Second order runs them in
+    /// turn in the calling thread (which [`with_second_order_grads`] prepared).
     pub fn meta_gradient(
         &self,
         mode: Mode,
@@ -169,7 +189,11 @@ impl Learner {
             let g = grads(&(obj * (1.0 / n as f64))?, params)?;
             Ok((g.into_iter().map(|g| g.detach()).collect(), losses))
         };
-        let per_task: Vec<(Vec<Tensor>, TaskLosses)> = tasks.iter().map(one).collect::<Result<_>>()?;
+        let per_task: Vec<(Vec<Tensor>, TaskLosses)> = if self.first_order || mode == Mode::MultitaskBc {
+            tasks.par_iter().map(one).collect::<Result<_>>()?
+        } else {
+            tasks.iter().map(one).collect::<Result<_>>()?
+        };
         let mut it = per_task.into_iter();
         let (mut total, first) = it.next().expect("at least one task");
         let mut losses = vec![first];
