@@ -56,20 +56,28 @@ impl Act {
         }
     }
 
-    /// The derivative at the pre-activation, from the activation's output `y`.
-    #[inline(always)]
-    fn slope<T: WithDType>(self, y: T) -> T {
+    /// `row[i] = act(row[i] + bias)`.
+    fn add_bias_apply<T: WithDType>(self, row: &mut [T], bias: T) {
+        let zero = T::zero();
         match self {
-            Act::Identity => T::one(),
-            Act::Relu => {
-                if y > T::zero() {
-                    T::one()
-                } else {
-                    T::zero()
-                }
-            }
-            Act::Tanh => T::one() - y * y,
-            Act::Sigmoid => y - y * y,
+            Act::Identity => row.iter_mut().for_each(|v| *v += bias),
+            Act::Relu => row.iter_mut().for_each(|v| {
+                let t = *v + bias;
+                *v = if t > zero { t } else { zero };
+            }),
+            Act::Tanh | Act::Sigmoid => row.iter_mut().for_each(|v| *v = self.apply(*v + bias)),
+        }
+    }
+
+    /// `dst[i] = grad[i] · act'` at the outputs `y`.
+    fn times_slope<T: WithDType>(self, dst: &mut [T], grad: &[T], y: &[T]) {
+        let (zero, one) = (T::zero(), T::one());
+        let it = dst.iter_mut().zip(grad).zip(y);
+        match self {
+            Act::Identity => dst.copy_from_slice(grad),
+            Act::Relu => it.for_each(|((d, &g), &y)| *d = if y > zero { g } else { zero }),
+            Act::Tanh => it.for_each(|((d, &g), &y)| *d = g * (one - y * y)),
+            Act::Sigmoid => it.for_each(|((d, &g), &y)| *d = g * (y - y * y)),
         }
     }
 
@@ -158,21 +166,6 @@ impl Geom {
     fn y_shape(&self) -> Shape {
         (self.b, self.o, self.oh, self.ow).into()
     }
-
-    /// The output columns `ox` whose input column `ox·s + kx − p` lies in `0..w`.
-    #[inline(always)]
-    fn ox_range(&self, kx: usize) -> (usize, usize) {
-        let (s, p) = (self.stride, self.pad);
-        let lo = if kx >= p { 0 } else { (p - kx).div_ceil(s) };
-        let hi = if self.w + p > kx { (self.w + p - kx).div_ceil(s).min(self.ow) } else { 0 };
-        (lo.min(hi), hi)
-    }
-
-    /// The input row of output row `oy` and kernel row `ky`, if inside the image.
-    #[inline(always)]
-    fn iy(&self, oy: usize, ky: usize) -> Option<usize> {
-        (oy * self.stride + ky).checked_sub(self.pad).filter(|&iy| iy < self.h)
-    }
 }
 
 /// Scratch buffers reused across calls in each thread: large fresh allocations
@@ -215,67 +208,139 @@ impl Scratch for f64 {
     }
 }
 
-/// im2col of one image `x` `[C, H, W]` into `cols` `[K, ld]` at column offset
-/// `col0`: row `(c, ky, kx)`, column `col0 + oy·ow + ox`.
-fn im2col<T: WithDType>(g: &Geom, x: &[T], cols: &mut [T], ld: usize, col0: usize) {
-    let (s, p, ow) = (g.stride, g.pad, g.ow);
+/// The stride-`s` phase planes of an image: plane `(c, py, px)` holds
+/// `x[c, s·i + py, s·j + px]` at row `i + top`, column `j + left`, with zeros
+/// around (the conv's zero padding), so that every kernel offset reads whole
+/// contiguous rows of one plane: im2col and col2im become row copies and adds.
+#[derive(Debug, Clone, Copy)]
+struct Phases {
+    top: usize,
+    left: usize,
+    rows: usize,
+    cols: usize,
+}
+
+impl Phases {
+    fn new(g: &Geom) -> Self {
+        let (s, p) = (g.stride as i64, g.pad as i64);
+        // Kernel offset k reads plane row oy + floor((k − p) / s) (+ top).
+        let top = (-(-p).div_euclid(s)) as usize;
+        let left = top;
+        let span = |n: usize, k: usize, out: usize| -> usize {
+            let hi = (k as i64 - 1 - p).div_euclid(s);
+            let need = out as i64 + hi + top as i64;
+            (top + n.div_ceil(g.stride)).max(need.max(0) as usize)
+        };
+        Self { top, left, rows: span(g.h, g.kh, g.oh), cols: span(g.w, g.kw, g.ow) }
+    }
+
+    fn plane(&self) -> usize {
+        self.rows * self.cols
+    }
+
+    fn len(&self, g: &Geom) -> usize {
+        g.c * g.stride * g.stride * self.plane()
+    }
+
+    /// Plane index and the first element of kernel offset (ky, kx) for output (0, 0).
+    #[inline(always)]
+    fn offset(&self, g: &Geom, c: usize, ky: usize, kx: usize) -> usize {
+        let (s, p) = (g.stride as i64, g.pad as i64);
+        let (dy, dx) = (ky as i64 - p, kx as i64 - p);
+        let plane = (c * g.stride + dy.rem_euclid(s) as usize) * g.stride + dx.rem_euclid(s) as usize;
+        let row = (dy.div_euclid(s) + self.top as i64) as usize;
+        let col = (dx.div_euclid(s) + self.left as i64) as usize;
+        plane * self.plane() + row * self.cols + col
+    }
+
+    /// Where `x[c, iy, ix]` lives.
+    #[inline(always)]
+    fn at(&self, g: &Geom, c: usize, iy: usize, ix: usize) -> usize {
+        let s = g.stride;
+        let plane = (c * s + iy % s) * s + ix % s;
+        plane * self.plane() + (iy / s + self.top) * self.cols + ix / s + self.left
+    }
+}
+
+/// The phase planes of image `x` `[C, H, W]` into `buf`.
+fn to_phases<T: WithDType>(g: &Geom, ph: &Phases, x: &[T], buf: &mut [T]) {
+    buf[..ph.len(g)].fill(T::zero());
     for c in 0..g.c {
-        let plane = &x[c * g.h * g.w..(c + 1) * g.h * g.w];
-        for ky in 0..g.kh {
-            for kx in 0..g.kw {
-                let row = (c * g.kh + ky) * g.kw + kx;
-                let dst = &mut cols[row * ld + col0..row * ld + col0 + g.l()];
-                let (lo, hi) = g.ox_range(kx);
-                for oy in 0..g.oh {
-                    let out = &mut dst[oy * ow..(oy + 1) * ow];
-                    let Some(iy) = g.iy(oy, ky) else {
-                        out.fill(T::zero());
-                        continue;
-                    };
-                    let src = &plane[iy * g.w..(iy + 1) * g.w];
-                    out[..lo].fill(T::zero());
-                    out[hi..].fill(T::zero());
-                    if lo < hi {
-                        let ix0 = lo * s + kx - p;
-                        if s == 1 {
-                            out[lo..hi].copy_from_slice(&src[ix0..ix0 + (hi - lo)]);
-                        } else {
-                            for (o, &v) in out[lo..hi].iter_mut().zip(src[ix0..].iter().step_by(s)) {
-                                *o = v;
-                            }
-                        }
-                    }
+        for iy in 0..g.h {
+            let row = &x[(c * g.h + iy) * g.w..(c * g.h + iy + 1) * g.w];
+            for px in 0..g.stride.min(g.w) {
+                let at = ph.at(g, c, iy, px);
+                let n = (g.w - px).div_ceil(g.stride);
+                for (d, &v) in buf[at..at + n].iter_mut().zip(row[px..].iter().step_by(g.stride)) {
+                    *d = v;
                 }
             }
         }
     }
 }
 
+/// Adds the image part of phase planes `buf` into `dx` `[C, H, W]`.
+fn add_from_phases<T: WithDType>(g: &Geom, ph: &Phases, buf: &[T], dx: &mut [T]) {
+    for c in 0..g.c {
+        for iy in 0..g.h {
+            let row = &mut dx[(c * g.h + iy) * g.w..(c * g.h + iy + 1) * g.w];
+            for px in 0..g.stride.min(g.w) {
+                let at = ph.at(g, c, iy, px);
+                let n = (g.w - px).div_ceil(g.stride);
+                for (d, &v) in row[px..].iter_mut().step_by(g.stride).zip(&buf[at..at + n]) {
+                    *d += v;
+                }
+            }
+        }
+    }
+}
+
+/// im2col of one image `x` `[C, H, W]` into `cols` `[K, ld]` at column offset
+/// `col0`: row `(c, ky, kx)`, column `col0 + oy·ow + ox`.
+fn im2col<T: Scratch>(g: &Geom, x: &[T], cols: &mut [T], ld: usize, col0: usize) {
+    let ph = Phases::new(g);
+    let mut buf = T::take(ph.len(g));
+    to_phases(g, &ph, x, &mut buf);
+    let ow = g.ow;
+    for c in 0..g.c {
+        for ky in 0..g.kh {
+            for kx in 0..g.kw {
+                let row = (c * g.kh + ky) * g.kw + kx;
+                let dst = &mut cols[row * ld + col0..row * ld + col0 + g.l()];
+                let src = &buf[ph.offset(g, c, ky, kx)..];
+                for (oy, out) in dst.chunks_exact_mut(ow).enumerate() {
+                    out.copy_from_slice(&src[oy * ph.cols..oy * ph.cols + ow]);
+                }
+            }
+        }
+    }
+    T::give(buf);
+}
+
 /// The adjoint of [`im2col`]: adds `cols` `[K, ld]` (from column `col0`) into
 /// the image `dx` `[C, H, W]`.
-fn col2im<T: WithDType>(g: &Geom, cols: &[T], ld: usize, col0: usize, dx: &mut [T]) {
-    let (s, p, ow) = (g.stride, g.pad, g.ow);
+fn col2im<T: Scratch>(g: &Geom, cols: &[T], ld: usize, col0: usize, dx: &mut [T]) {
+    let ph = Phases::new(g);
+    let mut buf = T::take(ph.len(g));
+    buf[..ph.len(g)].fill(T::zero());
+    let ow = g.ow;
     for c in 0..g.c {
-        let plane = &mut dx[c * g.h * g.w..(c + 1) * g.h * g.w];
         for ky in 0..g.kh {
             for kx in 0..g.kw {
                 let row = (c * g.kh + ky) * g.kw + kx;
                 let src = &cols[row * ld + col0..row * ld + col0 + g.l()];
-                let (lo, hi) = g.ox_range(kx);
-                for oy in 0..g.oh {
-                    let Some(iy) = g.iy(oy, ky) else { continue };
-                    let dst = &mut plane[iy * g.w..(iy + 1) * g.w];
-                    let src = &src[oy * ow..(oy + 1) * ow];
-                    if lo < hi {
-                        let ix0 = lo * s + kx - p;
-                        for (d, &v) in dst[ix0..].iter_mut().step_by(s).zip(&src[lo..hi]) {
-                            *d += v;
-                        }
+                let at = ph.offset(g, c, ky, kx);
+                for (oy, v) in src.chunks_exact(ow).enumerate() {
+                    let dst = &mut buf[at + oy * ph.cols..at + oy * ph.cols + ow];
+                    for (d, &v) in dst.iter_mut().zip(v) {
+                        *d += v;
                     }
                 }
             }
         }
     }
+    add_from_phases(g, &ph, &buf, dx);
+    T::give(buf);
 }
 
 /// `dst[m×n] = lhs[m×k] · rhs[k×n]` (or `+=` with `accumulate`), single-threaded;
@@ -366,10 +431,7 @@ fn forward<T: Scratch>(g: &Geom, x: &[T], w: &[T], bias: Option<&[T]>, act: Act)
         }
         T::give(cols);
         for (r, row) in yg.chunks_mut(l).enumerate() {
-            let bias = bias.map_or(T::zero(), |b| b[r % o]);
-            for v in row {
-                *v = act.apply(*v + bias);
-            }
+            act.add_bias_apply(row, bias.map_or(T::zero(), |b| b[r % o]));
         }
     });
     y
@@ -419,13 +481,9 @@ fn backward<T: Scratch>(
                 for oc in 0..o {
                     let at = ((b0 + j) * o + oc) * l;
                     let dst = &mut gb[oc * ld + j * l..oc * ld + (j + 1) * l];
-                    match (act, y) {
-                        (Act::Identity, _) | (_, None) => dst.copy_from_slice(&grad[at..at + l]),
-                        (_, Some(y)) => {
-                            for ((d, &gr), &yv) in dst.iter_mut().zip(&grad[at..at + l]).zip(&y[at..at + l]) {
-                                *d = gr * act.slope(yv);
-                            }
-                        }
+                    match y {
+                        Some(y) => act.times_slope(dst, &grad[at..at + l], &y[at..at + l]),
+                        None => dst.copy_from_slice(&grad[at..at + l]),
                     }
                 }
             }
