@@ -12,6 +12,7 @@
 //!   state; output the next joint increment.
 //! * [`conv`]: the conv layers' op on CPU (im2col + gemm, fused bias and
 //!   activation, differentiable to any order).
+//! * [`ops`]: the attention blocks' channel/spatial mean, max and scale ops on CPU.
 //! * [`fk`]: differentiable OPW forward kinematics from the dataset's robot.
 //! * [`loss`]: BC + weighted pose loss.
 //! * [`maml`]: functional inner loop (first or second order), Adam, the
@@ -46,6 +47,7 @@ pub mod fk;
 pub mod loss;
 pub mod maml;
 pub mod model;
+pub mod ops;
 pub mod plot;
 pub mod rng;
 pub mod train;

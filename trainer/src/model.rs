@@ -23,6 +23,7 @@ use candle_core::{DType, Device, Result, Tensor, D};
 use crate::config::{Activation, PolicyConfig};
 use crate::conv::Act;
 use crate::data::{CHANNELS, LOW_DIM};
+use crate::ops;
 use crate::rng::SplitMix64;
 
 /// Output width: the six joint increments.
@@ -143,15 +144,16 @@ impl Policy {
         }
     }
 
-    /// `act(conv(x, w) + b)` with padding `k / 2`: [`crate::conv::conv2d`] on CPU.
-    /// Elsewhere candle's conv2d, where an odd height or width first gets one more
-    /// zero row or column at the end before a stride-2 conv: candle 0.11's conv2d
-    /// backward derives the transposed conv's output padding from the height
-    /// alone, so it fails unless height and width have the same parity (for odd
-    /// kernels the extra zeros change neither the output size nor its values).
-    fn conv(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize, act: Act) -> Result<Tensor> {
+    /// `act(conv(x, w) + b)` with padding `k / 2`: [`crate::conv::conv2d`] if
+    /// `fused`, else candle's conv2d, where an odd height or width first gets
+    /// one more zero row or column at the end before a stride-2 conv: candle
+    /// 0.11's conv2d backward derives the transposed conv's output padding from
+    /// the height alone, so it fails unless height and width have the same
+    /// parity (for odd kernels the extra zeros change neither the output size
+    /// nor its values).
+    fn conv(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize, act: Act, fused: bool) -> Result<Tensor> {
         let k = w.dim(2)?;
-        if x.device().is_cpu() {
+        if fused {
             return crate::conv::conv2d(x, w, b, stride, k / 2, act);
         }
         let c = w.dim(0)?;
@@ -173,30 +175,88 @@ impl Policy {
     }
 
     /// Normalised joint increments `[B, 6]` for images `[B, 4, H, W]` and
-    /// low-dimensional inputs `[B, LOW_DIM]`, at parameters `p`.
+    /// low-dimensional inputs `[B, LOW_DIM]`, at parameters `p`. On CPU the conv
+    /// layers and the attention blocks are this crate's ops ([`crate::conv`],
+    /// [`crate::ops`]); elsewhere candle's (the same function, see
+    /// [`Policy::forward_with`]).
     pub fn forward(&self, p: &[Tensor], images: &Tensor, low_dim: &Tensor) -> Result<Tensor> {
+        self.forward_with(p, images, low_dim, images.device().is_cpu())
+    }
+
+    /// [`Policy::forward`] with this crate's CPU ops (`fused`) or candle's
+    /// composite ops only.
+    pub fn forward_with(&self, p: &[Tensor], images: &Tensor, low_dim: &Tensor, fused: bool) -> Result<Tensor> {
         assert_eq!(p.len(), self.params.len(), "parameter count");
         let b = images.dim(0)?;
-        // conv1 + Squeeze-and-Excitation
         let act = self.conv_act();
-        let x = Self::conv(images, &p[0], &p[1], 2, act)?;
+        // conv1 + Squeeze-and-Excitation
+        let x = Self::conv(images, &p[0], &p[1], 2, act, fused)?;
         let c1 = x.dim(1)?;
-        let squeeze = x.mean_keepdim((2, 3))?.reshape((b, c1))?;
+        let squeeze = if fused { ops::channel_mean(&x)? } else { x.mean_keepdim((2, 3))?.reshape((b, c1))? };
         let e = self.act(&linear(&squeeze, &p[2], &p[3])?)?;
-        let scale = sigmoid(&linear(&e, &p[4], &p[5])?)?.reshape((b, c1, 1, 1))?;
-        let x = x.broadcast_mul(&scale)?;
+        let scale = sigmoid(&linear(&e, &p[4], &p[5])?)?;
+        let x = if fused { ops::channel_scale(&x, &scale)? } else { x.broadcast_mul(&scale.reshape((b, c1, 1, 1))?)? };
         // conv2 + spatial attention
-        let x = Self::conv(&x, &p[6], &p[7], 2, act)?;
-        let pooled = Tensor::cat(&[x.mean_keepdim(1)?, x.max_keepdim(1)?], 1)?;
-        let attention = Self::conv(&pooled, &p[8], &p[9], 1, Act::Sigmoid)?;
-        let x = x.broadcast_mul(&attention)?;
+        let x = Self::conv(&x, &p[6], &p[7], 2, act, fused)?;
+        let pooled =
+            if fused { ops::channel_pool(&x)? } else { Tensor::cat(&[x.mean_keepdim(1)?, x.max_keepdim(1)?], 1)? };
+        let attention = Self::conv(&pooled, &p[8], &p[9], 1, Act::Sigmoid, fused)?;
+        let x = if fused { ops::spatial_scale(&x, &attention)? } else { x.broadcast_mul(&attention)? };
         // conv3, conv4
-        let x = Self::conv(&x, &p[10], &p[11], 2, act)?;
-        let x = Self::conv(&x, &p[12], &p[13], 2, act)?;
+        let x = Self::conv(&x, &p[10], &p[11], 2, act, fused)?;
+        let x = Self::conv(&x, &p[12], &p[13], 2, act, fused)?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
         // fuse and decode
         let fused = Tensor::cat(&[x.flatten_from(1)?, low_dim.clone()], D::Minus1)?;
         let h = self.act(&linear(&fused, &p[14], &p[15])?)?;
         linear(&h, &p[16], &p[17])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::maml::grads;
+    use crate::rng::SplitMix64;
+    use candle_core::Var;
+
+    fn random(shape: &[usize], rng: &mut SplitMix64) -> Tensor {
+        let n: usize = shape.iter().product();
+        let v: Vec<f64> = (0..n).map(|_| 2.0 * rng.next_f64() - 1.0).collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    /// The network with this crate's CPU ops equals the network in candle's
+    /// composite ops (output and every parameter's gradient, f64), on an image
+    /// size with odd heights and widths along the way, for both activations.
+    #[test]
+    fn fused_ops_equal_candle_composite_ops() {
+        let mut rng = SplitMix64::new(7);
+        for activation in [Activation::Relu, Activation::Tanh] {
+            let config =
+                PolicyConfig { channels: [4, 6, 5, 3], hidden: 9, se_reduction: 2, activation, ..Default::default() };
+            let policy = Policy::new(&config, 27, 14).unwrap();
+            let params = policy.init(5, DType::F64, &Device::Cpu).unwrap();
+            let images = (random(&[5, CHANNELS, 14, 27], &mut rng) + 1.0).unwrap();
+            let low = random(&[5, LOW_DIM], &mut rng);
+            let r = random(&[5, ACTION_DIM], &mut rng);
+            let run = |fused: bool| -> (Tensor, Vec<Tensor>) {
+                let vars: Vec<Var> = params.iter().map(|p| Var::from_tensor(p).unwrap()).collect();
+                let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+                let y = policy.forward_with(&ts, &images, &low, fused).unwrap();
+                let g = grads(&(&y * &r).unwrap().sum_all().unwrap(), &ts).unwrap();
+                (y, g)
+            };
+            let ((y1, g1), (y2, g2)) = (run(true), run(false));
+            let diff = |a: &Tensor, b: &Tensor| -> f64 {
+                (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar().unwrap()
+            };
+            assert!(diff(&y1, &y2) < 1e-12, "{activation:?}: output");
+            for ((name, _), (a, b)) in policy.params.iter().zip(g1.iter().zip(&g2)) {
+                let norm: f64 = b.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar().unwrap();
+                assert!(norm > 0.0, "{activation:?} {name}: zero gradient");
+                assert!(diff(a, b) <= 1e-10 * (1.0 + norm), "{activation:?} {name}: gradient");
+            }
+        }
     }
 }
