@@ -143,7 +143,7 @@ pub fn synthetic_data(cfg: &TrainConfig, seed: u64) -> TrainingData {
 
 /// Run the benchmark on rayon's global pool (its size is the thread count).
 pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
-    crate::maml::inline_candle_elementwise_ops();
+    crate::runtime::prepare();
     let cfg = &opts.config;
     cfg.validate()?;
     if opts.steps == 0 {

@@ -41,7 +41,7 @@ pub enum Act {
 
 impl Act {
     #[inline(always)]
-    fn apply<T: WithDType>(self, v: T) -> T {
+    pub(crate) fn apply<T: WithDType>(self, v: T) -> T {
         match self {
             Act::Identity => v,
             Act::Relu => {
@@ -57,7 +57,7 @@ impl Act {
     }
 
     /// `row[i] = act(row[i] + bias)`.
-    fn add_bias_apply<T: WithDType>(self, row: &mut [T], bias: T) {
+    pub(crate) fn add_bias_apply<T: WithDType>(self, row: &mut [T], bias: T) {
         let zero = T::zero();
         match self {
             Act::Identity => row.iter_mut().for_each(|v| *v += bias),
@@ -70,7 +70,7 @@ impl Act {
     }
 
     /// `dst[i] = grad[i] · act'` at the outputs `y`.
-    fn times_slope<T: WithDType>(self, dst: &mut [T], grad: &[T], y: &[T]) {
+    pub(crate) fn times_slope<T: WithDType>(self, dst: &mut [T], grad: &[T], y: &[T]) {
         let (zero, one) = (T::zero(), T::one());
         let it = dst.iter_mut().zip(grad).zip(y);
         match self {
@@ -95,25 +95,25 @@ impl Act {
 
 /// Shapes of one convolution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Geom {
-    b: usize,
-    c: usize,
-    h: usize,
-    w: usize,
-    o: usize,
-    kh: usize,
-    kw: usize,
-    oh: usize,
-    ow: usize,
-    stride: usize,
-    pad: usize,
+pub(crate) struct Geom {
+    pub(crate) b: usize,
+    pub(crate) c: usize,
+    pub(crate) h: usize,
+    pub(crate) w: usize,
+    pub(crate) o: usize,
+    pub(crate) kh: usize,
+    pub(crate) kw: usize,
+    pub(crate) oh: usize,
+    pub(crate) ow: usize,
+    pub(crate) stride: usize,
+    pub(crate) pad: usize,
 }
 
 /// Columns (output pixels) per gemm at least: smaller outputs are grouped.
 const MIN_COLUMNS: usize = 512;
 
 impl Geom {
-    fn new(
+    pub(crate) fn new(
         b: usize,
         c: usize,
         (h, w): (usize, usize),
@@ -130,7 +130,7 @@ impl Geom {
         Ok(Self { b, c, h, w, o, kh, kw, oh, ow, stride, pad })
     }
 
-    fn l(&self) -> usize {
+    pub(crate) fn l(&self) -> usize {
         self.oh * self.ow
     }
 
@@ -170,7 +170,7 @@ impl Geom {
 
 /// Scratch buffers reused across calls in each thread: large fresh allocations
 /// would cost a page fault per 4 KiB on every call.
-trait Scratch: WithDType {
+pub(crate) trait Scratch: WithDType {
     fn pool<R>(f: impl FnOnce(&mut Vec<Vec<Self>>) -> R) -> R;
 
     /// A buffer of at least `n` elements (contents unspecified).
@@ -401,7 +401,7 @@ fn matmul<T: WithDType>(
 }
 
 /// `act(conv(x, w) + bias)`, `[B, O, oh, ow]`.
-fn forward<T: Scratch>(g: &Geom, x: &[T], w: &[T], bias: Option<&[T]>, act: Act) -> Vec<T> {
+pub(crate) fn forward<T: Scratch>(g: &Geom, x: &[T], w: &[T], bias: Option<&[T]>, act: Act) -> Vec<T> {
     let (l, k, o) = (g.l(), g.k(), g.o);
     let mut y = vec![T::zero(); g.b * g.out_size()];
     if y.is_empty() {
@@ -439,17 +439,17 @@ fn forward<T: Scratch>(g: &Geom, x: &[T], w: &[T], bias: Option<&[T]>, act: Act)
 
 /// What [`backward`] computes.
 #[derive(Debug, Clone, Copy)]
-struct Want {
-    dx: bool,
-    dw: bool,
-    db: bool,
+pub(crate) struct Want {
+    pub(crate) dx: bool,
+    pub(crate) dw: bool,
+    pub(crate) db: bool,
 }
 
 /// Gradients of `act(conv(x, w) + b)` for the output gradient `grad`, `y` the
 /// output (needed unless `act` is the identity), `x` the input (needed for
 /// `dw`): `(dx [B,C,H,W], dw [O,C,kh,kw], db [O])` as asked for.
 #[allow(clippy::type_complexity)]
-fn backward<T: Scratch>(
+pub(crate) fn backward<T: Scratch>(
     g: &Geom,
     x: Option<&[T]>,
     w: &[T],
@@ -550,7 +550,7 @@ fn storage<T: WithDType>(v: Vec<T>) -> CpuStorage {
 }
 
 /// Run `f` on the contiguous CPU data of `t` (of dtype `T`).
-fn with_data<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> R) -> Result<R> {
+pub(crate) fn with_data<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> R) -> Result<R> {
     let t = t.contiguous()?;
     let (s, l) = t.storage_and_layout();
     let Storage::Cpu(c) = &*s else { bail!("conv2d: CPU tensors only") };

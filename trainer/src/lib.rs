@@ -13,6 +13,7 @@
 //! * [`conv`]: the conv layers' op on CPU (im2col + gemm, fused bias and
 //!   activation, differentiable to any order).
 //! * [`ops`]: the attention blocks' channel/spatial mean, max and scale ops on CPU.
+//! * [`trunk`]: the whole image trunk as one CPU op, for first-order training.
 //! * [`fk`]: differentiable OPW forward kinematics from the dataset's robot.
 //! * [`loss`]: BC + weighted pose loss.
 //! * [`maml`]: functional inner loop (first or second order), Adam, the
@@ -50,7 +51,9 @@ pub mod model;
 pub mod ops;
 pub mod plot;
 pub mod rng;
+pub mod runtime;
 pub mod train;
+pub mod trunk;
 
 pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
 pub use data::TrainingData;

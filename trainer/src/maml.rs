@@ -56,21 +56,6 @@ pub fn with_second_order_grads<T: Send>(f: impl FnOnce() -> T + Send) -> T {
     std::thread::scope(|s| s.spawn(f).join().expect("training thread panicked"))
 }
 
-/// Run candle's large elementwise ops in the calling thread, unless the user set
-/// `CANDLE_NUM_THREADS`: candle 0.11 otherwise hands them to its own spinning
-/// thread pool, one op at a time, which fights with the trainer's parallelism
-/// over the tasks of a meta-batch ([`Learner::meta_gradient`]) for the same
-/// cores. Results do not change (elementwise ops only). Takes effect only before
-/// candle's first such op in the process.
-pub fn inline_candle_elementwise_ops() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-            std::env::set_var("CANDLE_NUM_THREADS", "1");
-        }
-    });
-}
-
 /// The losses of one task in one meta-step.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct TaskLosses {
@@ -99,11 +84,21 @@ impl Learner {
 
     /// Adapted parameters after the inner loop on `support`, and the support BC
     /// loss before adaptation.
+    /// The policy's output; first order needs no gradients of gradients, so it
+    /// takes the faster [`Policy::forward_first_order`].
+    fn predict(&self, params: &[Tensor], batch: &Batch, first_order: bool) -> Result<Tensor> {
+        if first_order {
+            self.policy.forward_first_order(params, &batch.images, &batch.low_dim)
+        } else {
+            self.policy.forward(params, &batch.images, &batch.low_dim)
+        }
+    }
+
     pub fn adapt(&self, params: &[Tensor], support: &Batch) -> Result<(Vec<Tensor>, f32)> {
         let mut current = params.to_vec();
         let mut before = f32::NAN;
         for step in 0..self.inner_steps {
-            let pred = self.policy.forward(&current, &support.images, &support.low_dim)?;
+            let pred = self.predict(&current, support, self.first_order)?;
             let loss = self.loss.bc(&pred, support)?;
             if step == 0 {
                 before = loss.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?;
@@ -126,7 +121,7 @@ impl Learner {
     /// and the task's losses as numbers.
     pub fn task_objective(&self, params: &[Tensor], support: &Batch, query: &Batch) -> Result<(Tensor, TaskLosses)> {
         let (adapted, support_loss) = self.adapt(params, support)?;
-        let pred = self.policy.forward(&adapted, &query.images, &query.low_dim)?;
+        let pred = self.predict(&adapted, query, self.first_order)?;
         let parts = self.loss.parts(&pred, query)?;
         let num = |t: &Tensor| -> Result<f32> { t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>() };
         let losses = TaskLosses { support: support_loss, query: num(&parts.bc)?, meta: num(&parts.total)? };
@@ -141,8 +136,8 @@ impl Learner {
         support: &Batch,
         query: &Batch,
     ) -> Result<(Tensor, TaskLosses)> {
-        let ps = self.loss.parts(&self.policy.forward(params, &support.images, &support.low_dim)?, support)?;
-        let pq = self.loss.parts(&self.policy.forward(params, &query.images, &query.low_dim)?, query)?;
+        let ps = self.loss.parts(&self.predict(params, support, true)?, support)?;
+        let pq = self.loss.parts(&self.predict(params, query, true)?, query)?;
         let total = ((&ps.total + &pq.total)? * 0.5)?;
         let num = |t: &Tensor| -> Result<f32> { t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>() };
         let losses = TaskLosses { support: num(&ps.bc)?, query: num(&pq.bc)?, meta: num(&total)? };

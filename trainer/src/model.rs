@@ -25,6 +25,7 @@ use crate::conv::Act;
 use crate::data::{CHANNELS, LOW_DIM};
 use crate::ops;
 use crate::rng::SplitMix64;
+use crate::trunk;
 
 /// Output width: the six joint increments.
 pub const ACTION_DIM: usize = 6;
@@ -183,6 +184,31 @@ impl Policy {
         self.forward_with(p, images, low_dim, images.device().is_cpu())
     }
 
+    /// [`Policy::forward`] for first-order training: on CPU the image trunk is
+    /// one op ([`crate::trunk`]) whose parameter gradients are exact but not
+    /// themselves differentiable; elsewhere the same as [`Policy::forward`].
+    pub fn forward_first_order(&self, p: &[Tensor], images: &Tensor, low_dim: &Tensor) -> Result<Tensor> {
+        if !images.device().is_cpu() {
+            return self.forward(p, images, low_dim);
+        }
+        assert_eq!(p.len(), self.params.len(), "parameter count");
+        let x = trunk::trunk(&self.trunk_spec(), images, &p[..trunk::TRUNK_PARAMS])?;
+        debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
+        let fused = Tensor::cat(&[x.flatten_from(1)?, low_dim.clone()], D::Minus1)?;
+        let h = self.act(&linear(&fused, &p[14], &p[15])?)?;
+        linear(&h, &p[16], &p[17])
+    }
+
+    fn trunk_spec(&self) -> trunk::TrunkSpec {
+        trunk::TrunkSpec {
+            channels: self.config.channels,
+            kernels: self.config.kernels,
+            se_hidden: (self.config.channels[0] / self.config.se_reduction).max(1),
+            attention_kernel: self.config.attention_kernel,
+            act: self.conv_act(),
+        }
+    }
+
     /// [`Policy::forward`] with this crate's CPU ops (`fused`) or candle's
     /// composite ops only.
     pub fn forward_with(&self, p: &[Tensor], images: &Tensor, low_dim: &Tensor, fused: bool) -> Result<Tensor> {
@@ -226,9 +252,10 @@ mod tests {
         Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
     }
 
-    /// The network with this crate's CPU ops equals the network in candle's
-    /// composite ops (output and every parameter's gradient, f64), on an image
-    /// size with odd heights and widths along the way, for both activations.
+    /// The network with this crate's CPU ops, and with the one-op trunk, equals
+    /// the network in candle's composite ops (output and every parameter's
+    /// gradient, f64), on an image size with odd heights and widths along the
+    /// way, for both activations.
     #[test]
     fn fused_ops_equal_candle_composite_ops() {
         let mut rng = SplitMix64::new(7);
@@ -240,22 +267,30 @@ mod tests {
             let images = (random(&[5, CHANNELS, 14, 27], &mut rng) + 1.0).unwrap();
             let low = random(&[5, LOW_DIM], &mut rng);
             let r = random(&[5, ACTION_DIM], &mut rng);
-            let run = |fused: bool| -> (Tensor, Vec<Tensor>) {
+            // 0: candle's ops, 1: per-layer CPU ops, 2: the one-op trunk
+            let run = |path: usize| -> (Tensor, Vec<Tensor>) {
                 let vars: Vec<Var> = params.iter().map(|p| Var::from_tensor(p).unwrap()).collect();
                 let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
-                let y = policy.forward_with(&ts, &images, &low, fused).unwrap();
+                let y = match path {
+                    2 => policy.forward_first_order(&ts, &images, &low),
+                    _ => policy.forward_with(&ts, &images, &low, path == 1),
+                }
+                .unwrap();
                 let g = grads(&(&y * &r).unwrap().sum_all().unwrap(), &ts).unwrap();
                 (y, g)
             };
-            let ((y1, g1), (y2, g2)) = (run(true), run(false));
             let diff = |a: &Tensor, b: &Tensor| -> f64 {
                 (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar().unwrap()
             };
-            assert!(diff(&y1, &y2) < 1e-12, "{activation:?}: output");
-            for ((name, _), (a, b)) in policy.params.iter().zip(g1.iter().zip(&g2)) {
-                let norm: f64 = b.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar().unwrap();
-                assert!(norm > 0.0, "{activation:?} {name}: zero gradient");
-                assert!(diff(a, b) <= 1e-10 * (1.0 + norm), "{activation:?} {name}: gradient");
+            let (y0, g0) = run(0);
+            for path in [1, 2] {
+                let (y, g) = run(path);
+                assert!(diff(&y, &y0) < 1e-12, "{activation:?} path {path}: output");
+                for ((name, _), (a, b)) in policy.params.iter().zip(g.iter().zip(&g0)) {
+                    let norm: f64 = b.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar().unwrap();
+                    assert!(norm > 0.0, "{activation:?} {name}: zero gradient");
+                    assert!(diff(a, b) <= 1e-10 * (1.0 + norm), "{activation:?} path {path} {name}: gradient");
+                }
             }
         }
     }

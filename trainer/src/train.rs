@@ -251,7 +251,7 @@ pub fn meta_step(
 
 /// Train (or resume) a run. Every check of the inputs happens before the first step.
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
-    crate::maml::inline_candle_elementwise_ops();
+    crate::runtime::prepare();
     let mut cfg = opts.config.clone();
     let mut seed = opts.seed;
     let mut warnings = Vec::new();
