@@ -18,7 +18,7 @@ use candle_core::{DType, Device, Var};
 use serde::Serialize;
 
 use crate::config::TrainConfig;
-use crate::data::{EpisodeData, FeatureNorm, Normaliser, TaskData, TrainingData, CHANNELS, LOW_DIM};
+use crate::data::{EpisodeData, FeatureNorm, Frames, Normaliser, TaskData, TrainingData, CHANNELS, LOW_DIM};
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::{with_second_order_grads, Adam, Learner};
@@ -116,7 +116,7 @@ pub fn synthetic_data(cfg: &TrainConfig, seed: u64) -> TrainingData {
                 q: uniform(len * 6, -1.0, 1.0),
                 action: uniform(len * 6, -0.02, 0.02),
                 action_norm: uniform(len * 6, -1.7, 1.7),
-                pixels: bytes.into_iter().map(|b| b as u8).collect(),
+                pixels: Frames::Memory(bytes.into_iter().map(|b| b as u8).collect()),
             });
         }
         tasks.push(TaskData { task_index: t as u64, split: Split::Train, episodes: ids });

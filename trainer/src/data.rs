@@ -3,10 +3,19 @@
 //! 4-channel images at the model's input size, and a decoded-frame cache keyed
 //! by the dataset's content hash.
 //!
+//! With a cache folder the decoded frames stay in the cache file and each batch
+//! reads the frames it needs from it ([`Frames::File`]): the paper preset's
+//! 340,887 frames are 12.6 GB at 128 × 72 RGB-D, more than the trainer should
+//! hold in memory. The cache is written as the episodes are decoded. Without a
+//! cache folder the frames are kept in memory ([`Frames::Memory`]).
+//!
 //! Everything is read through `bricklay-schema` (which checks the schema version
 //! when the dataset is opened).
 
+use std::fs::File;
+use std::io::{BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use bricklay_schema::features::{ACTION, DEPTH, EE_POSE, RGB, STATE, TARGET_POSE, WALL_PARAMS};
@@ -96,7 +105,63 @@ pub struct EpisodeData {
     /// Normalised expert increments, `len × 6`.
     pub action_norm: Vec<f32>,
     /// `len × 4 × height × width` bytes (channel-major per frame).
-    pub pixels: Vec<u8>,
+    pub pixels: Frames,
+}
+
+/// Where an episode's decoded frames are.
+#[derive(Debug, Clone)]
+pub enum Frames {
+    Memory(Vec<u8>),
+    /// In the frame cache file, from byte `offset`.
+    File {
+        file: Arc<File>,
+        offset: u64,
+    },
+}
+
+/// Read `buf.len()` bytes of `file` at `offset` (no shared cursor).
+fn read_at(file: &File, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::FileExt::read_exact_at(file, buf, offset)
+    }
+    #[cfg(windows)]
+    {
+        let mut done = 0;
+        while done < buf.len() {
+            match std::os::windows::fs::FileExt::seek_read(file, &mut buf[done..], offset + done as u64)? {
+                0 => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+                n => done += n,
+            }
+        }
+        Ok(())
+    }
+    #[cfg(not(any(unix, windows)))]
+    {
+        let _ = (file, buf, offset);
+        Err(std::io::Error::other("positional reads are not supported on this platform"))
+    }
+}
+
+impl Frames {
+    /// The bytes from `start` of the episode's frames into `out`.
+    pub fn read(&self, start: usize, out: &mut [u8]) -> std::io::Result<()> {
+        match self {
+            Frames::Memory(v) => {
+                let src = v.get(start..start + out.len()).ok_or(std::io::ErrorKind::UnexpectedEof)?;
+                out.copy_from_slice(src);
+                Ok(())
+            }
+            Frames::File { file, offset } => read_at(file, out, offset + start as u64),
+        }
+    }
+
+    /// All `len` bytes.
+    pub fn to_vec(&self, len: usize) -> std::io::Result<Vec<u8>> {
+        let mut v = vec![0; len];
+        self.read(0, &mut v)?;
+        Ok(v)
+    }
 }
 
 /// A task (wall design) and its episodes (indices into [`TrainingData::episodes`]).
@@ -167,55 +232,108 @@ fn cache_path(dir: &Path, hash: &str, w: usize, h: usize) -> PathBuf {
     dir.join(format!("frames-{}-{w}x{h}.bin", &hash[..hash.len().min(16)]))
 }
 
-fn read_cache(path: &Path, hash: &str, w: usize, h: usize, lens: &[(u64, usize)]) -> Option<Vec<Vec<u8>>> {
-    let bytes = std::fs::read(path).ok()?;
-    let mut rest = bytes.strip_prefix(CACHE_MAGIC)?;
-    let mut take = |n: usize| -> Option<&[u8]> {
-        if rest.len() < n {
-            return None;
-        }
-        let (a, b) = rest.split_at(n);
-        rest = b;
-        Some(a)
-    };
-    let u64_ = |b: &[u8]| u64::from_le_bytes(b.try_into().unwrap());
-    let hash_len = u64_(take(8)?) as usize;
-    if take(hash_len)? != hash.as_bytes() || u64_(take(8)?) != w as u64 || u64_(take(8)?) != h as u64 {
-        return None;
-    }
-    if u64_(take(8)?) != lens.len() as u64 {
-        return None;
-    }
-    let mut out = Vec::with_capacity(lens.len());
-    for &(ep, len) in lens {
-        if u64_(take(8)?) != ep || u64_(take(8)?) != len as u64 {
-            return None;
-        }
-        out.push(take(len * CHANNELS * w * h)?.to_vec());
-    }
-    Some(out)
+fn put(v: u64, out: &mut impl Write) -> std::io::Result<()> {
+    out.write_all(&v.to_le_bytes())
 }
 
-fn write_cache(path: &Path, hash: &str, w: usize, h: usize, eps: &[EpisodeData]) -> Result<()> {
-    let mut b = CACHE_MAGIC.to_vec();
-    let put = |v: u64, b: &mut Vec<u8>| b.extend_from_slice(&v.to_le_bytes());
-    put(hash.len() as u64, &mut b);
-    b.extend_from_slice(hash.as_bytes());
-    put(w as u64, &mut b);
-    put(h as u64, &mut b);
-    put(eps.len() as u64, &mut b);
-    for e in eps {
-        put(e.episode_index, &mut b);
-        put(e.len as u64, &mut b);
-        b.extend_from_slice(&e.pixels);
+fn get(input: &mut impl Read) -> Option<u64> {
+    let mut b = [0; 8];
+    input.read_exact(&mut b).ok()?;
+    Some(u64::from_le_bytes(b))
+}
+
+/// Open a cache file and locate every episode's frames (without reading them);
+/// None if it is missing or does not match.
+fn read_cache(path: &Path, hash: &str, w: usize, h: usize, lens: &[(u64, usize)]) -> Option<Vec<Frames>> {
+    let file = File::open(path).ok()?;
+    let size = file.metadata().ok()?.len();
+    let mut r = std::io::BufReader::new(&file);
+    let mut magic = vec![0; CACHE_MAGIC.len()];
+    r.read_exact(&mut magic).ok()?;
+    if magic != CACHE_MAGIC {
+        return None;
     }
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let hash_len = get(&mut r)? as usize;
+    if hash_len != hash.len() {
+        return None;
     }
-    let tmp = path.with_extension("bin.tmp");
-    std::fs::write(&tmp, &b).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    let mut stored = vec![0; hash_len];
+    r.read_exact(&mut stored).ok()?;
+    if stored != hash.as_bytes() || get(&mut r)? != w as u64 || get(&mut r)? != h as u64 {
+        return None;
+    }
+    if get(&mut r)? != lens.len() as u64 {
+        return None;
+    }
+    let file = Arc::new(file.try_clone().ok()?);
+    let frame = (CHANNELS * w * h) as u64;
+    let mut out = Vec::with_capacity(lens.len());
+    for &(ep, len) in lens {
+        if get(&mut r)? != ep || get(&mut r)? != len as u64 {
+            return None;
+        }
+        let offset = r.stream_position().ok()?;
+        if offset + len as u64 * frame > size {
+            return None;
+        }
+        r.seek_relative((len as u64 * frame) as i64).ok()?;
+        out.push(Frames::File { file: file.clone(), offset });
+    }
+    (r.stream_position().ok()? == size).then_some(out)
+}
+
+/// A cache file being written episode by episode (to a temporary name, renamed
+/// by [`CacheWriter::finish`]).
+struct CacheWriter {
+    path: PathBuf,
+    tmp: PathBuf,
+    out: BufWriter<File>,
+    /// Where each episode's frames start.
+    offsets: Vec<u64>,
+    at: u64,
+}
+
+impl CacheWriter {
+    fn create(path: &Path, hash: &str, w: usize, h: usize, episodes: usize) -> Result<Self> {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let tmp = path.with_extension("bin.tmp");
+        let file = File::create(&tmp).with_context(|| format!("writing {}", tmp.display()))?;
+        let mut out = BufWriter::with_capacity(1 << 20, file);
+        let mut header = CACHE_MAGIC.to_vec();
+        put(hash.len() as u64, &mut header)?;
+        header.extend_from_slice(hash.as_bytes());
+        for v in [w as u64, h as u64, episodes as u64] {
+            put(v, &mut header)?;
+        }
+        out.write_all(&header).with_context(|| format!("writing {}", tmp.display()))?;
+        Ok(Self { path: path.to_path_buf(), tmp, out, offsets: Vec::new(), at: header.len() as u64 })
+    }
+
+    fn episode(&mut self, ep: u64, len: usize, pixels: &[u8]) -> Result<()> {
+        let io = |r: std::io::Result<()>| r.with_context(|| format!("writing {}", self.tmp.display()));
+        io(put(ep, &mut self.out))?;
+        io(put(len as u64, &mut self.out))?;
+        self.offsets.push(self.at + 16);
+        io(self.out.write_all(pixels))?;
+        self.at += 16 + pixels.len() as u64;
+        Ok(())
+    }
+
+    /// Rename into place; the episodes' frames in the finished file.
+    fn finish(self) -> Result<Vec<Frames>> {
+        let file = self
+            .out
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .with_context(|| format!("writing {}", self.tmp.display()))?;
+        file.sync_all().with_context(|| format!("writing {}", self.tmp.display()))?;
+        drop(file);
+        std::fs::rename(&self.tmp, &self.path).with_context(|| format!("writing {}", self.path.display()))?;
+        let file = Arc::new(File::open(&self.path).with_context(|| format!("reading {}", self.path.display()))?);
+        Ok(self.offsets.into_iter().map(|offset| Frames::File { file: file.clone(), offset }).collect())
+    }
 }
 
 impl TrainingData {
@@ -243,6 +361,10 @@ impl TrainingData {
         let cached = cache_file.as_deref().and_then(|p| read_cache(p, &content_hash, width, height, &lens));
         let from_cache = cached.is_some();
         let mut cached = cached.map(|v| v.into_iter());
+        let mut writer = match (&cache_file, from_cache) {
+            (Some(path), false) => Some(CacheWriter::create(path, &content_hash, width, height, lens.len())?),
+            _ => None,
+        };
         let mut episodes = Vec::with_capacity(ds.episodes.len());
         for row in &ds.episodes {
             let rows = ds.read_frames(row.episode_index)?;
@@ -282,7 +404,14 @@ impl TrainingData {
                     for t in 0..len {
                         frame_pixels(&rgb.frames[t], &depth.frames[t], full_w, downscale, &mut px);
                     }
-                    px
+                    match writer.as_mut() {
+                        Some(w) => {
+                            // Replaced by the finished file's frames below.
+                            w.episode(row.episode_index, len, &px)?;
+                            Frames::Memory(Vec::new())
+                        }
+                        None => Frames::Memory(px),
+                    }
                 }
             };
             episodes.push(EpisodeData {
@@ -296,8 +425,10 @@ impl TrainingData {
                 pixels,
             });
         }
-        if let (Some(path), false) = (&cache_file, from_cache) {
-            write_cache(path, &content_hash, width, height, &episodes)?;
+        if let Some(w) = writer {
+            for (e, frames) in episodes.iter_mut().zip(w.finish()?) {
+                e.pixels = frames;
+            }
         }
         let tasks = ds
             .tasks
@@ -362,10 +493,14 @@ impl TrainingData {
         let n = picks.len();
         let frame = CHANNELS * self.width * self.height;
         let mut images = Vec::with_capacity(n * frame);
+        let mut bytes = vec![0u8; frame];
         let (mut low, mut an, mut q, mut a) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for &(e, t) in picks {
             let ep = &self.episodes[e];
-            images.extend(ep.pixels[t * frame..(t + 1) * frame].iter().map(|&p| p as f32 / 255.0));
+            ep.pixels.read(t * frame, &mut bytes).map_err(|err| {
+                candle_core::Error::Msg(format!("reading frame {t} of episode {}: {err}", ep.episode_index))
+            })?;
+            images.extend(bytes.iter().map(|&p| p as f32 / 255.0));
             low.extend_from_slice(&ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM]);
             an.extend_from_slice(&ep.action_norm[t * 6..(t + 1) * 6]);
             q.extend_from_slice(&ep.q[t * 6..(t + 1) * 6]);

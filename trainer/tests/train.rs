@@ -159,10 +159,26 @@ fn decoded_frames_are_cached_by_content_hash() {
     assert!(b.from_cache);
     assert_eq!((a.width, a.height), (64, 36));
     assert_eq!(a.episodes.len() as u64, bricklay_schema::Dataset::open(sample()).unwrap().info.total_episodes);
-    for (x, y) in a.episodes.iter().zip(&b.episodes) {
-        assert_eq!(x.pixels, y.pixels);
-        assert_eq!(x.pixels.len(), x.len * 4 * 64 * 36);
+    let uncached = TrainingData::load(&sample(), 2, None).unwrap();
+    for ((x, y), z) in a.episodes.iter().zip(&b.episodes).zip(&uncached.episodes) {
+        let n = x.len * 4 * 64 * 36;
+        let bytes = x.pixels.to_vec(n).unwrap();
+        assert_eq!(bytes, y.pixels.to_vec(n).unwrap());
+        assert_eq!(bytes, z.pixels.to_vec(n).unwrap());
+        // Exactly n bytes per episode.
+        assert!(x.pixels.read(n - 1, &mut [0]).is_ok() && z.pixels.read(n, &mut [0]).is_err());
     }
+    // A damaged cache file is not used (it is decoded and written again).
+    let file = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.to_string_lossy().ends_with("64x36.bin"))
+        .unwrap();
+    let bytes = std::fs::read(&file).unwrap();
+    std::fs::write(&file, &bytes[..bytes.len() - 1]).unwrap();
+    let c = TrainingData::load(&sample(), 2, Some(dir.path())).unwrap();
+    assert!(!c.from_cache);
+    assert_eq!(std::fs::read(&file).unwrap(), bytes);
     let full = TrainingData::load(&sample(), 1, Some(dir.path())).unwrap();
     assert!(!full.from_cache, "another image size is another cache file");
     assert_eq!((full.width, full.height), (128, 72));
