@@ -22,6 +22,7 @@ use bricklay_schema::features::{ACTION, DEPTH, EE_POSE, RGB, STATE, TARGET_POSE,
 use bricklay_schema::robot::RobotDescription;
 use bricklay_schema::{Dataset, Split};
 use candle_core::{DType, Device, Tensor};
+use rayon::prelude::*;
 
 use crate::rng::SplitMix64;
 
@@ -365,8 +366,9 @@ impl TrainingData {
             (Some(path), false) => Some(CacheWriter::create(path, &content_hash, width, height, lens.len())?),
             _ => None,
         };
-        let mut episodes = Vec::with_capacity(ds.episodes.len());
-        for row in &ds.episodes {
+        let decode = cached.is_none();
+        // One episode: its rows and (unless cached) its decoded frames.
+        let load_one = |row: &bricklay_schema::EpisodeRow| -> Result<(EpisodeData, Option<Vec<u8>>)> {
             let rows = ds.read_frames(row.episode_index)?;
             let f = &rows.frames;
             let len = f.len();
@@ -379,42 +381,34 @@ impl TrainingData {
                 norm.state.apply(&f.state[t], &mut low_dim);
                 norm.action.apply(&f.action[t], &mut action_norm);
             }
-            let pixels = match cached.as_mut() {
-                Some(it) => it.next().expect("cache holds every episode"),
-                None => {
-                    let rgb = ds.read_video(row.episode_index, RGB)?;
-                    let depth = ds.read_video(row.episode_index, DEPTH)?;
-                    if rgb.frames.len() != len || depth.frames.len() != len {
-                        bail!(
-                            "episode {}: {len} frames but {} RGB and {} depth video frames",
-                            row.episode_index,
-                            rgb.frames.len(),
-                            depth.frames.len()
-                        );
-                    }
-                    if rgb.width as usize != full_w || rgb.height as usize != full_h {
-                        bail!(
-                            "episode {}: video is {}×{}, camera says {full_w}×{full_h}",
-                            row.episode_index,
-                            rgb.width,
-                            rgb.height
-                        );
-                    }
-                    let mut px = Vec::with_capacity(len * CHANNELS * width * height);
-                    for t in 0..len {
-                        frame_pixels(&rgb.frames[t], &depth.frames[t], full_w, downscale, &mut px);
-                    }
-                    match writer.as_mut() {
-                        Some(w) => {
-                            // Replaced by the finished file's frames below.
-                            w.episode(row.episode_index, len, &px)?;
-                            Frames::Memory(Vec::new())
-                        }
-                        None => Frames::Memory(px),
-                    }
+            let pixels = if decode {
+                let rgb = ds.read_video(row.episode_index, RGB)?;
+                let depth = ds.read_video(row.episode_index, DEPTH)?;
+                if rgb.frames.len() != len || depth.frames.len() != len {
+                    bail!(
+                        "episode {}: {len} frames but {} RGB and {} depth video frames",
+                        row.episode_index,
+                        rgb.frames.len(),
+                        depth.frames.len()
+                    );
                 }
+                if rgb.width as usize != full_w || rgb.height as usize != full_h {
+                    bail!(
+                        "episode {}: video is {}×{}, camera says {full_w}×{full_h}",
+                        row.episode_index,
+                        rgb.width,
+                        rgb.height
+                    );
+                }
+                let mut px = Vec::with_capacity(len * CHANNELS * width * height);
+                for t in 0..len {
+                    frame_pixels(&rgb.frames[t], &depth.frames[t], full_w, downscale, &mut px);
+                }
+                Some(px)
+            } else {
+                None
             };
-            episodes.push(EpisodeData {
+            let episode = EpisodeData {
                 episode_index: row.episode_index,
                 task_index: row.task_index,
                 len,
@@ -422,8 +416,28 @@ impl TrainingData {
                 q: f.state.iter().flatten().copied().collect(),
                 action: f.action.iter().flatten().copied().collect(),
                 action_norm,
-                pixels,
-            });
+                pixels: Frames::Memory(Vec::new()),
+            };
+            Ok((episode, pixels))
+        };
+        // In parallel, a few episodes at a time (in order, so the cache is the same).
+        let mut episodes = Vec::with_capacity(ds.episodes.len());
+        for chunk in ds.episodes.chunks(4 * rayon::current_num_threads()) {
+            let loaded: Vec<Result<(EpisodeData, Option<Vec<u8>>)>> = chunk.par_iter().map(load_one).collect();
+            for one in loaded {
+                let (mut episode, pixels) = one?;
+                episode.pixels = match (pixels, writer.as_mut(), cached.as_mut()) {
+                    (_, _, Some(it)) => it.next().expect("the cache holds every episode"),
+                    (Some(px), Some(w), _) => {
+                        // Replaced by the finished file's frames below.
+                        w.episode(episode.episode_index, episode.len, &px)?;
+                        Frames::Memory(Vec::new())
+                    }
+                    (Some(px), None, _) => Frames::Memory(px),
+                    (None, _, None) => unreachable!("frames are decoded unless cached"),
+                };
+                episodes.push(episode);
+            }
         }
         if let Some(w) = writer {
             for (e, frames) in episodes.iter_mut().zip(w.finish()?) {
