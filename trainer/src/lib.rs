@@ -37,8 +37,10 @@
 //! # Ok::<(), anyhow::Error>(())
 //! ```
 //!
-//! Reproducibility: the same dataset, config, seed and thread count
-//! (`RAYON_NUM_THREADS`) give byte-identical checkpoints.
+//! Reproducibility: the same dataset, config and seed give byte-identical
+//! checkpoints; the thread count (`RAYON_NUM_THREADS`) does not change them
+//! (every parallel reduction is split and summed in an order fixed by the
+//! shapes; tested for 1 and 3 threads).
 
 pub mod bench;
 pub mod config;

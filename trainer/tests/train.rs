@@ -72,6 +72,17 @@ fn same_inputs_give_identical_checkpoint_bytes() {
 }
 
 #[test]
+fn the_thread_count_does_not_change_the_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| train(&opts(&dir.path().join(name), small(2), dir.path())).unwrap());
+        std::fs::read(dir.path().join(name).join("checkpoint-0002.safetensors")).unwrap()
+    };
+    assert_eq!(run("one", 1), run("three", 3));
+}
+
+#[test]
 fn resume_continues_exactly_where_it_stopped() {
     let dir = tempfile::tempdir().unwrap();
     train(&opts(&dir.path().join("full"), small(3), dir.path())).unwrap();
