@@ -93,6 +93,42 @@ impl Act {
     }
 }
 
+/// `Σ xs`, in eight interleaved partial sums (so that it vectorises; the order
+/// depends on the length only).
+pub(crate) fn sum<T: WithDType>(xs: &[T]) -> T {
+    let mut acc = [T::zero(); 8];
+    let chunks = xs.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    let mut total = ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]));
+    for &v in tail {
+        total += v;
+    }
+    total
+}
+
+/// `Σ a·b`, as [`sum`].
+pub(crate) fn dot<T: WithDType>(a: &[T], b: &[T]) -> T {
+    let mut acc = [T::zero(); 8];
+    let n = a.len().min(b.len());
+    let (ca, cb) = (a[..n].chunks_exact(8), b[..n].chunks_exact(8));
+    let tail = n - n % 8;
+    for (x, y) in ca.zip(cb) {
+        for ((s, &x), &y) in acc.iter_mut().zip(x).zip(y) {
+            *s += x * y;
+        }
+    }
+    let mut total = ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]));
+    for (&x, &y) in a[tail..n].iter().zip(&b[tail..n]) {
+        total += x * y;
+    }
+    total
+}
+
 /// Shapes of one convolution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Geom {
@@ -487,11 +523,7 @@ pub(crate) fn backward<T: Scratch>(
                     }
                 }
             }
-            let db = if want.db {
-                gb[..o * ld].chunks(ld).map(|row| row.iter().fold(T::zero(), |a, &v| a + v)).collect()
-            } else {
-                Vec::new()
-            };
+            let db = if want.db { gb[..o * ld].chunks(ld).map(sum).collect() } else { Vec::new() };
             let mut dw = Vec::new();
             if want.dw {
                 let x = x.expect("the input is needed for the weight gradient");

@@ -87,7 +87,7 @@ impl CustomOp1 for ChannelMean {
         let p = h * w;
         fn run<T: WithDType>(x: &[T], p: usize) -> CpuStorage {
             let inv = T::from_f64(1.0 / p as f64);
-            let v: Vec<T> = x.chunks(p.max(1)).map(|r| r.iter().fold(T::zero(), |a, &v| a + v) * inv).collect();
+            let v: Vec<T> = x.chunks(p.max(1)).map(|r| crate::conv::sum(r) * inv).collect();
             T::to_cpu_storage_owned(v)
         }
         let out = on_dtype!(s.dtype(), T => Ok(run::<T>(slice(s, l)?, p)))?;
@@ -168,7 +168,7 @@ impl CustomOp2 for ChannelScale {
                     if want_x {
                         dx[k * p..(k + 1) * p].iter_mut().zip(gr).for_each(|(d, &g)| *d = g * s[k]);
                     }
-                    ds[k] = xr.iter().zip(gr).fold(T::zero(), |a, (&x, &g)| a + x * g);
+                    ds[k] = crate::conv::dot(xr, gr);
                 }
             };
             let dx_parts: Vec<&mut [T]> =

@@ -165,7 +165,7 @@ fn forward<T: Scratch>(sh: &Shapes, images: &[T], p: &Params<T>) -> (Vec<T>, Sav
     let (c1, p1) = (sh.g1.o, sh.g1.l());
     let y1 = conv::forward(&sh.g1, images, p[0], Some(p[1]), act);
     let inv = T::from_f64(1.0 / p1 as f64);
-    let m: Vec<T> = y1.chunks(p1.max(1)).map(|r| r.iter().fold(T::zero(), |a, &v| a + v) * inv).collect();
+    let m: Vec<T> = y1.chunks(p1.max(1)).map(|r| conv::sum(r) * inv).collect();
     let e = fc(&m, p[2], p[3], (b, c1, sh.se), act);
     let s = fc(&e, p[4], p[5], (b, sh.se, c1), Act::Sigmoid);
     let x1 = scale(&y1, &s, (c1, p1), true);
@@ -251,12 +251,8 @@ fn backward<T: Scratch>(
         .zip(dx1.par_chunks(c1 * p1).zip(sv.y1.par_chunks(c1 * p1)).zip(sv.s.par_chunks(c1)))
         .for_each(|((dy, ds), ((g, y), s))| {
             for (k, ((dr, gr), yr)) in dy.chunks_mut(p1).zip(g.chunks(p1)).zip(y.chunks(p1)).enumerate() {
-                let mut acc = T::zero();
-                for ((d, &g), &y) in dr.iter_mut().zip(gr).zip(yr) {
-                    *d = g * s[k];
-                    acc += g * y;
-                }
-                ds[k] = acc;
+                dr.iter_mut().zip(gr).for_each(|(d, &g)| *d = g * s[k]);
+                ds[k] = conv::dot(gr, yr);
             }
         });
     // Squeeze-and-Excitation: s = σ(e W₂ᵀ + b₂), e = act(m W₁ᵀ + b₁), m = mean(y1)
