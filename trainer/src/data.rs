@@ -3,10 +3,19 @@
 //! 4-channel images at the model's input size, and a decoded-frame cache keyed
 //! by the dataset's content hash.
 //!
+//! With a cache folder the decoded frames stay in the cache file and each batch
+//! reads the frames it needs from it ([`Frames::File`]): the paper preset's
+//! 340,887 frames are 12.6 GB at 128 × 72 RGB-D, more than the trainer should
+//! hold in memory. The cache is written as the episodes are decoded. Without a
+//! cache folder the frames are kept in memory ([`Frames::Memory`]).
+//!
 //! Everything is read through `bricklay-schema` (which checks the schema version
 //! when the dataset is opened).
 
+use std::fs::File;
+use std::io::{BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use bricklay_schema::features::{ACTION, DEPTH, EE_POSE, RGB, STATE, TARGET_POSE, WALL_PARAMS};
@@ -14,6 +23,7 @@ use bricklay_schema::meta::BricklayMeta;
 use bricklay_schema::robot::RobotDescription;
 use bricklay_schema::{Dataset, DesignClass, Split};
 use candle_core::{DType, Device, Tensor};
+use rayon::prelude::*;
 
 use crate::rng::SplitMix64;
 
@@ -133,7 +143,7 @@ pub struct EpisodeData {
     /// Normalised expert increments, `len × 6`.
     pub action_norm: Vec<f32>,
     /// `len × 4 × height × width` bytes (channel-major per frame).
-    pub pixels: Vec<u8>,
+    pub pixels: Frames,
     /// The brick this trial places (its index on the wall).
     pub brick_index: u32,
     /// The target TCP pose of the trial (`observation.target_pose` of frame 0:
@@ -141,6 +151,62 @@ pub struct EpisodeData {
     pub target_pose: [f64; 7],
     /// `observation.gripper` per frame: whether the gripper is closed.
     pub gripper_closed: Vec<bool>,
+}
+
+/// Where an episode's decoded frames are.
+#[derive(Debug, Clone)]
+pub enum Frames {
+    Memory(Vec<u8>),
+    /// In the frame cache file, from byte `offset`.
+    File {
+        file: Arc<File>,
+        offset: u64,
+    },
+}
+
+/// Read `buf.len()` bytes of `file` at `offset` (no shared cursor).
+fn read_at(file: &File, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::FileExt::read_exact_at(file, buf, offset)
+    }
+    #[cfg(windows)]
+    {
+        let mut done = 0;
+        while done < buf.len() {
+            match std::os::windows::fs::FileExt::seek_read(file, &mut buf[done..], offset + done as u64)? {
+                0 => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+                n => done += n,
+            }
+        }
+        Ok(())
+    }
+    #[cfg(not(any(unix, windows)))]
+    {
+        let _ = (file, buf, offset);
+        Err(std::io::Error::other("positional reads are not supported on this platform"))
+    }
+}
+
+impl Frames {
+    /// The bytes from `start` of the episode's frames into `out`.
+    pub fn read(&self, start: usize, out: &mut [u8]) -> std::io::Result<()> {
+        match self {
+            Frames::Memory(v) => {
+                let src = v.get(start..start + out.len()).ok_or(std::io::ErrorKind::UnexpectedEof)?;
+                out.copy_from_slice(src);
+                Ok(())
+            }
+            Frames::File { file, offset } => read_at(file, out, offset + start as u64),
+        }
+    }
+
+    /// All `len` bytes.
+    pub fn to_vec(&self, len: usize) -> std::io::Result<Vec<u8>> {
+        let mut v = vec![0; len];
+        self.read(0, &mut v)?;
+        Ok(v)
+    }
 }
 
 /// A task (wall design) and its episodes (indices into [`TrainingData::episodes`]).
@@ -165,8 +231,11 @@ pub struct TrainingData {
     pub downscale: usize,
     pub norm: Normaliser,
     pub robot: RobotDescription,
-    /// The dataset's own metadata (`meta/bricklay.json`): camera, gripper, tolerances, config.
-    pub meta: BricklayMeta,
+    /// The dataset's `schema_version`.
+    pub schema_version: u64,
+    /// The dataset's own metadata (`meta/bricklay.json`): camera, gripper,
+    /// tolerances, config (`None` for synthetic benchmark data).
+    pub meta: Option<BricklayMeta>,
     pub content_hash: String,
     pub dataset_version: String,
     /// Whether the frames came from the cache (no GIF was decoded).
@@ -218,64 +287,108 @@ fn cache_path(dir: &Path, hash: &str, w: usize, h: usize) -> PathBuf {
     dir.join(format!("frames-{}-{w}x{h}.bin", &hash[..hash.len().min(16)]))
 }
 
-fn read_u64(f: &mut impl std::io::Read) -> Option<u64> {
-    let mut b = [0u8; 8];
-    f.read_exact(&mut b).ok()?;
+fn put(v: u64, out: &mut impl Write) -> std::io::Result<()> {
+    out.write_all(&v.to_le_bytes())
+}
+
+fn get(input: &mut impl Read) -> Option<u64> {
+    let mut b = [0; 8];
+    input.read_exact(&mut b).ok()?;
     Some(u64::from_le_bytes(b))
 }
 
-fn read_cache(path: &Path, hash: &str, w: usize, h: usize, lens: &[(u64, usize)]) -> Option<Vec<Vec<u8>>> {
-    use std::io::Read;
-    // Streamed into the per-episode buffers: no second copy of gigabytes in memory.
-    let mut f = std::io::BufReader::new(std::fs::File::open(path).ok()?);
-    let mut magic = vec![0u8; CACHE_MAGIC.len()];
-    f.read_exact(&mut magic).ok()?;
-    if magic != CACHE_MAGIC || read_u64(&mut f)? != hash.len() as u64 {
+/// Open a cache file and locate every episode's frames (without reading them);
+/// None if it is missing or does not match.
+fn read_cache(path: &Path, hash: &str, w: usize, h: usize, lens: &[(u64, usize)]) -> Option<Vec<Frames>> {
+    let file = File::open(path).ok()?;
+    let size = file.metadata().ok()?.len();
+    let mut r = std::io::BufReader::new(&file);
+    let mut magic = vec![0; CACHE_MAGIC.len()];
+    r.read_exact(&mut magic).ok()?;
+    if magic != CACHE_MAGIC {
         return None;
     }
-    let mut stored = vec![0u8; hash.len()];
-    f.read_exact(&mut stored).ok()?;
-    let header = [read_u64(&mut f)?, read_u64(&mut f)?, read_u64(&mut f)?];
-    if stored != hash.as_bytes() || header != [w as u64, h as u64, lens.len() as u64] {
+    let hash_len = get(&mut r)? as usize;
+    if hash_len != hash.len() {
         return None;
     }
+    let mut stored = vec![0; hash_len];
+    r.read_exact(&mut stored).ok()?;
+    if stored != hash.as_bytes() || get(&mut r)? != w as u64 || get(&mut r)? != h as u64 {
+        return None;
+    }
+    if get(&mut r)? != lens.len() as u64 {
+        return None;
+    }
+    let file = Arc::new(file.try_clone().ok()?);
+    let frame = (CHANNELS * w * h) as u64;
     let mut out = Vec::with_capacity(lens.len());
     for &(ep, len) in lens {
-        if read_u64(&mut f)? != ep || read_u64(&mut f)? != len as u64 {
+        if get(&mut r)? != ep || get(&mut r)? != len as u64 {
             return None;
         }
-        let mut px = vec![0u8; len * CHANNELS * w * h];
-        f.read_exact(&mut px).ok()?;
-        out.push(px);
+        let offset = r.stream_position().ok()?;
+        if offset + len as u64 * frame > size {
+            return None;
+        }
+        r.seek_relative((len as u64 * frame) as i64).ok()?;
+        out.push(Frames::File { file: file.clone(), offset });
     }
-    Some(out)
+    (r.stream_position().ok()? == size).then_some(out)
 }
 
-fn write_cache(path: &Path, hash: &str, w: usize, h: usize, eps: &[EpisodeData]) -> Result<()> {
-    use std::io::Write;
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+/// A cache file being written episode by episode (to a temporary name, renamed
+/// by [`CacheWriter::finish`]).
+struct CacheWriter {
+    path: PathBuf,
+    tmp: PathBuf,
+    out: BufWriter<File>,
+    /// Where each episode's frames start.
+    offsets: Vec<u64>,
+    at: u64,
+}
+
+impl CacheWriter {
+    fn create(path: &Path, hash: &str, w: usize, h: usize, episodes: usize) -> Result<Self> {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let tmp = path.with_extension("bin.tmp");
+        let file = File::create(&tmp).with_context(|| format!("writing {}", tmp.display()))?;
+        let mut out = BufWriter::with_capacity(1 << 20, file);
+        let mut header = CACHE_MAGIC.to_vec();
+        put(hash.len() as u64, &mut header)?;
+        header.extend_from_slice(hash.as_bytes());
+        for v in [w as u64, h as u64, episodes as u64] {
+            put(v, &mut header)?;
+        }
+        out.write_all(&header).with_context(|| format!("writing {}", tmp.display()))?;
+        Ok(Self { path: path.to_path_buf(), tmp, out, offsets: Vec::new(), at: header.len() as u64 })
     }
-    let tmp = path.with_extension("bin.tmp");
-    let write = || -> std::io::Result<()> {
-        // Streamed: the paper preset's frames are gigabytes; no second copy in memory.
-        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
-        f.write_all(CACHE_MAGIC)?;
-        f.write_all(&(hash.len() as u64).to_le_bytes())?;
-        f.write_all(hash.as_bytes())?;
-        for v in [w as u64, h as u64, eps.len() as u64] {
-            f.write_all(&v.to_le_bytes())?;
-        }
-        for e in eps {
-            f.write_all(&e.episode_index.to_le_bytes())?;
-            f.write_all(&(e.len as u64).to_le_bytes())?;
-            f.write_all(&e.pixels)?;
-        }
-        f.into_inner().map_err(|e| e.into_error())?.sync_all()
-    };
-    write().with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+
+    fn episode(&mut self, ep: u64, len: usize, pixels: &[u8]) -> Result<()> {
+        let io = |r: std::io::Result<()>| r.with_context(|| format!("writing {}", self.tmp.display()));
+        io(put(ep, &mut self.out))?;
+        io(put(len as u64, &mut self.out))?;
+        self.offsets.push(self.at + 16);
+        io(self.out.write_all(pixels))?;
+        self.at += 16 + pixels.len() as u64;
+        Ok(())
+    }
+
+    /// Rename into place; the episodes' frames in the finished file.
+    fn finish(self) -> Result<Vec<Frames>> {
+        let file = self
+            .out
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .with_context(|| format!("writing {}", self.tmp.display()))?;
+        file.sync_all().with_context(|| format!("writing {}", self.tmp.display()))?;
+        drop(file);
+        std::fs::rename(&self.tmp, &self.path).with_context(|| format!("writing {}", self.path.display()))?;
+        let file = Arc::new(File::open(&self.path).with_context(|| format!("reading {}", self.path.display()))?);
+        Ok(self.offsets.into_iter().map(|offset| Frames::File { file: file.clone(), offset }).collect())
+    }
 }
 
 impl TrainingData {
@@ -303,20 +416,13 @@ impl TrainingData {
         let cached = cache_file.as_deref().and_then(|p| read_cache(p, &content_hash, width, height, &lens));
         let from_cache = cached.is_some();
         let mut cached = cached.map(|v| v.into_iter());
-        let mut episodes = Vec::with_capacity(ds.episodes.len());
-        // Decoding the paper preset takes minutes; the bar hides itself when stderr is not a terminal.
-        let bar = indicatif::ProgressBar::new(ds.episodes.len() as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(if from_cache {
-                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes read (frames from the cache)"
-            } else {
-                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes decoded, ETA {eta}"
-            })
-            .expect("a valid template")
-            .progress_chars("=> "),
-        );
-        for row in &ds.episodes {
-            bar.inc(1);
+        let mut writer = match (&cache_file, from_cache) {
+            (Some(path), false) => Some(CacheWriter::create(path, &content_hash, width, height, lens.len())?),
+            _ => None,
+        };
+        let decode = cached.is_none();
+        // One episode: its rows and (unless cached) its decoded frames.
+        let load_one = |row: &bricklay_schema::EpisodeRow| -> Result<(EpisodeData, Option<Vec<u8>>)> {
             let rows = ds.read_frames(row.episode_index)?;
             let f = &rows.frames;
             let len = f.len();
@@ -330,35 +436,34 @@ impl TrainingData {
                 low_dim.push(gripper_input(f.gripper[t] > 0.5));
                 norm.action.apply(&f.action[t], &mut action_norm);
             }
-            let pixels = match cached.as_mut() {
-                Some(it) => it.next().expect("cache holds every episode"),
-                None => {
-                    let rgb = ds.read_video(row.episode_index, RGB)?;
-                    let depth = ds.read_video(row.episode_index, DEPTH)?;
-                    if rgb.frames.len() != len || depth.frames.len() != len {
-                        bail!(
-                            "episode {}: {len} frames but {} RGB and {} depth video frames",
-                            row.episode_index,
-                            rgb.frames.len(),
-                            depth.frames.len()
-                        );
-                    }
-                    if rgb.width as usize != full_w || rgb.height as usize != full_h {
-                        bail!(
-                            "episode {}: video is {}×{}, camera says {full_w}×{full_h}",
-                            row.episode_index,
-                            rgb.width,
-                            rgb.height
-                        );
-                    }
-                    let mut px = Vec::with_capacity(len * CHANNELS * width * height);
-                    for t in 0..len {
-                        frame_pixels(&rgb.frames[t], &depth.frames[t], full_w, downscale, &mut px);
-                    }
-                    px
+            let pixels = if decode {
+                let rgb = ds.read_video(row.episode_index, RGB)?;
+                let depth = ds.read_video(row.episode_index, DEPTH)?;
+                if rgb.frames.len() != len || depth.frames.len() != len {
+                    bail!(
+                        "episode {}: {len} frames but {} RGB and {} depth video frames",
+                        row.episode_index,
+                        rgb.frames.len(),
+                        depth.frames.len()
+                    );
                 }
+                if rgb.width as usize != full_w || rgb.height as usize != full_h {
+                    bail!(
+                        "episode {}: video is {}×{}, camera says {full_w}×{full_h}",
+                        row.episode_index,
+                        rgb.width,
+                        rgb.height
+                    );
+                }
+                let mut px = Vec::with_capacity(len * CHANNELS * width * height);
+                for t in 0..len {
+                    frame_pixels(&rgb.frames[t], &depth.frames[t], full_w, downscale, &mut px);
+                }
+                Some(px)
+            } else {
+                None
             };
-            episodes.push(EpisodeData {
+            let episode = EpisodeData {
                 episode_index: row.episode_index,
                 task_index: row.task_index,
                 len,
@@ -366,15 +471,49 @@ impl TrainingData {
                 q: f.state.iter().flatten().copied().collect(),
                 action: f.action.iter().flatten().copied().collect(),
                 action_norm,
-                pixels,
+                pixels: Frames::Memory(Vec::new()),
                 brick_index: row.brick_index,
                 target_pose: std::array::from_fn(|i| f.target_pose.first().map_or(f64::NAN, |p| p[i] as f64)),
                 gripper_closed: f.gripper.iter().map(|&g| g > 0.5).collect(),
-            });
+            };
+            Ok((episode, pixels))
+        };
+        // In parallel, a few episodes at a time (in order, so the cache is the same).
+        let mut episodes = Vec::with_capacity(ds.episodes.len());
+        // Decoding the paper preset takes minutes; the bar hides itself when stderr is not a terminal.
+        let bar = indicatif::ProgressBar::new(ds.episodes.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(if from_cache {
+                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes read (frames from the cache)"
+            } else {
+                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes decoded, ETA {eta}"
+            })
+            .expect("a valid template")
+            .progress_chars("=> "),
+        );
+        for chunk in ds.episodes.chunks(4 * rayon::current_num_threads()) {
+            bar.inc(chunk.len() as u64);
+            let loaded: Vec<Result<(EpisodeData, Option<Vec<u8>>)>> = chunk.par_iter().map(load_one).collect();
+            for one in loaded {
+                let (mut episode, pixels) = one?;
+                episode.pixels = match (pixels, writer.as_mut(), cached.as_mut()) {
+                    (_, _, Some(it)) => it.next().expect("the cache holds every episode"),
+                    (Some(px), Some(w), _) => {
+                        // Replaced by the finished file's frames below.
+                        w.episode(episode.episode_index, episode.len, &px)?;
+                        Frames::Memory(Vec::new())
+                    }
+                    (Some(px), None, _) => Frames::Memory(px),
+                    (None, _, None) => unreachable!("frames are decoded unless cached"),
+                };
+                episodes.push(episode);
+            }
         }
         bar.finish_and_clear();
-        if let (Some(path), false) = (&cache_file, from_cache) {
-            write_cache(path, &content_hash, width, height, &episodes)?;
+        if let Some(w) = writer {
+            for (e, frames) in episodes.iter_mut().zip(w.finish()?) {
+                e.pixels = frames;
+            }
         }
         let tasks = ds
             .tasks
@@ -400,11 +539,17 @@ impl TrainingData {
             downscale: downscale.max(1),
             norm,
             robot: ds.meta.robot.clone(),
-            meta: ds.meta.clone(),
+            schema_version: ds.meta.schema_version,
+            meta: Some(ds.meta.clone()),
             content_hash,
             dataset_version: ds.meta.dataset_version.clone(),
             from_cache,
         })
+    }
+
+    /// The dataset's own metadata.
+    pub fn dataset_meta(&self) -> Result<&BricklayMeta> {
+        self.meta.as_ref().context("this data has no dataset metadata (it is synthetic)")
     }
 
     /// The tasks of one partition.
@@ -443,10 +588,14 @@ impl TrainingData {
         let n = picks.len();
         let frame = CHANNELS * self.width * self.height;
         let mut images = Vec::with_capacity(n * frame);
+        let mut bytes = vec![0u8; frame];
         let (mut low, mut an, mut q, mut a) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for &(e, t) in picks {
             let ep = &self.episodes[e];
-            images.extend(ep.pixels[t * frame..(t + 1) * frame].iter().map(|&p| p as f32 / 255.0));
+            ep.pixels.read(t * frame, &mut bytes).map_err(|err| {
+                candle_core::Error::Msg(format!("reading frame {t} of episode {}: {err}", ep.episode_index))
+            })?;
+            images.extend(bytes.iter().map(|&p| p as f32 / 255.0));
             low.extend_from_slice(&ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM]);
             an.extend_from_slice(&ep.action_norm[t * 6..(t + 1) * 6]);
             q.extend_from_slice(&ep.q[t * 6..(t + 1) * 6]);

@@ -220,12 +220,12 @@ fn load(
     };
     let meta = read_checkpoint_meta(run, epoch)?;
     let sidecar = crate::train::checkpoint_paths(run, epoch).1;
-    if meta.dataset_schema_version != data.meta.schema_version {
+    if meta.dataset_schema_version != data.schema_version {
         bail!(
             "{}: the checkpoint was trained on schema_version {} data; the dataset has schema_version {} (allowed: {})",
             sidecar.display(),
             meta.dataset_schema_version,
-            data.meta.schema_version,
+            data.schema_version,
             meta.dataset_schema_version
         );
     }
@@ -292,6 +292,7 @@ fn choose_trials(task: &TaskData, shots: usize, rollouts: usize, seed: u64) -> (
 /// Evaluate, write `eval.json`, `eval.md`, `eval-success.png` and
 /// `eval-errors.png`, and return the report.
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
+    crate::runtime::prepare();
     if opts.shots == 0 || opts.rollouts == 0 {
         bail!("--shots {} --rollouts {}: both must be at least 1", opts.shots, opts.rollouts);
     }
@@ -318,7 +319,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
             );
         }
     }
-    let tolerances = data.meta.tolerances.clone();
+    let tolerances = data.dataset_meta()?.tolerances.clone();
     if tolerances.is_empty() {
         bail!("meta/bricklay.json lists no tolerance settings");
     }

@@ -10,6 +10,10 @@
 //!   first, spatial attention after the second, two fully connected layers; the
 //!   image features fused with wall parameters, TCP pose, target pose and joint
 //!   state; output the next joint increment.
+//! * [`conv`]: the conv layers' op on CPU (im2col + gemm, fused bias and
+//!   activation, differentiable to any order).
+//! * [`ops`]: the attention blocks' channel/spatial mean, max and scale ops on CPU.
+//! * [`trunk`]: the whole image trunk as one CPU op, for first-order training.
 //! * [`fk`]: differentiable OPW forward kinematics from the dataset's robot.
 //! * [`loss`]: BC + weighted pose loss.
 //! * [`maml`]: functional inner loop (first or second order), Adam, the
@@ -40,20 +44,27 @@
 //! # Ok::<(), anyhow::Error>(())
 //! ```
 //!
-//! Reproducibility: the same dataset, config, seed and thread count
-//! (`RAYON_NUM_THREADS`) give byte-identical checkpoints.
+//! Reproducibility: the same dataset, config and seed give byte-identical
+//! checkpoints; the thread count (`RAYON_NUM_THREADS`) does not change them
+//! (every parallel reduction is split and summed in an order fixed by the
+//! shapes; tested for 1 and 3 threads).
 
+pub mod bench;
 pub mod config;
+pub mod conv;
 pub mod data;
 pub mod eval;
 pub mod fk;
 pub mod loss;
 pub mod maml;
 pub mod model;
+pub mod ops;
 pub mod plot;
 pub mod rng;
 pub mod rollout;
+pub mod runtime;
 pub mod train;
+pub mod trunk;
 pub mod tune;
 
 pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};

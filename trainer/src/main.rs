@@ -130,6 +130,9 @@ enum Command {
     },
     /// Print the default config as TOML.
     Config,
+    /// Seconds per meta-step of a config on synthetic data of its shapes, through
+    /// the training code path (bench/trainer_compare.sh compares with PyTorch).
+    Bench(bricklay_trainer::bench::BenchArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -332,6 +335,7 @@ fn main() -> ExitCode {
         Command::Tune { dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda } => {
             tune(dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda)
         }
+        Command::Bench(args) => bricklay_trainer::bench::main(args),
         Command::Config => {
             print!("{}", TrainConfig::default().to_toml());
             Ok(())

@@ -11,8 +11,9 @@
 //! loss (BC + pose) after adaptation.
 
 use candle_core::{Device, Result, Tensor, Var};
+use rayon::prelude::*;
 
-use crate::config::TrainConfig;
+use crate::config::{Mode, TrainConfig};
 use crate::data::Batch;
 use crate::loss::Loss;
 use crate::model::Policy;
@@ -83,11 +84,21 @@ impl Learner {
 
     /// Adapted parameters after the inner loop on `support`, and the support BC
     /// loss before adaptation.
+    /// The policy's output; first order needs no gradients of gradients, so it
+    /// takes the faster [`Policy::forward_first_order`].
+    fn predict(&self, params: &[Tensor], batch: &Batch, first_order: bool) -> Result<Tensor> {
+        if first_order {
+            self.policy.forward_first_order(params, &batch.images, &batch.low_dim)
+        } else {
+            self.policy.forward(params, &batch.images, &batch.low_dim)
+        }
+    }
+
     pub fn adapt(&self, params: &[Tensor], support: &Batch) -> Result<(Vec<Tensor>, f32)> {
         let mut current = params.to_vec();
         let mut before = f32::NAN;
         for step in 0..self.inner_steps {
-            let pred = self.policy.forward(&current, &support.images, &support.low_dim)?;
+            let pred = self.predict(&current, support, self.first_order)?;
             let loss = self.loss.bc(&pred, support)?;
             if step == 0 {
                 before = loss.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?;
@@ -110,7 +121,7 @@ impl Learner {
     /// and the task's losses as numbers.
     pub fn task_objective(&self, params: &[Tensor], support: &Batch, query: &Batch) -> Result<(Tensor, TaskLosses)> {
         let (adapted, support_loss) = self.adapt(params, support)?;
-        let pred = self.policy.forward(&adapted, &query.images, &query.low_dim)?;
+        let pred = self.predict(&adapted, query, self.first_order)?;
         let parts = self.loss.parts(&pred, query)?;
         let num = |t: &Tensor| -> Result<f32> { t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>() };
         let losses = TaskLosses { support: support_loss, query: num(&parts.bc)?, meta: num(&parts.total)? };
@@ -125,11 +136,66 @@ impl Learner {
         support: &Batch,
         query: &Batch,
     ) -> Result<(Tensor, TaskLosses)> {
-        let ps = self.loss.parts(&self.policy.forward(params, &support.images, &support.low_dim)?, support)?;
-        let pq = self.loss.parts(&self.policy.forward(params, &query.images, &query.low_dim)?, query)?;
+        let ps = self.loss.parts(&self.predict(params, support, true)?, support)?;
+        let pq = self.loss.parts(&self.predict(params, query, true)?, query)?;
         let total = ((&ps.total + &pq.total)? * 0.5)?;
         let num = |t: &Tensor| -> Result<f32> { t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>() };
         let losses = TaskLosses { support: num(&ps.bc)?, query: num(&pq.bc)?, meta: num(&total)? };
+        Ok((total, losses))
+    }
+}
+
+impl Learner {
+    /// The objective of one task for `mode`.
+    pub fn objective(
+        &self,
+        mode: Mode,
+        params: &[Tensor],
+        support: &Batch,
+        query: &Batch,
+    ) -> Result<(Tensor, TaskLosses)> {
+        match mode {
+            Mode::Maml => self.task_objective(params, support, query),
+            Mode::MultitaskBc => self.multitask_objective(params, support, query),
+        }
+    }
+
+    /// The meta-gradient of one meta-step: the gradient of the mean over `tasks`
+    /// (support, query) of their objectives, detached, one per parameter, and each
+    /// task's losses.
+    ///
+    /// Where no gradient of a gradient is needed (first order, the baseline) the
+    /// tasks run in parallel on rayon's pool; each task's gradient is computed as
+    /// it would be alone and the sum is taken in task order, so the result does
+    /// not depend on how the tasks were scheduled. Second order runs them in
+    /// turn in the calling thread (which [`with_second_order_grads`] prepared).
+    pub fn meta_gradient(
+        &self,
+        mode: Mode,
+        params: &[Tensor],
+        tasks: &[(Batch, Batch)],
+    ) -> Result<(Vec<Tensor>, Vec<TaskLosses>)> {
+        let n = tasks.len();
+        if n == 0 {
+            candle_core::bail!("a meta-batch needs at least one task");
+        }
+        let one = |(s, q): &(Batch, Batch)| -> Result<(Vec<Tensor>, TaskLosses)> {
+            let (obj, losses) = self.objective(mode, params, s, q)?;
+            let g = grads(&(obj * (1.0 / n as f64))?, params)?;
+            Ok((g.into_iter().map(|g| g.detach()).collect(), losses))
+        };
+        let per_task: Vec<(Vec<Tensor>, TaskLosses)> = if self.first_order || mode == Mode::MultitaskBc {
+            tasks.par_iter().map(one).collect::<Result<_>>()?
+        } else {
+            tasks.iter().map(one).collect::<Result<_>>()?
+        };
+        let mut it = per_task.into_iter();
+        let (mut total, first) = it.next().expect("at least one task");
+        let mut losses = vec![first];
+        for (g, l) in it {
+            total = total.iter().zip(g).map(|(a, g)| a + g).collect::<Result<_>>()?;
+            losses.push(l);
+        }
         Ok((total, losses))
     }
 }

@@ -216,6 +216,7 @@ pub fn open_loop(
         .collect();
     let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
     let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut bytes = vec![0u8; frame];
     for t in 0..longest.saturating_sub(1) {
         images.clear();
         low.clear();
@@ -226,7 +227,10 @@ pub fn open_loop(
             if t + 1 >= ep.len {
                 continue;
             }
-            images.extend(ep.pixels[t * frame..(t + 1) * frame].iter().map(|&p| p as f32 / 255.0));
+            ep.pixels
+                .read(t * frame, &mut bytes)
+                .with_context(|| format!("reading frame {t} of episode {}", ep.episode_index))?;
+            images.extend(bytes.iter().map(|&p| p as f32 / 255.0));
             low_dim_input(data, e, t, &q[r], ep.gripper_closed[t], &mut low);
             rows.push((e, t));
             who.push(r);
@@ -276,7 +280,7 @@ pub struct SimWorld {
 
 impl SimWorld {
     pub fn from_dataset(data: &TrainingData) -> Result<Self> {
-        let meta = &data.meta;
+        let meta = data.dataset_meta()?;
         let section = |key: &str| {
             meta.config.get(key).cloned().with_context(|| {
                 format!("meta/bricklay.json: the recorded config has no `{key}` section (closed-loop needs it)")

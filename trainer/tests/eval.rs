@@ -156,7 +156,7 @@ fn closed_loop_observation_matches_the_recorded_first_frame() {
             let mut snapshot = SceneSnapshot::new(&sim.layout, &bricks[..ep.brick_index as usize]);
             let boxes = snapshot.at(&data.robot, &sim.gripper, &q, BrickState::OnFeeder);
             sim.observe(&mut renderer, boxes, data.downscale, &mut px);
-            assert_eq!(px.as_slice(), &ep.pixels[..frame], "episode {}", ep.episode_index);
+            assert_eq!(px, ep.pixels.to_vec(frame).unwrap(), "episode {}", ep.episode_index);
         }
     }
 }
