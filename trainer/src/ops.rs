@@ -69,6 +69,9 @@ macro_rules! on_dtype {
     };
 }
 
+/// One image's slices in the backward of a scale op: ((dx, d(scale)), x), (scale, grad).
+type ScaleParts<'a, T> = (((&'a mut [T], &'a mut [T]), &'a [T]), (&'a [T], &'a [T]));
+
 /// A new tensor from a vector on the device of `like`.
 fn tensor<T: WithDType>(v: Vec<T>, shape: impl Into<Shape>, like: &Tensor) -> Result<Tensor> {
     Tensor::from_vec(v, shape, like.device())
@@ -162,7 +165,7 @@ impl CustomOp2 for ChannelScale {
         ) -> (Vec<T>, Vec<T>) {
             let mut dx = vec![T::zero(); if want_x { x.len() } else { 0 }];
             let mut ds = vec![T::zero(); b * c];
-            let per_image = |(((dx, ds), x), (s, g)): (((&mut [T], &mut [T]), &[T]), (&[T], &[T]))| {
+            let per_image = |(((dx, ds), x), (s, g)): ScaleParts<T>| {
                 for k in 0..c {
                     let (xr, gr) = (&x[k * p..(k + 1) * p], &g[k * p..(k + 1) * p]);
                     if want_x {
@@ -222,7 +225,7 @@ impl CustomOp1 for ChannelPool {
                         }
                     }
                 }
-                mean.iter_mut().for_each(|m| *m = *m * inv);
+                mean.iter_mut().for_each(|m| *m *= inv);
             });
             T::to_cpu_storage_owned(y)
         }
@@ -313,7 +316,7 @@ impl CustomOp2 for SpatialScale {
         ) -> (Vec<T>, Vec<T>) {
             let mut dx = vec![T::zero(); if want_x { x.len() } else { 0 }];
             let mut da = vec![T::zero(); b * p];
-            let per_image = |(((dx, da), x), (a, g)): (((&mut [T], &mut [T]), &[T]), (&[T], &[T]))| {
+            let per_image = |(((dx, da), x), (a, g)): ScaleParts<T>| {
                 for k in 0..c {
                     let (xr, gr) = (&x[k * p..(k + 1) * p], &g[k * p..(k + 1) * p]);
                     if want_x {
@@ -386,9 +389,11 @@ mod tests {
     }
 
     type Op = fn(&Tensor, &Tensor) -> Tensor;
+    /// The shape of an op's second input for x's dims (None: one input).
+    type Second = fn(&[usize]) -> Option<Vec<usize>>;
 
     /// (ours, candle's composite, shape of the second input given x's dims; None: one input)
-    fn ops() -> Vec<(&'static str, Op, Op, fn(&[usize]) -> Option<Vec<usize>>)> {
+    fn ops() -> Vec<(&'static str, Op, Op, Second)> {
         vec![
             (
                 "channel_mean",

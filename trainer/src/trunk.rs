@@ -185,7 +185,7 @@ fn forward<T: Scratch>(sh: &Shapes, images: &[T], p: &Params<T>) -> (Vec<T>, Sav
                 }
             }
         }
-        mean.iter_mut().for_each(|m| *m = *m * inv);
+        mean.iter_mut().for_each(|m| *m *= inv);
     });
     let a = conv::forward(&sh.ga, &pooled, p[8], Some(p[9]), Act::Sigmoid);
     let x2 = scale(&y2, &a, (c2, p2), false);
