@@ -9,6 +9,7 @@
 //! IRB 2600-12/1.85. `bench/maml_step.py` is the same step in PyTorch and
 //! `bench/trainer_compare.sh` runs both.
 
+use std::io::Write;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -146,8 +147,11 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
     crate::runtime::prepare();
     let cfg = &opts.config;
     cfg.validate()?;
-    if opts.steps == 0 {
-        anyhow::bail!("--steps 0 is out of range (allowed: 1 ..= 100000)");
+    if !(1..=100_000).contains(&opts.steps) {
+        anyhow::bail!("--steps {} is out of range (allowed: 1 ..= 100000)", opts.steps);
+    }
+    if opts.warmup > 100_000 {
+        anyhow::bail!("--warmup {} is out of range (allowed: 0 ..= 100000)", opts.warmup);
     }
     let data = synthetic_data(cfg, opts.seed);
     let policy = Policy::new(&cfg.policy, data.width, data.height)
@@ -231,18 +235,21 @@ pub fn main(args: BenchArgs) -> Result<()> {
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads: starting the pool")?;
     }
     let report = run(&BenchOptions { config, steps: args.steps, warmup: args.warmup, seed: args.seed })?;
+    let mut out = std::io::stdout().lock();
     if !args.json {
         let cpu = report.median_cpu_s.map(|c| format!(", {c:.3} CPU s")).unwrap_or_default();
         let rss = report.peak_rss_mb.map(|m| format!(", peak RSS {m:.0} MiB")).unwrap_or_default();
-        println!(
+        writeln!(
+            out,
             "{}: {} threads, median of {} meta-steps {:.3} s{cpu}{rss} (steps: {})",
             report.implementation,
             report.threads,
             report.steps,
             report.median_s,
             report.seconds_per_step.iter().map(|s| format!("{s:.3}")).collect::<Vec<_>>().join(" ")
-        );
+        )
+        .context("writing to stdout")?;
     }
-    println!("{}", serde_json::to_string(&report)?);
+    writeln!(out, "{}", serde_json::to_string(&report)?).context("writing to stdout")?;
     Ok(())
 }
