@@ -154,6 +154,25 @@ pub struct RolloutResult {
     pub settings: Vec<SettingResult>,
 }
 
+impl RolloutResult {
+    /// The result of a rollout of episode `e` that has not placed yet: `ending` at every setting.
+    fn unfinished(data: &TrainingData, e: usize, tolerances: &[Tolerance], ending: Ending) -> Self {
+        Self {
+            episode_index: data.episodes[e].episode_index,
+            steps: data.episodes[e].len - 1,
+            closest: None,
+            closest_frame: None,
+            settings: tolerances.iter().map(|t| SettingResult::unfinished(t, ending)).collect(),
+        }
+    }
+}
+
+impl SettingResult {
+    fn unfinished(tol: &Tolerance, ending: Ending) -> Self {
+        Self { tolerance: tol.name.clone(), success: false, ending, frame: None, error: None, contact: None }
+    }
+}
+
 /// Normalised low-dimensional input of episode `e` at step `t` with the
 /// controller's own joint state `q` and gripper state.
 pub fn low_dim_input(data: &TrainingData, e: usize, t: usize, q: &Joints, gripper_closed: bool, out: &mut Vec<f32>) {
@@ -194,26 +213,8 @@ pub fn open_loop(
     let frame = CHANNELS * data.width * data.height;
     let mut q: Vec<Joints> = episodes.iter().map(|&e| start_state(data, e)).collect();
     let targets: Vec<Isometry3<f64>> = episodes.iter().map(|&e| target_of(data, e)).collect();
-    let mut out: Vec<RolloutResult> = episodes
-        .iter()
-        .map(|&e| RolloutResult {
-            episode_index: data.episodes[e].episode_index,
-            steps: data.episodes[e].len - 1,
-            closest: None,
-            closest_frame: None,
-            settings: tolerances
-                .iter()
-                .map(|t| SettingResult {
-                    tolerance: t.name.clone(),
-                    success: false,
-                    ending: Ending::NoRelease,
-                    frame: None,
-                    error: None,
-                    contact: None,
-                })
-                .collect(),
-        })
-        .collect();
+    let mut out: Vec<RolloutResult> =
+        episodes.iter().map(|&e| RolloutResult::unfinished(data, e, tolerances, Ending::NoRelease)).collect();
     let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
     let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut bytes = vec![0u8; frame];
@@ -359,23 +360,7 @@ pub fn closed_loop(
             let state = Sim { q: start_state(data, e), world, brick: BrickState::OnFeeder, done: false };
             sims.push((r, s, state, SceneSnapshot::new(&sim.layout, &bricks[..k])));
         }
-        out.push(RolloutResult {
-            episode_index: data.episodes[e].episode_index,
-            steps: data.episodes[e].len - 1,
-            closest: None,
-            closest_frame: None,
-            settings: tolerances
-                .iter()
-                .map(|t| SettingResult {
-                    tolerance: t.name.clone(),
-                    success: false,
-                    ending: Ending::NotGrasped,
-                    frame: None,
-                    error: None,
-                    contact: None,
-                })
-                .collect(),
-        });
+        out.push(RolloutResult::unfinished(data, e, tolerances, Ending::NotGrasped));
     }
     let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
     let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
