@@ -3,6 +3,8 @@
 //! reference that the rollouts and the simulated world must get right, and the
 //! refusal of checkpoints that do not fit the dataset.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use bricklay_schema::kinematics::Joints;
@@ -12,25 +14,9 @@ use bricklay_sim::snapshot::{BrickState, SceneSnapshot};
 use bricklay_sim::wall::WallParams;
 use bricklay_trainer::eval::{evaluate, EvalOptions, LoopMode};
 use bricklay_trainer::rollout::SimWorld;
-use bricklay_trainer::{train, PolicyConfig, TrainConfig, TrainOptions, TrainingData};
+use bricklay_trainer::{train, TrainOptions, TrainingData};
 
-fn sample() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/sample")
-}
-
-fn small(epochs: usize) -> TrainConfig {
-    TrainConfig {
-        epochs,
-        support: 1,
-        query: 1,
-        frames_per_trajectory: 6,
-        image_downscale: 4,
-        outer_lr: 0.003,
-        inner_lr: 0.01,
-        policy: PolicyConfig { channels: [4, 8, 8, 8], hidden: 16, se_reduction: 2, ..PolicyConfig::default() },
-        ..TrainConfig::default()
-    }
-}
+use common::{sample, small};
 
 fn trained(dir: &Path) -> PathBuf {
     let run = dir.join("run");

@@ -1,28 +1,13 @@
 //! End-to-end behaviour of `train()` on the committed sample
-//! (3 tasks × 2 episodes × 12 frames: one train, one validation, one test task).
+//! (5 tasks × 4 trajectories: three train, one validation, one test task).
 
-use std::path::{Path, PathBuf};
+mod common;
 
-use bricklay_trainer::{train, PolicyConfig, TrainConfig, TrainOptions, TrainingData};
+use std::path::Path;
 
-fn sample() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/sample")
-}
+use bricklay_trainer::{train, TrainConfig, TrainOptions, TrainingData};
 
-/// A config small enough for seconds-long tests: 32×18 images, tiny layers.
-fn small(epochs: usize) -> TrainConfig {
-    TrainConfig {
-        epochs,
-        support: 1,
-        query: 1,
-        frames_per_trajectory: 6,
-        image_downscale: 4,
-        outer_lr: 0.003,
-        inner_lr: 0.01,
-        policy: PolicyConfig { channels: [4, 8, 8, 8], hidden: 16, se_reduction: 2, ..PolicyConfig::default() },
-        ..TrainConfig::default()
-    }
-}
+use common::{sample, small};
 
 fn opts(out: &Path, config: TrainConfig, cache: &Path) -> TrainOptions {
     TrainOptions {

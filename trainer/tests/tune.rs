@@ -1,27 +1,23 @@
 //! End-to-end behaviour of `tune()` and `trainer tune` on the committed sample
 //! (5 tasks × 4 trajectories: three train, one validation, one test task).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use bricklay_trainer::tune::{trial_dir, TuneOptions};
-use bricklay_trainer::{tune, PolicyConfig, SearchSpace, TrainConfig, TrialParams};
+use bricklay_trainer::{tune, SearchSpace, TrainConfig, TrialParams};
 
 fn sample() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/sample")
+    common::sample()
 }
 
-/// A base config small enough for seconds-long searches: 32×18 images, tiny layers.
+/// A base config small enough for seconds-long searches: 32×18 images, tiny
+/// layers, Table 1's learning rates (the search draws its own).
 fn small(epochs: usize) -> TrainConfig {
-    TrainConfig {
-        epochs,
-        support: 1,
-        query: 1,
-        frames_per_trajectory: 6,
-        image_downscale: 4,
-        policy: PolicyConfig { channels: [4, 8, 8, 8], hidden: 16, se_reduction: 2, ..PolicyConfig::default() },
-        ..TrainConfig::default()
-    }
+    let d = TrainConfig::default();
+    TrainConfig { inner_lr: d.inner_lr, outer_lr: d.outer_lr, ..common::small(epochs) }
 }
 
 fn opts(out: &Path, trials: usize, epochs: usize, cache: &Path) -> TuneOptions {
