@@ -1,0 +1,26 @@
+//! Shared by the trainer's integration tests: the committed sample and a config
+//! small enough for seconds-long runs on it.
+
+use std::path::{Path, PathBuf};
+
+use bricklay_trainer::{PolicyConfig, TrainConfig};
+
+/// The committed sample (5 tasks × 4 trajectories: three train, one validation, one test task).
+pub fn sample() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/sample")
+}
+
+/// A config small enough for seconds-long tests: 32×18 images, tiny layers.
+pub fn small(epochs: usize) -> TrainConfig {
+    TrainConfig {
+        epochs,
+        support: 1,
+        query: 1,
+        frames_per_trajectory: 6,
+        image_downscale: 4,
+        outer_lr: 0.003,
+        inner_lr: 0.01,
+        policy: PolicyConfig { channels: [4, 8, 8, 8], hidden: 16, se_reduction: 2, ..PolicyConfig::default() },
+        ..TrainConfig::default()
+    }
+}
