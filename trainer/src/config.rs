@@ -96,6 +96,12 @@ pub struct TrainConfig {
     pub orientation_unit_rad: f64,
     /// Images are the dataset's frames box-downscaled by this integer factor.
     pub image_downscale: usize,
+    /// Standard deviation (rad) of the joint-state perturbation of training
+    /// frames, whose labels lead back to the expert's path (0: off; see
+    /// `data::StateNoise`).
+    pub state_noise_rad: f64,
+    /// The fraction of training frames perturbed.
+    pub state_noise_fraction: f64,
     pub policy: PolicyConfig,
 }
 
@@ -118,6 +124,8 @@ impl Default for TrainConfig {
             position_unit_m: 0.1,
             orientation_unit_rad: 0.1,
             image_downscale: 1,
+            state_noise_rad: 0.03,
+            state_noise_fraction: 0.5,
             policy: PolicyConfig::default(),
         }
     }
@@ -162,6 +170,13 @@ fn float(field: &str, v: f64, lo_open: f64, hi: f64) -> Result<(), ConfigError> 
     Ok(())
 }
 
+fn closed(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if !(v.is_finite() && (lo..=hi).contains(&v)) {
+        return Err(ConfigError::new(field, v, format!("{lo} ..= {hi}")));
+    }
+    Ok(())
+}
+
 fn odd(field: &str, v: usize, hi: usize) -> Result<(), ConfigError> {
     if v % 2 == 0 || v > hi {
         return Err(ConfigError::new(field, v, format!("an odd number 1 ..= {hi}")));
@@ -173,6 +188,12 @@ impl TrainConfig {
     /// Parse a TOML config; missing keys take their defaults, unknown keys are refused.
     pub fn from_toml(text: &str) -> Result<Self, String> {
         toml::from_str(text).map_err(|e| e.to_string())
+    }
+
+    /// The perturbation of training frames, if any.
+    pub fn state_noise(&self) -> Option<crate::data::StateNoise> {
+        (self.state_noise_rad > 0.0 && self.state_noise_fraction > 0.0)
+            .then_some(crate::data::StateNoise { std_rad: self.state_noise_rad, fraction: self.state_noise_fraction })
     }
 
     pub fn to_toml(&self) -> String {
@@ -196,6 +217,8 @@ impl TrainConfig {
         float("position_unit_m", self.position_unit_m, 0.0, 10.0)?;
         float("orientation_unit_rad", self.orientation_unit_rad, 0.0, 10.0)?;
         int("image_downscale", self.image_downscale, 1, 16)?;
+        closed("state_noise_rad", self.state_noise_rad, 0.0, 0.5)?;
+        closed("state_noise_fraction", self.state_noise_fraction, 0.0, 1.0)?;
         let p = &self.policy;
         for (i, &c) in p.channels.iter().enumerate() {
             int(&format!("policy.channels[{i}]"), c, 1, 1024)?;

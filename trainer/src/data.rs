@@ -19,43 +19,74 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use bricklay_schema::features::{ACTION, DEPTH, EE_POSE, RGB, STATE, TARGET_POSE, WALL_PARAMS};
+use bricklay_schema::kinematics::{pose_to_isometry, tcp_pose, Joints};
 use bricklay_schema::meta::BricklayMeta;
-use bricklay_schema::robot::RobotDescription;
+use bricklay_schema::robot::{PoseXyzQuat, RobotDescription};
 use bricklay_schema::{Dataset, DesignClass, Split};
 use candle_core::{DType, Device, Tensor};
+use nalgebra::Isometry3;
 use rayon::prelude::*;
 
 use crate::rng::SplitMix64;
 
-/// Width of the low-dimensional input: wall parameters (8), current TCP pose (9),
-/// target pose (9), current joint state (6) and the gripper (1), in that order.
-/// Wall parameters, positions and joints are normalised with `meta/stats.json`; a
-/// pose is its normalised position and the first two columns of its rotation
-/// matrix (not the stored quaternion: tool-down orientations have w ≈ 0, where the
-/// stored quaternion's sign convention flips between frames); the gripper is −1
-/// open, +1 closed.
-pub const LOW_DIM: usize = 8 + POSE_DIM + POSE_DIM + 6 + 1;
+/// Width of the low-dimensional input, in this order: the recorded part —
+/// wall parameters (8) and target pose (9) — then the controller's own state —
+/// its TCP pose (9), the target seen from the TCP (9) and its joint state (6) —
+/// and the gripper (1).
+///
+/// Wall parameters, positions and joints are normalised with `meta/stats.json`;
+/// a pose is its normalised position and the first two columns of its rotation
+/// matrix (not the stored quaternion: tool-down orientations have w ≈ 0, where
+/// the stored quaternion's sign convention flips between frames). The target
+/// seen from the TCP is the target's position in the TCP frame in units of
+/// [`RELATIVE_UNIT_M`] and the first two columns of the rotation from TCP to
+/// target: what a controller needs to close the remaining gap, the same
+/// function of the gap wherever the wall is. The own state is computed from the
+/// joint state by forward kinematics ([`own_state_input`]), in training as in
+/// rollouts. The gripper is −1 open, +1 closed.
+pub const LOW_DIM: usize = RECORDED_DIM + OWN_STATE_DIM + 1;
 /// Width of a pose in the input: position (3) and two rotation-matrix columns (6).
 pub const POSE_DIM: usize = 9;
+/// Width of the recorded part of the input: wall parameters and target pose.
+pub const RECORDED_DIM: usize = 8 + POSE_DIM;
+/// Width of the controller's own state: TCP pose, target from the TCP, joints.
+pub const OWN_STATE_DIM: usize = POSE_DIM + POSE_DIM + 6;
+/// The length unit of the target position seen from the TCP.
+pub const RELATIVE_UNIT_M: f64 = 0.2;
 
-/// A stored pose (xyz, quaternion x, y, z, w) as policy input (see [`LOW_DIM`]).
+/// The first two columns of a rotation matrix.
+fn rotation_columns(r: &nalgebra::Matrix3<f64>, out: &mut Vec<f32>) {
+    out.extend((0..2).flat_map(|c| (0..3).map(move |i| r[(i, c)] as f32)));
+}
+
+/// A pose as policy input: its normalised position and two rotation columns.
+pub fn isometry_input(norm: &FeatureNorm, pose: &Isometry3<f64>, out: &mut Vec<f32>) {
+    let p = pose.translation.vector;
+    out.extend((0..3).map(|i| (p[i] as f32 - norm.mean[i]) / norm.std[i]));
+    rotation_columns(pose.rotation.to_rotation_matrix().matrix(), out);
+}
+
+/// A stored pose (xyz, quaternion x, y, z, w) as policy input (see [`LOW_DIM`]);
+/// the same for a quaternion and its negative.
 pub fn pose_input(norm: &FeatureNorm, pose: &[f32], out: &mut Vec<f32>) {
-    for i in 0..3 {
-        out.push((pose[i] - norm.mean[i]) / norm.std[i]);
-    }
-    let (x, y, z, w) = (pose[3] as f64, pose[4] as f64, pose[5] as f64, pose[6] as f64);
-    let n = (x * x + y * y + z * z + w * w).sqrt().max(f64::MIN_POSITIVE);
-    let (x, y, z, w) = (x / n, y / n, z / n, w / n);
-    // Columns 0 and 1 of the rotation matrix of (x, y, z, w); the same for −q.
-    let columns = [
-        1.0 - 2.0 * (y * y + z * z),
-        2.0 * (x * y + w * z),
-        2.0 * (x * z - w * y),
-        2.0 * (x * y - w * z),
-        1.0 - 2.0 * (x * x + z * z),
-        2.0 * (y * z + w * x),
-    ];
-    out.extend(columns.iter().map(|&v| v as f32));
+    isometry_input(norm, &stored_pose(pose), out);
+}
+
+/// A stored pose (xyz, quaternion x, y, z, w) as an isometry.
+pub fn stored_pose(pose: &[f32]) -> Isometry3<f64> {
+    let v = |i: usize| pose[i] as f64;
+    pose_to_isometry(&PoseXyzQuat { xyz: [v(0), v(1), v(2)], quat: [v(3), v(4), v(5), v(6)] })
+}
+
+/// The controller's own state at joint state `q` as policy input (see
+/// [`LOW_DIM`]): `OWN_STATE_DIM` values.
+pub fn own_state_input(robot: &RobotDescription, norm: &Normaliser, q: &Joints, target: &Isometry3<f64>, out: &mut Vec<f32>) {
+    let tcp = tcp_pose(robot, q);
+    isometry_input(&norm.ee_pose, &tcp, out);
+    let seen = tcp.inverse() * target;
+    out.extend(seen.translation.vector.iter().map(|&v| (v / RELATIVE_UNIT_M) as f32));
+    rotation_columns(seen.rotation.to_rotation_matrix().matrix(), out);
+    out.extend(q.iter().zip(norm.state.mean.iter().zip(&norm.state.std)).map(|(&v, (m, s))| (v as f32 - m) / s));
 }
 
 /// The gripper's input value.
@@ -422,6 +453,7 @@ impl TrainingData {
         };
         let decode = cached.is_none();
         // One episode: its rows and (unless cached) its decoded frames.
+        let robot = &ds.meta.robot;
         let load_one = |row: &bricklay_schema::EpisodeRow| -> Result<(EpisodeData, Option<Vec<u8>>)> {
             let rows = ds.read_frames(row.episode_index)?;
             let f = &rows.frames;
@@ -430,9 +462,9 @@ impl TrainingData {
             let mut action_norm = Vec::with_capacity(len * 6);
             for t in 0..len {
                 norm.wall_params.apply(&f.wall_params[t], &mut low_dim);
-                pose_input(&norm.ee_pose, &f.ee_pose[t], &mut low_dim);
                 pose_input(&norm.target_pose, &f.target_pose[t], &mut low_dim);
-                norm.state.apply(&f.state[t], &mut low_dim);
+                let q: Joints = std::array::from_fn(|j| f.state[t][j] as f64);
+                own_state_input(robot, &norm, &q, &stored_pose(&f.target_pose[t]), &mut low_dim);
                 low_dim.push(gripper_input(f.gripper[t] > 0.5));
                 norm.action.apply(&f.action[t], &mut action_norm);
             }
@@ -585,6 +617,18 @@ impl TrainingData {
 
     /// Tensors of the picked frames.
     pub fn batch(&self, picks: &[Pick], dtype: DType, device: &Device) -> candle_core::Result<Batch> {
+        self.batch_with(picks, None, dtype, device)
+    }
+
+    /// Tensors of the picked frames, each perturbed by `noise` with its
+    /// probability (see [`StateNoise`]).
+    pub fn batch_with(
+        &self,
+        picks: &[Pick],
+        mut noise: Option<(&StateNoise, &mut SplitMix64)>,
+        dtype: DType,
+        device: &Device,
+    ) -> candle_core::Result<Batch> {
         let n = picks.len();
         let frame = CHANNELS * self.width * self.height;
         let mut images = Vec::with_capacity(n * frame);
@@ -596,10 +640,31 @@ impl TrainingData {
                 candle_core::Error::Msg(format!("reading frame {t} of episode {}: {err}", ep.episode_index))
             })?;
             images.extend(bytes.iter().map(|&p| p as f32 / 255.0));
-            low.extend_from_slice(&ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM]);
-            an.extend_from_slice(&ep.action_norm[t * 6..(t + 1) * 6]);
-            q.extend_from_slice(&ep.q[t * 6..(t + 1) * 6]);
-            a.extend_from_slice(&ep.action[t * 6..(t + 1) * 6]);
+            let row = &ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM];
+            let (q_t, a_t) = (&ep.q[t * 6..(t + 1) * 6], &ep.action[t * 6..(t + 1) * 6]);
+            let delta = match noise.as_mut() {
+                Some((cfg, rng)) => cfg.sample(&self.norm.action, rng),
+                None => None,
+            };
+            match delta {
+                None => {
+                    low.extend_from_slice(row);
+                    an.extend_from_slice(&ep.action_norm[t * 6..(t + 1) * 6]);
+                    q.extend_from_slice(q_t);
+                    a.extend_from_slice(a_t);
+                }
+                Some(d) => {
+                    // Start off the expert's path by `d`; the label leads back to its next state.
+                    let moved: Joints = std::array::from_fn(|j| q_t[j] as f64 + d[j]);
+                    let label: Vec<f32> = (0..6).map(|j| (a_t[j] as f64 - d[j]) as f32).collect();
+                    low.extend_from_slice(&row[..RECORDED_DIM]);
+                    own_state_input(&self.robot, &self.norm, &moved, &ep.target(), &mut low);
+                    low.push(row[LOW_DIM - 1]);
+                    self.norm.action.apply(&label, &mut an);
+                    q.extend(moved.iter().map(|&v| v as f32));
+                    a.extend_from_slice(&label);
+                }
+            }
         }
         let t =
             |v: Vec<f32>, shape: &[usize]| Tensor::from_vec(v, shape, &Device::Cpu)?.to_dtype(dtype)?.to_device(device);
@@ -610,6 +675,48 @@ impl TrainingData {
             q: t(q, &[n, 6])?,
             action: t(a, &[n, 6])?,
         })
+    }
+}
+
+/// Training frames taken off the expert's path, with labels that lead back to
+/// it (noise injection with corrective labels, as in DART, Laskey et al. 2017).
+///
+/// A behaviour-cloning policy only ever sees the expert's states; once its own
+/// integrated joint state drifts off them, nothing has taught it the way back,
+/// and the drift compounds over a trial's ~60 steps. With this, a frame is
+/// perturbed with probability `fraction`: its joint state becomes `q + δ`,
+/// `δ_j ~ N(0, σ_j²)` ([`StateNoise::joint_std`]), its own-state input is recomputed from `q + δ`, and
+/// its label becomes `a − δ`, the increment to the expert's next state
+/// `q + a`, so the pose loss still aims at the expert's next pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateNoise {
+    pub std_rad: f64,
+    pub fraction: f64,
+}
+
+impl StateNoise {
+    /// The standard deviation of joint `j`'s perturbation: `std_rad`, but at
+    /// most the spread of the expert's increments of that joint (a joint the
+    /// expert hardly moves, like the IRB 2600's J4 when placing tool-down, is
+    /// hardly perturbed), so a label is off by at most about one normalised unit.
+    pub fn joint_std(&self, action: &FeatureNorm, j: usize) -> f64 {
+        self.std_rad.min(action.std[j] as f64)
+    }
+
+    /// The perturbation of one frame, if it is perturbed.
+    fn sample(&self, action: &FeatureNorm, rng: &mut SplitMix64) -> Option<Joints> {
+        if self.std_rad <= 0.0 || rng.next_f64() >= self.fraction {
+            return None;
+        }
+        Some(std::array::from_fn(|j| self.joint_std(action, j) * rng.normal()))
+    }
+}
+
+impl EpisodeData {
+    /// The trial's target TCP pose.
+    pub fn target(&self) -> Isometry3<f64> {
+        let p = self.target_pose;
+        pose_to_isometry(&PoseXyzQuat { xyz: [p[0], p[1], p[2]], quat: [p[3], p[4], p[5], p[6]] })
     }
 }
 

@@ -34,9 +34,8 @@
 
 use anyhow::{bail, Context, Result};
 use bricklay_schema::camera::DepthQuantisation;
-use bricklay_schema::kinematics::{pose_to_isometry, tcp_pose, to_xyz_quat, Joints};
+use bricklay_schema::kinematics::{tcp_pose, Joints};
 use bricklay_schema::meta::{GripperDescription, Tolerance};
-use bricklay_schema::robot::PoseXyzQuat;
 use bricklay_schema::video::quantise_rgb;
 use bricklay_sim::collision::{CheckPhase, CollisionWorld};
 use bricklay_sim::physics::{settle, SettleConfig};
@@ -48,7 +47,7 @@ use bricklay_sim::wall::WallParams;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{frame_pixels, gripper_input, pose_input, TaskData, TrainingData, CHANNELS, LOW_DIM, POSE_DIM};
+use crate::data::{frame_pixels, gripper_input, own_state_input, TaskData, TrainingData, CHANNELS, LOW_DIM, RECORDED_DIM};
 
 /// What a controller sees at one step of a batch of rollouts.
 pub struct StepInputs<'a> {
@@ -178,15 +177,9 @@ impl SettingResult {
 pub fn low_dim_input(data: &TrainingData, e: usize, t: usize, q: &Joints, gripper_closed: bool, out: &mut Vec<f32>) {
     let ep = &data.episodes[e];
     let t = t.min(ep.len - 1);
-    let rec = &ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM];
-    let (xyz, quat) = to_xyz_quat(&tcp_pose(&data.robot, q));
-    let pose: Vec<f32> = xyz.iter().chain(quat.iter()).map(|&v| v as f32).collect();
-    let norm = &data.norm;
-    // Recorded: wall parameters and target pose; the rollout's own: TCP pose, joints, gripper.
-    out.extend_from_slice(&rec[..8]);
-    pose_input(&norm.ee_pose, &pose, out);
-    out.extend_from_slice(&rec[8 + POSE_DIM..8 + 2 * POSE_DIM]);
-    out.extend(q.iter().zip(norm.state.mean.iter().zip(&norm.state.std)).map(|(&v, (m, s))| (v as f32 - m) / s));
+    // Recorded: wall parameters and target pose; the rollout's own: TCP pose, target from it, joints, gripper.
+    out.extend_from_slice(&ep.low_dim[t * LOW_DIM..t * LOW_DIM + RECORDED_DIM]);
+    own_state_input(&data.robot, &data.norm, q, &ep.target(), out);
     out.push(gripper_input(gripper_closed));
 }
 
@@ -195,8 +188,7 @@ fn start_state(data: &TrainingData, e: usize) -> Joints {
 }
 
 fn target_of(data: &TrainingData, e: usize) -> Isometry3<f64> {
-    let p = data.episodes[e].target_pose;
-    pose_to_isometry(&PoseXyzQuat { xyz: [p[0], p[1], p[2]], quat: [p[3], p[4], p[5], p[6]] })
+    data.episodes[e].target()
 }
 
 fn add(q: &Joints, a: &Joints) -> Joints {

@@ -244,7 +244,9 @@ pub fn meta_step(
         .iter()
         .map(|t| {
             let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, rng);
-            Ok((data.batch(&s, DType::F32, device)?, data.batch(&q, DType::F32, device)?))
+            let noise = cfg.state_noise();
+            let mut batch = |picks: &[_]| data.batch_with(picks, noise.as_ref().map(|n| (n, &mut *rng)), DType::F32, device);
+            Ok((batch(&s)?, batch(&q)?))
         })
         .collect::<Result<Vec<_>>>()?;
     let params: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();

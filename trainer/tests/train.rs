@@ -187,3 +187,95 @@ fn multitask_bc_baseline_trains() {
     let s = train(&opts(&dir.path().join("bc"), cfg, dir.path())).unwrap();
     assert!(s.metrics[5].meta_loss < s.metrics[0].meta_loss, "{:?}", s.metrics);
 }
+
+/// The TCP pose the trainer computes from the recorded joints (forward kinematics
+/// of the dataset's robot description) is the recorded `observation.ee_pose`, and
+/// at the expert's release the target seen from the TCP is (almost) zero.
+#[test]
+fn own_state_inputs_agree_with_the_recorded_poses() {
+    use bricklay_trainer::data::{pose_input, POSE_DIM, RECORDED_DIM, RELATIVE_UNIT_M};
+    let dir = tempfile::tempdir().unwrap();
+    let data = TrainingData::load(&sample(), 4, Some(dir.path())).unwrap();
+    let ds = bricklay_schema::Dataset::open(&sample()).unwrap();
+    let dim = bricklay_trainer::data::LOW_DIM;
+    for ep in &data.episodes {
+        let rows = ds.read_frames(ep.episode_index).unwrap().frames;
+        for t in 0..ep.len {
+            let mut recorded = Vec::new();
+            pose_input(&data.norm.ee_pose, &rows.ee_pose[t], &mut recorded);
+            let own = &ep.low_dim[t * dim + RECORDED_DIM..t * dim + RECORDED_DIM + POSE_DIM];
+            for (i, (a, b)) in own.iter().zip(&recorded).enumerate() {
+                assert!((a - b).abs() < 1e-3, "episode {} frame {t} pose input {i}: {a} vs {b}", ep.episode_index);
+            }
+        }
+        // The last frame with the gripper closed is the release, at the target.
+        let release = ep.gripper_closed.iter().rposition(|&c| c).expect("the expert grasps");
+        let seen = &ep.low_dim[release * dim + RECORDED_DIM + POSE_DIM..][..3];
+        let gap_mm = seen.iter().map(|v| (v * RELATIVE_UNIT_M as f32).powi(2)).sum::<f32>().sqrt() * 1000.0;
+        assert!(gap_mm < 2.0, "episode {}: the release is {gap_mm} mm from the target", ep.episode_index);
+        // Twenty frames before, it is not.
+        let early = &ep.low_dim[release.saturating_sub(20) * dim + RECORDED_DIM + POSE_DIM..][..3];
+        let early_mm = early.iter().map(|v| (v * RELATIVE_UNIT_M as f32).powi(2)).sum::<f32>().sqrt() * 1000.0;
+        assert!(early_mm > 50.0, "episode {}: {early_mm} mm twenty frames before the release", ep.episode_index);
+    }
+}
+
+/// Perturbed training frames: the joint state moves by δ, the own-state input is
+/// recomputed there, the label becomes a − δ (so q + a, the expert's next state, is
+/// still where it leads), δ has the configured spread, and the same stream gives the
+/// same batch.
+#[test]
+fn state_noise_moves_the_input_and_leads_the_label_back() {
+    use bricklay_schema::kinematics::Joints;
+    use bricklay_trainer::data::{own_state_input, StateNoise, LOW_DIM, RECORDED_DIM};
+    use bricklay_trainer::rng::SplitMix64;
+    use candle_core::{DType, Device};
+    let dir = tempfile::tempdir().unwrap();
+    let data = TrainingData::load(&sample(), 4, Some(dir.path())).unwrap();
+    let picks: Vec<(usize, usize)> =
+        data.episodes.iter().enumerate().flat_map(|(e, ep)| (0..ep.len).map(move |t| (e, t))).collect();
+    let rows = |t: &candle_core::Tensor| t.to_vec2::<f32>().unwrap();
+    let clean = data.batch(&picks, DType::F32, &Device::Cpu).unwrap();
+    let noise = StateNoise { std_rad: 0.03, fraction: 1.0 };
+    let batch = |seed| {
+        let mut rng = SplitMix64::new(seed);
+        data.batch_with(&picks, Some((&noise, &mut rng)), DType::F32, &Device::Cpu).unwrap()
+    };
+    let noisy = batch(7);
+    assert_eq!(rows(&noisy.low_dim), rows(&batch(7).low_dim));
+    assert_ne!(rows(&noisy.low_dim), rows(&batch(8).low_dim));
+    let (q0, a0, q1, a1) = (rows(&clean.q), rows(&clean.action), rows(&noisy.q), rows(&noisy.action));
+    let (low0, low1) = (rows(&clean.low_dim), rows(&noisy.low_dim));
+    let mut deltas = Vec::new();
+    for (i, &(e, _)) in picks.iter().enumerate() {
+        for j in 0..6 {
+            let d = q1[i][j] - q0[i][j];
+            deltas.push(d as f64);
+            assert!((q1[i][j] + a1[i][j] - q0[i][j] - a0[i][j]).abs() < 1e-5, "row {i} joint {j}");
+        }
+        assert_eq!(low1[i][..RECORDED_DIM], low0[i][..RECORDED_DIM], "row {i}: the recorded part is kept");
+        assert_eq!(low1[i][LOW_DIM - 1], low0[i][LOW_DIM - 1], "row {i}: the gripper is kept");
+        let moved: Joints = std::array::from_fn(|j| q1[i][j] as f64);
+        let mut own = Vec::new();
+        own_state_input(&data.robot, &data.norm, &moved, &data.episodes[e].target(), &mut own);
+        for (k, (a, b)) in own.iter().zip(&low1[i][RECORDED_DIM..LOW_DIM - 1]).enumerate() {
+            assert!((a - b).abs() < 1e-4, "row {i} own-state input {k}: {a} vs {b}");
+        }
+    }
+    // Joint j's δ has spread min(0.03, the spread of the expert's increments of j).
+    let n = picks.len() as f64;
+    for j in 0..6 {
+        let d: Vec<f64> = deltas.iter().skip(j).step_by(6).copied().collect();
+        let mean = d.iter().sum::<f64>() / n;
+        let std = (d.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let want = noise.joint_std(&data.norm.action, j);
+        assert!(want > 0.0 && want <= 0.03);
+        assert!(mean.abs() < 0.15 * want && (std / want - 1.0).abs() < 0.15, "joint {j}: δ mean {mean}, std {std}, want {want}");
+    }
+    // Fraction 0 (or spread 0): the clean batch.
+    let mut rng = SplitMix64::new(7);
+    let off = StateNoise { std_rad: 0.03, fraction: 0.0 };
+    let unperturbed = data.batch_with(&picks, Some((&off, &mut rng)), DType::F32, &Device::Cpu).unwrap();
+    assert_eq!(rows(&unperturbed.low_dim), low0);
+    assert_eq!(rows(&unperturbed.action_norm), rows(&clean.action_norm));
+}
