@@ -124,8 +124,8 @@ impl Default for TrainConfig {
             position_unit_m: 0.1,
             orientation_unit_rad: 0.1,
             image_downscale: 1,
-            state_noise_rad: 0.03,
-            state_noise_fraction: 0.5,
+            state_noise_rad: 0.05,
+            state_noise_fraction: 1.0,
             policy: PolicyConfig::default(),
         }
     }

@@ -561,11 +561,21 @@ pub fn markdown(r: &EvalReport) -> String {
             last.map_or("–".into(), |x| dist(&x.placement_errors.yaw_deg)),
         );
     }
-    s += "\n## How rollouts ended\n\n| policy | setting | endings |\n|---|---|---|\n";
+    s += "\n## How rollouts ended\n\nLater than the expert: placements at a frame after the recorded expert's \
+          release frame.\n\n| policy | setting | endings | later than the expert |\n|---|---|---|---|\n";
     for p in &r.policies {
-        for x in &p.settings {
+        for (i, x) in p.settings.iter().enumerate() {
             let e: Vec<String> = x.endings.iter().map(|(k, n)| format!("{k} {n}")).collect();
-            s += &format!("| {} | {} | {} |\n", p.name, x.tolerance, e.join(", "));
+            let late = p
+                .tasks
+                .iter()
+                .flat_map(|t| &t.rollouts)
+                .filter(|o| {
+                    let placed = o.settings.get(i).filter(|s| s.success).and_then(|s| s.frame);
+                    matches!((placed, o.expert_release_frame), (Some(f), Some(x)) if f > x)
+                })
+                .count();
+            s += &format!("| {} | {} | {} | {late} |\n", p.name, x.tolerance, e.join(", "));
         }
     }
     if let Some(p) = r.policies.first() {

@@ -10,9 +10,14 @@
 //! (open loop: the recorded one; closed loop: the rollout's own).
 //!
 //! * **Open-loop**: the image of step `t` is the recorded frame `t`. The brick
-//!   is held while the recorded gripper is closed; the gripper opens the first
-//!   time, while the brick is held, the TCP `FK(q_{t+1})` is within a setting's
-//!   position and yaw tolerance of the target, and that placement succeeds.
+//!   is grasped when the recorded gripper closes and from then on the gripper
+//!   is the rollout's own: it stays closed (and the policy sees it closed) until
+//!   the rule opens it — the first time the TCP `FK(q_{t+1})` is within a
+//!   setting's position and yaw tolerance of the target, within the episode's
+//!   `T − 1` steps — and that placement succeeds. The recorded release does not
+//!   end the attempt: a policy a frame or two behind the expert (whose last
+//!   frames descend 25 mm per frame) still places; each rollout also records
+//!   the expert's release frame, so placements after it can be counted.
 //! * **Closed-loop**: the image is rendered from the rollout's own state (robot
 //!   at `q_t`, the brick on the feeder, carried or at rest), quantised exactly
 //!   as the dataset's GIFs are. The gripper closes the first time the TCP is
@@ -83,6 +88,10 @@ impl Controller for ExpertReplay<'_> {
 pub struct PoseError {
     pub position_mm: f64,
     pub yaw_deg: f64,
+    /// How far above the target (negative: below) the pose is, mm: tells a
+    /// policy that stops short in the descent from one that misses sideways.
+    #[serde(default)]
+    pub height_mm: f64,
 }
 
 impl PoseError {
@@ -98,7 +107,7 @@ impl PoseError {
         if e > half / 2.0 {
             e = half - e;
         }
-        Self { position_mm: d.norm() * 1000.0, yaw_deg: e.to_degrees() }
+        Self { position_mm: d.norm() * 1000.0, yaw_deg: e.to_degrees(), height_mm: d.z * 1000.0 }
     }
 
     pub fn within(&self, tol: &Tolerance) -> bool {
@@ -149,6 +158,9 @@ pub struct RolloutResult {
     /// loop; in closed loop, of the rollout at the first setting), and its frame.
     pub closest: Option<PoseError>,
     pub closest_frame: Option<usize>,
+    /// The recorded expert's release: its last frame with the gripper closed
+    /// (the expert's TCP is at the target there).
+    pub expert_release_frame: Option<usize>,
     /// One per tolerance setting, in the dataset's order.
     pub settings: Vec<SettingResult>,
 }
@@ -161,6 +173,7 @@ impl RolloutResult {
             steps: data.episodes[e].len - 1,
             closest: None,
             closest_frame: None,
+            expert_release_frame: data.episodes[e].gripper_closed.iter().rposition(|&c| c),
             settings: tolerances.iter().map(|t| SettingResult::unfinished(t, ending)).collect(),
         }
     }
@@ -207,6 +220,9 @@ pub fn open_loop(
     let targets: Vec<Isometry3<f64>> = episodes.iter().map(|&e| target_of(data, e)).collect();
     let mut out: Vec<RolloutResult> =
         episodes.iter().map(|&e| RolloutResult::unfinished(data, e, tolerances, Ending::NoRelease)).collect();
+    // The recorded grasp: from then on the gripper is closed until the rule opens it.
+    let grasp: Vec<usize> =
+        episodes.iter().map(|&e| data.episodes[e].gripper_closed.iter().position(|&c| c).unwrap_or(usize::MAX)).collect();
     let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
     let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut bytes = vec![0u8; frame];
@@ -224,14 +240,14 @@ pub fn open_loop(
                 .read(t * frame, &mut bytes)
                 .with_context(|| format!("reading frame {t} of episode {}", ep.episode_index))?;
             images.extend(bytes.iter().map(|&p| p as f32 / 255.0));
-            low_dim_input(data, e, t, &q[r], ep.gripper_closed[t], &mut low);
+            low_dim_input(data, e, t, &q[r], t >= grasp[r], &mut low);
             rows.push((e, t));
             who.push(r);
         }
         let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows })?;
         for (k, &r) in who.iter().enumerate() {
             q[r] = add(&q[r], &a[k]);
-            if !data.episodes[episodes[r]].gripper_closed[t] {
+            if t < grasp[r] {
                 continue;
             }
             let err = PoseError::between(&tcp_pose(&data.robot, &q[r]), &targets[r]);
@@ -484,7 +500,7 @@ mod tests {
     #[test]
     fn tolerances_are_inclusive_and_need_both_position_and_yaw() {
         let strict = Tolerance { name: "strict".into(), position_mm: 42.5, yaw_deg: 3.5 };
-        let at = |p, y| PoseError { position_mm: p, yaw_deg: y }.within(&strict);
+        let at = |p, y| PoseError { position_mm: p, yaw_deg: y, height_mm: 0.0 }.within(&strict);
         assert!(at(42.5, 3.5) && at(0.0, 0.0));
         assert!(!at(42.6, 0.0) && !at(0.0, 3.6) && !at(f64::NAN, 0.0));
     }

@@ -209,3 +209,72 @@ fn checkpoints_that_do_not_fit_the_dataset_are_refused() {
     );
     assert!(e.contains("--shots 4") && e.contains("4 trials"), "{e}");
 }
+
+/// Replays the expert `delay` frames late (standing still first) and records the
+/// gripper input it is given.
+struct LateExpert<'a> {
+    data: &'a TrainingData,
+    delay: usize,
+    gripper_inputs: Vec<(usize, usize, f32)>,
+}
+
+impl bricklay_trainer::rollout::Controller for LateExpert<'_> {
+    fn increments(&mut self, inputs: &bricklay_trainer::rollout::StepInputs) -> anyhow::Result<Vec<Joints>> {
+        let dim = bricklay_trainer::data::LOW_DIM;
+        Ok(inputs
+            .rows
+            .iter()
+            .enumerate()
+            .map(|(k, &(e, t))| {
+                self.gripper_inputs.push((e, t, inputs.low_dim[k * dim + dim - 1]));
+                match t.checked_sub(self.delay) {
+                    Some(s) => std::array::from_fn(|j| self.data.episodes[e].action[s * 6 + j] as f64),
+                    None => [0.0; 6],
+                }
+            })
+            .collect())
+    }
+}
+
+/// Open loop, the gripper is the rollout's own from the recorded grasp on: a
+/// policy three frames behind the expert places three frames after the on-time
+/// replay, also after the expert's release, the gripper input stays closed
+/// after the recorded release, and the on-time replay places no later than the
+/// expert released.
+#[test]
+fn open_loop_places_a_late_policy_and_keeps_its_gripper_closed() {
+    use bricklay_trainer::rollout::open_loop;
+    let dir = tempfile::tempdir().unwrap();
+    let data = TrainingData::load(&sample(), 4, Some(dir.path())).unwrap();
+    let tolerances = data.dataset_meta().unwrap().tolerances.clone();
+    let episodes: Vec<usize> = (0..data.episodes.len()).collect();
+    let grasp = |e: usize| data.episodes[e].gripper_closed.iter().position(|&c| c).unwrap();
+    let mut frames = Vec::new();
+    for delay in [0, 3] {
+        let mut late = LateExpert { data: &data, delay, gripper_inputs: Vec::new() };
+        let results = open_loop(&mut late, &data, &episodes, &tolerances).unwrap();
+        let mut placed = Vec::new();
+        for (r, &e) in results.iter().zip(&episodes) {
+            let ep = &data.episodes[e];
+            let release = ep.gripper_closed.iter().rposition(|&c| c).unwrap();
+            assert_eq!(r.expert_release_frame, Some(release));
+            for s in &r.settings {
+                assert!(s.success, "episode {} delay {delay}: {:?}", ep.episode_index, s.ending);
+                let frame = s.frame.unwrap();
+                if delay == 0 {
+                    assert!(frame <= release, "on time: placed at {frame}, the expert released at {release}");
+                }
+                placed.push((frame, release));
+            }
+        }
+        for &(e, t, g) in &late.gripper_inputs {
+            assert_eq!(g, if t >= grasp(e) { 1.0 } else { -1.0 }, "episode {e} frame {t}");
+        }
+        assert!(late.gripper_inputs.iter().any(|&(e, t, _)| !data.episodes[e].gripper_closed[t] && t > grasp(e)));
+        frames.push(placed);
+    }
+    for (&(on_time, _), &(late, release)) in frames[0].iter().zip(&frames[1]) {
+        assert_eq!(late, on_time + 3);
+        assert!(late > release, "three frames late: placed at {late}, the expert released at {release}");
+    }
+}
