@@ -265,6 +265,15 @@ fn resolve(opts: &TrainOptions) -> Result<(TrainConfig, u64, Option<CheckpointMe
         let epoch = last_checkpoint_epoch(&opts.out)
             .with_context(|| format!("--resume: no checkpoint in {}", opts.out.display()))?;
         let meta = read_checkpoint_meta(&opts.out, epoch)?;
+        if meta.low_dim != crate::data::LOW_DIM {
+            bail!(
+                "--resume: checkpoint {epoch} in {} has {} low-dimensional inputs, this trainer has {} \
+                 (it was trained by another trainer version; start a new run)",
+                opts.out.display(),
+                meta.low_dim,
+                crate::data::LOW_DIM
+            );
+        }
         let epochs = cfg.epochs;
         cfg = meta.config.clone();
         cfg.epochs = epochs;

@@ -124,6 +124,23 @@ fn resuming_on_a_different_dataset_warns_with_both_hashes() {
     assert!(w.contains(&new), "{w}");
 }
 
+/// A checkpoint written by a trainer with other policy inputs cannot be resumed.
+#[test]
+fn resuming_a_checkpoint_with_other_inputs_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    train(&opts(&run, small(1), dir.path())).unwrap();
+    let sidecar = run.join("checkpoint-0001.json");
+    let text = std::fs::read_to_string(&sidecar).unwrap();
+    let field = format!("\"low_dim\": {}", bricklay_trainer::data::LOW_DIM);
+    assert!(text.contains(&field), "{text}");
+    std::fs::write(&sidecar, text.replace(&field, "\"low_dim\": 33")).unwrap();
+    let mut o = opts(&run, small(2), dir.path());
+    o.resume = true;
+    let e = format!("{:#}", train(&o).unwrap_err());
+    assert!(e.contains("33") && e.contains(&bricklay_trainer::data::LOW_DIM.to_string()) && e.contains("checkpoint 1"), "{e}");
+}
+
 #[test]
 fn bad_inputs_are_refused_before_training_with_field_value_and_range() {
     let dir = tempfile::tempdir().unwrap();
