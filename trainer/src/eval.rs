@@ -147,6 +147,9 @@ pub struct PolicyResult {
     pub settings: Vec<SettingScore>,
     /// The TCP's closest approach to the target while holding the brick.
     pub closest_approach: ErrorSummary,
+    /// Closed loop: the TCP's closest approach to the pick pose before the grasp.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closest_to_pick: Option<ErrorSummary>,
     pub tasks: Vec<TaskResult>,
 }
 
@@ -492,6 +495,10 @@ fn summarise(name: &str, description: &str, tolerances: &[Tolerance], tasks: Vec
         description: description.to_string(),
         settings,
         closest_approach: errors(rollouts.iter().filter_map(|r| r.closest).collect()),
+        closest_to_pick: {
+            let to_pick: Vec<crate::rollout::PoseError> = rollouts.iter().filter_map(|r| r.closest_to_pick).collect();
+            (!to_pick.is_empty()).then(|| errors(to_pick))
+        },
         tasks,
     }
 }
@@ -560,6 +567,14 @@ pub fn markdown(r: &EvalReport) -> String {
             last.map_or("–".into(), |x| dist(&x.placement_errors.position_mm)),
             last.map_or("–".into(), |x| dist(&x.placement_errors.yaw_deg)),
         );
+    }
+    if r.policies.iter().any(|p| p.closest_to_pick.is_some()) {
+        s += "\nClosed loop, before the grasp: the TCP's closest approach to the pick pose (the gripper closes \
+              within a setting's tolerance of it).\n\n| policy | to pick: position mm | to pick: yaw ° |\n|---|---|---|\n";
+        for p in &r.policies {
+            let (pos, yaw) = p.closest_to_pick.as_ref().map_or(("–".into(), "–".into()), |c| (dist(&c.position_mm), dist(&c.yaw_deg)));
+            s += &format!("| {} | {pos} | {yaw} |\n", p.name);
+        }
     }
     s += "\n## How rollouts ended\n\nLater than the expert: placements at a frame after the recorded expert's \
           release frame.\n\n| policy | setting | endings | later than the expert |\n|---|---|---|---|\n";

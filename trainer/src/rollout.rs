@@ -158,6 +158,11 @@ pub struct RolloutResult {
     /// loop; in closed loop, of the rollout at the first setting), and its frame.
     pub closest: Option<PoseError>,
     pub closest_frame: Option<usize>,
+    /// Closed loop: the TCP's closest approach to the pick pose before the
+    /// grasp (of the rollout at the first setting) — how far a rollout that
+    /// never grasped stayed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closest_to_pick: Option<PoseError>,
     /// The recorded expert's release: its last frame with the gripper closed
     /// (the expert's TCP is at the target there).
     pub expert_release_frame: Option<usize>,
@@ -173,6 +178,7 @@ impl RolloutResult {
             steps: data.episodes[e].len - 1,
             closest: None,
             closest_frame: None,
+            closest_to_pick: None,
             expert_release_frame: data.episodes[e].gripper_closed.iter().rposition(|&c| c),
             settings: tolerances.iter().map(|t| SettingResult::unfinished(t, ending)).collect(),
         }
@@ -405,9 +411,8 @@ pub fn closed_loop(
                 let grasp = state.world.in_collision(q, CheckPhase::Grasp)?;
                 state.world.in_collision(q, CheckPhase::Place).map(|_| grasp)
             });
-            let result = &mut out[r].settings[s];
             if let Some(contact) = hit {
-                *result = SettingResult {
+                out[r].settings[s] = SettingResult {
                     tolerance: tol.name.clone(),
                     success: false,
                     ending: Ending::Collision,
@@ -421,10 +426,14 @@ pub fn closed_loop(
             state.q = next;
             let tcp = tcp_pose(robot, &state.q);
             if !carrying {
-                if PoseError::between(&tcp, &pick).within(tol) {
+                let to_pick = PoseError::between(&tcp, &pick);
+                if s == 0 && out[r].closest_to_pick.is_none_or(|c| to_pick.position_mm < c.position_mm) {
+                    out[r].closest_to_pick = Some(to_pick);
+                }
+                if to_pick.within(tol) {
                     state.brick = BrickState::Carried(tcp);
                     state.world.set_carrying(true);
-                    result.ending = Ending::NoRelease;
+                    out[r].settings[s].ending = Ending::NoRelease;
                 }
                 continue;
             }

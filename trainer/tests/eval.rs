@@ -64,6 +64,7 @@ fn open_loop_report_is_reproducible_and_complete() {
 
     let names: Vec<&str> = report.policies.iter().map(|p| p.name.as_str()).collect();
     assert_eq!(names, ["maml", "meta-init", "expert"]);
+    assert!(report.policies.iter().all(|p| p.closest_to_pick.is_none()), "open loop does not grasp");
     assert_eq!(report.tolerances.len(), 3);
     for p in &report.policies {
         assert_eq!(p.tasks.len(), 1, "one test task");
@@ -121,6 +122,11 @@ fn closed_loop_expert_replay_grasps_carries_and_places() {
         let placed = s.placement_errors.position_mm.unwrap();
         assert!(placed.max < s.position_mm, "{}: settled brick {placed:?} mm", s.tolerance);
     }
+    // Before the grasp it came within the first setting's tolerance of the pick pose (then it grasped).
+    let to_pick = expert.closest_to_pick.as_ref().expect("closed loop reports the approach to the pick pose");
+    let strict = &report.tolerances[0];
+    assert!(to_pick.position_mm.unwrap().max <= strict.position_mm, "{to_pick:?}");
+    assert!(to_pick.yaw_deg.unwrap().max <= strict.yaw_deg, "{to_pick:?}");
 }
 
 /// The closed-loop camera sees what the dataset recorded: at the first frame
