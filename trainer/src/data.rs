@@ -80,7 +80,13 @@ pub fn stored_pose(pose: &[f32]) -> Isometry3<f64> {
 
 /// The controller's own state at joint state `q` as policy input (see
 /// [`LOW_DIM`]): `OWN_STATE_DIM` values.
-pub fn own_state_input(robot: &RobotDescription, norm: &Normaliser, q: &Joints, target: &Isometry3<f64>, out: &mut Vec<f32>) {
+pub fn own_state_input(
+    robot: &RobotDescription,
+    norm: &Normaliser,
+    q: &Joints,
+    target: &Isometry3<f64>,
+    out: &mut Vec<f32>,
+) {
     let tcp = tcp_pose(robot, q);
     isometry_input(&norm.ee_pose, &tcp, out);
     let seen = tcp.inverse() * target;

@@ -572,7 +572,10 @@ pub fn markdown(r: &EvalReport) -> String {
         s += "\nClosed loop, before the grasp: the TCP's closest approach to the pick pose (the gripper closes \
               within a setting's tolerance of it).\n\n| policy | to pick: position mm | to pick: yaw ° |\n|---|---|---|\n";
         for p in &r.policies {
-            let (pos, yaw) = p.closest_to_pick.as_ref().map_or(("–".into(), "–".into()), |c| (dist(&c.position_mm), dist(&c.yaw_deg)));
+            let (pos, yaw) = p
+                .closest_to_pick
+                .as_ref()
+                .map_or(("–".into(), "–".into()), |c| (dist(&c.position_mm), dist(&c.yaw_deg)));
             s += &format!("| {} | {pos} | {yaw} |\n", p.name);
         }
     }

@@ -52,7 +52,9 @@ use bricklay_sim::wall::WallParams;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{frame_pixels, gripper_input, own_state_input, TaskData, TrainingData, CHANNELS, LOW_DIM, RECORDED_DIM};
+use crate::data::{
+    frame_pixels, gripper_input, own_state_input, TaskData, TrainingData, CHANNELS, LOW_DIM, RECORDED_DIM,
+};
 
 /// What a controller sees at one step of a batch of rollouts.
 pub struct StepInputs<'a> {
@@ -227,8 +229,10 @@ pub fn open_loop(
     let mut out: Vec<RolloutResult> =
         episodes.iter().map(|&e| RolloutResult::unfinished(data, e, tolerances, Ending::NoRelease)).collect();
     // The recorded grasp: from then on the gripper is closed until the rule opens it.
-    let grasp: Vec<usize> =
-        episodes.iter().map(|&e| data.episodes[e].gripper_closed.iter().position(|&c| c).unwrap_or(usize::MAX)).collect();
+    let grasp: Vec<usize> = episodes
+        .iter()
+        .map(|&e| data.episodes[e].gripper_closed.iter().position(|&c| c).unwrap_or(usize::MAX))
+        .collect();
     let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
     let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut bytes = vec![0u8; frame];

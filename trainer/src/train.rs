@@ -245,7 +245,8 @@ pub fn meta_step(
         .map(|t| {
             let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, rng);
             let noise = cfg.state_noise();
-            let mut batch = |picks: &[_]| data.batch_with(picks, noise.as_ref().map(|n| (n, &mut *rng)), DType::F32, device);
+            let mut batch =
+                |picks: &[_]| data.batch_with(picks, noise.as_ref().map(|n| (n, &mut *rng)), DType::F32, device);
             Ok((batch(&s)?, batch(&q)?))
         })
         .collect::<Result<Vec<_>>>()?;

@@ -138,7 +138,10 @@ fn resuming_a_checkpoint_with_other_inputs_is_refused() {
     let mut o = opts(&run, small(2), dir.path());
     o.resume = true;
     let e = format!("{:#}", train(&o).unwrap_err());
-    assert!(e.contains("33") && e.contains(&bricklay_trainer::data::LOW_DIM.to_string()) && e.contains("checkpoint 1"), "{e}");
+    assert!(
+        e.contains("33") && e.contains(&bricklay_trainer::data::LOW_DIM.to_string()) && e.contains("checkpoint 1"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -287,7 +290,10 @@ fn state_noise_moves_the_input_and_leads_the_label_back() {
         let std = (d.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n).sqrt();
         let want = noise.joint_std(&data.norm.action, j);
         assert!(want > 0.0 && want <= 0.03);
-        assert!(mean.abs() < 0.15 * want && (std / want - 1.0).abs() < 0.15, "joint {j}: δ mean {mean}, std {std}, want {want}");
+        assert!(
+            mean.abs() < 0.15 * want && (std / want - 1.0).abs() < 0.15,
+            "joint {j}: δ mean {mean}, std {std}, want {want}"
+        );
     }
     // Fraction 0 (or spread 0): the clean batch.
     let mut rng = SplitMix64::new(7);
