@@ -53,6 +53,11 @@ pub const RECORDED_DIM: usize = 8 + POSE_DIM;
 pub const OWN_STATE_DIM: usize = POSE_DIM + POSE_DIM + 6;
 /// The length unit of the target position seen from the TCP.
 pub const RELATIVE_UNIT_M: f64 = 0.2;
+/// A joint's state input is scaled by at least this many radians. A joint the
+/// expert hardly moves (the IRB 2600's J4 when placing tool-down: std 0.0003
+/// rad over the paper preset) would otherwise turn a rollout's small drift of
+/// it into inputs tens of standard deviations out, which the policy never saw.
+pub const JOINT_INPUT_MIN_STD_RAD: f32 = 0.05;
 
 /// The first two columns of a rotation matrix.
 fn rotation_columns(r: &nalgebra::Matrix3<f64>, out: &mut Vec<f32>) {
@@ -133,6 +138,12 @@ impl FeatureNorm {
         Ok(Self { mean, std })
     }
 
+    /// The same, with every std at least `min`.
+    fn with_min_std(mut self, min: f32) -> Self {
+        self.std.iter_mut().for_each(|s| *s = s.max(min));
+        self
+    }
+
     fn apply(&self, values: &[f32], out: &mut Vec<f32>) {
         out.extend(values.iter().zip(self.mean.iter().zip(&self.std)).map(|(v, (m, s))| (v - m) / s));
     }
@@ -159,7 +170,7 @@ impl Normaliser {
             wall_params: FeatureNorm::from_stats(&stats, WALL_PARAMS, 8)?,
             ee_pose: FeatureNorm::from_stats(&stats, EE_POSE, 7)?,
             target_pose: FeatureNorm::from_stats(&stats, TARGET_POSE, 7)?,
-            state: FeatureNorm::from_stats(&stats, STATE, 6)?,
+            state: FeatureNorm::from_stats(&stats, STATE, 6)?.with_min_std(JOINT_INPUT_MIN_STD_RAD),
             action: FeatureNorm::from_stats(&stats, ACTION, 6)?,
         })
     }
