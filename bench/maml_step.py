@@ -5,7 +5,7 @@ it, on synthetic data of the exact default shapes.
 
 Same network (trainer/src/model.rs: conv1 5x5/2 4->16, Squeeze-and-Excitation
 16->4->16, conv2 3x3/2 16->32, spatial attention 7x7 2->1 on channel mean and
-max, conv3 and conv4 3x3/2 32->32, fc1 (32*5*8 + 28)->128, fc2 128->6, ReLU),
+max, conv3 and conv4 3x3/2 32->32, fc1 (32*5*8 + 42)->128, fc2 128->6, ReLU),
 same loss (trainer/src/loss.rs: MSE on normalised increments plus the weighted
 pose loss through differentiable OPW forward kinematics of the IRB 2600-12/1.85,
 trainer/src/fk.rs), same meta-step (trainer/src/train.rs): for each of the 7
@@ -13,7 +13,8 @@ tasks, sample 5 support + 5 query trajectories x 8 frames from uint8 RGB-D
 frames (converted to float32 in [0, 1] per step, as the trainer does), one
 inner SGD step on the support BC loss with the inner gradient detached, the
 query BC + pose loss at the adapted parameters, its gradient (scaled by 1/7)
-accumulated over the tasks, then one Adam update. float32, CPU.
+accumulated over the tasks, then one Adam update; inner gradients and the
+meta-gradient clipped to global norm 2 (`max_grad_norm`). float32, CPU.
 
 Usage: maml_step.py [--steps N] [--warmup N] [--threads N] [--seed N]
 Prints one JSON object on stdout: per-step wall and CPU seconds, their medians,
@@ -35,7 +36,7 @@ import torch.nn.functional as F
 META_BATCH, SUPPORT, QUERY, FRAMES = 7, 5, 5, 8
 WIDTH, HEIGHT, CHANNELS, LOW_DIM, ACTION_DIM = 128, 72, 4, 42, 6
 CONV_CHANNELS, KERNELS, SE_REDUCTION, ATTENTION_KERNEL, HIDDEN = [16, 32, 32, 32], [5, 3, 3, 3], 4, 7, 128
-INNER_LR, OUTER_LR = 0.0011, 0.00078
+INNER_LR, OUTER_LR, MAX_GRAD_NORM = 0.0011, 0.00078, 2.0
 POSITION_WEIGHT, ORIENTATION_WEIGHT, POSITION_UNIT, ORIENTATION_UNIT = 1.482, 1.054, 0.1, 0.1
 # Synthetic dataset: as `trainer bench` builds it.
 TASKS, EPISODES_PER_TASK, EPISODE_LEN = 2 * META_BATCH, SUPPORT + QUERY, 32
@@ -168,8 +169,12 @@ def meta_step(params, opt, data, gen, action_std, action_mean):
         support, query = data.sample_task(task, gen)
         inner = losses(params, support, action_std, action_mean, pose=False)
         grads = torch.autograd.grad(inner, params)  # first order: no create_graph
+        norm = torch.sqrt(sum((g * g).sum() for g in grads))
+        if norm > MAX_GRAD_NORM:
+            grads = [g * (MAX_GRAD_NORM / norm) for g in grads]
         adapted = [p - INNER_LR * g for p, g in zip(params, grads)]
         (losses(adapted, query, action_std, action_mean, pose=True) / len(tasks)).backward()
+    torch.nn.utils.clip_grad_norm_(params, MAX_GRAD_NORM)
     opt.step()
 
 

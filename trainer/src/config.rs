@@ -102,6 +102,9 @@ pub struct TrainConfig {
     pub state_noise_rad: f64,
     /// The fraction of training frames perturbed.
     pub state_noise_fraction: f64,
+    /// Gradients (each inner-loop step's and the meta-gradient) whose global
+    /// L2 norm is larger are scaled down to it (0: no clipping).
+    pub max_grad_norm: f64,
     pub policy: PolicyConfig,
 }
 
@@ -126,6 +129,7 @@ impl Default for TrainConfig {
             image_downscale: 1,
             state_noise_rad: 0.05,
             state_noise_fraction: 1.0,
+            max_grad_norm: 2.0,
             policy: PolicyConfig::default(),
         }
     }
@@ -219,6 +223,7 @@ impl TrainConfig {
         int("image_downscale", self.image_downscale, 1, 16)?;
         closed("state_noise_rad", self.state_noise_rad, 0.0, 0.5)?;
         closed("state_noise_fraction", self.state_noise_fraction, 0.0, 1.0)?;
+        closed("max_grad_norm", self.max_grad_norm, 0.0, 1e6)?;
         let p = &self.policy;
         for (i, &c) in p.channels.iter().enumerate() {
             int(&format!("policy.channels[{i}]"), c, 1, 1024)?;

@@ -29,6 +29,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Mode;
 use crate::data::{Pick, TaskData, TrainingData, CHANNELS, LOW_DIM};
+use crate::files::write_atomic;
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::Learner;
@@ -501,12 +502,6 @@ fn summarise(name: &str, description: &str, tolerances: &[Tolerance], tasks: Vec
         },
         tasks,
     }
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
 }
 
 fn write_outputs(out: &Path, report: &EvalReport) -> Result<()> {

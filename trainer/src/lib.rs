@@ -54,6 +54,7 @@ pub mod config;
 pub mod conv;
 pub mod data;
 pub mod eval;
+mod files;
 pub mod fk;
 pub mod loss;
 pub mod maml;

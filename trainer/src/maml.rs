@@ -9,6 +9,12 @@
 //! thread that runs backward ([`with_second_order_grads`] arranges that).
 //! Outer loop: Adam (`outer_lr`) on the mean over the meta-batch of the query
 //! loss (BC + pose) after adaptation.
+//!
+//! Gradient clipping (`max_grad_norm`): each inner-loop gradient and the
+//! meta-gradient are scaled down to that global L2 norm where they exceed it.
+//! Clipping the inner gradient bounds how far one adaptation step can move
+//! (`‖θ' − θ‖ ≤ α·max_grad_norm`), so first-order MAML cannot drift into
+//! initialisations that are bad in themselves and good only one large step away.
 
 use candle_core::{Device, Result, Tensor, Var};
 use rayon::prelude::*;
@@ -29,6 +35,23 @@ pub fn grads(loss: &Tensor, params: &[Tensor]) -> Result<Vec<Tensor>> {
             None => p.zeros_like(),
         })
         .collect()
+}
+
+/// The global L2 norm of `grads` (all tensors together) and `grads` scaled
+/// down to norm `max` if it is larger (`max` ≤ 0: unchanged). The scale is a
+/// number, not part of the graph.
+pub fn clip_global_norm(grads: Vec<Tensor>, max: f64) -> Result<(Vec<Tensor>, f64)> {
+    let mut squares = 0f64;
+    for g in &grads {
+        squares += g.detach().sqr()?.sum_all()?.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
+    }
+    let norm = squares.sqrt();
+    if max > 0.0 && norm > max {
+        let scale = max / norm;
+        let scaled = grads.iter().map(|g| g * scale).collect::<Result<_>>()?;
+        return Ok((scaled, norm));
+    }
+    Ok((grads, norm))
 }
 
 /// Whether backward in this thread keeps gradients in the graph (so that they
@@ -75,11 +98,20 @@ pub struct Learner {
     pub inner_steps: usize,
     pub inner_lr: f64,
     pub first_order: bool,
+    /// Inner-loop gradients are clipped to this global norm (0: not clipped).
+    pub max_grad_norm: f64,
 }
 
 impl Learner {
     pub fn new(policy: Policy, loss: Loss, cfg: &TrainConfig) -> Self {
-        Self { policy, loss, inner_steps: cfg.inner_steps, inner_lr: cfg.inner_lr, first_order: cfg.first_order }
+        Self {
+            policy,
+            loss,
+            inner_steps: cfg.inner_steps,
+            inner_lr: cfg.inner_lr,
+            first_order: cfg.first_order,
+            max_grad_norm: cfg.max_grad_norm,
+        }
     }
 
     /// Adapted parameters after the inner loop on `support`, and the support BC
@@ -103,7 +135,7 @@ impl Learner {
             if step == 0 {
                 before = loss.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?;
             }
-            let g = grads(&loss, &current)?;
+            let (g, _) = clip_global_norm(grads(&loss, &current)?, self.max_grad_norm)?;
             current = current
                 .iter()
                 .zip(g)
@@ -306,6 +338,45 @@ mod tests {
         }
     }
 
+    #[test]
+    fn clipping_scales_a_large_gradient_to_the_bound_and_leaves_a_small_one() {
+        let g = |v: &[f64]| Tensor::new(v, &Device::Cpu).unwrap();
+        let (clipped, norm) = clip_global_norm(vec![g(&[3.0]), g(&[0.0, 4.0])], 1.0).unwrap();
+        assert!((norm - 5.0).abs() < 1e-12, "{norm}");
+        let flat: Vec<f64> = clipped.iter().flat_map(|t| t.to_vec1::<f64>().unwrap()).collect();
+        for (x, e) in flat.iter().zip([0.6, 0.0, 0.8]) {
+            assert!((x - e).abs() < 1e-12, "{flat:?}");
+        }
+        let (kept, _) = clip_global_norm(vec![g(&[0.3, 0.4])], 1.0).unwrap();
+        assert_eq!(kept[0].to_vec1::<f64>().unwrap(), vec![0.3, 0.4]);
+        let (off, _) = clip_global_norm(vec![g(&[30.0, 40.0])], 0.0).unwrap();
+        assert_eq!(off[0].to_vec1::<f64>().unwrap(), vec![30.0, 40.0]);
+    }
+
+    /// With clipping, one inner step moves the parameters by at most
+    /// `inner_lr · max_grad_norm`; without, by `inner_lr · ‖∇‖`.
+    #[test]
+    fn clipping_bounds_the_adaptation_step() {
+        let cfg = TrainConfig { inner_lr: 0.01, ..tiny(Activation::Relu) };
+        let mut rng = SplitMix64::new(11);
+        let s = batch(6, 16, 24, &mut rng);
+        let step = |max: f64| -> f64 {
+            let cfg = TrainConfig { max_grad_norm: max, ..cfg.clone() };
+            let l = learner(&cfg, 24, 16);
+            let params = l.policy.init(2, DType::F64, &Device::Cpu).unwrap();
+            let vars: Vec<Var> = params.iter().map(|p| Var::from_tensor(p).unwrap()).collect();
+            let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+            let (adapted, _) = l.adapt(&ts, &s).unwrap();
+            let d: Vec<Tensor> = adapted.iter().zip(&ts).map(|(a, p)| (a - p).unwrap()).collect();
+            clip_global_norm(d, 0.0).unwrap().1
+        };
+        let free = step(0.0);
+        let bound = 0.01 * 1e-3;
+        assert!(free > 10.0 * bound, "the unclipped step {free} is too small for the check");
+        let clipped = step(1e-3);
+        assert!((clipped - bound).abs() <= 1e-9 * bound, "clipped step {clipped}, bound {bound}");
+    }
+
     /// The second-order meta-gradient matches central finite differences of the
     /// meta-objective L_query(θ − α∇L_support(θ)) on a small smooth network (f64).
     #[test]
@@ -315,6 +386,8 @@ mod tests {
             cfg.inner_lr = 0.3;
             cfg.inner_steps = 1;
             cfg.first_order = false;
+            // The clipping scale is a constant in the graph; the check is of the unclipped gradient.
+            cfg.max_grad_norm = 0.0;
             let l = learner(&cfg, 12, 10);
             let mut rng = SplitMix64::new(9);
             let params = l.policy.init(3, DType::F64, &Device::Cpu).unwrap();

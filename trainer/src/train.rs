@@ -21,9 +21,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, Mode, TrainConfig};
 use crate::data::{TaskData, TrainingData};
+use crate::files::{temporary, write_atomic};
 use crate::fk::TensorFk;
 use crate::loss::Loss;
-use crate::maml::{with_second_order_grads, Adam, Learner, TaskLosses};
+use crate::maml::{clip_global_norm, with_second_order_grads, Adam, Learner, TaskLosses};
 use crate::model::Policy;
 use crate::rng::SplitMix64;
 
@@ -61,6 +62,9 @@ pub struct EpochMetrics {
     pub query_loss: f32,
     /// Mean validation query loss (BC + pose) after adaptation on the validation support sets.
     pub val_query_loss: f32,
+    /// Mean global L2 norm of the meta-gradient before clipping.
+    #[serde(default)]
+    pub meta_grad_norm: f32,
     /// Wall-clock seconds per meta-step (not stored in checkpoints: it varies run to run).
     #[serde(skip)]
     pub seconds_per_step: f64,
@@ -139,15 +143,15 @@ fn check_partitions(data: &TrainingData, cfg: &TrainConfig) -> Result<(), Config
 }
 
 fn write_metrics(run: &Path, rows: &[EpochMetrics]) -> Result<()> {
-    let mut s = String::from("epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step\n");
+    let mut s =
+        String::from("epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step,meta_grad_norm\n");
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{},{:.6}\n",
-            r.epoch, r.meta_loss, r.support_loss, r.query_loss, r.val_query_loss, r.seconds_per_step
+            "{},{},{},{},{},{:.6},{}\n",
+            r.epoch, r.meta_loss, r.support_loss, r.query_loss, r.val_query_loss, r.seconds_per_step, r.meta_grad_norm
         ));
     }
-    let path = run.join("metrics.csv");
-    std::fs::write(&path, s).with_context(|| format!("writing {}", path.display()))
+    write_atomic(&run.join("metrics.csv"), s)
 }
 
 fn read_metric_times(run: &Path) -> HashMap<usize, f64> {
@@ -177,9 +181,12 @@ fn save_checkpoint(run: &Path, policy: &Policy, state: &State, meta: &Checkpoint
         map.insert(format!("adam.m.{name}"), state.adam.m[i].clone());
         map.insert(format!("adam.v.{name}"), state.adam.v[i].clone());
     }
-    candle_core::safetensors::save(&map, &tensors).with_context(|| format!("writing {}", tensors.display()))?;
-    let json = serde_json::to_string_pretty(meta)? + "\n";
-    std::fs::write(&sidecar, json).with_context(|| format!("writing {}", sidecar.display()))?;
+    // The tensors first, the sidecar (which marks a checkpoint as there) last;
+    // each under a temporary name until complete.
+    let tmp = temporary(&tensors);
+    candle_core::safetensors::save(&map, &tmp).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &tensors).with_context(|| format!("writing {}", tensors.display()))?;
+    write_atomic(&sidecar, serde_json::to_string_pretty(meta)? + "\n")?;
     Ok(sidecar)
 }
 
@@ -228,7 +235,8 @@ fn mean(v: &[f32]) -> f32 {
 
 /// One meta-step (one Adam update) on `tasks`: samples each task's support and
 /// query frames from `rng` (in task order), computes the meta-gradient
-/// ([`Learner::meta_gradient`]) and updates `vars`. Returns the tasks' losses.
+/// ([`Learner::meta_gradient`]), clips it to `cfg.max_grad_norm` and updates
+/// `vars`. Returns the tasks' losses and the meta-gradient's norm before clipping.
 #[allow(clippy::too_many_arguments)]
 pub fn meta_step(
     learner: &Learner,
@@ -239,7 +247,7 @@ pub fn meta_step(
     adam: &mut Adam,
     rng: &mut SplitMix64,
     device: &Device,
-) -> Result<Vec<TaskLosses>> {
+) -> Result<(Vec<TaskLosses>, f64)> {
     let batches = tasks
         .iter()
         .map(|t| {
@@ -252,8 +260,9 @@ pub fn meta_step(
         .collect::<Result<Vec<_>>>()?;
     let params: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
     let (total, losses) = learner.meta_gradient(cfg.mode, &params, &batches)?;
+    let (total, norm) = clip_global_norm(total, cfg.max_grad_norm)?;
     adam.update(vars, &total)?;
-    Ok(losses)
+    Ok((losses, norm))
 }
 
 /// The config, seed and checkpoint a run starts from: `opts.config` and
@@ -452,10 +461,13 @@ fn run_epochs(
         rng.shuffle(&mut order);
         let mut step_losses: Vec<TaskLosses> = Vec::new();
         let mut meta_losses = Vec::new();
+        let mut grad_norms = Vec::new();
         let started = Instant::now();
         for chunk in order.chunks(cfg.meta_batch) {
             let tasks: Vec<&TaskData> = chunk.iter().map(|&k| train_tasks[k]).collect();
-            let losses = meta_step(&learner, cfg, data, &tasks, &mut state.vars, &mut state.adam, &mut rng, &device)?;
+            let (losses, norm) =
+                meta_step(&learner, cfg, data, &tasks, &mut state.vars, &mut state.adam, &mut rng, &device)?;
+            grad_norms.push(norm as f32);
             meta_losses.push(mean(&losses.iter().map(|l| l.meta).collect::<Vec<_>>()));
             step_losses.extend(losses);
             bar.inc(1);
@@ -470,6 +482,7 @@ fn run_epochs(
             support_loss: mean(&step_losses.iter().map(|l| l.support).collect::<Vec<_>>()),
             query_loss: mean(&step_losses.iter().map(|l| l.query).collect::<Vec<_>>()),
             val_query_loss,
+            meta_grad_norm: mean(&grad_norms),
             seconds_per_step,
         };
         state.metrics.push(row);

@@ -41,6 +41,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::config::{ConfigError, Mode, TrainConfig};
 use crate::data::TrainingData;
+use crate::files::write_atomic;
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::Learner;
@@ -297,14 +298,6 @@ struct Manifest {
     base: TrainConfig,
     dataset_content_hash: String,
     sampled: Vec<TrialParams>,
-}
-
-fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
 }
 
 /// The folder of trial `k`.

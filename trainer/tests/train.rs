@@ -35,10 +35,18 @@ fn a_few_epochs_lower_the_query_loss() {
     // metrics.csv: a header and one row per epoch; the plot and checkpoints exist.
     let csv = std::fs::read_to_string(dir.path().join("run/metrics.csv")).unwrap();
     assert_eq!(csv.lines().count(), 13);
-    assert!(csv.starts_with("epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step\n"));
+    assert!(csv
+        .starts_with("epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step,meta_grad_norm\n"));
     let png = image::open(dir.path().join("run/loss.png")).unwrap();
     assert!(png.width() > 100);
     assert!(dir.path().join("run/checkpoint-0012.safetensors").is_file());
+    // Every file was written under a temporary name and renamed when complete.
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path().join("run"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
 }
 
 #[test]
