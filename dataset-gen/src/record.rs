@@ -97,7 +97,7 @@ impl Recorder {
         let robot = config.robot().expect("validated config");
         let camera = config.scene.camera(config.image.width, config.image.height);
         let description = config.scene.camera_description(config.image.width, config.image.height);
-        let mut trial = config.trial.clone();
+        let mut trial = config.trial;
         trial.fps = config.fps as f64;
         Self {
             seed: config.seed,

@@ -160,8 +160,8 @@ impl Default for ImageHistogram {
 
 impl ImageHistogram {
     pub fn add_rgb(&mut self, px: [u8; 3]) {
-        for c in 0..3 {
-            self.bins[c][px[c] as usize] += 1;
+        for (bins, &v) in self.bins.iter_mut().zip(&px) {
+            bins[v as usize] += 1;
         }
     }
 

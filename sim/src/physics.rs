@@ -476,14 +476,16 @@ struct World {
 impl World {
     fn new(release: &Isometry3<f64>, boxes: &[Obb], config: &SettleConfig) -> Self {
         let origin = Vector3::new(release.translation.x, release.translation.y, 0.0);
-        let mut params = IntegrationParameters::default();
-        params.dt = config.dt as f32;
-        params.num_solver_iterations = config.solver_iterations;
         // Rapier's damping ratio (10, heavily overdamped) with our stiffness, for
         // contacts with fixed and with dynamic bodies alike.
         let softness = SpringCoefficients::new(config.contact_frequency_hz as f32, 10.0);
-        params.contact_softness = softness;
-        params.static_contact_softness = softness;
+        let params = IntegrationParameters {
+            dt: config.dt as f32,
+            num_solver_iterations: config.solver_iterations,
+            contact_softness: softness,
+            static_contact_softness: softness,
+            ..IntegrationParameters::default()
+        };
         let mut bodies = RigidBodySet::new();
         let mut colliders = ColliderSet::new();
         let friction = config.friction as f32;

@@ -182,7 +182,7 @@ fn closed(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
 }
 
 fn odd(field: &str, v: usize, hi: usize) -> Result<(), ConfigError> {
-    if v % 2 == 0 || v > hi {
+    if v.is_multiple_of(2) || v > hi {
         return Err(ConfigError::new(field, v, format!("an odd number 1 ..= {hi}")));
     }
     Ok(())

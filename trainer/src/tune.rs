@@ -496,7 +496,7 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
             None => {
                 let started = Instant::now();
                 std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-                write_atomic(&dir.join("config.toml"), &cfg.to_toml())?;
+                write_atomic(&dir.join("config.toml"), cfg.to_toml())?;
                 let train_opts = TrainOptions {
                     dataset: opts.dataset.clone(),
                     out: dir.clone(),
@@ -524,7 +524,7 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
         results.push(result);
         let mut ranked = results.clone();
         rank(&mut ranked);
-        write_atomic(&opts.out.join("results.csv"), &results_csv(&ranked))?;
+        write_atomic(&opts.out.join("results.csv"), results_csv(&ranked))?;
         bar.set_message(format!("best {:.5} (trial {})", ranked[0].score, ranked[0].trial));
         bar.inc(1);
     }

@@ -224,7 +224,7 @@ fn own_state_inputs_agree_with_the_recorded_poses() {
     use bricklay_trainer::data::{pose_input, POSE_DIM, RECORDED_DIM, RELATIVE_UNIT_M};
     let dir = tempfile::tempdir().unwrap();
     let data = TrainingData::load(&sample(), 4, Some(dir.path())).unwrap();
-    let ds = bricklay_schema::Dataset::open(&sample()).unwrap();
+    let ds = bricklay_schema::Dataset::open(sample()).unwrap();
     let dim = bricklay_trainer::data::LOW_DIM;
     for ep in &data.episodes {
         let rows = ds.read_frames(ep.episode_index).unwrap().frames;
