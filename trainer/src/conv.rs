@@ -304,27 +304,73 @@ fn to_phases<T: WithDType>(g: &Geom, ph: &Phases, x: &[T], buf: &mut [T]) {
     for c in 0..g.c {
         for iy in 0..g.h {
             let row = &x[(c * g.h + iy) * g.w..(c * g.h + iy + 1) * g.w];
-            for px in 0..g.stride.min(g.w) {
-                let at = ph.at(g, c, iy, px);
-                let n = (g.w - px).div_ceil(g.stride);
-                for (d, &v) in buf[at..at + n].iter_mut().zip(row[px..].iter().step_by(g.stride)) {
-                    *d = v;
+            match g.stride {
+                1 => {
+                    let at = ph.at(g, c, iy, 0);
+                    buf[at..at + g.w].copy_from_slice(row);
+                }
+                // One pass over the row, even and odd columns to their planes
+                // (a strided gather per phase is several times slower).
+                2 if g.w > 1 => {
+                    let (even, odd) = two_planes(buf, ph.at(g, c, iy, 0), ph.at(g, c, iy, 1), g.w);
+                    for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(row.chunks_exact(2)) {
+                        *e = pair[0];
+                        *o = pair[1];
+                    }
+                    if g.w % 2 == 1 {
+                        even[g.w / 2] = row[g.w - 1];
+                    }
+                }
+                s => {
+                    for px in 0..s.min(g.w) {
+                        let at = ph.at(g, c, iy, px);
+                        let n = (g.w - px).div_ceil(s);
+                        for (d, &v) in buf[at..at + n].iter_mut().zip(row[px..].iter().step_by(s)) {
+                            *d = v;
+                        }
+                    }
                 }
             }
         }
     }
 }
 
+/// The even- and odd-column parts of one image row in the stride-2 phase
+/// planes: `ceil(w / 2)` elements at `even`, `floor(w / 2)` at `odd` (`odd > even`).
+#[inline(always)]
+fn two_planes<T>(buf: &mut [T], even: usize, odd: usize, w: usize) -> (&mut [T], &mut [T]) {
+    let (lo, hi) = buf.split_at_mut(odd);
+    (&mut lo[even..even + w.div_ceil(2)], &mut hi[..w / 2])
+}
+
 /// Adds the image part of phase planes `buf` into `dx` `[C, H, W]`.
-fn add_from_phases<T: WithDType>(g: &Geom, ph: &Phases, buf: &[T], dx: &mut [T]) {
+fn add_from_phases<T: WithDType>(g: &Geom, ph: &Phases, buf: &mut [T], dx: &mut [T]) {
     for c in 0..g.c {
         for iy in 0..g.h {
             let row = &mut dx[(c * g.h + iy) * g.w..(c * g.h + iy + 1) * g.w];
-            for px in 0..g.stride.min(g.w) {
-                let at = ph.at(g, c, iy, px);
-                let n = (g.w - px).div_ceil(g.stride);
-                for (d, &v) in row[px..].iter_mut().step_by(g.stride).zip(&buf[at..at + n]) {
-                    *d += v;
+            match g.stride {
+                1 => {
+                    let at = ph.at(g, c, iy, 0);
+                    row.iter_mut().zip(&buf[at..at + g.w]).for_each(|(d, &v)| *d += v);
+                }
+                2 if g.w > 1 => {
+                    let (even, odd) = two_planes(buf, ph.at(g, c, iy, 0), ph.at(g, c, iy, 1), g.w);
+                    for ((&e, &o), pair) in even.iter().zip(odd.iter()).zip(row.chunks_exact_mut(2)) {
+                        pair[0] += e;
+                        pair[1] += o;
+                    }
+                    if g.w % 2 == 1 {
+                        row[g.w - 1] += even[g.w / 2];
+                    }
+                }
+                s => {
+                    for px in 0..s.min(g.w) {
+                        let at = ph.at(g, c, iy, px);
+                        let n = (g.w - px).div_ceil(s);
+                        for (d, &v) in row[px..].iter_mut().step_by(s).zip(&buf[at..at + n]) {
+                            *d += v;
+                        }
+                    }
                 }
             }
         }
@@ -375,7 +421,7 @@ fn col2im<T: Scratch>(g: &Geom, cols: &[T], ld: usize, col0: usize, dx: &mut [T]
             }
         }
     }
-    add_from_phases(g, &ph, &buf, dx);
+    add_from_phases(g, &ph, &mut buf, dx);
     T::give(buf);
 }
 
@@ -532,10 +578,19 @@ pub(crate) fn backward<T: Scratch>(
                     let b = b0 + j;
                     im2col(g, &x[b * g.in_size()..(b + 1) * g.in_size()], &mut cols, ld, j * l);
                 }
-                dw = vec![T::zero(); o * k];
-                // dw [O, K] = gb [O, ld] · colsᵀ [ld, K]
-                matmul((o, k, ld), &mut dw, (k, 1), false, &gb, (ld, 1), &cols, (1, ld));
+                // dw [O, K] = gb [O, ld] · colsᵀ [ld, K], computed into dwᵀ
+                // [K, O]: with that destination gemm packs gb (O rows), not the
+                // columns (K rows, the larger operand by K / O).
+                let mut dwt = T::take(k * o);
+                matmul((o, k, ld), &mut dwt, (1, o), false, &gb, (ld, 1), &cols, (1, ld));
                 T::give(cols);
+                dw = vec![T::zero(); o * k];
+                for (kk, row) in dwt[..k * o].chunks_exact(o).enumerate() {
+                    for (oc, &v) in row.iter().enumerate() {
+                        dw[oc * k + kk] = v;
+                    }
+                }
+                T::give(dwt);
             }
             if want.dx {
                 let mut dcols = T::take(k * ld);
