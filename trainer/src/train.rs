@@ -50,24 +50,35 @@ pub struct TrainOptions {
     pub cuda: bool,
 }
 
-/// One row of `metrics.csv`.
+/// One row of `metrics.csv`. In a checkpoint's JSON sidecar a loss that is not
+/// finite (a diverged run) is written as `null` (JSON has no NaN) and read back
+/// as NaN, so such a checkpoint still loads.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EpochMetrics {
     pub epoch: usize,
     /// Mean over meta-steps of the meta-objective (query BC + pose after adaptation).
+    #[serde(deserialize_with = "null_as_nan")]
     pub meta_loss: f32,
     /// Mean support BC loss before adaptation.
+    #[serde(deserialize_with = "null_as_nan")]
     pub support_loss: f32,
     /// Mean query BC loss after adaptation.
+    #[serde(deserialize_with = "null_as_nan")]
     pub query_loss: f32,
     /// Mean validation query loss (BC + pose) after adaptation on the validation support sets.
+    #[serde(deserialize_with = "null_as_nan")]
     pub val_query_loss: f32,
     /// Mean global L2 norm of the meta-gradient before clipping.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "null_as_nan")]
     pub meta_grad_norm: f32,
     /// Wall-clock seconds per meta-step (not stored in checkpoints: it varies run to run).
     #[serde(skip)]
     pub seconds_per_step: f64,
+}
+
+/// A number, or `null` (what serde_json writes for NaN and ±∞) as NaN.
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f32, D::Error> {
+    Ok(Option::<f32>::deserialize(d)?.unwrap_or(f32::NAN))
 }
 
 /// The JSON sidecar of a checkpoint.
@@ -527,4 +538,32 @@ fn run_epochs(
         let _ = std::io::stderr().flush();
     }
     Ok(TrainSummary { metrics: state.metrics, last_checkpoint: last, warnings, frames_from_cache: data.from_cache })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A diverged epoch's NaN losses are written as null and read back as NaN
+    /// (serde_json refuses to read null into an f32 by itself); finite values
+    /// round-trip exactly.
+    #[test]
+    fn non_finite_metrics_round_trip_through_json() {
+        let m = EpochMetrics {
+            epoch: 49,
+            meta_loss: f32::NAN,
+            support_loss: 0.4375,
+            query_loss: f32::INFINITY,
+            val_query_loss: 1.5,
+            meta_grad_norm: f32::NAN,
+            seconds_per_step: 0.0,
+        };
+        let text = serde_json::to_string(&m).unwrap();
+        assert!(text.contains("\"meta_loss\":null"), "{text}");
+        assert!(serde_json::from_str::<f32>("null").is_err());
+        let back: EpochMetrics = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.epoch, 49);
+        assert!(back.meta_loss.is_nan() && back.query_loss.is_nan() && back.meta_grad_norm.is_nan());
+        assert_eq!((back.support_loss, back.val_query_loss), (0.4375, 1.5));
+    }
 }
