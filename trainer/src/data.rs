@@ -58,6 +58,20 @@ pub const RELATIVE_UNIT_M: f64 = 0.2;
 /// rad over the paper preset) would otherwise turn a rollout's small drift of
 /// it into inputs tens of standard deviations out, which the policy never saw.
 pub const JOINT_INPUT_MIN_STD_RAD: f32 = 0.05;
+/// How the low-dimensional inputs are scaled, recorded in checkpoints: 1 —
+/// standardised by the dataset's `meta/stats.json`; 2 — the same with each
+/// joint's std at least [`JOINT_INPUT_MIN_STD_RAD`]. A policy sees other
+/// numbers under another scaling, so checkpoints of another one are refused.
+pub const INPUT_SCALING: u32 = 2;
+
+/// What [`INPUT_SCALING`] `v` means, for messages.
+pub fn input_scaling_name(v: u32) -> &'static str {
+    match v {
+        1 => "standardised by meta/stats.json",
+        2 => "standardised by meta/stats.json, joint std at least 0.05 rad",
+        _ => "unknown to this trainer",
+    }
+}
 
 /// The first two columns of a rotation matrix.
 fn rotation_columns(r: &nalgebra::Matrix3<f64>, out: &mut Vec<f32>) {

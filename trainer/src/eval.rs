@@ -28,7 +28,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use crate::config::Mode;
-use crate::data::{Pick, TaskData, TrainingData, CHANNELS, LOW_DIM};
+use crate::data::{input_scaling_name, Pick, TaskData, TrainingData, CHANNELS, INPUT_SCALING, LOW_DIM};
 use crate::files::write_atomic;
 use crate::fk::TensorFk;
 use crate::loss::Loss;
@@ -244,6 +244,17 @@ fn load(
             data.width,
             data.height,
             meta.config.image_downscale
+        );
+    }
+    if meta.input_scaling != INPUT_SCALING {
+        bail!(
+            "{}: the checkpoint's low-dimensional inputs were scaled with input_scaling {} ({}); this trainer \
+             uses {} ({}): evaluate it with the trainer version that trained it, or train again",
+            sidecar.display(),
+            meta.input_scaling,
+            input_scaling_name(meta.input_scaling),
+            INPUT_SCALING,
+            input_scaling_name(INPUT_SCALING)
         );
     }
     if meta.dataset_content_hash != data.content_hash {

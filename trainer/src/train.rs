@@ -76,6 +76,10 @@ pub struct EpochMetrics {
     pub seconds_per_step: f64,
 }
 
+fn scaling_before_the_field() -> u32 {
+    1
+}
+
 /// A number, or `null` (what serde_json writes for NaN and ±∞) as NaN.
 fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f32, D::Error> {
     Ok(Option::<f32>::deserialize(d)?.unwrap_or(f32::NAN))
@@ -97,6 +101,10 @@ pub struct CheckpointMeta {
     pub dataset_schema_version: u64,
     /// Width of the low-dimensional input the policy was trained on.
     pub low_dim: usize,
+    /// How those inputs were scaled ([`crate::data::INPUT_SCALING`]); 1 in
+    /// checkpoints from before the field.
+    #[serde(default = "scaling_before_the_field")]
+    pub input_scaling: u32,
     pub image_width: usize,
     pub image_height: usize,
     pub parameters: usize,
@@ -293,6 +301,17 @@ fn resolve(opts: &TrainOptions) -> Result<(TrainConfig, u64, Option<CheckpointMe
                 opts.out.display(),
                 meta.low_dim,
                 crate::data::LOW_DIM
+            );
+        }
+        if meta.input_scaling != crate::data::INPUT_SCALING {
+            bail!(
+                "--resume: checkpoint {epoch} in {} has input_scaling {} ({}), this trainer uses {} ({}) \
+                 (start a new run, or resume with the trainer version that wrote it)",
+                opts.out.display(),
+                meta.input_scaling,
+                crate::data::input_scaling_name(meta.input_scaling),
+                crate::data::INPUT_SCALING,
+                crate::data::input_scaling_name(crate::data::INPUT_SCALING)
             );
         }
         let epochs = cfg.epochs;
@@ -511,6 +530,7 @@ fn run_epochs(
             dataset_version: data.dataset_version.clone(),
             dataset_schema_version: data.schema_version,
             low_dim: crate::data::LOW_DIM,
+            input_scaling: crate::data::INPUT_SCALING,
             image_width: data.width,
             image_height: data.height,
             parameters: policy.num_parameters(),

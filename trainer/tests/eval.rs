@@ -198,6 +198,14 @@ fn checkpoints_that_do_not_fit_the_dataset_are_refused() {
     assert!(e.contains("64×18") && e.contains("32×18"), "{e}");
     assert!(!out.join("eval.json").exists(), "nothing is written for a refused checkpoint");
 
+    // A checkpoint from before input_scaling was recorded (its inputs scaled
+    // without the joint floor): refused, naming both scalings.
+    let field = format!("\"input_scaling\": {},\n", bricklay_trainer::data::INPUT_SCALING);
+    assert!(original.contains(&format!("  {field}")), "{original}");
+    std::fs::write(&sidecar, original.replace(&format!("  {field}"), "")).unwrap();
+    let e = format!("{:#}", evaluate(&opts(&run, &out, LoopMode::OpenLoop, &cache)).unwrap_err());
+    assert!(e.contains("input_scaling 1") && e.contains("uses 2") && e.contains("checkpoint-0002.json"), "{e}");
+
     // Another dataset's hash: evaluated, with a warning naming both hashes.
     let hash = TrainingData::load(&sample(), 4, Some(&cache)).unwrap().content_hash;
     edit(&hash, "0123456789abcdef");

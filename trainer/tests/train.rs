@@ -132,7 +132,8 @@ fn resuming_on_a_different_dataset_warns_with_both_hashes() {
     assert!(w.contains(&new), "{w}");
 }
 
-/// A checkpoint written by a trainer with other policy inputs cannot be resumed.
+/// A checkpoint written by a trainer with other policy inputs (their number or
+/// their scaling) cannot be resumed.
 #[test]
 fn resuming_a_checkpoint_with_other_inputs_is_refused() {
     let dir = tempfile::tempdir().unwrap();
@@ -150,6 +151,12 @@ fn resuming_a_checkpoint_with_other_inputs_is_refused() {
         e.contains("33") && e.contains(&bricklay_trainer::data::LOW_DIM.to_string()) && e.contains("checkpoint 1"),
         "{e}"
     );
+    // Inputs scaled another way (input_scaling 1: before the joint floor).
+    let scaling = format!("\"input_scaling\": {}", bricklay_trainer::data::INPUT_SCALING);
+    assert!(text.contains(&scaling), "{text}");
+    std::fs::write(&sidecar, text.replace(&scaling, "\"input_scaling\": 1")).unwrap();
+    let e = format!("{:#}", train(&o).unwrap_err());
+    assert!(e.contains("input_scaling 1") && e.contains("uses 2") && e.contains("checkpoint 1"), "{e}");
 }
 
 #[test]
