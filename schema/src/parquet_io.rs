@@ -1,13 +1,15 @@
 //! Small helpers around arrow/parquet: write one record batch as a complete file
-//! (under a temporary name, renamed when done), read a file back, and take typed
+//! (under a temporary name, renamed when done), read a file or one row group back
+//! (each footer parsed once), and take typed
 //! columns out of a batch with errors that name the file and the column.
 
+use std::collections::HashMap;
 use std::fs::File;
-use std::path::Path;
-use std::sync::Arc;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use arrow::array::{Array, ArrayRef, FixedSizeListArray, Float32Array, RecordBatch};
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
@@ -53,28 +55,50 @@ pub fn read_all(path: &Path) -> Result<RecordBatch> {
     arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(path, e))
 }
 
-/// Read one row group of a parquet file as one batch.
-pub fn read_row_group(path: &Path, row_group: usize) -> Result<RecordBatch> {
-    let file = File::open(path).map_err(|e| SchemaError::io(path, e))?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| SchemaError::parquet(path, e))?;
-    let groups = builder.metadata().num_row_groups();
-    if row_group >= groups {
-        return Err(SchemaError::invalid(
-            path,
-            "row groups",
-            format!("has {groups}, row group {row_group} was asked for"),
-        ));
+/// Parsed parquet footers, each file's read once and shared by clones. A data
+/// file holds one row group per episode and its footer grows with them (8 MB
+/// for the paper preset's 6,000 episodes), so parsing it again for every row
+/// group read would make reading all episodes quadratic. Files are assumed not
+/// to change while cached (a complete dataset's files do not).
+#[derive(Debug, Clone, Default)]
+pub struct Footers(Arc<Mutex<HashMap<PathBuf, ArrowReaderMetadata>>>);
+
+impl Footers {
+    /// Read one row group of a parquet file as one batch.
+    pub fn read_row_group(&self, path: &Path, row_group: usize) -> Result<RecordBatch> {
+        let file = File::open(path).map_err(|e| SchemaError::io(path, e))?;
+        let footer = {
+            let mut cached = self.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            match cached.get(path) {
+                Some(footer) => footer.clone(),
+                None => {
+                    let footer = ArrowReaderMetadata::load(&file, ArrowReaderOptions::default())
+                        .map_err(|e| SchemaError::parquet(path, e))?;
+                    cached.insert(path.to_path_buf(), footer.clone());
+                    footer
+                }
+            }
+        };
+        let builder = ParquetRecordBatchReaderBuilder::new_with_metadata(file, footer);
+        let groups = builder.metadata().num_row_groups();
+        if row_group >= groups {
+            return Err(SchemaError::invalid(
+                path,
+                "row groups",
+                format!("has {groups}, row group {row_group} was asked for"),
+            ));
+        }
+        let rows = builder.metadata().row_group(row_group).num_rows().max(1) as usize;
+        let schema = builder.schema().clone();
+        let reader = builder
+            .with_row_groups(vec![row_group])
+            .with_batch_size(rows)
+            .build()
+            .map_err(|e| SchemaError::parquet(path, e))?;
+        let batches: Vec<RecordBatch> =
+            reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e))?;
+        arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(path, e))
     }
-    let rows = builder.metadata().row_group(row_group).num_rows().max(1) as usize;
-    let schema = builder.schema().clone();
-    let reader = builder
-        .with_row_groups(vec![row_group])
-        .with_batch_size(rows)
-        .build()
-        .map_err(|e| SchemaError::parquet(path, e))?;
-    let batches: Vec<RecordBatch> =
-        reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e))?;
-    arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(path, e))
 }
 
 /// A column of `batch` downcast to the array type `A`.
@@ -114,4 +138,45 @@ pub fn vector_array<const N: usize>(rows: &[[f32; N]]) -> ArrayRef {
     let values = Float32Array::from_iter_values(rows.iter().flatten().copied());
     let field = Arc::new(arrow::datatypes::Field::new("item", arrow::datatypes::DataType::Float32, true));
     Arc::new(FixedSizeListArray::new(field, N as i32, Arc::new(values), None))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow::array::Int64Array;
+    use arrow::datatypes::{DataType, Field, Schema};
+
+    /// A file of `groups` row groups, group `g` holding the values `g·10 .. g·10 + g + 1`.
+    fn write_groups(path: &Path, groups: i64) {
+        let schema = Arc::new(Schema::new(vec![Field::new("v", DataType::Int64, false)]));
+        let file = File::create(path).unwrap();
+        let mut w = ArrowWriter::try_new(file, schema.clone(), Some(writer_properties())).unwrap();
+        for g in 0..groups {
+            let values = Int64Array::from_iter_values(g * 10..g * 10 + g + 1);
+            w.write(&RecordBatch::try_new(schema.clone(), vec![Arc::new(values)]).unwrap()).unwrap();
+            w.flush().unwrap();
+        }
+        w.close().unwrap();
+    }
+
+    /// Every row group read through one shared cache (in any order, from clones)
+    /// is the group that was written; a group past the end names the count.
+    #[test]
+    fn row_groups_read_through_a_shared_footer_cache() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.parquet"), dir.path().join("b.parquet"));
+        write_groups(&a, 5);
+        write_groups(&b, 3);
+        let footers = Footers::default();
+        let clone = footers.clone();
+        for (i, (path, g)) in [(&a, 4), (&b, 2), (&a, 0), (&b, 1), (&a, 3), (&a, 4)].into_iter().enumerate() {
+            let reader = if i % 2 == 0 { &footers } else { &clone };
+            let batch = reader.read_row_group(path, g as usize).unwrap();
+            let v: &Int64Array = column(&batch, "v", path).unwrap();
+            assert_eq!(v.values().to_vec(), (g * 10..g * 10 + g + 1).collect::<Vec<i64>>(), "{path:?} {g}");
+        }
+        assert_eq!(footers.0.lock().unwrap().len(), 2, "one footer per file");
+        let e = footers.read_row_group(&b, 3).unwrap_err().to_string();
+        assert!(e.contains("has 3") && e.contains("row group 3"), "{e}");
+    }
 }

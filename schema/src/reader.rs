@@ -13,7 +13,7 @@ use crate::error::{Result, SchemaError};
 use crate::features::{declares_depth_png16, DEPTH_MM};
 use crate::frames::{frames_from_batch, images_from_batch, FrameRows};
 use crate::meta::{BricklayMeta, Info, SUPPORTED_SCHEMA_VERSIONS};
-use crate::parquet_io::{column, read_all, read_row_group};
+use crate::parquet_io::{column, read_all, Footers};
 use crate::paths;
 use crate::tables::{episodes_from_batch, tasks_from_batch, EpisodeRow, TaskRow};
 use crate::video::{self, DecodedVideo};
@@ -26,6 +26,8 @@ pub struct Dataset {
     pub meta: BricklayMeta,
     pub tasks: Vec<TaskRow>,
     pub episodes: Vec<EpisodeRow>,
+    /// The data files' footers, parsed on first use.
+    footers: Footers,
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
@@ -68,7 +70,7 @@ impl Dataset {
         let tasks = tasks_from_batch(&read_all(&tasks_path)?, &tasks_path)?;
         let episodes_path = root.join(paths::EPISODES);
         let episodes = episodes_from_batch(&read_all(&episodes_path)?, &episodes_path)?;
-        Ok(Self { root, info, meta, tasks, episodes })
+        Ok(Self { root, info, meta, tasks, episodes, footers: Footers::default() })
     }
 
     pub fn root(&self) -> &Path {
@@ -101,7 +103,7 @@ impl Dataset {
         let row_group =
             self.episodes[..episode_index as usize].iter().rev().take_while(|e| e.data_file == ep.data_file).count();
         let path = self.root.join(paths::data_file(ep.data_file));
-        let batch = read_row_group(&path, row_group)?;
+        let batch = self.footers.read_row_group(&path, row_group)?;
         let episodes: &Int64Array = column(&batch, "episode_index", &path)?;
         if episodes.values().iter().any(|&e| e != episode_index as i64) || batch.num_rows() as u64 != ep.length {
             return Err(SchemaError::invalid(

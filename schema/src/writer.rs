@@ -36,7 +36,7 @@ use crate::frames::{
     frames_batch, frames_from_batch, images_from_batch, numeric_rows, EpisodeFrames, FrameIndexing, FrameRows,
 };
 use crate::meta::{BricklayMeta, Info, CODEBASE_VERSION, SCHEMA_VERSION};
-use crate::parquet_io::{read_all, read_row_group, write_batch, writer_properties};
+use crate::parquet_io::{read_all, write_batch, writer_properties, Footers};
 use crate::paths::{self, temporary, FileId};
 use crate::stats::{FeatureStats, ImageHistogram, StatsAggregator};
 use crate::tables::{episodes_batch, tasks_batch, EpisodeOutcome, EpisodeRow, TaskRow};
@@ -273,6 +273,7 @@ impl DatasetWriter {
             .filter_map(|e| if let JournalEntry::DataFileClosed { id } = e { Some(*id) } else { None })
             .collect();
         let mut row_groups: HashMap<FileId, usize> = HashMap::new();
+        let footers = Footers::default();
         let mut notes = Vec::new();
         for entry in entries {
             match entry {
@@ -303,7 +304,7 @@ impl DatasetWriter {
                     }
                     let batch = if closed.contains(&row.data_file) {
                         let rg = row_groups.entry(row.data_file).or_insert(0);
-                        let b = read_row_group(&w.root.join(paths::data_file(row.data_file)), *rg)?;
+                        let b = footers.read_row_group(&w.root.join(paths::data_file(row.data_file)), *rg)?;
                         *rg += 1;
                         w.check_columns(&b, &what())?;
                         b
