@@ -344,7 +344,7 @@ fn two_planes<T>(buf: &mut [T], even: usize, odd: usize, w: usize) -> (&mut [T],
 }
 
 /// Adds the image part of phase planes `buf` into `dx` `[C, H, W]`.
-fn add_from_phases<T: WithDType>(g: &Geom, ph: &Phases, buf: &mut [T], dx: &mut [T]) {
+fn add_from_phases<T: WithDType>(g: &Geom, ph: &Phases, buf: &[T], dx: &mut [T]) {
     for c in 0..g.c {
         for iy in 0..g.h {
             let row = &mut dx[(c * g.h + iy) * g.w..(c * g.h + iy + 1) * g.w];
@@ -354,8 +354,10 @@ fn add_from_phases<T: WithDType>(g: &Geom, ph: &Phases, buf: &mut [T], dx: &mut 
                     row.iter_mut().zip(&buf[at..at + g.w]).for_each(|(d, &v)| *d += v);
                 }
                 2 if g.w > 1 => {
-                    let (even, odd) = two_planes(buf, ph.at(g, c, iy, 0), ph.at(g, c, iy, 1), g.w);
-                    for ((&e, &o), pair) in even.iter().zip(odd.iter()).zip(row.chunks_exact_mut(2)) {
+                    let (at_even, at_odd) = (ph.at(g, c, iy, 0), ph.at(g, c, iy, 1));
+                    let even = &buf[at_even..at_even + g.w.div_ceil(2)];
+                    let odd = &buf[at_odd..at_odd + g.w / 2];
+                    for ((&e, &o), pair) in even.iter().zip(odd).zip(row.chunks_exact_mut(2)) {
                         pair[0] += e;
                         pair[1] += o;
                     }
@@ -421,7 +423,7 @@ fn col2im<T: Scratch>(g: &Geom, cols: &[T], ld: usize, col0: usize, dx: &mut [T]
             }
         }
     }
-    add_from_phases(g, &ph, &mut buf, dx);
+    add_from_phases(g, &ph, &buf, dx);
     T::give(buf);
 }
 
