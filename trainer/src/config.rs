@@ -6,6 +6,7 @@
 //! every value before anything is trained and names the field, the value and the
 //! allowed range of the first one that is out of range.
 
+use bricklay_schema::DesignClass;
 use serde::{Deserialize, Serialize};
 
 /// Activation of the conv and hidden layers.
@@ -27,6 +28,52 @@ pub enum Mode {
     MultitaskBc,
 }
 
+/// How the train tasks of an epoch are dealt into meta-batches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TaskSampling {
+    /// Each design class's train tasks shuffled, then dealt one per class in
+    /// turn (the classes in a random order each round), so every meta-batch
+    /// draws on the classes in equal shares — the paper's meta-batches sampled
+    /// "uniformly across five design classes".
+    ClassBalanced,
+    /// All train tasks shuffled together, whatever their class (the trainer's
+    /// behaviour before class balancing, and of checkpoints written before it).
+    Shuffled,
+}
+
+/// Which low-dimensional inputs the policy sees (the image always).
+///
+/// The design reaches a policy through the wall parameters, the target pose
+/// and the target seen from the TCP; a protocol that tests whether the design
+/// is learnt *from the shots* takes them away. A removed input is held at 0
+/// (its standardised mean) in training and in every rollout: the network's
+/// shapes stay the same, and the value carries no information.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyInputs {
+    /// Everything: wall parameters, target pose, own TCP pose, target seen from
+    /// the TCP, joint state, gripper.
+    All,
+    /// Without the wall parameters and the target seen from the TCP; the target
+    /// pose (where this brick goes) stays.
+    NoDesignParams,
+    /// Without the wall parameters, the target pose and the target seen from
+    /// the TCP: the design (and the brick's goal) reaches the policy only
+    /// through its images and the adaptation on the shots.
+    NoDesign,
+}
+
+impl PolicyInputs {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PolicyInputs::All => "all",
+            PolicyInputs::NoDesignParams => "no-design-params",
+            PolicyInputs::NoDesign => "no-design",
+        }
+    }
+}
+
 /// Sizes of the policy network (paper §2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -42,6 +89,8 @@ pub struct PolicyConfig {
     /// Width of the first fully connected layer (the second outputs the 6 joint increments).
     pub hidden: usize,
     pub activation: Activation,
+    /// The low-dimensional inputs the policy sees.
+    pub inputs: PolicyInputs,
 }
 
 impl Default for PolicyConfig {
@@ -53,6 +102,7 @@ impl Default for PolicyConfig {
             attention_kernel: 7,
             hidden: 128,
             activation: Activation::Relu,
+            inputs: PolicyInputs::All,
         }
     }
 }
@@ -105,6 +155,13 @@ pub struct TrainConfig {
     /// Gradients (each inner-loop step's and the meta-gradient) whose global
     /// L2 norm is larger are scaled down to it (0: no clipping).
     pub max_grad_norm: f64,
+    /// How an epoch's train tasks are dealt into meta-batches.
+    pub task_sampling: TaskSampling,
+    /// A design class held out of training and validation: the run trains and
+    /// validates on the other four classes, and `eval --split test` evaluates
+    /// on every task of this one (whatever its split in the dataset). None: the
+    /// dataset's own partitions.
+    pub holdout_class: Option<DesignClass>,
     pub policy: PolicyConfig,
 }
 
@@ -130,6 +187,8 @@ impl Default for TrainConfig {
             state_noise_rad: 0.05,
             state_noise_fraction: 1.0,
             max_grad_norm: 2.0,
+            task_sampling: TaskSampling::ClassBalanced,
+            holdout_class: None,
             policy: PolicyConfig::default(),
         }
     }
@@ -198,6 +257,16 @@ impl TrainConfig {
     pub fn state_noise(&self) -> Option<crate::data::StateNoise> {
         (self.state_noise_rad > 0.0 && self.state_noise_fraction > 0.0)
             .then_some(crate::data::StateNoise { std_rad: self.state_noise_rad, fraction: self.state_noise_fraction })
+    }
+
+    /// The evaluation protocol, for messages and reports: the held-out class
+    /// and the policy's inputs.
+    pub fn protocol(&self) -> String {
+        format!(
+            "holdout_class = {}, policy.inputs = {}",
+            self.holdout_class.map_or("none", |c| c.as_str()),
+            self.policy.inputs.as_str()
+        )
     }
 
     pub fn to_toml(&self) -> String {

@@ -27,6 +27,7 @@ use candle_core::{DType, Device, Tensor};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 
+use crate::config::PolicyInputs;
 use crate::rng::SplitMix64;
 
 /// Width of the low-dimensional input, in this order: the recorded part —
@@ -51,6 +52,21 @@ pub const POSE_DIM: usize = 9;
 pub const RECORDED_DIM: usize = 8 + POSE_DIM;
 /// Width of the controller's own state: TCP pose, target from the TCP, joints.
 pub const OWN_STATE_DIM: usize = POSE_DIM + POSE_DIM + 6;
+/// Where in the low-dimensional input the design reaches the policy: the wall
+/// parameters, the target pose, and the target seen from the TCP.
+pub const WALL_PARAMS_INPUT: std::ops::Range<usize> = 0..8;
+pub const TARGET_POSE_INPUT: std::ops::Range<usize> = 8..RECORDED_DIM;
+pub const TARGET_FROM_TCP_INPUT: std::ops::Range<usize> = RECORDED_DIM + POSE_DIM..RECORDED_DIM + 2 * POSE_DIM;
+
+/// The input positions `inputs` removes (held at 0), see [`PolicyInputs`].
+pub fn removed_inputs(inputs: PolicyInputs) -> Vec<std::ops::Range<usize>> {
+    match inputs {
+        PolicyInputs::All => vec![],
+        PolicyInputs::NoDesignParams => vec![WALL_PARAMS_INPUT, TARGET_FROM_TCP_INPUT],
+        PolicyInputs::NoDesign => vec![WALL_PARAMS_INPUT, TARGET_POSE_INPUT, TARGET_FROM_TCP_INPUT],
+    }
+}
+
 /// The length unit of the target position seen from the TCP.
 pub const RELATIVE_UNIT_M: f64 = 0.2;
 /// A joint's state input is scaled by at least this many radians. A joint the
@@ -615,9 +631,30 @@ impl TrainingData {
         self.meta.as_ref().context("this data has no dataset metadata (it is synthetic)")
     }
 
-    /// The tasks of one partition.
+    /// The tasks of one of the dataset's partitions.
     pub fn tasks_in(&self, split: Split) -> Vec<&TaskData> {
         self.tasks.iter().filter(|t| t.split == split).collect()
+    }
+
+    /// The tasks of a partition under a run's protocol. Without a held-out
+    /// class, the dataset's partitions. With `holdout` = C: train and
+    /// validation are the dataset's train and validation tasks of the other
+    /// classes, and test is **every** task of class C (train, validation and
+    /// test tasks alike), so nothing of C is seen in training; the dataset's
+    /// test tasks of the other classes are in no partition. The partition is a
+    /// function of the dataset alone, in task order.
+    pub fn partition(&self, split: Split, holdout: Option<DesignClass>) -> Vec<&TaskData> {
+        match holdout {
+            None => self.tasks_in(split),
+            Some(c) => self
+                .tasks
+                .iter()
+                .filter(|t| match split {
+                    Split::Test => t.design_class == c,
+                    _ => t.split == split && t.design_class != c,
+                })
+                .collect(),
+        }
     }
 
     /// Sample `support` and `query` disjoint trajectories of a task and

@@ -22,15 +22,16 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use bricklay_schema::kinematics::Joints;
 use bricklay_schema::meta::Tolerance;
-use bricklay_schema::Split;
+use bricklay_schema::{DesignClass, Split};
 use candle_core::{DType, Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use crate::config::Mode;
+use crate::config::{Mode, PolicyInputs};
 use crate::data::{input_scaling_name, Pick, TaskData, TrainingData, CHANNELS, INPUT_SCALING, LOW_DIM};
 use crate::files::write_atomic;
 use crate::fk::TensorFk;
+use crate::interval::{task_bootstrap, Interval};
 use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::model::Policy;
@@ -78,6 +79,12 @@ pub struct EvalOptions {
     pub out: Option<PathBuf>,
     pub cache_dir: Option<PathBuf>,
     pub progress: bool,
+    /// The protocol the caller expects the checkpoint to have been trained
+    /// under (`--holdout-class`: a class, or `Some(None)` for none); another
+    /// one is refused. `None`: the checkpoint's own.
+    pub expect_holdout: Option<Option<DesignClass>>,
+    /// Likewise for the policy's inputs (`--policy-inputs`).
+    pub expect_inputs: Option<PolicyInputs>,
 }
 
 /// Summary of a distribution.
@@ -123,6 +130,9 @@ pub struct SettingScore {
     pub yaw_deg: f64,
     /// Mean over tasks of the per-task success factor.
     pub mean_success: f64,
+    /// Its 95 % task-level bootstrap interval ([`crate::interval`]).
+    #[serde(default)]
+    pub interval_95: Option<Interval>,
     /// Errors of the placements that happened (TCP at release, or the settled brick).
     pub placement_errors: ErrorSummary,
     /// How the rollouts ended: (ending, count).
@@ -154,6 +164,20 @@ pub struct PolicyResult {
     pub tasks: Vec<TaskResult>,
 }
 
+/// The difference of two policies' mean success at one setting, on the same
+/// tasks, shots and rollouts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PairedDifference {
+    /// `policy − versus`.
+    pub policy: String,
+    pub versus: String,
+    pub tolerance: String,
+    pub mean_difference: f64,
+    /// The 95 % task-level bootstrap interval of the mean per-task difference.
+    pub interval_95: Option<Interval>,
+    pub tasks: usize,
+}
+
 /// The checkpoint evaluated.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointRef {
@@ -163,6 +187,9 @@ pub struct CheckpointRef {
     pub dataset_content_hash: String,
     pub inner_steps: usize,
     pub inner_lr: f64,
+    /// The protocol it was trained under ([`crate::config::TrainConfig::protocol`]).
+    #[serde(default)]
+    pub protocol: String,
 }
 
 /// `eval.json`.
@@ -180,7 +207,13 @@ pub struct EvalReport {
     pub checkpoint: CheckpointRef,
     pub baseline: Option<CheckpointRef>,
     pub tolerances: Vec<Tolerance>,
+    /// How the intervals were computed.
+    #[serde(default)]
+    pub interval_method: String,
     pub policies: Vec<PolicyResult>,
+    /// The first policy (the adapted one) minus each other learnt policy.
+    #[serde(default)]
+    pub paired: Vec<PairedDifference>,
     pub warnings: Vec<String>,
 }
 
@@ -289,6 +322,7 @@ fn checkpoint_ref(m: &CheckpointMeta) -> CheckpointRef {
         dataset_content_hash: m.dataset_content_hash.clone(),
         inner_steps: m.config.inner_steps,
         inner_lr: m.config.inner_lr,
+        protocol: m.config.protocol(),
     }
 }
 
@@ -318,10 +352,29 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         }
     };
     let main_meta = read_checkpoint_meta(&opts.run, epoch_of(&opts.run)?)?;
+    check_protocol(opts, &main_meta)?;
+    if let Some(run) = &opts.baseline {
+        let b = read_checkpoint_meta(run, epoch_of(run)?)?;
+        if b.config.protocol() != main_meta.config.protocol() {
+            bail!(
+                "--baseline {}: trained under {}, but --run {} under {}: a comparison needs one protocol",
+                run.display(),
+                b.config.protocol(),
+                opts.run.display(),
+                main_meta.config.protocol()
+            );
+        }
+    }
     let data = TrainingData::load(&opts.dataset, main_meta.config.image_downscale, opts.cache_dir.as_deref())?;
-    let tasks = data.tasks_in(opts.split);
+    let holdout = main_meta.config.holdout_class;
+    let tasks = data.partition(opts.split, holdout);
     if tasks.is_empty() {
-        bail!("dataset {}: the {} partition has no tasks", opts.dataset.display(), opts.split);
+        bail!(
+            "dataset {}: the {} partition has no tasks under the run's protocol ({})",
+            opts.dataset.display(),
+            opts.split,
+            main_meta.config.protocol()
+        );
     }
     for t in &tasks {
         if t.episodes.len() <= opts.shots {
@@ -448,12 +501,69 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         dataset_version: data.dataset_version.clone(),
         checkpoint: checkpoint_ref(&main.meta),
         baseline: baseline.as_ref().map(|b| checkpoint_ref(&b.meta)),
+        paired: paired_differences(&results, &tolerances),
         tolerances,
+        interval_method: INTERVAL_METHOD.into(),
         policies: results,
         warnings,
     };
     write_outputs(&out, &report)?;
     Ok(report)
+}
+
+/// What `interval_95` means in a report.
+pub const INTERVAL_METHOD: &str = "95 % task-level percentile bootstrap of the mean over tasks (tasks resampled \
+     with replacement, 2000 resamples, fixed seed); paired differences resample the per-task differences";
+
+/// Refuse a checkpoint trained under another protocol than the caller expects.
+fn check_protocol(opts: &EvalOptions, meta: &CheckpointMeta) -> Result<()> {
+    let sidecar = crate::train::checkpoint_paths(&opts.run, meta.epoch).1;
+    let name = |c: Option<DesignClass>| c.map_or("none", |c| c.as_str());
+    if let Some(want) = opts.expect_holdout {
+        if want != meta.config.holdout_class {
+            bail!(
+                "{}: the checkpoint was trained with holdout_class = {}; --holdout-class asks for {} \
+                 (evaluate it under its own protocol, or train a run with holdout_class = {})",
+                sidecar.display(),
+                name(meta.config.holdout_class),
+                name(want),
+                name(want)
+            );
+        }
+    }
+    if let Some(want) = opts.expect_inputs {
+        if want != meta.config.policy.inputs {
+            bail!(
+                "{}: the checkpoint was trained with policy.inputs = {}; --policy-inputs asks for {}",
+                sidecar.display(),
+                meta.config.policy.inputs.as_str(),
+                want.as_str()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The first learnt policy minus each other learnt policy (not the expert),
+/// per setting, on the same tasks.
+fn paired_differences(results: &[PolicyResult], tolerances: &[Tolerance]) -> Vec<PairedDifference> {
+    let learnt: Vec<&PolicyResult> = results.iter().filter(|p| p.name != "expert").collect();
+    let Some((first, others)) = learnt.split_first() else { return Vec::new() };
+    let mut out = Vec::new();
+    for other in others {
+        for (s, tol) in tolerances.iter().enumerate() {
+            let d: Vec<f64> = first.tasks.iter().zip(&other.tasks).map(|(a, b)| a.success[s] - b.success[s]).collect();
+            out.push(PairedDifference {
+                policy: first.name.clone(),
+                versus: other.name.clone(),
+                tolerance: tol.name.clone(),
+                mean_difference: d.iter().sum::<f64>() / d.len().max(1) as f64,
+                interval_95: task_bootstrap(&d),
+                tasks: d.len(),
+            });
+        }
+    }
+    out
 }
 
 fn run_rollouts(
@@ -492,11 +602,13 @@ fn summarise(name: &str, description: &str, tolerances: &[Tolerance], tasks: Vec
                 }
             }
             endings.sort();
+            let per_task: Vec<f64> = tasks.iter().map(|t| t.success[s]).collect();
             SettingScore {
                 tolerance: tol.name.clone(),
                 position_mm: tol.position_mm,
                 yaw_deg: tol.yaw_deg,
-                mean_success: tasks.iter().map(|t| t.success[s]).sum::<f64>() / tasks.len() as f64,
+                mean_success: per_task.iter().sum::<f64>() / tasks.len() as f64,
+                interval_95: task_bootstrap(&per_task),
                 placement_errors: errors(rollouts.iter().filter_map(|r| r.settings[s].error).collect()),
                 endings,
             }
@@ -526,6 +638,23 @@ fn pct(v: f64) -> String {
     format!("{:.1} %", 100.0 * v)
 }
 
+/// A mean with its interval: `81.0 % [72.0, 89.0]`.
+pub fn pct_interval(v: f64, i: &Option<Interval>) -> String {
+    match i {
+        Some(i) => format!("{} [{:.1}, {:.1}]", pct(v), 100.0 * i.low, 100.0 * i.high),
+        None => pct(v),
+    }
+}
+
+/// A difference in points with its interval: `+4.0 [−2.0, +10.0]`.
+pub fn points_interval(v: f64, i: &Option<Interval>) -> String {
+    let p = |x: f64| format!("{:+.1}", 100.0 * x);
+    match i {
+        Some(i) => format!("{} [{}, {}]", p(v), p(i.low), p(i.high)),
+        None => p(v),
+    }
+}
+
 fn dist(d: &Option<Distribution>) -> String {
     match d {
         Some(d) => format!("{:.1} / {:.1}", d.median, d.p90),
@@ -537,12 +666,13 @@ fn dist(d: &Option<Distribution>) -> String {
 pub fn markdown(r: &EvalReport) -> String {
     let mut s = format!(
         "# Evaluation: {} on the {} partition\n\n\
-         Checkpoint epoch {} ({:?}, seed {}), {} shots, {} rollouts per task, seed {}; dataset {} (content hash {}).\n\n",
+         Checkpoint epoch {} ({:?}, seed {}; {}), {} shots, {} rollouts per task, seed {}; dataset {} (content hash {}).\n\n",
         r.mode.as_str(),
         r.split,
         r.checkpoint.epoch,
         r.checkpoint.mode,
         r.checkpoint.seed,
+        r.checkpoint.protocol,
         r.shots,
         r.rollouts,
         r.seed,
@@ -551,11 +681,39 @@ pub fn markdown(r: &EvalReport) -> String {
     );
     let head: Vec<String> =
         r.tolerances.iter().map(|t| format!("{} ({} mm / {}°)", t.name, t.position_mm, t.yaw_deg)).collect();
-    s += "## Success (mean over tasks of the fraction of rollouts placed)\n\n";
+    let tasks = r.policies.first().map_or(0, |p| p.tasks.len());
+    s += &format!(
+        "## Success (mean over {tasks} tasks of the fraction of rollouts placed, [95 % interval])\n\n\
+         Intervals: {}.\n\n",
+        r.interval_method
+    );
     s += &format!("| policy | {} |\n|---|{}\n", head.join(" | "), "---|".repeat(head.len()));
     for p in &r.policies {
-        let v: Vec<String> = p.settings.iter().map(|x| pct(x.mean_success)).collect();
+        let v: Vec<String> = p.settings.iter().map(|x| pct_interval(x.mean_success, &x.interval_95)).collect();
         s += &format!("| {} | {} |\n", p.name, v.join(" | "));
+    }
+    if !r.paired.is_empty() {
+        s += "\n## Paired differences (points, same tasks, shots and rollouts, [95 % interval])\n\n";
+        s += &format!("| difference | {} |\n|---|{}\n", head.join(" | "), "---|".repeat(head.len()));
+        let mut pairs: Vec<(&str, &str)> = Vec::new();
+        for d in &r.paired {
+            if !pairs.contains(&(d.policy.as_str(), d.versus.as_str())) {
+                pairs.push((&d.policy, &d.versus));
+            }
+        }
+        for (a, b) in pairs {
+            let v: Vec<String> = r
+                .tolerances
+                .iter()
+                .map(|t| {
+                    r.paired
+                        .iter()
+                        .find(|d| d.policy == a && d.versus == b && d.tolerance == t.name)
+                        .map_or("–".into(), |d| points_interval(d.mean_difference, &d.interval_95))
+                })
+                .collect();
+            s += &format!("| {a} − {b} | {} |\n", v.join(" | "));
+        }
     }
     s += "\n## Errors (median / 90th percentile)\n\n";
     s += "Closest approach: the TCP's smallest distance to the target while holding the brick, and its yaw \

@@ -49,6 +49,7 @@
 //! (every parallel reduction is split and summed in an order fixed by the
 //! shapes; tested for 1 and 3 threads).
 
+pub mod aggregate;
 pub mod bench;
 pub mod config;
 pub mod conv;
@@ -56,6 +57,7 @@ pub mod data;
 pub mod eval;
 mod files;
 pub mod fk;
+pub mod interval;
 pub mod loss;
 pub mod maml;
 pub mod model;

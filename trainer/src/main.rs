@@ -10,6 +10,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use bricklay_schema::{Dataset, DesignClass, Split};
+use bricklay_trainer::config::PolicyInputs;
 use bricklay_trainer::{EvalOptions, LoopMode, SearchSpace, TrainConfig, TrainOptions, TuneOptions};
 use clap::{Parser, Subcommand};
 
@@ -91,6 +92,24 @@ enum Command {
         /// Decoded-frame cache folder (as for train).
         #[arg(long)]
         cache_dir: Option<PathBuf>,
+        /// Require the run to have been trained with this held-out design class
+        /// (`none`: the dataset's own partitions); refuse it otherwise.
+        #[arg(long, value_parser = parse_holdout)]
+        holdout_class: Option<HoldoutArg>,
+        /// Require the run's policy inputs (all, no-design-params, no-design); refuse it otherwise.
+        #[arg(long, value_parser = parse_inputs)]
+        policy_inputs: Option<PolicyInputs>,
+    },
+    /// Aggregate the eval.json of several training seeds of one config: per policy
+    /// and setting the mean over seeds, each seed's value and a 95 % t interval;
+    /// writes OUT/aggregate.json and OUT/aggregate.md.
+    Aggregate {
+        /// The eval.json files, one per seed.
+        #[arg(required = true)]
+        reports: Vec<PathBuf>,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Hyper-parameter search over Table 1's ranges (meta-batch, inner steps, inner and
     /// outer learning rate, first order, pose weights): trains every trial into
@@ -150,6 +169,34 @@ fn parse_split(s: &str) -> Result<Split, String> {
         .ok_or_else(|| format!("`{s}` is not a partition (allowed: train, val, test)"))
 }
 
+/// `--holdout-class`: a class, or `none`.
+#[derive(Clone, Copy)]
+struct HoldoutArg(Option<DesignClass>);
+
+fn parse_holdout(s: &str) -> Result<HoldoutArg, String> {
+    if s == "none" {
+        return Ok(HoldoutArg(None));
+    }
+    s.parse::<DesignClass>().map(|c| HoldoutArg(Some(c))).map_err(|_| {
+        let all: Vec<&str> = DesignClass::ALL.iter().map(|c| c.as_str()).collect();
+        format!("`{s}` is not a design class (allowed: none, {})", all.join(", "))
+    })
+}
+
+fn parse_inputs(s: &str) -> Result<PolicyInputs, String> {
+    [PolicyInputs::All, PolicyInputs::NoDesignParams, PolicyInputs::NoDesign]
+        .into_iter()
+        .find(|x| x.as_str() == s)
+        .ok_or_else(|| format!("`{s}` is not a policy input set (allowed: all, no-design-params, no-design)"))
+}
+
+fn aggregate(reports: Vec<PathBuf>, out: PathBuf) -> anyhow::Result<()> {
+    let a = bricklay_trainer::aggregate::write_aggregate(&reports, &out)?;
+    print!("{}", bricklay_trainer::aggregate::markdown(&a));
+    println!("\nreport {} and {}", out.join("aggregate.json").display(), out.join("aggregate.md").display());
+    Ok(())
+}
+
 fn eval(opts: EvalOptions) -> anyhow::Result<()> {
     let out = opts.out.clone().unwrap_or_else(|| opts.run.clone());
     let report = bricklay_trainer::evaluate(&opts)?;
@@ -171,7 +218,7 @@ fn eval(opts: EvalOptions) -> anyhow::Result<()> {
     for p in &report.policies {
         print!("{:<14}", p.name);
         for s in &p.settings {
-            print!(" {:>21.1}%", 100.0 * s.mean_success);
+            print!(" {:>22}", bricklay_trainer::eval::pct_interval(s.mean_success, &s.interval_95));
         }
         println!();
     }
@@ -311,7 +358,22 @@ fn main() -> ExitCode {
         Command::Train { dataset, out, config, epochs, seed, resume, cache_dir, cuda } => {
             train(dataset, out, config, epochs, seed, resume, cache_dir, cuda)
         }
-        Command::Eval { run, dataset, split, mode, shots, rollouts, seed, baseline, epoch, out, cache_dir } => {
+        Command::Aggregate { reports, out } => aggregate(reports, out),
+        Command::Eval {
+            run,
+            dataset,
+            split,
+            mode,
+            shots,
+            rollouts,
+            seed,
+            baseline,
+            epoch,
+            out,
+            cache_dir,
+            holdout_class,
+            policy_inputs,
+        } => {
             let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
             let mode = match mode {
                 ModeArg::OpenLoop => LoopMode::OpenLoop,
@@ -330,6 +392,8 @@ fn main() -> ExitCode {
                 out,
                 cache_dir,
                 progress: true,
+                expect_holdout: holdout_class.map(|h| h.0),
+                expect_inputs: policy_inputs,
             })
         }
         Command::Tune { dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda } => {

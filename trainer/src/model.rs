@@ -25,7 +25,7 @@ use candle_core::{DType, Device, Result, Tensor, D};
 
 use crate::config::{Activation, PolicyConfig};
 use crate::conv::Act;
-use crate::data::{CHANNELS, LOW_DIM};
+use crate::data::{removed_inputs, CHANNELS, LOW_DIM};
 use crate::ops;
 use crate::rng::SplitMix64;
 use crate::trunk;
@@ -197,9 +197,25 @@ impl Policy {
         assert_eq!(p.len(), self.params.len(), "parameter count");
         let x = trunk::trunk(&self.trunk_spec(), images, &p[..trunk::TRUNK_PARAMS])?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
-        let fused = Tensor::cat(&[x.flatten_from(1)?, low_dim.clone()], D::Minus1)?;
+        let fused = Tensor::cat(&[x.flatten_from(1)?, self.seen_inputs(low_dim)?], D::Minus1)?;
         let h = self.act(&linear(&fused, &p[14], &p[15])?)?;
         linear(&h, &p[16], &p[17])
+    }
+
+    /// The low-dimensional inputs the policy sees: those that
+    /// [`PolicyConfig::inputs`] removes are held at 0 (the same tensor when
+    /// it removes none).
+    fn seen_inputs(&self, low_dim: &Tensor) -> Result<Tensor> {
+        let removed = removed_inputs(self.config.inputs);
+        if removed.is_empty() {
+            return Ok(low_dim.clone());
+        }
+        let mut mask = vec![1f32; LOW_DIM];
+        for r in removed {
+            mask[r].fill(0.0);
+        }
+        let mask = Tensor::from_vec(mask, (1, LOW_DIM), &Device::Cpu)?.to_dtype(low_dim.dtype())?;
+        low_dim.broadcast_mul(&mask.to_device(low_dim.device())?)
     }
 
     fn trunk_spec(&self) -> trunk::TrunkSpec {
@@ -236,7 +252,7 @@ impl Policy {
         let x = Self::conv(&x, &p[12], &p[13], 2, act, fused)?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
         // fuse and decode
-        let fused = Tensor::cat(&[x.flatten_from(1)?, low_dim.clone()], D::Minus1)?;
+        let fused = Tensor::cat(&[x.flatten_from(1)?, self.seen_inputs(low_dim)?], D::Minus1)?;
         let h = self.act(&linear(&fused, &p[14], &p[15])?)?;
         linear(&h, &p[16], &p[17])
     }
@@ -294,6 +310,48 @@ mod tests {
                     assert!(norm > 0.0, "{activation:?} {name}: zero gradient");
                     assert!(diff(a, b) <= 1e-10 * (1.0 + norm), "{activation:?} path {path} {name}: gradient");
                 }
+            }
+        }
+    }
+
+    /// A removed input carries no information: changing it changes neither the
+    /// output (on every forward path) nor any gradient; a kept one does.
+    #[test]
+    fn removed_inputs_do_not_reach_the_output() {
+        use crate::config::PolicyInputs;
+        use crate::data::{TARGET_FROM_TCP_INPUT, TARGET_POSE_INPUT, WALL_PARAMS_INPUT};
+        let mut rng = SplitMix64::new(9);
+        let images = (random(&[3, CHANNELS, 14, 27], &mut rng) + 1.0).unwrap();
+        let low = random(&[3, LOW_DIM], &mut rng);
+        let changed = |ranges: &[std::ops::Range<usize>]| {
+            let mut v: Vec<Vec<f64>> = low.to_vec2().unwrap();
+            for row in &mut v {
+                for r in ranges {
+                    row[r.clone()].iter_mut().for_each(|x| *x += 3.0);
+                }
+            }
+            Tensor::new(v, &Device::Cpu).unwrap()
+        };
+        for (inputs, removed, kept) in [
+            (PolicyInputs::NoDesignParams, vec![WALL_PARAMS_INPUT, TARGET_FROM_TCP_INPUT], TARGET_POSE_INPUT),
+            (PolicyInputs::NoDesign, vec![WALL_PARAMS_INPUT, TARGET_POSE_INPUT, TARGET_FROM_TCP_INPUT], 35..41),
+        ] {
+            let config =
+                PolicyConfig { channels: [4, 6, 5, 3], hidden: 9, se_reduction: 2, inputs, ..Default::default() };
+            let policy = Policy::new(&config, 27, 14).unwrap();
+            let p = policy.init(5, DType::F64, &Device::Cpu).unwrap();
+            for path in 0..3 {
+                let y = |low: &Tensor| -> Vec<Vec<f64>> {
+                    match path {
+                        2 => policy.forward_first_order(&p, &images, low),
+                        _ => policy.forward_with(&p, &images, low, path == 1),
+                    }
+                    .unwrap()
+                    .to_vec2()
+                    .unwrap()
+                };
+                assert_eq!(y(&low), y(&changed(&removed)), "{inputs:?} path {path}");
+                assert_ne!(y(&low), y(&changed(std::slice::from_ref(&kept))), "{inputs:?} path {path}");
             }
         }
     }

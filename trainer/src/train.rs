@@ -14,12 +14,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use bricklay_schema::Split;
+use bricklay_schema::{DesignClass, Split};
 use candle_core::{DType, Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ConfigError, Mode, TrainConfig};
+use crate::config::{ConfigError, Mode, TaskSampling, TrainConfig};
 use crate::data::{TaskData, TrainingData};
 use crate::files::{temporary, write_atomic};
 use crate::fk::TensorFk;
@@ -144,9 +144,13 @@ pub fn last_checkpoint_epoch(run: &Path) -> Option<usize> {
 fn check_partitions(data: &TrainingData, cfg: &TrainConfig) -> Result<(), ConfigError> {
     let need = cfg.support + cfg.query;
     for split in [Split::Train, Split::Val] {
-        let tasks = data.tasks_in(split);
+        let tasks = data.partition(split, cfg.holdout_class);
         if tasks.is_empty() {
-            return Err(ConfigError::new(format!("dataset {split} partition"), "0 tasks", "at least 1 task"));
+            return Err(ConfigError::new(
+                format!("dataset {split} partition ({})", cfg.protocol()),
+                "0 tasks",
+                "at least 1 task",
+            ));
         }
         for t in tasks {
             if t.episodes.len() < need {
@@ -159,6 +163,33 @@ fn check_partitions(data: &TrainingData, cfg: &TrainConfig) -> Result<(), Config
         }
     }
     Ok(())
+}
+
+/// The order in which an epoch visits the train tasks (indices into `tasks`;
+/// consecutive runs of `meta_batch` are the meta-batches), see [`TaskSampling`].
+pub fn epoch_order(tasks: &[&TaskData], sampling: TaskSampling, rng: &mut SplitMix64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..tasks.len()).collect();
+    match sampling {
+        TaskSampling::Shuffled => rng.shuffle(&mut order),
+        TaskSampling::ClassBalanced => {
+            let mut classes: Vec<Vec<usize>> = DesignClass::ALL
+                .iter()
+                .map(|&c| (0..tasks.len()).filter(|&k| tasks[k].design_class == c).collect::<Vec<_>>())
+                .filter(|v| !v.is_empty())
+                .collect();
+            for v in &mut classes {
+                rng.shuffle(v);
+                v.reverse(); // dealt from the end
+            }
+            order.clear();
+            while classes.iter().any(|v| !v.is_empty()) {
+                let mut round: Vec<usize> = (0..classes.len()).filter(|&c| !classes[c].is_empty()).collect();
+                rng.shuffle(&mut round);
+                order.extend(round.into_iter().filter_map(|c| classes[c].pop()));
+            }
+        }
+    }
+    order
 }
 
 fn write_metrics(run: &Path, rows: &[EpochMetrics]) -> Result<()> {
@@ -213,7 +244,17 @@ fn save_checkpoint(run: &Path, policy: &Policy, state: &State, meta: &Checkpoint
 pub fn read_checkpoint_meta(run: &Path, epoch: usize) -> Result<CheckpointMeta> {
     let (_, sidecar) = checkpoint_paths(run, epoch);
     let text = std::fs::read_to_string(&sidecar).with_context(|| format!("reading {}", sidecar.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("parsing {}", sidecar.display()))
+    let value: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", sidecar.display()))?;
+    // Checkpoints from before class-balanced meta-batches were trained with all
+    // tasks shuffled together (a missing key would read as today's default).
+    let before_sampling = value.get("config").is_some_and(|c| c.get("task_sampling").is_none());
+    let mut meta: CheckpointMeta =
+        serde_json::from_value(value).with_context(|| format!("parsing {}", sidecar.display()))?;
+    if before_sampling {
+        meta.config.task_sampling = TaskSampling::Shuffled;
+    }
+    Ok(meta)
 }
 
 /// Load a checkpoint's policy parameters, in [`Policy::params`] order.
@@ -421,7 +462,7 @@ pub fn validation_loss(
     let params: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
     let mut vrng = SplitMix64::derive(seed, &[TAG_VAL]);
     let mut val = Vec::new();
-    for t in data.tasks_in(Split::Val) {
+    for t in data.partition(Split::Val, cfg.holdout_class) {
         let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, &mut vrng);
         let (sb, qb) = (data.batch(&s, DType::F32, device)?, data.batch(&q, DType::F32, device)?);
         let adapted = match cfg.mode {
@@ -473,7 +514,7 @@ fn run_epochs(
             State { vars, adam, metrics, epoch: meta.epoch }
         }
     };
-    let train_tasks = data.tasks_in(Split::Train);
+    let train_tasks = data.partition(Split::Train, cfg.holdout_class);
     let steps_per_epoch = train_tasks.len().div_ceil(cfg.meta_batch);
     let remaining = cfg.epochs.saturating_sub(state.epoch);
     let bar =
@@ -487,8 +528,7 @@ fn run_epochs(
     while state.epoch < cfg.epochs {
         let epoch = state.epoch + 1;
         let mut rng = SplitMix64::derive(seed, &[TAG_EPOCH, epoch as u64]);
-        let mut order: Vec<usize> = (0..train_tasks.len()).collect();
-        rng.shuffle(&mut order);
+        let order = epoch_order(&train_tasks, cfg.task_sampling, &mut rng);
         let mut step_losses: Vec<TaskLosses> = Vec::new();
         let mut meta_losses = Vec::new();
         let mut grad_norms = Vec::new();
@@ -563,6 +603,54 @@ fn run_epochs(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn tasks_of(classes: &[DesignClass]) -> Vec<TaskData> {
+        classes
+            .iter()
+            .enumerate()
+            .map(|(k, &design_class)| TaskData {
+                task_index: k as u64,
+                split: Split::Train,
+                design_class,
+                params: [0.0; 8],
+                episodes: vec![],
+            })
+            .collect()
+    }
+
+    /// Class-balanced: every task once per epoch, and each round of five
+    /// holds one task of each class; shuffled: today's order, one shuffle of
+    /// all tasks.
+    #[test]
+    fn class_balanced_epochs_deal_one_task_of_each_class_in_turn() {
+        // 30 tasks, 6 per class, listed class by class (as a stratified split
+        // need not list them).
+        let classes: Vec<DesignClass> = DesignClass::ALL.iter().flat_map(|&c| [c; 6]).collect();
+        let tasks = tasks_of(&classes);
+        let refs: Vec<&TaskData> = tasks.iter().collect();
+        for seed in 0..20 {
+            let mut rng = SplitMix64::derive(seed, &[1]);
+            let order = epoch_order(&refs, TaskSampling::ClassBalanced, &mut rng);
+            let mut sorted = order.clone();
+            sorted.sort_unstable();
+            assert_eq!(sorted, (0..30).collect::<Vec<_>>(), "every task once");
+            for round in order.chunks(5) {
+                let mut c: Vec<DesignClass> = round.iter().map(|&k| tasks[k].design_class).collect();
+                c.sort();
+                assert_eq!(c, DesignClass::ALL.to_vec(), "seed {seed}: {order:?}");
+            }
+            let mut rng = SplitMix64::derive(seed, &[1]);
+            let mut shuffled: Vec<usize> = (0..30).collect();
+            SplitMix64::derive(seed, &[1]).shuffle(&mut shuffled);
+            assert_eq!(epoch_order(&refs, TaskSampling::Shuffled, &mut rng), shuffled);
+        }
+        // Uneven classes: the smaller ones run out and the rest go on in turn.
+        let tasks = tasks_of(&[DesignClass::Wave, DesignClass::Wave, DesignClass::Wave, DesignClass::Straight]);
+        let refs: Vec<&TaskData> = tasks.iter().collect();
+        let order = epoch_order(&refs, TaskSampling::ClassBalanced, &mut SplitMix64::new(4));
+        assert_eq!(order.len(), 4);
+        assert!(order[..2].contains(&3), "{order:?}: the straight task is in the first round");
+    }
 
     /// A diverged epoch's NaN losses are written as null and read back as NaN
     /// (serde_json refuses to read null into an f32 by itself); finite values

@@ -48,6 +48,8 @@ fn opts(run: &Path, out: &Path, mode: LoopMode, cache: &Path) -> EvalOptions {
         out: Some(out.to_path_buf()),
         cache_dir: Some(cache.to_path_buf()),
         progress: false,
+        expect_holdout: None,
+        expect_inputs: None,
     }
 }
 
@@ -99,7 +101,11 @@ fn open_loop_report_is_reproducible_and_complete() {
         }
     }
     let md = std::fs::read_to_string(a.join("eval.md")).unwrap();
-    assert!(md.contains("strict (42.5 mm / 3.5°)") && md.contains("| expert | 100.0 % | 100.0 % | 100.0 % |"), "{md}");
+    assert!(
+        md.contains("strict (42.5 mm / 3.5°)")
+            && md.contains("| expert | 100.0 % [100.0, 100.0] | 100.0 % [100.0, 100.0] | 100.0 % [100.0, 100.0] |"),
+        "{md}"
+    );
     for png in ["eval-success.png", "eval-errors.png"] {
         assert!(image::open(a.join(png)).unwrap().width() > 100, "{png}");
     }

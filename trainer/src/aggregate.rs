@@ -1,0 +1,301 @@
+//! Results over several training seeds: `trainer aggregate` reads the
+//! `eval.json` of N runs of one config (trained with different seeds,
+//! evaluated alike) and reports, per policy and tolerance setting, the mean
+//! over seeds, each seed's value and a 95 % Student's t interval over seeds
+//! (the seeds are independent replicates; the tasks, shots and rollouts are
+//! the same in every one), and the same for the paired differences.
+//!
+//! The reports must describe one experiment: same dataset, partition, loop
+//! mode, shots, rollouts, tolerance settings, protocol and policies; anything
+//! else is refused naming the file and both values. The output depends only on
+//! the reports and their order: the same inputs give the same bytes.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::eval::{pct_interval, points_interval, EvalReport, LoopMode};
+use crate::files::write_atomic;
+use crate::interval::{t_interval, Interval};
+
+/// One seed's run in an aggregate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AggregateRun {
+    /// The `eval.json` as named on the command line.
+    pub report: String,
+    pub seed: u64,
+    pub epoch: usize,
+}
+
+/// One value over seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OverSeeds {
+    pub mean: f64,
+    /// In the order of [`SeedAggregate::runs`].
+    pub per_seed: Vec<f64>,
+    /// 95 % t interval of the mean over seeds (none for one seed).
+    pub interval_95: Option<Interval>,
+}
+
+impl OverSeeds {
+    fn of(per_seed: Vec<f64>) -> Self {
+        Self {
+            mean: per_seed.iter().sum::<f64>() / per_seed.len() as f64,
+            interval_95: t_interval(&per_seed),
+            per_seed,
+        }
+    }
+}
+
+/// A policy's success at one setting over seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AggregateSetting {
+    pub tolerance: String,
+    pub success: OverSeeds,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AggregatePolicy {
+    pub name: String,
+    pub settings: Vec<AggregateSetting>,
+}
+
+/// A paired difference over seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AggregatePaired {
+    pub policy: String,
+    pub versus: String,
+    pub tolerance: String,
+    pub difference: OverSeeds,
+}
+
+/// `aggregate.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeedAggregate {
+    pub format: String,
+    pub format_version: u32,
+    pub mode: LoopMode,
+    pub split: String,
+    pub shots: usize,
+    pub rollouts: usize,
+    pub tasks: usize,
+    pub protocol: String,
+    pub dataset_content_hash: String,
+    pub interval_method: String,
+    pub runs: Vec<AggregateRun>,
+    pub policies: Vec<AggregatePolicy>,
+    pub paired: Vec<AggregatePaired>,
+}
+
+/// What `interval_95` means in an aggregate.
+pub const SEED_INTERVAL_METHOD: &str =
+    "95 % Student's t interval of the mean over training seeds (mean ± t(0.975, n−1) · s / √n)";
+
+fn read_report(path: &Path) -> Result<EvalReport> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not an eval.json of this trainer", path.display()))
+}
+
+/// Refuse `r` (read from `path`) unless it describes the same experiment as `first`.
+fn check_same(first: &EvalReport, r: &EvalReport, first_path: &Path, path: &Path) -> Result<()> {
+    let names = |r: &EvalReport| r.policies.iter().map(|p| p.name.clone()).collect::<Vec<_>>().join(", ");
+    let tolerances = |r: &EvalReport| {
+        r.tolerances
+            .iter()
+            .map(|t| format!("{} {}/{}", t.name, t.position_mm, t.yaw_deg))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let tasks = |r: &EvalReport| {
+        r.policies.first().map(|p| p.tasks.iter().map(|t| t.task_index.to_string()).collect::<Vec<_>>().join(","))
+    };
+    let fields: [(&str, String, String); 9] = [
+        ("mode", first.mode.as_str().into(), r.mode.as_str().into()),
+        ("split", first.split.to_string(), r.split.to_string()),
+        ("shots", first.shots.to_string(), r.shots.to_string()),
+        ("rollouts", first.rollouts.to_string(), r.rollouts.to_string()),
+        ("tolerances", tolerances(first), tolerances(r)),
+        ("protocol", first.checkpoint.protocol.clone(), r.checkpoint.protocol.clone()),
+        ("dataset_content_hash", first.dataset_content_hash.clone(), r.dataset_content_hash.clone()),
+        ("policies", names(first), names(r)),
+        ("tasks", tasks(first).unwrap_or_default(), tasks(r).unwrap_or_default()),
+    ];
+    for (field, a, b) in fields {
+        if a != b {
+            bail!(
+                "{}: `{field}` is {b}, but {} has {a}: an aggregate is over seeds of one experiment",
+                path.display(),
+                first_path.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Aggregate the reports at `paths` (in that order).
+pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
+    let Some(first_path) = paths.first() else { bail!("aggregate: give at least one eval.json") };
+    let reports = paths.iter().map(|p| read_report(p)).collect::<Result<Vec<_>>>()?;
+    let first = &reports[0];
+    for (r, p) in reports.iter().zip(paths).skip(1) {
+        check_same(first, r, first_path, p)?;
+    }
+    let policies = first
+        .policies
+        .iter()
+        .enumerate()
+        .map(|(i, p)| AggregatePolicy {
+            name: p.name.clone(),
+            settings: p
+                .settings
+                .iter()
+                .enumerate()
+                .map(|(s, x)| AggregateSetting {
+                    tolerance: x.tolerance.clone(),
+                    success: OverSeeds::of(reports.iter().map(|r| r.policies[i].settings[s].mean_success).collect()),
+                })
+                .collect(),
+        })
+        .collect();
+    let paired = first
+        .paired
+        .iter()
+        .map(|d| {
+            let per_seed = reports
+                .iter()
+                .zip(paths)
+                .map(|(r, p)| {
+                    r.paired
+                        .iter()
+                        .find(|x| x.policy == d.policy && x.versus == d.versus && x.tolerance == d.tolerance)
+                        .map(|x| x.mean_difference)
+                        .with_context(|| {
+                            format!(
+                                "{}: no paired difference {} − {} at {}",
+                                p.display(),
+                                d.policy,
+                                d.versus,
+                                d.tolerance
+                            )
+                        })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            Ok(AggregatePaired {
+                policy: d.policy.clone(),
+                versus: d.versus.clone(),
+                tolerance: d.tolerance.clone(),
+                difference: OverSeeds::of(per_seed),
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(SeedAggregate {
+        format: "bricklay-trainer seed aggregate".into(),
+        format_version: 1,
+        mode: first.mode,
+        split: first.split.to_string(),
+        shots: first.shots,
+        rollouts: first.rollouts,
+        tasks: first.policies.first().map_or(0, |p| p.tasks.len()),
+        protocol: first.checkpoint.protocol.clone(),
+        dataset_content_hash: first.dataset_content_hash.clone(),
+        interval_method: SEED_INTERVAL_METHOD.into(),
+        runs: reports
+            .iter()
+            .zip(paths)
+            .map(|(r, p)| AggregateRun {
+                report: p.display().to_string(),
+                seed: r.checkpoint.seed,
+                epoch: r.checkpoint.epoch,
+            })
+            .collect(),
+        policies,
+        paired,
+    })
+}
+
+/// `aggregate.md`.
+pub fn markdown(a: &SeedAggregate) -> String {
+    let seeds: Vec<String> = a.runs.iter().map(|r| r.seed.to_string()).collect();
+    let mut s = format!(
+        "# {} seeds: {} on the {} partition\n\n\
+         Training seeds {} (checkpoint epochs {}); {} tasks, {} shots, {} rollouts per task; {}; dataset content \
+         hash {}.\n\nMean over seeds [{}]; per seed in the order {}.\n\n",
+        a.runs.len(),
+        a.mode.as_str(),
+        a.split,
+        seeds.join(", "),
+        a.runs.iter().map(|r| r.epoch.to_string()).collect::<Vec<_>>().join(", "),
+        a.tasks,
+        a.shots,
+        a.rollouts,
+        a.protocol,
+        &a.dataset_content_hash[..a.dataset_content_hash.len().min(16)],
+        a.interval_method,
+        seeds.join(", "),
+    );
+    let tolerances: Vec<&str> =
+        a.policies.first().map(|p| p.settings.iter().map(|x| x.tolerance.as_str()).collect()).unwrap_or_default();
+    let per_seed = |v: &[f64], points: bool| {
+        v.iter()
+            .map(|x| if points { format!("{:+.1}", 100.0 * x) } else { format!("{:.1}", 100.0 * x) })
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    s += &format!("## Success\n\n| policy | {} |\n|---|{}\n", tolerances.join(" | "), "---|".repeat(tolerances.len()));
+    for p in &a.policies {
+        let v: Vec<String> = p
+            .settings
+            .iter()
+            .map(|x| {
+                format!(
+                    "{} ({})",
+                    pct_interval(x.success.mean, &x.success.interval_95),
+                    per_seed(&x.success.per_seed, false)
+                )
+            })
+            .collect();
+        s += &format!("| {} | {} |\n", p.name, v.join(" | "));
+    }
+    if !a.paired.is_empty() {
+        s += &format!(
+            "\n## Paired differences (points)\n\n| difference | {} |\n|---|{}\n",
+            tolerances.join(" | "),
+            "---|".repeat(tolerances.len())
+        );
+        let mut pairs: Vec<(&str, &str)> = Vec::new();
+        for d in &a.paired {
+            if !pairs.contains(&(d.policy.as_str(), d.versus.as_str())) {
+                pairs.push((&d.policy, &d.versus));
+            }
+        }
+        for (x, y) in pairs {
+            let v: Vec<String> = tolerances
+                .iter()
+                .map(|t| {
+                    a.paired.iter().find(|d| d.policy == x && d.versus == y && d.tolerance == *t).map_or(
+                        "–".into(),
+                        |d| {
+                            format!(
+                                "{} ({})",
+                                points_interval(d.difference.mean, &d.difference.interval_95),
+                                per_seed(&d.difference.per_seed, true)
+                            )
+                        },
+                    )
+                })
+                .collect();
+            s += &format!("| {x} − {y} | {} |\n", v.join(" | "));
+        }
+    }
+    s
+}
+
+/// Aggregate `paths` and write `out/aggregate.json` and `out/aggregate.md`.
+pub fn write_aggregate(paths: &[PathBuf], out: &Path) -> Result<SeedAggregate> {
+    let a = aggregate(paths)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_atomic(&out.join("aggregate.json"), (serde_json::to_string_pretty(&a)? + "\n").as_bytes())?;
+    write_atomic(&out.join("aggregate.md"), markdown(&a).as_bytes())?;
+    Ok(a)
+}

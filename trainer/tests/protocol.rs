@@ -1,0 +1,171 @@
+//! The evaluation protocols on the committed sample (5 tasks, one per class:
+//! three train, one validation, one test): the held-out-class partition, the
+//! refusal of a checkpoint trained under another protocol, the intervals and
+//! paired differences of a report, and the aggregate over seeds.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use bricklay_schema::{DesignClass, Split};
+use bricklay_trainer::aggregate::{aggregate, write_aggregate};
+use bricklay_trainer::config::{Mode, PolicyInputs};
+use bricklay_trainer::eval::{evaluate, EvalOptions, EvalReport, LoopMode};
+use bricklay_trainer::{train, TrainConfig, TrainOptions, TrainingData};
+
+use common::{sample, small};
+
+fn train_run(dir: &Path, name: &str, config: TrainConfig, seed: u64) -> PathBuf {
+    let run = dir.join(name);
+    train(&TrainOptions {
+        dataset: sample(),
+        out: run.clone(),
+        config,
+        seed,
+        resume: false,
+        cache_dir: Some(dir.join("cache")),
+        progress: false,
+        cuda: false,
+    })
+    .unwrap();
+    run
+}
+
+fn eval_opts(run: &Path, out: &Path, cache: &Path) -> EvalOptions {
+    EvalOptions {
+        run: run.to_path_buf(),
+        dataset: sample(),
+        split: Split::Test,
+        mode: LoopMode::OpenLoop,
+        shots: 2,
+        rollouts: 2,
+        seed: 5,
+        baseline: None,
+        epoch: None,
+        out: Some(out.to_path_buf()),
+        cache_dir: Some(cache.to_path_buf()),
+        progress: false,
+        expect_holdout: None,
+        expect_inputs: None,
+    }
+}
+
+/// The class of the sample's first train task, held out below.
+fn a_train_class(data: &TrainingData) -> DesignClass {
+    data.tasks_in(Split::Train)[0].design_class
+}
+
+#[test]
+fn a_held_out_class_is_in_no_train_or_validation_task_and_is_the_whole_test_partition() {
+    let data = TrainingData::load(&sample(), 4, None).unwrap();
+    for class in DesignClass::ALL {
+        for split in [Split::Train, Split::Val] {
+            let tasks = data.partition(split, Some(class));
+            assert!(tasks.iter().all(|t| t.design_class != class && t.split == split), "{class:?} {split}");
+            // Every other-class task of the dataset's partition stays in it.
+            let expected = data.tasks_in(split).iter().filter(|t| t.design_class != class).count();
+            assert_eq!(tasks.len(), expected);
+        }
+        let test = data.partition(Split::Test, Some(class));
+        let all_of_class: Vec<u64> =
+            data.tasks.iter().filter(|t| t.design_class == class).map(|t| t.task_index).collect();
+        assert_eq!(test.iter().map(|t| t.task_index).collect::<Vec<_>>(), all_of_class);
+    }
+    // Without a held-out class, the dataset's own partitions.
+    for split in Split::ALL {
+        let a: Vec<u64> = data.partition(split, None).iter().map(|t| t.task_index).collect();
+        let b: Vec<u64> = data.tasks_in(split).iter().map(|t| t.task_index).collect();
+        assert_eq!(a, b);
+    }
+}
+
+#[test]
+fn eval_refuses_a_checkpoint_of_another_protocol_naming_both() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let class = a_train_class(&TrainingData::load(&sample(), 4, None).unwrap());
+    let mut cfg = small(1);
+    cfg.holdout_class = Some(class);
+    cfg.policy.inputs = PolicyInputs::NoDesign;
+    let held = train_run(dir.path(), "held", cfg.clone(), 1);
+    let out = dir.path().join("eval");
+
+    // Under its own protocol: the test partition is every task of the class.
+    let report = evaluate(&eval_opts(&held, &out, &cache)).unwrap();
+    let tasks = &report.policies[0].tasks;
+    assert!(!tasks.is_empty() && tasks.iter().all(|t| t.design_class == class.as_str()));
+    assert!(report.checkpoint.protocol.contains(class.as_str()) && report.checkpoint.protocol.contains("no-design"));
+
+    let e = evaluate(&EvalOptions { expect_holdout: Some(None), ..eval_opts(&held, &out, &cache) }).unwrap_err();
+    let msg = format!("{e:#}");
+    assert!(msg.contains(&format!("holdout_class = {}", class.as_str())) && msg.contains("none"), "{msg}");
+    let e = evaluate(&EvalOptions { expect_inputs: Some(PolicyInputs::All), ..eval_opts(&held, &out, &cache) })
+        .unwrap_err();
+    let msg = format!("{e:#}");
+    assert!(msg.contains("no-design") && msg.contains("all"), "{msg}");
+
+    // A baseline trained under another protocol is refused too.
+    let bc = train_run(dir.path(), "bc", TrainConfig { mode: Mode::MultitaskBc, ..small(1) }, 1);
+    let e = evaluate(&EvalOptions { baseline: Some(bc), ..eval_opts(&held, &out, &cache) }).unwrap_err();
+    let msg = format!("{e:#}");
+    assert!(msg.contains("holdout_class = none") && msg.contains(&format!("holdout_class = {}", class.as_str())));
+}
+
+#[test]
+fn reports_carry_intervals_and_paired_differences_and_aggregate_over_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let run = train_run(dir.path(), "run", small(1), 2);
+    let bc = train_run(dir.path(), "bc", TrainConfig { mode: Mode::MultitaskBc, ..small(1) }, 2);
+    let out = dir.path().join("eval");
+    let report = evaluate(&EvalOptions { baseline: Some(bc), ..eval_opts(&run, &out, &cache) }).unwrap();
+    for p in &report.policies {
+        for s in &p.settings {
+            let i = s.interval_95.unwrap_or_else(|| panic!("{} {}: no interval", p.name, s.tolerance));
+            assert!(i.low <= s.mean_success && s.mean_success <= i.high, "{} {}: {i:?}", p.name, s.tolerance);
+        }
+    }
+    // maml − each other learnt policy, at every setting, from the per-task values.
+    let versus: Vec<&str> = report.paired.iter().map(|d| d.versus.as_str()).collect();
+    let n = report.tolerances.len();
+    assert_eq!(versus.len(), 3 * n, "{versus:?}");
+    for name in ["meta-init", "multitask-bc", "bc-finetuned"] {
+        assert_eq!(versus.iter().filter(|v| **v == name).count(), n);
+    }
+    for d in &report.paired {
+        let p = |name: &str| report.policies.iter().find(|p| p.name == name).unwrap();
+        let s = report.tolerances.iter().position(|t| t.name == d.tolerance).unwrap();
+        let expected = p("maml").settings[s].mean_success - p(&d.versus).settings[s].mean_success;
+        assert!((d.mean_difference - expected).abs() < 1e-12, "{d:?}");
+        assert!(d.interval_95.is_some());
+    }
+    let md = std::fs::read_to_string(out.join("eval.md")).unwrap();
+    assert!(md.contains("maml − meta-init") && md.contains("bootstrap"), "{md}");
+
+    // Two identical seeds aggregate to each of them, with a zero-width interval.
+    let json = out.join("eval.json");
+    let a = aggregate(&[json.clone(), json.clone()]).unwrap();
+    for (p, q) in a.policies.iter().zip(&report.policies) {
+        for (x, y) in p.settings.iter().zip(&q.settings) {
+            assert_eq!(x.success.per_seed, vec![y.mean_success; 2]);
+            assert_eq!(x.success.mean, y.mean_success);
+            let i = x.success.interval_95.unwrap();
+            assert_eq!((i.low, i.high), (y.mean_success, y.mean_success));
+        }
+    }
+    assert_eq!(a.paired.len(), report.paired.len());
+    // Same inputs, same bytes.
+    let (o1, o2) = (dir.path().join("agg1"), dir.path().join("agg2"));
+    write_aggregate(&[json.clone(), json.clone()], &o1).unwrap();
+    write_aggregate(&[json.clone(), json.clone()], &o2).unwrap();
+    assert_eq!(std::fs::read(o1.join("aggregate.json")).unwrap(), std::fs::read(o2.join("aggregate.json")).unwrap());
+    assert!(std::fs::read_to_string(o1.join("aggregate.md")).unwrap().contains("maml − meta-init"));
+
+    // A report of another experiment (other shots) is refused, naming the field and both values.
+    let other: EvalReport = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let other = EvalReport { shots: 3, ..other };
+    let other_path = dir.path().join("other.json");
+    std::fs::write(&other_path, serde_json::to_string(&other).unwrap()).unwrap();
+    let e = aggregate(&[json, other_path]).unwrap_err().to_string();
+    assert!(e.contains("shots") && e.contains('3') && e.contains('2'), "{e}");
+}
