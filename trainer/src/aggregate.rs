@@ -238,7 +238,7 @@ pub fn markdown(a: &SeedAggregate) -> String {
         a.policies.first().map(|p| p.settings.iter().map(|x| x.tolerance.as_str()).collect()).unwrap_or_default();
     let per_seed = |v: &[f64], points: bool| {
         v.iter()
-            .map(|x| if points { format!("{:+.1}", 100.0 * x) } else { format!("{:.1}", 100.0 * x) })
+            .map(|&x| if points { crate::eval::points(x) } else { format!("{:.1}", 100.0 * x) })
             .collect::<Vec<_>>()
             .join(" / ")
     };

@@ -646,9 +646,15 @@ pub fn pct_interval(v: f64, i: &Option<Interval>) -> String {
     }
 }
 
-/// A difference in points with its interval: `+4.0 [−2.0, +10.0]`.
+/// A difference in points, `+4.0` (never `-0.0`: a zero difference prints as `+0.0`).
+pub fn points(v: f64) -> String {
+    let x = 100.0 * v;
+    format!("{:+.1}", if x.abs() < 0.05 { 0.0 } else { x })
+}
+
+/// A difference in points with its interval: `+4.0 [-2.0, +10.0]`.
 pub fn points_interval(v: f64, i: &Option<Interval>) -> String {
-    let p = |x: f64| format!("{:+.1}", 100.0 * x);
+    let p = points;
     match i {
         Some(i) => format!("{} [{}, {}]", p(v), p(i.low), p(i.high)),
         None => p(v),
@@ -741,6 +747,33 @@ pub fn markdown(r: &EvalReport) -> String {
                 .as_ref()
                 .map_or(("–".into(), "–".into()), |c| (dist(&c.position_mm), dist(&c.yaw_deg)));
             s += &format!("| {} | {pos} | {yaw} |\n", p.name);
+        }
+        if let Some(first) = r.tolerances.first() {
+            s += &format!(
+                "\nRollouts that never grasped at the {} setting, by what their closest approach to the pick \
+                 missed ({} mm / {}°):\n\n| policy | never grasped | position only | yaw only | both |\n\
+                 |---|---|---|---|---|\n",
+                first.name, first.position_mm, first.yaw_deg
+            );
+            for p in &r.policies {
+                let missed: Vec<(bool, bool)> = p
+                    .tasks
+                    .iter()
+                    .flat_map(|t| &t.rollouts)
+                    .filter(|o| o.settings.first().is_some_and(|x| x.ending == crate::rollout::Ending::NotGrasped))
+                    .filter_map(|o| o.closest_to_pick)
+                    .map(|c| (c.position_mm > first.position_mm, c.yaw_deg > first.yaw_deg))
+                    .collect();
+                let n = |want: (bool, bool)| missed.iter().filter(|&&m| m == want).count();
+                s += &format!(
+                    "| {} | {} | {} | {} | {} |\n",
+                    p.name,
+                    missed.len(),
+                    n((true, false)),
+                    n((false, true)),
+                    n((true, true))
+                );
+            }
         }
     }
     s += "\n## How rollouts ended\n\nLater than the expert: placements at a frame after the recorded expert's \

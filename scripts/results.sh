@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# The results behind the README, rerun and compared.
+#
+#   scripts/results.sh run   NAME [WORK]   run docs/results/NAME/experiment.sh in WORK
+#                                          (default runs/results/NAME) and copy its result
+#                                          files into docs/results/NAME/
+#   scripts/results.sh check NAME [WORK]   run it again in a fresh WORK and compare with the
+#                                          committed files; exit 1 and list every difference
+#
+# An experiment is a bash file that uses $BIN/dataset-gen, $BIN/trainer and writes
+# under $WORK (it is run from the repository root). Its result files are every
+# eval.json, aggregate.json, aggregate.md and metrics.csv under WORK, kept with their
+# paths relative to WORK. They are compared byte for byte, except the wall-clock
+# column of metrics.csv (seconds_per_meta_step), which is left out of the comparison.
+# Training and evaluation are pure functions of (dataset, config, seed), so a
+# difference means the build changed a result.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+usage() { sed -n '2,9p' "$0" >&2; exit 2; }
+[ $# -ge 2 ] || usage
+action=$1 name=$2
+experiment="docs/results/$name/experiment.sh"
+[ -f "$experiment" ] || { echo "error: $experiment: no such experiment" >&2; exit 2; }
+work=${3:-runs/results/$name}
+
+. scripts/build.sh
+
+result_files() { # the result files under $1, relative to it, sorted
+    (cd "$1" && find . -type f \( -name eval.json -o -name aggregate.json -o -name aggregate.md \
+        -o -name metrics.csv \) | sed 's|^\./||' | LC_ALL=C sort)
+}
+
+without_times() { # metrics.csv without its wall-clock column
+    cut -d, -f1-5,7- "$1"
+}
+
+run_experiment() {
+    mkdir -p "$1"
+    WORK=$1 BIN=$BIN bash "$experiment"
+}
+
+case "$action" in
+run)
+    run_experiment "$work"
+    dest="docs/results/$name"
+    result_files "$work" | while read -r f; do
+        mkdir -p "$dest/$(dirname "$f")"
+        cp "$work/$f" "$dest/$f"
+    done
+    echo "results of $name in $dest ($(result_files "$work" | wc -l) files)"
+    ;;
+check)
+    if [ -e "$work" ]; then
+        echo "error: $work exists; remove it or pass another WORK folder for a fresh run" >&2
+        exit 2
+    fi
+    run_experiment "$work"
+    committed="docs/results/$name"
+    status=0
+    while read -r f; do
+        if [ ! -f "$work/$f" ]; then
+            echo "missing: $f (committed, not produced)"
+            status=1
+        elif [[ $f == */metrics.csv || $f == metrics.csv ]]; then
+            cmp -s <(without_times "$committed/$f") <(without_times "$work/$f") || { echo "differs: $f"; status=1; }
+        else
+            cmp -s "$committed/$f" "$work/$f" || { echo "differs: $f"; status=1; }
+        fi
+    done < <(result_files "$committed")
+    [ $status -eq 0 ] && echo "$name: every committed result reproduced ($(result_files "$committed" | wc -l) files)"
+    exit $status
+    ;;
+*) usage ;;
+esac
