@@ -39,12 +39,12 @@ pub struct OverSeeds {
 }
 
 impl OverSeeds {
-    fn of(per_seed: Vec<f64>) -> Self {
-        Self {
-            mean: per_seed.iter().sum::<f64>() / per_seed.len() as f64,
-            interval_95: t_interval(&per_seed),
-            per_seed,
-        }
+    /// The mean of `per_seed` and its t interval, cut to `[low, high]` (a
+    /// success rate cannot leave [0, 1], a difference of two [−1, 1]).
+    fn of(per_seed: Vec<f64>, (low, high): (f64, f64)) -> Self {
+        let interval_95 =
+            t_interval(&per_seed).map(|i| Interval { low: i.low.clamp(low, high), high: i.high.clamp(low, high) });
+        Self { mean: per_seed.iter().sum::<f64>() / per_seed.len() as f64, interval_95, per_seed }
     }
 }
 
@@ -89,8 +89,8 @@ pub struct SeedAggregate {
 }
 
 /// What `interval_95` means in an aggregate.
-pub const SEED_INTERVAL_METHOD: &str =
-    "95 % Student's t interval of the mean over training seeds (mean ± t(0.975, n−1) · s / √n)";
+pub const SEED_INTERVAL_METHOD: &str = "95 % Student's t interval of the mean over training seeds \
+     (mean ± t(0.975, n−1) · s / √n), cut to [0, 100] % for success rates";
 
 fn read_report(path: &Path) -> Result<EvalReport> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -153,7 +153,10 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
                 .enumerate()
                 .map(|(s, x)| AggregateSetting {
                     tolerance: x.tolerance.clone(),
-                    success: OverSeeds::of(reports.iter().map(|r| r.policies[i].settings[s].mean_success).collect()),
+                    success: OverSeeds::of(
+                        reports.iter().map(|r| r.policies[i].settings[s].mean_success).collect(),
+                        (0.0, 1.0),
+                    ),
                 })
                 .collect(),
         })
@@ -185,7 +188,7 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
                 policy: d.policy.clone(),
                 versus: d.versus.clone(),
                 tolerance: d.tolerance.clone(),
-                difference: OverSeeds::of(per_seed),
+                difference: OverSeeds::of(per_seed, (-1.0, 1.0)),
             })
         })
         .collect::<Result<Vec<_>>>()?;
