@@ -22,11 +22,12 @@ use bricklay_schema::features::{ACTION, DEPTH, EE_POSE, RGB, STATE, TARGET_POSE,
 use bricklay_schema::kinematics::{pose_to_isometry, tcp_pose, Joints};
 use bricklay_schema::meta::BricklayMeta;
 use bricklay_schema::robot::{PoseXyzQuat, RobotDescription};
-use bricklay_schema::{Dataset, DesignClass, Split};
+use bricklay_schema::{paths, Dataset, DesignClass, Split};
 use candle_core::{DType, Device, Tensor};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 
+use crate::files::Temporary;
 use crate::rng::SplitMix64;
 
 /// Width of the low-dimensional input, in this order: the recorded part —
@@ -399,12 +400,73 @@ fn read_cache(path: &Path, hash: &str, w: usize, h: usize, lens: &[(u64, usize)]
     (r.stream_position().ok()? == size).then_some(out)
 }
 
-/// A cache file being written episode by episode (to a temporary name, renamed
-/// by [`CacheWriter::finish`]).
+/// The lock file of a cache file: held by the process that looks for the cache
+/// file and, on a miss, decodes and writes it, so that a second process waits
+/// and then reads the finished file instead of decoding beside it. The (empty)
+/// lock file stays; the kernel releases the lock when its holder ends, however
+/// it ends.
+fn lock_path(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".lock");
+    PathBuf::from(name)
+}
+
+/// Take the lock of cache file `path`, waiting for another process that holds
+/// it. `None` where the file system has no locks (then a second process decodes
+/// on its own, into its own temporary file).
+fn lock_cache(path: &Path) -> Result<Option<File>> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let lock = lock_path(path);
+    let file = File::options()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&lock)
+        .with_context(|| format!("opening {}", lock.display()))?;
+    // Called through the trait: `File` has inherent methods of the same names from Rust 1.89 on.
+    match fs4::FileExt::try_lock(&file) {
+        Ok(()) => Ok(Some(file)),
+        Err(fs4::TryLockError::WouldBlock) => {
+            eprintln!("waiting for another process to finish the frame cache {} ...", path.display());
+            fs4::FileExt::lock(&file).with_context(|| format!("locking {}", lock.display()))?;
+            Ok(Some(file))
+        }
+        Err(fs4::TryLockError::Error(e)) => {
+            eprintln!("warning: cannot lock {} ({e}); not waiting for other processes", lock.display());
+            Ok(None)
+        }
+    }
+}
+
+/// Remove the temporary files of cache file `path` that no process is writing
+/// (left by a process killed while decoding): with the lock held, no other
+/// process writes one.
+fn remove_stale_temporaries(path: &Path) {
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name().and_then(|n| n.to_str())) else {
+        return;
+    };
+    let prefix = format!("{name}.");
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let n = entry.file_name();
+        if n.to_str().is_some_and(|n| n.starts_with(&prefix) && n.ends_with(".tmp")) {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+}
+
+/// A cache file being written episode by episode, under a temporary name of
+/// its own (this process's), removed if it is dropped unfinished (an error or
+/// an interruption) and renamed into place by [`CacheWriter::finish`].
 struct CacheWriter {
     path: PathBuf,
-    tmp: PathBuf,
+    tmp: Temporary,
     out: BufWriter<File>,
+    /// The same file, read from once it is finished (not reopened by name, which
+    /// another process may have replaced meanwhile).
+    file: File,
     /// Where each episode's frames start.
     offsets: Vec<u64>,
     at: u64,
@@ -412,11 +474,22 @@ struct CacheWriter {
 
 impl CacheWriter {
     fn create(path: &Path, hash: &str, w: usize, h: usize, episodes: usize) -> Result<Self> {
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
-        let tmp = path.with_extension("bin.tmp");
-        let file = File::create(&tmp).with_context(|| format!("writing {}", tmp.display()))?;
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let mut name = path.as_os_str().to_owned();
+        name.push(format!(".{}-{n}.tmp", std::process::id()));
+        let path_tmp = PathBuf::from(name);
+        let file = File::options()
+            .read(true)
+            .write(true)
+            .create_new(true)
+            .open(&path_tmp)
+            .with_context(|| format!("writing {}", path_tmp.display()))?;
+        let tmp = Temporary::new(path_tmp);
+        let reader = file.try_clone().with_context(|| format!("writing {}", tmp.path().display()))?;
         let mut out = BufWriter::with_capacity(1 << 20, file);
         let mut header = CACHE_MAGIC.to_vec();
         put(hash.len() as u64, &mut header)?;
@@ -424,12 +497,12 @@ impl CacheWriter {
         for v in [w as u64, h as u64, episodes as u64] {
             put(v, &mut header)?;
         }
-        out.write_all(&header).with_context(|| format!("writing {}", tmp.display()))?;
-        Ok(Self { path: path.to_path_buf(), tmp, out, offsets: Vec::new(), at: header.len() as u64 })
+        out.write_all(&header).with_context(|| format!("writing {}", tmp.path().display()))?;
+        Ok(Self { path: path.to_path_buf(), tmp, out, file: reader, offsets: Vec::new(), at: header.len() as u64 })
     }
 
     fn episode(&mut self, ep: u64, len: usize, pixels: &[u8]) -> Result<()> {
-        let io = |r: std::io::Result<()>| r.with_context(|| format!("writing {}", self.tmp.display()));
+        let io = |r: std::io::Result<()>| r.with_context(|| format!("writing {}", self.tmp.path().display()));
         io(put(ep, &mut self.out))?;
         io(put(len as u64, &mut self.out))?;
         self.offsets.push(self.at + 16);
@@ -439,30 +512,51 @@ impl CacheWriter {
     }
 
     /// Rename into place; the episodes' frames in the finished file.
-    fn finish(self) -> Result<Vec<Frames>> {
-        let file = self
-            .out
-            .into_inner()
-            .map_err(|e| e.into_error())
-            .with_context(|| format!("writing {}", self.tmp.display()))?;
-        file.sync_all().with_context(|| format!("writing {}", self.tmp.display()))?;
-        drop(file);
-        std::fs::rename(&self.tmp, &self.path).with_context(|| format!("writing {}", self.path.display()))?;
-        let file = Arc::new(File::open(&self.path).with_context(|| format!("reading {}", self.path.display()))?);
+    fn finish(mut self) -> Result<Vec<Frames>> {
+        let what = || format!("writing {}", self.tmp.path().display());
+        self.out.flush().with_context(what)?;
+        self.out.get_ref().sync_all().with_context(what)?;
+        self.tmp.commit(&self.path)?;
+        let file = Arc::new(self.file);
         Ok(self.offsets.into_iter().map(|offset| Frames::File { file: file.clone(), offset }).collect())
     }
+}
+
+/// The frame and video files of a dataset's episodes, each once, in order.
+fn files_read(ds: &Dataset) -> Vec<String> {
+    let mut seen = std::collections::HashSet::new();
+    let mut out = Vec::new();
+    for e in &ds.episodes {
+        for f in [
+            paths::data_file(e.data_file),
+            paths::video_file(RGB, e.video_file),
+            paths::video_file(DEPTH, e.video_file),
+        ] {
+            if seen.insert(f.clone()) {
+                out.push(f);
+            }
+        }
+    }
+    out
 }
 
 impl TrainingData {
     /// Open the dataset in `dir` and load every episode, images downscaled by
     /// `downscale`. With `cache_dir`, decoded frames are read from (or written to)
-    /// a cache file named by the dataset's content hash and the image size.
+    /// a cache file named by the dataset's content hash and the image size,
+    /// one process at a time (see `lock_path`). Every file read — and every
+    /// video whose frames the cache holds — is first checked against
+    /// `SHA256SUMS` ([`crate::integrity`]).
     pub fn load(dir: &Path, downscale: usize, cache_dir: Option<&Path>) -> Result<Self> {
         if !dir.is_dir() {
             bail!("--dataset {}: no such dataset folder", dir.display());
         }
+        let listed = crate::integrity::Listed::read(dir)?;
+        let meta_files = [paths::BRICKLAY, paths::INFO, paths::TASKS, paths::EPISODES, paths::STATS];
+        listed.verify(dir, &meta_files.map(String::from))?;
         let ds = Dataset::open(dir).with_context(|| format!("opening dataset {}", dir.display()))?;
-        let content_hash = ds.content_hash()?;
+        listed.verify(dir, &files_read(&ds))?;
+        let content_hash = listed.content_hash;
         let norm = Normaliser::from_dataset(&ds)?;
         let cam = &ds.meta.camera;
         let (full_w, full_h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
@@ -475,7 +569,18 @@ impl TrainingData {
         }
         let lens: Vec<(u64, usize)> = ds.episodes.iter().map(|e| (e.episode_index, e.length as usize)).collect();
         let cache_file = cache_dir.map(|d| cache_path(d, &content_hash, width, height));
+        // Held until the cache file is found or written (see `lock_path`).
+        let mut lock = match &cache_file {
+            Some(p) => lock_cache(p)?,
+            None => None,
+        };
         let cached = cache_file.as_deref().and_then(|p| read_cache(p, &content_hash, width, height, &lens));
+        if cached.is_some() {
+            // A finished cache file is never written again (a new one replaces it by a rename).
+            lock = None;
+        } else if let (Some(p), Some(_)) = (&cache_file, &lock) {
+            remove_stale_temporaries(p);
+        }
         let from_cache = cached.is_some();
         let mut cached = cached.map(|v| v.into_iter());
         let mut writer = match (&cache_file, from_cache) {
@@ -555,6 +660,11 @@ impl TrainingData {
             .progress_chars("=> "),
         );
         for chunk in ds.episodes.chunks(4 * rayon::current_num_threads()) {
+            if crate::stop::requested() {
+                // The cache writer's temporary file goes with it.
+                bar.finish_and_clear();
+                return Err(crate::stop::Interrupted { epoch: 0, last_checkpoint: None }.into());
+            }
             bar.inc(chunk.len() as u64);
             let loaded: Vec<Result<(EpisodeData, Option<Vec<u8>>)>> = chunk.par_iter().map(load_one).collect();
             for one in loaded {
@@ -578,6 +688,7 @@ impl TrainingData {
                 e.pixels = frames;
             }
         }
+        drop(lock);
         let tasks = ds
             .tasks
             .iter()
@@ -754,6 +865,56 @@ impl EpisodeData {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A loader that finds another process writing the cache (holding its lock)
+    /// waits, then reads that process's finished file instead of decoding.
+    #[test]
+    fn a_second_loader_waits_for_the_cache_writer_and_reads_its_file() {
+        let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/sample");
+        let dir = tempfile::tempdir().unwrap();
+        let decoded = TrainingData::load(&sample, 4, None).unwrap();
+        let (hash, w, h) = (&decoded.content_hash, decoded.width, decoded.height);
+        let path = cache_path(dir.path(), hash, w, h);
+        // The first process: holds the lock and writes the cache.
+        let lock = lock_cache(&path).unwrap().expect("this file system has advisory locks");
+        let mut writer = CacheWriter::create(&path, hash, w, h, decoded.episodes.len()).unwrap();
+        let second = std::thread::spawn({
+            let (sample, dir) = (sample.clone(), dir.path().to_path_buf());
+            move || TrainingData::load(&sample, 4, Some(&dir))
+        });
+        std::thread::sleep(std::time::Duration::from_millis(700));
+        assert!(!second.is_finished(), "the second loader waits for the writer");
+        let n = |e: &EpisodeData| e.len * CHANNELS * w * h;
+        for e in &decoded.episodes {
+            writer.episode(e.episode_index, e.len, &e.pixels.to_vec(n(e)).unwrap()).unwrap();
+        }
+        writer.finish().unwrap();
+        drop(lock);
+        let second = second.join().unwrap().unwrap();
+        assert!(second.from_cache, "it reads the finished cache file");
+        for (a, b) in decoded.episodes.iter().zip(&second.episodes) {
+            assert_eq!(a.pixels.to_vec(n(a)).unwrap(), b.pixels.to_vec(n(b)).unwrap());
+        }
+        let names: Vec<String> =
+            std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into()).collect();
+        assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
+    }
+
+    /// A temporary cache file left by a killed writer is removed by the next
+    /// writer (which holds the lock, so nobody else is writing it).
+    #[test]
+    fn a_killed_writers_temporary_file_is_removed_by_the_next_writer() {
+        let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/sample");
+        let dir = tempfile::tempdir().unwrap();
+        let hash = crate::integrity::Listed::read(&sample).unwrap().content_hash;
+        let path = cache_path(dir.path(), &hash, 32, 18);
+        let mut stale = path.as_os_str().to_owned();
+        stale.push(".12345-0.tmp");
+        std::fs::write(&stale, b"partial").unwrap();
+        let data = TrainingData::load(&sample, 4, Some(dir.path())).unwrap();
+        assert!(!data.from_cache && path.is_file());
+        assert!(!Path::new(&stale).exists());
+    }
 
     #[test]
     fn pose_input_is_position_and_two_rotation_columns_whatever_the_quaternion_sign() {
