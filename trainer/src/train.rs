@@ -14,19 +14,20 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use bricklay_schema::Split;
+use bricklay_schema::{checksums, Split};
 use candle_core::{DType, Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, Mode, TrainConfig};
 use crate::data::{TaskData, TrainingData};
-use crate::files::{temporary, write_atomic};
+use crate::files::{temporary, write_atomic, Temporary};
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::{clip_global_norm, with_second_order_grads, Adam, Learner, TaskLosses};
 use crate::model::Policy;
 use crate::rng::SplitMix64;
+use crate::stop::{Diverged, Interrupted};
 
 const TAG_EPOCH: u64 = 0xE90C;
 const TAG_VAL: u64 = 0x7A1;
@@ -113,6 +114,10 @@ pub struct CheckpointMeta {
     pub metrics: Vec<EpochMetrics>,
     /// The tensors file beside this one.
     pub tensors: String,
+    /// The SHA-256 of the tensors file, checked whenever it is loaded. Absent
+    /// in checkpoints from before the field: those load with a warning.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tensors_sha256: Option<String>,
 }
 
 /// What a run did.
@@ -202,10 +207,12 @@ fn save_checkpoint(run: &Path, policy: &Policy, state: &State, meta: &Checkpoint
     }
     // The tensors first, the sidecar (which marks a checkpoint as there) last;
     // each under a temporary name until complete.
-    let tmp = temporary(&tensors);
-    candle_core::safetensors::save(&map, &tmp).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &tensors).with_context(|| format!("writing {}", tensors.display()))?;
-    write_atomic(&sidecar, serde_json::to_string_pretty(meta)? + "\n")?;
+    let tmp = Temporary::new(temporary(&tensors));
+    candle_core::safetensors::save(&map, tmp.path()).with_context(|| format!("writing {}", tmp.path().display()))?;
+    let hash = checksums::sha256_file(tmp.path()).with_context(|| format!("reading {}", tmp.path().display()))?;
+    tmp.commit(&tensors)?;
+    let meta = CheckpointMeta { tensors_sha256: Some(hash), ..meta.clone() };
+    write_atomic(&sidecar, serde_json::to_string_pretty(&meta)? + "\n")?;
     Ok(sidecar)
 }
 
@@ -216,20 +223,49 @@ pub fn read_checkpoint_meta(run: &Path, epoch: usize) -> Result<CheckpointMeta> 
     serde_json::from_str(&text).with_context(|| format!("parsing {}", sidecar.display()))
 }
 
-/// Load a checkpoint's policy parameters, in [`Policy::params`] order.
+/// Load a checkpoint's policy parameters, in [`Policy::params`] order, and
+/// Adam's moments. The tensors file must have the SHA-256 its sidecar records
+/// (a sidecar from before the field: a warning) and every tensor must be finite.
 pub fn load_policy_params(
     run: &Path,
     epoch: usize,
     policy: &Policy,
     device: &Device,
 ) -> Result<(Vec<Tensor>, Vec<Tensor>, Vec<Tensor>)> {
-    let (tensors, _) = checkpoint_paths(run, epoch);
-    let map =
-        candle_core::safetensors::load(&tensors, device).with_context(|| format!("reading {}", tensors.display()))?;
+    let (tensors, sidecar) = checkpoint_paths(run, epoch);
+    let meta = read_checkpoint_meta(run, epoch)?;
+    let bytes = std::fs::read(&tensors).with_context(|| format!("reading {}", tensors.display()))?;
+    match &meta.tensors_sha256 {
+        Some(listed) => {
+            let found = checksums::sha256_bytes(&bytes);
+            if &found != listed {
+                bail!(
+                    "{}: SHA-256 {found} differs from {listed} recorded in {} (the checkpoint is damaged: use \
+                     another epoch's, or train again)",
+                    tensors.display(),
+                    sidecar.display()
+                );
+            }
+        }
+        None => eprintln!(
+            "warning: {} records no tensors_sha256 (written before checkpoints carried one): {} is loaded unverified",
+            sidecar.display(),
+            tensors.display()
+        ),
+    }
+    let map = candle_core::safetensors::load_buffer(&bytes, device)
+        .with_context(|| format!("reading {}", tensors.display()))?;
     let get = |key: String, shape: &[usize]| -> Result<Tensor> {
         let t = map.get(&key).with_context(|| format!("{}: no tensor `{key}`", tensors.display()))?;
         if t.dims() != shape {
             bail!("{}: `{key}` has shape {:?}, the policy needs {shape:?}", tensors.display(), t.dims());
+        }
+        if let Some(bad) = first_non_finite(t)? {
+            bail!(
+                "{}: tensor `{key}` holds a non-finite value ({bad}): the checkpoint is unusable (use an \
+                 earlier epoch's)",
+                tensors.display()
+            );
         }
         Ok(t.clone())
     };
@@ -242,6 +278,12 @@ pub fn load_policy_params(
         v.push(get(format!("adam.v.{name}"), shape)?);
     }
     Ok((p, m, v))
+}
+
+/// The first NaN or infinite value of a tensor, if any.
+fn first_non_finite(t: &Tensor) -> Result<Option<f32>> {
+    let v = t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()?;
+    Ok(v.into_iter().find(|x| !x.is_finite()))
 }
 
 fn mean(v: &[f32]) -> f32 {
@@ -501,11 +543,33 @@ fn run_epochs(
             meta_losses.push(mean(&losses.iter().map(|l| l.meta).collect::<Vec<_>>()));
             step_losses.extend(losses);
             bar.inc(1);
+            let last_kept = (state.epoch > 0).then(|| checkpoint_paths(&opts.out, state.epoch).1);
+            let loss = meta_losses[meta_losses.len() - 1];
+            if !loss.is_finite() {
+                bar.finish_and_clear();
+                let what = format!("the meta loss of meta-step {} is {loss}", meta_losses.len());
+                return Err(Diverged { epoch, what, last_checkpoint: last_kept }.into());
+            }
+            if crate::stop::requested() {
+                bar.finish_and_clear();
+                return Err(Interrupted { epoch, last_checkpoint: last_kept }.into());
+            }
         }
         let seconds_per_step = started.elapsed().as_secs_f64() / steps_per_epoch as f64;
         // Validation: adapt on each validation task's support set, score its query set.
         let params: Vec<Tensor> = state.vars.iter().map(|v| v.as_tensor().clone()).collect();
         let val_query_loss = validation_loss(data, cfg, seed, &learner, &learner.loss, &params, &device)?;
+        let last_kept = (state.epoch > 0).then(|| checkpoint_paths(&opts.out, state.epoch).1);
+        let mut what = (!val_query_loss.is_finite()).then(|| format!("the validation loss is {val_query_loss}"));
+        for (p, (name, _)) in params.iter().zip(&policy.params) {
+            if let (None, Some(v)) = (&what, first_non_finite(p)?) {
+                what = Some(format!("weight `{name}` is {v}"));
+            }
+        }
+        if let Some(what) = what {
+            bar.finish_and_clear();
+            return Err(Diverged { epoch, what, last_checkpoint: last_kept }.into());
+        }
         let row = EpochMetrics {
             epoch,
             meta_loss: mean(&meta_losses),
@@ -540,6 +604,7 @@ fn run_epochs(
             }),
             metrics: state.metrics.clone(),
             tensors: checkpoint_paths(&opts.out, epoch).0.file_name().unwrap().to_string_lossy().into_owned(),
+            tensors_sha256: None,
         };
         last = Some(save_checkpoint(&opts.out, &policy, &state, &meta)?);
         write_metrics(&opts.out, &state.metrics)?;

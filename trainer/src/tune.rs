@@ -46,6 +46,7 @@ use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::rng::SplitMix64;
+use crate::stop::Diverged;
 use crate::train::{
     check_data, last_checkpoint_epoch, load_policy_params, train_with_data, validation_loss, TrainOptions,
 };
@@ -507,14 +508,26 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
                     progress: false,
                     cuda: opts.cuda,
                 };
-                let summary = train_with_data(&train_opts, &data).with_context(|| format!("trial {k}"))?;
-                let score = score_trial(&data, cfg, opts.seed, &policy, &dir, &device)
-                    .with_context(|| format!("scoring trial {k}"))?;
+                let (score, val_query_loss) = match train_with_data(&train_opts, &data) {
+                    Ok(summary) => (
+                        score_trial(&data, cfg, opts.seed, &policy, &dir, &device)
+                            .with_context(|| format!("scoring trial {k}"))?,
+                        summary.metrics.last().map_or(f32::NAN, |m| m.val_query_loss),
+                    ),
+                    // A diverged trial stopped at its last good checkpoint; it scores NaN and ranks last.
+                    Err(e) if e.downcast_ref::<Diverged>().is_some() => {
+                        let w = format!("warning: trial {k}: {e}");
+                        bar.suspend(|| eprintln!("{w}"));
+                        warnings.push(w);
+                        (f32::NAN, f32::NAN)
+                    }
+                    Err(e) => return Err(e.context(format!("trial {k}"))),
+                };
                 let r = TrialResult {
                     trial: k,
                     params: *params,
                     score,
-                    val_query_loss: summary.metrics.last().map_or(f32::NAN, |m| m.val_query_loss),
+                    val_query_loss,
                     seconds: started.elapsed().as_secs_f64(),
                 };
                 write_atomic(&dir.join("result.json"), &(serde_json::to_string_pretty(&r)? + "\n"))?;
