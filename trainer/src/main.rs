@@ -38,15 +38,19 @@ enum Command {
         /// The run folder.
         #[arg(long)]
         out: PathBuf,
-        /// A TOML config (missing keys take the defaults; see `trainer config`).
+        /// A TOML config (missing keys take the defaults; see `trainer config`)
+        /// [default: the defaults, or with --resume the checkpoint's config].
         #[arg(long)]
         config: Option<PathBuf>,
         /// Override the config's number of epochs.
         #[arg(long)]
         epochs: Option<usize>,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Continue from the last checkpoint in the run folder.
+        /// [default: 0, or with --resume the checkpoint's seed]
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Continue from the last checkpoint in the run folder, with its config and
+        /// seed (a different --config or --seed is refused; --epochs may raise the
+        /// number of epochs).
         #[arg(long)]
         resume: bool,
         /// Decoded-frame cache folder [default: $XDG_CACHE_HOME/bricklay/trainer or
@@ -195,18 +199,21 @@ fn train(
     out: PathBuf,
     config: Option<PathBuf>,
     epochs: Option<usize>,
-    seed: u64,
+    seed: Option<u64>,
     resume: bool,
     cache_dir: Option<PathBuf>,
     cuda: bool,
 ) -> anyhow::Result<()> {
-    let mut cfg = match &config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("reading --config {}", path.display()))?;
-            TrainConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("--config {}: {e}", path.display()))?
-        }
-        None => TrainConfig::default(),
+    // With --resume, what is not given is the checkpoint's (the library refuses a difference).
+    let checkpoint = match bricklay_trainer::train::last_checkpoint_epoch(&out).filter(|_| resume) {
+        Some(epoch) => Some(bricklay_trainer::train::read_checkpoint_meta(&out, epoch)?),
+        None => None,
     };
+    let mut cfg = match (&config, &checkpoint) {
+        (None, Some(meta)) => meta.config.clone(),
+        _ => read_config(config.as_deref())?,
+    };
+    let seed = seed.or(checkpoint.as_ref().map(|m| m.seed)).unwrap_or(0);
     if let Some(e) = epochs {
         cfg.epochs = e;
     }

@@ -40,8 +40,9 @@ pub struct TrainOptions {
     pub out: PathBuf,
     pub config: TrainConfig,
     pub seed: u64,
-    /// Continue from the last checkpoint in `out` (its config and seed; `epochs`
-    /// from `config`).
+    /// Continue from the last checkpoint in `out`: `config` and `seed` must be
+    /// the checkpoint's (only `epochs` may differ, not below the epochs done);
+    /// anything else is refused, naming the field and both values.
     pub resume: bool,
     /// Where decoded frames are cached (none: decode every run).
     pub cache_dir: Option<PathBuf>,
@@ -327,8 +328,8 @@ pub fn meta_step(
 }
 
 /// The config, seed and checkpoint a run starts from: `opts.config` and
-/// `opts.seed`, or with `resume` the last checkpoint's (with `epochs` from
-/// `opts.config`). The config is validated.
+/// `opts.seed`, which with `resume` must be the last checkpoint's (`epochs`
+/// aside, see [`check_resume`]). The config is validated.
 fn resolve(opts: &TrainOptions) -> Result<(TrainConfig, u64, Option<CheckpointMeta>)> {
     let mut cfg = opts.config.clone();
     let mut seed = opts.seed;
@@ -356,6 +357,7 @@ fn resolve(opts: &TrainOptions) -> Result<(TrainConfig, u64, Option<CheckpointMe
                 crate::data::input_scaling_name(crate::data::INPUT_SCALING)
             );
         }
+        check_resume(&opts.config, opts.seed, &meta, &opts.out)?;
         let epochs = cfg.epochs;
         cfg = meta.config.clone();
         cfg.epochs = epochs;
@@ -372,6 +374,56 @@ fn resolve(opts: &TrainOptions) -> Result<(TrainConfig, u64, Option<CheckpointMe
     };
     cfg.validate()?;
     Ok((cfg, seed, resume_from))
+}
+
+/// Check that a resumed run asks for what its checkpoint can continue: the
+/// same seed and the same config but for `epochs`, which may not be fewer than
+/// the epochs done. The first difference is named, with both values.
+pub fn check_resume(cfg: &TrainConfig, seed: u64, meta: &CheckpointMeta, run: &Path) -> Result<()> {
+    let at = format!("--resume: checkpoint {} in {}", meta.epoch, run.display());
+    if seed != meta.seed {
+        bail!(
+            "{at} was trained with seed {}, not {seed} (a resumed run keeps its seed: leave out --seed, or pass \
+             --seed {})",
+            meta.seed,
+            meta.seed
+        );
+    }
+    if cfg.epochs < meta.epoch {
+        return Err(ConfigError::new(
+            "epochs",
+            cfg.epochs,
+            format!("at least {} (the epochs {at} has done)", meta.epoch),
+        )
+        .into());
+    }
+    let ours = serde_json::to_value(TrainConfig { epochs: meta.config.epochs, ..cfg.clone() })?;
+    let theirs = serde_json::to_value(&meta.config)?;
+    if let Some((field, was, now)) = json_difference(&theirs, &ours, "") {
+        bail!(
+            "{at} was trained with `{field}` = {was}, this config has {now} (a resumed run keeps its config: \
+             leave out --config, change only epochs, or start a new run in another --out)"
+        );
+    }
+    Ok(())
+}
+
+/// The first field (dotted path) where two JSON values differ, and its values.
+fn json_difference(a: &serde_json::Value, b: &serde_json::Value, at: &str) -> Option<(String, String, String)> {
+    use serde_json::Value;
+    let key = |k: &str| if at.is_empty() { k.to_string() } else { format!("{at}.{k}") };
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => x
+            .iter()
+            .find_map(|(k, va)| match y.get(k) {
+                Some(vb) => json_difference(va, vb, &key(k)),
+                None => Some((key(k), va.to_string(), "none".into())),
+            })
+            .or_else(|| {
+                y.iter().find(|(k, _)| !x.contains_key(*k)).map(|(k, v)| (key(k), "none".into(), v.to_string()))
+            }),
+        _ => (a != b).then(|| (at.to_string(), a.to_string(), b.to_string())),
+    }
 }
 
 /// Check a valid config against a loaded dataset (every partition it trains or

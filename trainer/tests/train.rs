@@ -82,7 +82,6 @@ fn resume_continues_exactly_where_it_stopped() {
     train(&opts(&dir.path().join("split"), small(2), dir.path())).unwrap();
     let mut more = opts(&dir.path().join("split"), small(3), dir.path());
     more.resume = true;
-    more.seed = 999; // ignored: the checkpoint's seed is used
     let s = train(&more).unwrap();
     assert_eq!(s.metrics.len(), 3);
     assert!(s.warnings.is_empty());
