@@ -292,6 +292,24 @@ fn checkpoint_ref(m: &CheckpointMeta) -> CheckpointRef {
     }
 }
 
+/// A task rolls out only trials it has that are not shots: more is refused
+/// (the report would count rollouts that did not run).
+fn check_rollouts(task: &TaskData, opts: &EvalOptions) -> Result<()> {
+    let most = task.episodes.len().saturating_sub(opts.shots);
+    if opts.rollouts > most {
+        bail!(
+            "--rollouts {}: {} task {} has {} trials, {} of them shots, so at most {most} can be rolled out \
+             (allowed: 1 ..= {most})",
+            opts.rollouts,
+            opts.split,
+            task.task_index,
+            task.episodes.len(),
+            opts.shots
+        );
+    }
+    Ok(())
+}
+
 /// Support and rollout episodes of a task (indices into `data.episodes`).
 fn choose_trials(task: &TaskData, shots: usize, rollouts: usize, seed: u64) -> (Vec<usize>, Vec<usize>) {
     let mut rng = SplitMix64::derive(seed, &[TAG_EVAL, task.task_index]);
@@ -333,6 +351,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
                 t.episodes.len()
             );
         }
+        check_rollouts(t, opts)?;
     }
     let tolerances = data.dataset_meta()?.tolerances.clone();
     if tolerances.is_empty() {
