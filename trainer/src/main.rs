@@ -312,8 +312,29 @@ fn inspect(dir: PathBuf) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// On SIGINT or SIGTERM, ask the training to stop after its current meta-step
+/// (it keeps its last checkpoint and removes its temporary files); a second
+/// signal ends the process at once.
+fn stop_on_signals() {
+    let installed = ctrlc::set_handler(|| {
+        if bricklay_trainer::stop::requested() {
+            eprintln!("\nstopping now");
+            std::process::exit(130);
+        }
+        eprintln!("\nstopping after the current meta-step (interrupt again to stop at once) ...");
+        bricklay_trainer::stop::request();
+    });
+    if let Err(e) = installed {
+        eprintln!("warning: cannot handle SIGINT and SIGTERM ({e}): an interrupt ends the run at once");
+    }
+}
+
 fn main() -> ExitCode {
-    let result = match Cli::parse().command {
+    let command = Cli::parse().command;
+    if matches!(command, Command::Train { .. } | Command::Tune { .. }) {
+        stop_on_signals();
+    }
+    let result = match command {
         Command::Inspect { dataset } => inspect(dataset),
         Command::Train { dataset, out, config, epochs, seed, resume, cache_dir, cuda } => {
             train(dataset, out, config, epochs, seed, resume, cache_dir, cuda)
@@ -352,7 +373,9 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            // 128 + SIGINT, as a shell reports an interrupted command.
+            let interrupted = e.downcast_ref::<bricklay_trainer::stop::Interrupted>().is_some();
+            ExitCode::from(if interrupted { 130 } else { 2 })
         }
     }
 }
