@@ -39,15 +39,19 @@ enum Command {
         /// The run folder.
         #[arg(long)]
         out: PathBuf,
-        /// A TOML config (missing keys take the defaults; see `trainer config`).
+        /// A TOML config (missing keys take the defaults; see `trainer config`)
+        /// [default: the defaults, or with --resume the checkpoint's config].
         #[arg(long)]
         config: Option<PathBuf>,
         /// Override the config's number of epochs.
         #[arg(long)]
         epochs: Option<usize>,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Continue from the last checkpoint in the run folder.
+        /// [default: 0, or with --resume the checkpoint's seed]
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Continue from the last checkpoint in the run folder, with its config and
+        /// seed (a different --config or --seed is refused; --epochs may raise the
+        /// number of epochs).
         #[arg(long)]
         resume: bool,
         /// Decoded-frame cache folder [default: $XDG_CACHE_HOME/bricklay/trainer or
@@ -242,18 +246,21 @@ fn train(
     out: PathBuf,
     config: Option<PathBuf>,
     epochs: Option<usize>,
-    seed: u64,
+    seed: Option<u64>,
     resume: bool,
     cache_dir: Option<PathBuf>,
     cuda: bool,
 ) -> anyhow::Result<()> {
-    let mut cfg = match &config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("reading --config {}", path.display()))?;
-            TrainConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("--config {}: {e}", path.display()))?
-        }
-        None => TrainConfig::default(),
+    // With --resume, what is not given is the checkpoint's (the library refuses a difference).
+    let checkpoint = match bricklay_trainer::train::last_checkpoint_epoch(&out).filter(|_| resume) {
+        Some(epoch) => Some(bricklay_trainer::train::read_checkpoint_meta(&out, epoch)?),
+        None => None,
     };
+    let mut cfg = match (&config, &checkpoint) {
+        (None, Some(meta)) => meta.config.clone(),
+        _ => read_config(config.as_deref())?,
+    };
+    let seed = seed.or(checkpoint.as_ref().map(|m| m.seed)).unwrap_or(0);
     if let Some(e) = epochs {
         cfg.epochs = e;
     }
@@ -352,8 +359,29 @@ fn inspect(dir: PathBuf) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// On SIGINT or SIGTERM, ask the training to stop after its current meta-step
+/// (it keeps its last checkpoint and removes its temporary files); a second
+/// signal ends the process at once.
+fn stop_on_signals() {
+    let installed = ctrlc::set_handler(|| {
+        if bricklay_trainer::stop::requested() {
+            eprintln!("\nstopping now");
+            std::process::exit(130);
+        }
+        eprintln!("\nstopping after the current meta-step (interrupt again to stop at once) ...");
+        bricklay_trainer::stop::request();
+    });
+    if let Err(e) = installed {
+        eprintln!("warning: cannot handle SIGINT and SIGTERM ({e}): an interrupt ends the run at once");
+    }
+}
+
 fn main() -> ExitCode {
-    let result = match Cli::parse().command {
+    let command = Cli::parse().command;
+    if matches!(command, Command::Train { .. } | Command::Tune { .. }) {
+        stop_on_signals();
+    }
+    let result = match command {
         Command::Inspect { dataset } => inspect(dataset),
         Command::Train { dataset, out, config, epochs, seed, resume, cache_dir, cuda } => {
             train(dataset, out, config, epochs, seed, resume, cache_dir, cuda)
@@ -409,7 +437,9 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            // 128 + SIGINT, as a shell reports an interrupted command.
+            let interrupted = e.downcast_ref::<bricklay_trainer::stop::Interrupted>().is_some();
+            ExitCode::from(if interrupted { 130 } else { 2 })
         }
     }
 }
