@@ -3,7 +3,7 @@
 //! The trainer reads datasets only through `bricklay-schema`. `train` meta-trains
 //! a policy (see the library docs); `inspect` shows what the trainer sees of a
 //! dataset; `tune` searches hyper-parameters over Table 1's ranges; `eval` scores
-//! a run on held-out walls (open- or closed-loop).
+//! a run on held-out walls (open-loop, closed-loop, or whole walls).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -91,6 +91,14 @@ enum Command {
         /// Decoded-frame cache folder (as for train).
         #[arg(long)]
         cache_dir: Option<PathBuf>,
+        /// `--mode wall`: stop a wall's build after its first faulty brick
+        /// (default: go on from the world as it is).
+        #[arg(long)]
+        stop_on_failure: bool,
+        /// Evaluate the expert's replay only (checks the simulated world; the
+        /// run's checkpoint still sets the image size).
+        #[arg(long)]
+        expert_only: bool,
     },
     /// Hyper-parameter search over Table 1's ranges (meta-batch, inner steps, inner and
     /// outer learning rate, first order, pose weights): trains every trial into
@@ -141,6 +149,9 @@ enum ModeArg {
     OpenLoop,
     /// The simulator renders the policy's own motion, with collisions and physics.
     ClosedLoop,
+    /// Closed loop, whole walls: each test wall built brick by brick from an
+    /// empty scene, every brick kept where it settled.
+    Wall,
 }
 
 fn parse_split(s: &str) -> Result<Split, String> {
@@ -174,6 +185,21 @@ fn eval(opts: EvalOptions) -> anyhow::Result<()> {
             print!(" {:>21.1}%", 100.0 * s.mean_success);
         }
         println!();
+    }
+    for p in &report.policies {
+        if let Some(w) = &p.wall {
+            let cells: Vec<String> = w
+                .settings
+                .iter()
+                .map(|s| {
+                    format!(
+                        "{} {}/{} walls complete, {}/{} bricks",
+                        s.tolerance, s.walls_completed, s.walls, s.bricks_placed, s.bricks
+                    )
+                })
+                .collect();
+            println!("{:<14} {}", p.name, cells.join("; "));
+        }
     }
     println!("report {} and {}", out.join("eval.json").display(), out.join("eval.md").display());
     Ok(())
@@ -311,11 +337,26 @@ fn main() -> ExitCode {
         Command::Train { dataset, out, config, epochs, seed, resume, cache_dir, cuda } => {
             train(dataset, out, config, epochs, seed, resume, cache_dir, cuda)
         }
-        Command::Eval { run, dataset, split, mode, shots, rollouts, seed, baseline, epoch, out, cache_dir } => {
+        Command::Eval {
+            run,
+            dataset,
+            split,
+            mode,
+            shots,
+            rollouts,
+            seed,
+            baseline,
+            epoch,
+            out,
+            cache_dir,
+            stop_on_failure,
+            expert_only,
+        } => {
             let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
             let mode = match mode {
                 ModeArg::OpenLoop => LoopMode::OpenLoop,
                 ModeArg::ClosedLoop => LoopMode::ClosedLoop,
+                ModeArg::Wall => LoopMode::Wall,
             };
             eval(EvalOptions {
                 run,
@@ -330,6 +371,8 @@ fn main() -> ExitCode {
                 out,
                 cache_dir,
                 progress: true,
+                stop_on_failure,
+                expert_only,
             })
         }
         Command::Tune { dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda } => {

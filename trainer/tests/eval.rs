@@ -48,6 +48,8 @@ fn opts(run: &Path, out: &Path, mode: LoopMode, cache: &Path) -> EvalOptions {
         out: Some(out.to_path_buf()),
         cache_dir: Some(cache.to_path_buf()),
         progress: false,
+        stop_on_failure: false,
+        expert_only: false,
     }
 }
 
