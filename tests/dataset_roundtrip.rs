@@ -174,6 +174,7 @@ fn committed_sample_is_what_the_generator_writes_today() {
         force: false,
         progress: false,
         report: dir.path().join("sample.run.json"),
+        stop: None,
     };
     run(&config, &opts).unwrap();
     let sums = |d: &std::path::Path| std::fs::read_to_string(d.join("SHA256SUMS")).unwrap();

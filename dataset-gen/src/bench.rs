@@ -159,6 +159,7 @@ pub fn bench(
             force: true,
             progress: false,
             report: scratch.join("bench-dataset.run.json"),
+            stop: None,
         },
     )?;
     out.push(m(

@@ -59,6 +59,72 @@ pub struct GenerationConfig {
     pub settle: SettleConfig,
 }
 
+/// Most IK solutions along one straight line of a trial.
+pub const MAX_IK_STEPS_PER_LINE: f64 = 1e6;
+/// Most bytes of rendered frames one episode holds in memory before encoding.
+pub const MAX_EPISODE_MEMORY_BYTES: f64 = 2e9;
+/// Most bytes a dataset may be estimated to take (see [`Work::dataset_bytes`]).
+pub const MAX_DATASET_BYTES: f64 = 1e13;
+
+/// The work a config implies (upper estimates; the presets' real episodes have
+/// about 60 frames where this says 85).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Work {
+    /// Frames of the straight Cartesian lines at `trial.cartesian_speed`.
+    pub line_frames: f64,
+    /// Frames of joint-space motion at `trial.speed_fraction` of the joint speeds.
+    pub joint_frames: f64,
+    /// Frames held still at the grasp and the release.
+    pub dwell_frames: f64,
+    pub frames_per_episode: f64,
+    /// IK solutions along the longest straight line (`trial.cartesian_step`).
+    pub ik_steps_per_line: f64,
+    pub episode_memory_bytes: f64,
+    /// The dataset on disk: every frame's row and a quarter of its raw image bytes.
+    pub dataset_bytes: f64,
+}
+
+/// A number readably: integers as they are up to a million, otherwise three
+/// significant digits (`1.00e-12`, `2.50e6`).
+pub fn readable(v: f64) -> String {
+    if v == v.trunc() && v.abs() < 1e6 {
+        format!("{v}")
+    } else if (1e-3..1e6).contains(&v.abs()) {
+        let s = format!("{v:.4}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        format!("{v:.2e}")
+    }
+}
+
+/// The dotted path of the first non-finite number (`null` once serialised).
+fn non_finite(v: &serde_json::Value, path: &str) -> Option<String> {
+    let join = |k: &str| if path.is_empty() { k.to_string() } else { format!("{path}.{k}") };
+    match v {
+        serde_json::Value::Null => Some(path.to_string()),
+        serde_json::Value::Object(m) => m.iter().find_map(|(k, x)| non_finite(x, &join(k))),
+        serde_json::Value::Array(a) => a.iter().enumerate().find_map(|(i, x)| non_finite(x, &format!("{path}[{i}]"))),
+        _ => None,
+    }
+}
+
+/// The TOML text of one field (`scene.depth_far_m` → `inf`), for messages.
+fn toml_value(config: &GenerationConfig, field: &str) -> Option<String> {
+    let value = toml::Value::try_from(config).ok()?;
+    let mut v = &value;
+    for part in field.split('.') {
+        let (name, index) = match part.split_once('[') {
+            Some((n, i)) => (n, i.trim_end_matches(']').parse::<usize>().ok()),
+            None => (part, None),
+        };
+        v = v.get(name)?;
+        if let Some(i) = index {
+            v = v.get(i)?;
+        }
+    }
+    Some(v.to_string())
+}
+
 /// A named preset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Preset {
@@ -127,8 +193,20 @@ impl GenerationConfig {
         toml::to_string(self).expect("configs serialise to TOML")
     }
 
-    /// Check every value against its allowed range.
+    /// Check every value against its allowed range, then the work the values
+    /// imply together ([`GenerationConfig::check_work`]).
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_fields()?;
+        self.check_work()
+    }
+
+    fn validate_fields(&self) -> Result<(), ConfigError> {
+        // NaN and ±∞ would be written as `null` into meta/bricklay.json.
+        let value = serde_json::to_value(self).expect("configs serialise");
+        if let Some(field) = non_finite(&value, "") {
+            let v = toml_value(self, &field).unwrap_or_else(|| "nan or inf".into());
+            return Err(bad(&field, v, "must be a finite number"));
+        }
         if self.tasks == 0 || self.tasks > 100_000 {
             return Err(bad("tasks", self.tasks, "must be in 1..=100000"));
         }
@@ -162,7 +240,40 @@ impl GenerationConfig {
         if !(0.0..1.0).contains(&p.val_fraction) {
             return Err(bad("partition.val_fraction", p.val_fraction, "must be in [0, 1)"));
         }
+        // The trainer meta-trains on the train tasks: there must be one.
+        let splits = p.assign(&vec![bricklay_schema::DesignClass::Straight; self.tasks]);
+        let count = |s: bricklay_schema::Split| splits.iter().filter(|x| **x == s).count();
+        let (train, val, test) = (
+            count(bricklay_schema::Split::Train),
+            count(bricklay_schema::Split::Val),
+            count(bricklay_schema::Split::Test),
+        );
+        if train == 0 {
+            return Err(bad(
+                "partition.test_fraction / val_fraction",
+                format!("{} / {}", p.test_fraction, p.val_fraction),
+                format!(
+                    "leave no train task of {} ({test} test, {val} val; val_fraction is a share of the non-test tasks); \
+                     lower them so that at least one task trains",
+                    self.tasks
+                ),
+            ));
+        }
+        if self.tolerances.is_empty() || self.tolerances.len() > 16 {
+            return Err(bad(
+                "tolerances",
+                format!("{} settings", self.tolerances.len()),
+                "must list 1 to 16 tolerance settings (the paper's: strict, medium, relaxed)",
+            ));
+        }
         for (i, t) in self.tolerances.iter().enumerate() {
+            if t.name.trim().is_empty() || self.tolerances[..i].iter().any(|u| u.name == t.name) {
+                return Err(bad(
+                    &format!("tolerances[{i}].name"),
+                    format!("{:?}", t.name),
+                    "must be non-empty and unique",
+                ));
+            }
             if !(t.position_mm > 0.0 && t.position_mm.is_finite()) {
                 return Err(bad(&format!("tolerances[{i}].position_mm"), t.position_mm, "must be positive"));
             }
@@ -171,12 +282,15 @@ impl GenerationConfig {
             }
         }
         let s = &self.scene;
-        if !(s.depth_near_m > 0.0 && s.depth_far_m > s.depth_near_m) {
+        if !(s.depth_near_m > 0.0 && s.depth_far_m > s.depth_near_m && s.depth_far_m <= 100.0) {
             return Err(bad(
                 "scene.depth_near_m / depth_far_m",
                 format!("{} / {}", s.depth_near_m, s.depth_far_m),
-                "need 0 < near < far",
+                "need 0 < near < far <= 100 m",
             ));
+        }
+        if s.feeder_yaw_deg.abs() > 360.0 {
+            return Err(bad("scene.feeder_yaw_deg", s.feeder_yaw_deg, "must be in -360..=360 degrees"));
         }
         for (field, v) in [
             ("scene.robot_base", s.robot_base),
@@ -188,11 +302,174 @@ impl GenerationConfig {
                 return Err(bad(field, format!("{v:?}"), "coordinates must be finite and within ±20 m"));
             }
         }
+        let sight = nalgebra::Vector3::from(s.camera_target) - nalgebra::Vector3::from(s.camera_eye);
+        if sight.norm() < 0.1 {
+            return Err(bad(
+                "scene.camera_target",
+                format!("{:?}", s.camera_target),
+                format!("must be at least 0.1 m from scene.camera_eye {:?} (the camera looks at it)", s.camera_eye),
+            ));
+        }
+        if sight.normalize().z.abs() > 0.999 {
+            return Err(bad(
+                "scene.camera_target",
+                format!("{:?}", s.camera_target),
+                format!(
+                    "must not be straight above or below scene.camera_eye {:?}: the image's up direction is undefined",
+                    s.camera_eye
+                ),
+            ));
+        }
         if self.trial.fps != self.fps as f64 {
             return Err(bad("trial.fps", self.trial.fps, format!("must equal fps ({})", self.fps)));
         }
         self.trial.validate().map_err(|e| bad("trial", "(see reason)", e.to_string()))?;
         self.settle.validate().map_err(|e| bad("settle", "(see reason)", e.to_string()))?;
+        let pl = &self.trial.planner;
+        for (field, v, max) in [
+            ("trial.planner.max_iterations", pl.max_iterations, 10_000_000),
+            ("trial.planner.max_nodes", pl.max_nodes, 1_000_000),
+            ("trial.planner.smoothing_iterations", pl.smoothing_iterations, 100_000),
+            ("trial.max_attempts", self.trial.max_attempts as usize, 100),
+        ] {
+            if v > max {
+                return Err(bad(field, v, format!("must be at most {max}")));
+            }
+        }
+        // The feeder must be reachable with the tool down, or no trial can start.
+        let robot = self.robot().expect("checked above");
+        let ik = bricklay_sim::ik::IkSolver::new(&robot);
+        if ik.solve_within_limits(&s.pick_pose()).is_err() {
+            return Err(bad(
+                "scene.robot_base / scene.feeder_pick",
+                format!("{:?} / {:?}", s.robot_base, s.feeder_pick),
+                format!(
+                    "the robot cannot reach the brick on the feeder with the tool down (yaw {} deg); \
+                     the default layout is robot_base = {:?}, feeder_pick = {:?}",
+                    s.feeder_yaw_deg,
+                    SceneLayout::default().robot_base,
+                    SceneLayout::default().feeder_pick
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// An upper estimate of the work this config implies, per episode and for
+    /// the whole dataset; see [`Work`].
+    pub fn work(&self) -> Work {
+        let t = &self.trial;
+        let fps = self.fps as f64;
+        // Straight lines: home down to the pre-grasp pose, the grasp descent and
+        // the lift, the place descent and the retreat.
+        let line_m = (t.home_height - t.grasp_approach) + 2.0 * t.grasp_approach + t.place_approach + t.retreat;
+        let longest_line_m =
+            (t.home_height - t.grasp_approach).max(t.grasp_approach).max(t.place_approach).max(t.retreat);
+        // Joint-space motion: at most a full turn of the slowest joint at the
+        // configured fraction of its speed (the transit from feeder to wall is
+        // well under half a turn).
+        let robot = self.robot().unwrap_or_else(bricklay_schema::robot::RobotDescription::irb2600_12_185);
+        let slowest = robot.max_joint_speeds.iter().copied().fold(f64::INFINITY, f64::min);
+        let line_frames = line_m / t.cartesian_speed * fps;
+        let joint_frames = std::f64::consts::TAU / (t.speed_fraction * slowest) * fps;
+        let dwell_frames = 2.0 * t.dwell_frames.max(1) as f64;
+        let frames_per_episode = line_frames + joint_frames + dwell_frames;
+        let pixels = self.image.width as f64 * self.image.height as f64;
+        // Rendered frames wait in memory until the episode is encoded: RGB and
+        // 8-bit depth, and the millimetres where kept.
+        let pixel_bytes = if self.image.depth_png16 { 6.0 } else { 4.0 };
+        let episode_memory_bytes = frames_per_episode * pixels * pixel_bytes;
+        let episodes = (self.tasks * self.trials_per_task) as f64;
+        // On disk: a frame row and, conservatively, a quarter of the raw image bytes.
+        let dataset_bytes = episodes * frames_per_episode * (200.0 + pixels * pixel_bytes / 4.0);
+        Work {
+            line_frames,
+            joint_frames,
+            dwell_frames,
+            frames_per_episode,
+            ik_steps_per_line: longest_line_m / t.cartesian_step,
+            episode_memory_bytes,
+            dataset_bytes,
+        }
+    }
+
+    /// Refuse values that pass their own ranges but together ask for more work
+    /// than is sensible: too many frames per episode (beyond what `validate`
+    /// accepts), IK steps per straight line, memory per episode or bytes per
+    /// dataset. The error names the field that contributes most and the range
+    /// that would fit, the other values kept.
+    pub fn check_work(&self) -> Result<(), ConfigError> {
+        let w = self.work();
+        let t = &self.trial;
+        if w.ik_steps_per_line > MAX_IK_STEPS_PER_LINE {
+            let longest = w.ik_steps_per_line * t.cartesian_step;
+            return Err(bad(
+                "trial.cartesian_step",
+                readable(t.cartesian_step),
+                format!(
+                    "means {} IK solutions along a {longest:.3} m line; at most {} allowed, so at least {} m",
+                    readable(w.ik_steps_per_line),
+                    readable(MAX_IK_STEPS_PER_LINE),
+                    readable(longest / MAX_IK_STEPS_PER_LINE)
+                ),
+            ));
+        }
+        let max_frames = bricklay_schema::bounded::MAX_EPISODE_FRAMES as f64;
+        if w.frames_per_episode > max_frames {
+            let why = format!(
+                "with the rest of this config means about {} frames per episode; at most {} allowed",
+                readable(w.frames_per_episode),
+                readable(max_frames)
+            );
+            let (others_line, others_joint, others_dwell) =
+                (w.joint_frames + w.dwell_frames, w.line_frames + w.dwell_frames, w.line_frames + w.joint_frames);
+            let room = |others: f64| (max_frames - others).max(1.0);
+            let err = if w.dwell_frames >= w.line_frames && w.dwell_frames >= w.joint_frames {
+                bad(
+                    "trial.dwell_frames",
+                    t.dwell_frames,
+                    format!("{why}, so at most {}", (room(others_dwell) / 2.0).floor()),
+                )
+            } else if w.line_frames >= w.joint_frames {
+                let speed = w.line_frames * t.cartesian_speed / room(others_line);
+                bad(
+                    "trial.cartesian_speed",
+                    readable(t.cartesian_speed),
+                    format!("{why}, so at least {} m/s", readable(speed)),
+                )
+            } else {
+                let f = w.joint_frames * t.speed_fraction / room(others_joint);
+                bad("trial.speed_fraction", readable(t.speed_fraction), format!("{why}, so in [{}, 1]", readable(f)))
+            };
+            return Err(err);
+        }
+        if w.episode_memory_bytes > MAX_EPISODE_MEMORY_BYTES {
+            return Err(bad(
+                "image.width x image.height",
+                format!("{} x {}", self.image.width, self.image.height),
+                format!(
+                    "with about {} frames per episode means {} of rendered frames in memory per episode; at most {} allowed",
+                    readable(w.frames_per_episode),
+                    bricklay_schema::bounded::human_bytes(w.episode_memory_bytes as u64),
+                    bricklay_schema::bounded::human_bytes(MAX_EPISODE_MEMORY_BYTES as u64)
+                ),
+            ));
+        }
+        if w.dataset_bytes > MAX_DATASET_BYTES {
+            return Err(bad(
+                "tasks",
+                self.tasks,
+                format!(
+                    "with {} trials of about {} frames of {} x {} means up to {}; at most {} allowed",
+                    self.trials_per_task,
+                    readable(w.frames_per_episode),
+                    self.image.width,
+                    self.image.height,
+                    bricklay_schema::bounded::human_bytes(w.dataset_bytes as u64),
+                    bricklay_schema::bounded::human_bytes(MAX_DATASET_BYTES as u64)
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -246,6 +523,31 @@ mod tests {
         assert_eq!(GenerationConfig::from_toml(&text).unwrap(), c);
         let off = text.replace("depth_png16 = true", "depth_png16 = false");
         assert!(!GenerationConfig::from_toml(&off).unwrap().image.depth_png16);
+    }
+
+    /// The work estimate is an upper estimate of the presets' real episodes
+    /// (about 57 frames), far inside the limits, and grows with each knob.
+    #[test]
+    fn work_estimates_bound_the_presets_and_name_the_knob() {
+        let c = Preset::Paper.config();
+        let w = c.work();
+        assert!((60.0..120.0).contains(&w.frames_per_episode), "{w:?}");
+        assert!(w.dataset_bytes < MAX_DATASET_BYTES && w.episode_memory_bytes < MAX_EPISODE_MEMORY_BYTES);
+        let mut slow = c.clone();
+        slow.trial.dwell_frames = 10_000;
+        let e = slow.validate().unwrap_err();
+        assert_eq!((e.field.as_str(), e.value.as_str()), ("trial.dwell_frames", "10000"));
+        assert!(e.allowed.contains("at most 20000 allowed, so at most 9961"), "{e}");
+        // The bound given is one that passes.
+        slow.trial.dwell_frames = 9_961;
+        slow.validate().unwrap();
+        let mut big = c.clone();
+        big.tasks = 100_000;
+        big.image = ImageConfig { width: 1280, height: 720, depth_png16: true };
+        assert_eq!(big.validate().unwrap_err().field, "tasks");
+        assert_eq!(readable(1e-12), "1.00e-12");
+        assert_eq!(readable(0.25), "0.25");
+        assert_eq!(readable(60000.0), "60000");
     }
 
     #[test]

@@ -4,13 +4,16 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use bricklay_schema::design::{paper_wall_parameters, DesignClassSpec, PartitionRule};
 use bricklay_schema::meta::{
-    BrickDescription, BricklayMeta, FeasibilityReport, Generator, TightDesign, TrialFailure, SCHEMA_VERSION,
+    BrickDescription, BricklayMeta, FeasibilityReport, Generator, ShardInfo, TightDesign, TrialFailure, SCHEMA_VERSION,
 };
+use bricklay_schema::{bounded, paths};
 use bricklay_schema::{DatasetSpec, DatasetWriter, DesignClass, EpisodeInput, TaskRow};
 use bricklay_sim::lhs::sample_balanced;
 use bricklay_sim::render::Renderer;
@@ -19,6 +22,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::GenerationConfig;
+use crate::lock::{self, RunIdentity, RunLock, LOCK};
 use crate::record::{PlannedTask, Recorder};
 
 /// The program name and version recorded in every dataset.
@@ -66,6 +70,7 @@ pub fn spec(config: &GenerationConfig, tasks: &[PlannedTask]) -> DatasetSpec {
         design_classes: DesignClass::ALL.into_iter().map(DesignClassSpec::from).collect(),
         partition: config.partition,
         feasibility: FeasibilityReport::default(),
+        shard: None,
     };
     DatasetSpec {
         name: config.name.clone(),
@@ -136,7 +141,13 @@ impl std::str::FromStr for Shard {
 impl Shard {
     /// The dataset-order task range of this shard out of `tasks`.
     pub fn range(&self, tasks: usize) -> std::ops::Range<usize> {
-        (self.index * tasks / self.count)..((self.index + 1) * tasks / self.count)
+        let r = self.info().task_range(tasks as u64);
+        r.start as usize..r.end as usize
+    }
+
+    /// As recorded in a shard's `meta/bricklay.json`.
+    pub fn info(&self) -> ShardInfo {
+        ShardInfo { index: self.index as u64, count: self.count as u64 }
     }
 }
 
@@ -150,6 +161,34 @@ pub struct RunOptions {
     pub force: bool,
     pub progress: bool,
     /// Where the run report goes (outside the dataset's checksummed content).
+    pub report: PathBuf,
+    /// Set (by a signal handler) to stop cleanly: the tasks recorded so far are
+    /// written, the folder is left resumable and [`Interrupted`] is returned.
+    pub stop: Option<Arc<AtomicBool>>,
+}
+
+/// The run stopped on request ([`RunOptions::stop`]) before the dataset was
+/// complete; the folder can be continued with `--resume`.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: stopped after {episodes} of {total} episodes; the folder is left resumable", out.display())]
+pub struct Interrupted {
+    pub out: PathBuf,
+    pub episodes: u64,
+    pub total: u64,
+}
+
+/// Some tasks got no episode at all: the dataset would lack them.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "{}: {} of {} tasks have no feasible trial, e.g. task {}: {}; a dataset needs every task (change the scene \
+     layout or the trial settings); every failure is in the run report {}",
+    out.display(), tasks.len(), of, tasks[0].0, tasks[0].1, report.display()
+)]
+pub struct EmptyTasks {
+    pub out: PathBuf,
+    /// (task index, first failure reason)
+    pub tasks: Vec<(u64, String)>,
+    pub of: usize,
     pub report: PathBuf,
 }
 
@@ -174,6 +213,9 @@ pub struct RunReport {
     pub episodes_per_second: f64,
     pub frames_per_second: f64,
     pub megabytes_per_second: f64,
+    /// Every trial that could not be produced, and why.
+    #[serde(default)]
+    pub failed_trials: Vec<TrialFailure>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -182,21 +224,94 @@ struct TaskDone {
     failures: Vec<TrialFailure>,
 }
 
-/// Check the output folder before anything is written.
-pub fn prepare_out(out: &Path, resume: bool, force: bool) -> Result<()> {
-    if out.exists() {
-        let non_empty =
-            std::fs::read_dir(out).with_context(|| format!("{}: cannot be read", out.display()))?.next().is_some();
-        if non_empty && !resume && !force {
+/// Whether `dir` exists with something in it.
+pub fn non_empty(dir: &Path) -> Result<bool> {
+    match std::fs::read_dir(dir) {
+        Ok(mut entries) => Ok(entries.next().is_some()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(e).with_context(|| format!("{}: cannot be read", dir.display())),
+    }
+}
+
+/// What [`prepare_out`] found.
+enum Prepared {
+    /// A fresh folder, locked, with the run's identity recorded.
+    Fresh(RunLock),
+    /// An interrupted run of the same identity, locked.
+    Resume(RunLock),
+    /// The finished dataset of the same identity: nothing to do.
+    Complete,
+}
+
+/// Check the output folder before anything is written, and take its lock: a
+/// folder another process writes is refused; `--force` replaces anything else;
+/// `--resume` continues only the run that was interrupted there (same
+/// generator, config, seed and shard), and finds a finished dataset of that
+/// run complete.
+fn prepare_out(out: &Path, resume: bool, force: bool, identity: &RunIdentity) -> Result<Prepared> {
+    if non_empty(out)? {
+        if let Some(pid) = lock::held_by_other(out)? {
+            let who = if pid == 0 { "another process".to_string() } else { format!("another process (pid {pid})") };
+            bail!("{}: {who} is writing this folder; wait for it to finish or stop it", out.display());
+        }
+        if !resume && !force {
             bail!(
                 "{}: exists and is not empty; pass --resume to continue an interrupted run or --force to replace it",
                 out.display()
             );
         }
-        if non_empty && force && !resume {
+        if !resume {
             std::fs::remove_dir_all(out).with_context(|| format!("{}: cannot be removed", out.display()))?;
+        } else if out.join(LOCK).is_file() {
+            let (lock, started) = RunLock::acquire(out)?;
+            match started {
+                Some(started) => lock::check_same_run(out, &started, identity, "the interrupted run")?,
+                None => bail!(
+                    "{}: has an interrupted run whose config and seed were not recorded; pass --force to start over",
+                    out.display()
+                ),
+            }
+            let mut lock = lock;
+            lock.record(Some(identity))?;
+            return Ok(Prepared::Resume(lock));
+        } else if out.join(paths::CHECKSUMS).is_file() && !out.join(paths::JOURNAL).exists() {
+            let ds = bricklay_schema::Dataset::open(out)?;
+            let finished = RunIdentity {
+                generator: format!("{} {}", ds.meta.generator.name, ds.meta.generator.version),
+                shard: ds.meta.shard.map(|s| s.to_string()),
+                config: ds.meta.config.clone(),
+            };
+            lock::check_same_run(out, &finished, identity, "the finished dataset")?;
+            return Ok(Prepared::Complete);
+        } else {
+            bail!(
+                "{}: is not an interrupted dataset-gen run (no {LOCK}); choose another --out, or pass --force \
+                 (without --resume) to replace it",
+                out.display()
+            );
         }
     }
+    let (mut lock, _) = RunLock::acquire(out)?;
+    lock.record(Some(identity))?;
+    Ok(Prepared::Fresh(lock))
+}
+
+/// The identity of a run: what its dataset is a function of.
+pub fn identity(config: &GenerationConfig, shard: Option<Shard>) -> RunIdentity {
+    let g = generator();
+    RunIdentity {
+        generator: format!("{} {}", g.name, g.version),
+        shard: shard.filter(|s| s.count > 1).map(|s| format!("{}/{}", s.index, s.count)),
+        config: serde_json::to_value(config).expect("configs serialise"),
+    }
+}
+
+/// Refuse a report path that cannot be written, before hours of generation.
+fn check_writable(path: &Path) -> Result<()> {
+    let tmp = bricklay_schema::paths::temporary(path);
+    std::fs::write(&tmp, b"")
+        .map_err(|e| anyhow::anyhow!("{}: cannot be written: {}", path.display(), bounded::io_reason(&e)))?;
+    std::fs::remove_file(&tmp).ok();
     Ok(())
 }
 
@@ -214,13 +329,15 @@ fn progress_bar(total: u64, shown: bool) -> indicatif::ProgressBar {
     bar
 }
 
-/// Record every trial of one task; failures are returned, not raised.
+/// Record every trial of one task; failures are returned, not raised. `None`
+/// if `stop` was set before the task was complete.
 fn record_task(
     recorder: &Recorder,
     task: &PlannedTask,
     trials: usize,
     skip: &BTreeSet<u32>,
-) -> (Vec<EpisodeInput>, Vec<TrialFailure>) {
+    stop: Option<&AtomicBool>,
+) -> Option<(Vec<EpisodeInput>, Vec<TrialFailure>)> {
     let mut renderer = Renderer::new(recorder.camera.intrinsics.width, recorder.camera.intrinsics.height);
     let mut episodes = Vec::new();
     let mut failures = Vec::new();
@@ -228,12 +345,15 @@ fn record_task(
         if skip.contains(&(k as u32)) {
             continue;
         }
+        if stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+            return None;
+        }
         match recorder.record(task, k, &mut renderer) {
             Ok(ep) => episodes.push(ep),
             Err(f) => failures.push(f),
         }
     }
-    (episodes, failures)
+    Some((episodes, failures))
 }
 
 /// Generate (a shard of) the dataset of `config` into `opts.out`.
@@ -242,12 +362,31 @@ pub fn run(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
     if opts.jobs == 0 {
         bail!("--jobs 0: need at least one worker thread");
     }
-    prepare_out(&opts.out, opts.resume, opts.force)?;
+    if let Some(s) = opts.shard {
+        if s.count > config.tasks {
+            bail!(
+                "--shard {}/{}: {} tasks cannot fill {} shards (each needs a task); use at most {} shards",
+                s.index,
+                s.count,
+                config.tasks,
+                s.count,
+                config.tasks
+            );
+        }
+    }
+    check_writable(&opts.report)?;
+    let identity = identity(config, opts.shard);
+    let lock = match prepare_out(&opts.out, opts.resume, opts.force, &identity)? {
+        Prepared::Fresh(lock) | Prepared::Resume(lock) => lock,
+        Prepared::Complete => return complete_report(config, opts),
+    };
     let start = Instant::now();
     let tasks = plan(config);
     let range = opts.shard.map(|s| s.range(tasks.len())).unwrap_or(0..tasks.len());
     let mine: Vec<&PlannedTask> = tasks[range].iter().collect();
-    let spec = spec(config, &tasks);
+    let mut spec = spec(config, &tasks);
+    spec.meta.shard = opts.shard.filter(|s| s.count > 1).map(|s| s.info());
+    // A folder with a lock but no journal was stopped before its first episode.
     let (mut writer, notes) = if opts.resume {
         DatasetWriter::resume(&opts.out, spec)?
     } else {
@@ -280,16 +419,21 @@ pub fn run(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
     );
     let window = (opts.jobs * 4).max(1);
     let empty = BTreeSet::new();
+    let stop = opts.stop.as_deref();
     for chunk in todo.chunks(window) {
-        let results: Vec<(Vec<EpisodeInput>, Vec<TrialFailure>)> = pool.install(|| {
+        let results: Vec<Option<(Vec<EpisodeInput>, Vec<TrialFailure>)>> = pool.install(|| {
             chunk
                 .par_iter()
                 .map(|t| {
-                    record_task(&recorder, t, config.trials_per_task, partial.get(&t.task_index).unwrap_or(&empty))
+                    let skip = partial.get(&t.task_index).unwrap_or(&empty);
+                    record_task(&recorder, t, config.trials_per_task, skip, stop)
                 })
                 .collect()
         });
-        for (task, (episodes, task_failures)) in chunk.iter().zip(results) {
+        // Tasks are written in order, up to the first one a stop interrupted.
+        let interrupted = results.iter().any(Option::is_none);
+        for (task, result) in chunk.iter().zip(results) {
+            let Some((episodes, task_failures)) = result else { break };
             for ep in episodes {
                 writer.add_episode(ep)?;
                 bar.inc(1);
@@ -302,6 +446,18 @@ pub fn run(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
             failures.extend(task_failures);
         }
         bar.set_message(format!("{} failed", failures.len()));
+        if interrupted || stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+            bar.finish_and_clear();
+            let episodes = writer.episodes_written();
+            drop(writer);
+            drop(lock); // released, left in place: it records the run for --resume
+            return Err(Interrupted {
+                out: opts.out.clone(),
+                episodes,
+                total: (mine.len() * config.trials_per_task) as u64,
+            }
+            .into());
+        }
     }
     bar.finish_and_clear();
     let written = writer.episodes_written();
@@ -313,8 +469,50 @@ pub fn run(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
     }
     let failures = report.failed_trials.len() as u64;
     let tight = report.tight_designs.len() as u64;
+    let with_episodes: BTreeSet<u64> = writer.episodes().iter().map(|e| e.task_index).collect();
+    let empty_tasks: Vec<(u64, String)> = mine
+        .iter()
+        .filter(|t| !with_episodes.contains(&t.task_index))
+        .map(|t| {
+            let why = report.failed_trials.iter().find(|f| f.task_index == t.task_index);
+            (t.task_index, why.map(|f| f.reason.clone()).unwrap_or_else(|| "no trial recorded".into()))
+        })
+        .collect();
+    if !empty_tasks.is_empty() {
+        let run = RunReport {
+            dataset: opts.out.display().to_string(),
+            generator: generator(),
+            seed: config.seed,
+            shard: opts.shard.map(|s| format!("{}/{}", s.index, s.count)),
+            jobs: opts.jobs,
+            resumed_episodes,
+            tasks: mine.len() as u64,
+            episodes: written,
+            frames: writer.episodes().iter().map(|e| e.length).sum(),
+            failures,
+            failures_by_reason: by_reason,
+            tight_designs: tight,
+            files: 0,
+            bytes: 0,
+            seconds: start.elapsed().as_secs_f64(),
+            episodes_per_second: 0.0,
+            frames_per_second: 0.0,
+            megabytes_per_second: 0.0,
+            failed_trials: report.failed_trials.clone(),
+        };
+        write_report(&opts.report, &run)?;
+        return Err(EmptyTasks {
+            out: opts.out.clone(),
+            tasks: empty_tasks,
+            of: mine.len(),
+            report: opts.report.clone(),
+        }
+        .into());
+    }
+    let failed_trials = report.failed_trials.clone();
     writer.meta_mut().feasibility = report;
     let summary = writer.finish()?;
+    lock.release()?;
     let seconds = start.elapsed().as_secs_f64();
     let run = RunReport {
         dataset: opts.out.display().to_string(),
@@ -335,6 +533,47 @@ pub fn run(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
         episodes_per_second: summary.episodes as f64 / seconds,
         frames_per_second: summary.frames as f64 / seconds,
         megabytes_per_second: summary.bytes as f64 / 1e6 / seconds,
+        failed_trials,
+    };
+    write_report(&opts.report, &run)?;
+    Ok(run)
+}
+
+/// The report of a `--resume` that found the dataset already complete.
+fn complete_report(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
+    let ds = bricklay_schema::Dataset::open(&opts.out)?;
+    let sums = bounded::read_regular_text(&opts.out.join(paths::CHECKSUMS), bounded::MAX_JSON_BYTES)?;
+    let mut bytes = 0;
+    let mut files = 1;
+    for (rel, _) in bricklay_schema::checksums::parse(&sums).map_err(|e| anyhow::anyhow!("{e}"))? {
+        bytes += std::fs::metadata(opts.out.join(rel)).map(|m| m.len()).unwrap_or(0);
+        files += 1;
+    }
+    let failed = ds.meta.feasibility.failed_trials.clone();
+    let mut by_reason = BTreeMap::new();
+    for f in &failed {
+        *by_reason.entry(f.reason.split(':').next().unwrap_or("other").to_string()).or_insert(0) += 1;
+    }
+    let run = RunReport {
+        dataset: opts.out.display().to_string(),
+        generator: generator(),
+        seed: config.seed,
+        shard: opts.shard.map(|s| format!("{}/{}", s.index, s.count)),
+        jobs: opts.jobs,
+        resumed_episodes: ds.info.total_episodes,
+        tasks: ds.meta.feasibility.tasks,
+        episodes: ds.info.total_episodes,
+        frames: ds.info.total_frames,
+        failures: failed.len() as u64,
+        failures_by_reason: by_reason,
+        tight_designs: ds.meta.feasibility.tight_designs.len() as u64,
+        files,
+        bytes,
+        seconds: 0.0,
+        episodes_per_second: 0.0,
+        frames_per_second: 0.0,
+        megabytes_per_second: 0.0,
+        failed_trials: failed,
     };
     write_report(&opts.report, &run)?;
     Ok(run)

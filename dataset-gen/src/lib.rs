@@ -10,6 +10,7 @@
 pub mod bench;
 pub mod config;
 pub mod generate;
+pub mod lock;
 pub mod merge;
 pub mod preview;
 pub mod query;

@@ -111,15 +111,20 @@ enum Command {
         /// Output format.
         #[arg(long, value_enum, default_value = "table")]
         format: bricklay_dataset_gen::query::Format,
-        /// Write the result to this file (required for parquet).
+        /// Write the result to this file (required for parquet); not inside the
+        /// dataset. Written under a temporary name, renamed when complete.
         #[arg(long)]
         output: Option<PathBuf>,
+        /// Replace an existing --output file.
+        #[arg(long, requires = "output")]
+        force: bool,
     },
     /// Join the shards of a sharded run into the single-run dataset.
     Merge {
-        /// Output folder; must not exist or be empty.
+        /// Output folder; must not exist or be empty. Written beside it under a
+        /// temporary name and renamed when complete.
         out: PathBuf,
-        /// Shard folders.
+        /// Shard folders: every shard of one `generate --shard k/n` run.
         #[arg(required = true)]
         shards: Vec<PathBuf>,
     },
@@ -169,7 +174,7 @@ fn load_config(
 ) -> anyhow::Result<GenerationConfig> {
     let mut c = match config {
         Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot be read", path.display()))?;
+            let text = bricklay_schema::bounded::read_regular_text(path, MAX_CONFIG_BYTES)?;
             GenerationConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
         }
         None => preset.unwrap_or(Preset::Tiny).config(),
@@ -180,6 +185,47 @@ fn load_config(
     let origin = config.map(|p| p.display().to_string()).unwrap_or_else(|| "preset".into());
     c.validate().map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
     Ok(c)
+}
+
+/// The largest config file read.
+const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// Stop `generate` cleanly on the first SIGINT or SIGTERM (the tasks recorded
+/// so far are written, the folder stays resumable); a second one exits at once,
+/// which the journal also survives.
+fn stop_flag() -> Option<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    #[cfg(unix)]
+    {
+        use signal_hook::consts::{SIGINT, SIGTERM};
+        let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        for signal in [SIGINT, SIGTERM] {
+            // Registered first, so it sees the flag as it was before this signal.
+            signal_hook::flag::register_conditional_shutdown(signal, 130, flag.clone()).ok()?;
+            signal_hook::flag::register(signal, flag.clone()).ok()?;
+        }
+        Some(flag)
+    }
+    #[cfg(not(unix))]
+    None
+}
+
+/// The command line that continues an interrupted `generate`.
+fn resume_command() -> String {
+    let mut args: Vec<String> = std::env::args().collect();
+    if !args.iter().any(|a| a == "--resume") {
+        args.push("--resume".into());
+    }
+    args.retain(|a| a != "--force");
+    args.iter()
+        .map(|a| {
+            if a.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:+,".contains(c)) {
+                a.clone()
+            } else {
+                format!("'{}'", a.replace('\'', "'\\''"))
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// A fresh scratch folder under the system temp dir.
@@ -221,8 +267,19 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 force,
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
                 report: report.clone(),
+                stop: stop_flag(),
             };
-            let r = generate::run(&config, &opts)?;
+            let r = match generate::run(&config, &opts) {
+                Ok(r) => r,
+                Err(e) => {
+                    if let Some(i) = e.downcast_ref::<generate::Interrupted>() {
+                        eprintln!("{i}");
+                        eprintln!("continue with: {}", resume_command());
+                        return Ok(ExitCode::from(130));
+                    }
+                    return Err(e);
+                }
+            };
             println!(
                 "{}: {} episodes, {} frames, {} failed trials{}, {} tight designs, {:.1} MB in {:.1} s ({:.1} episodes/s, {:.0} frames/s); report: {}",
                 r.dataset,
@@ -273,7 +330,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Query { dir, sql, format, output } => {
+        Command::Query { dir, sql, format, output, force } => {
+            if let Some(out) = &output {
+                bricklay_dataset_gen::query::check_output(&dir, out, force)?;
+            }
             let mut df = bricklay_dataset_gen::query::run_query(&dir, &sql)?;
             bricklay_dataset_gen::query::write(&mut df, format, output.as_ref())?;
             Ok(ExitCode::SUCCESS)
@@ -343,11 +403,31 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// An error and its causes on one line, each said once: an I/O error without
+/// its "(os error N)", a cause whose text the message already holds left out.
+fn message(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = match cause.downcast_ref::<std::io::Error>() {
+            Some(io) => bricklay_schema::bounded::io_reason(io),
+            None => cause.to_string(),
+        };
+        if out.contains(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out
+}
+
 fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", message(&e));
             ExitCode::from(2)
         }
     }

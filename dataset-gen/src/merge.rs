@@ -3,45 +3,159 @@
 //! episodes of its tasks; the merge re-feeds every episode, in task order, to the
 //! writer with the full spec.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use bricklay_schema::bounded;
 use bricklay_schema::depth_image::DepthImages;
 use bricklay_schema::features::{DEPTH, DEPTH_MM, RGB};
+use bricklay_schema::meta::ShardInfo;
 use bricklay_schema::meta::TrialFailure;
 use bricklay_schema::stats::ImageHistogram;
-use bricklay_schema::video::{decode, EncodedVideo};
+use bricklay_schema::video::{decode_each, EncodedVideo};
 use bricklay_schema::{paths, Dataset, DatasetWriter, EpisodeInput, WriteSummary};
 
 use crate::config::GenerationConfig;
-use crate::generate::{feasibility, plan, spec};
+use crate::generate::{feasibility, non_empty, plan, spec};
+use crate::lock::{self, RunLock, LOCK};
 
 fn video(ds: &Dataset, episode: u64, key: &str) -> Result<EncodedVideo> {
     let row = ds.episode(episode)?;
     let path = ds.root().join(paths::video_file(key, row.video_file));
-    let bytes = std::fs::read(&path).with_context(|| format!("{}: cannot be read", path.display()))?;
-    let decoded = decode(&bytes).map_err(|e| anyhow::anyhow!("{}: not a readable GIF: {e}", path.display()))?;
+    let bytes = bounded::read_regular(&path, bounded::MAX_VIDEO_BYTES)?;
     let mut histogram = ImageHistogram::default();
-    for f in &decoded.frames {
+    let frames = decode_each(&bytes, &ds.video_limits(row), |f, _| {
         for p in f.chunks_exact(3) {
             histogram.add_rgb([p[0], p[1], p[2]]);
         }
-    }
-    Ok(EncodedVideo { bytes, frames: decoded.frames.len(), histogram })
+    })
+    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(EncodedVideo { bytes, frames: frames as usize, histogram })
 }
 
-/// Merge `shards` into `out` (which must not exist or be empty).
+/// The folder a merge into `out` is written in before it is renamed to `out`.
+pub fn staging_dir(out: &Path) -> PathBuf {
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "merged".into());
+    out.with_file_name(format!(".{name}.merging"))
+}
+
+/// Check that `datasets` are every shard of one sharded run, each once.
+fn check_complete(datasets: &[Dataset], shards: &[PathBuf]) -> Result<()> {
+    let infos: Vec<Option<ShardInfo>> = datasets.iter().map(|d| d.meta.shard).collect();
+    if infos.iter().all(Option::is_none) && datasets.len() == 1 {
+        return Ok(()); // a whole dataset, copied
+    }
+    let mut count = None;
+    let mut seen: BTreeMap<u64, &PathBuf> = BTreeMap::new();
+    for (info, path) in infos.iter().zip(shards) {
+        let Some(info) = info else {
+            bail!(
+                "{}: is not the output of a `generate --shard k/n` run (meta/bricklay.json has no `shard`); \
+                 merge joins the shards of one sharded run",
+                path.display()
+            );
+        };
+        match count {
+            None => count = Some(info.count),
+            Some(n) if n != info.count => bail!(
+                "{}: is shard {info}, {} is one of {n} shards; shards of one run must agree on n",
+                path.display(),
+                shards[0].display()
+            ),
+            Some(_) => {}
+        }
+        if let Some(other) = seen.insert(info.index, path) {
+            bail!("{} and {} are both shard {info}", other.display(), path.display());
+        }
+    }
+    let n = count.expect("at least one shard");
+    let missing: Vec<String> = (0..n).filter(|i| !seen.contains_key(i)).map(|i| format!("{i}/{n}")).collect();
+    if !missing.is_empty() {
+        let tasks = datasets[0].tasks.len() as u64;
+        let ranges: Vec<String> = (0..n)
+            .filter(|i| !seen.contains_key(i))
+            .map(|i| {
+                let r = ShardInfo { index: i, count: n }.task_range(tasks);
+                format!("tasks {}..{}", r.start, r.end)
+            })
+            .collect();
+        bail!(
+            "the shard set is incomplete: missing shard {} ({}); {} of {n} shards given",
+            missing.join(", "),
+            ranges.join(", "),
+            seen.len()
+        );
+    }
+    Ok(())
+}
+
+/// Merge `shards` into `out` (which must not exist or be empty). The dataset is
+/// written in a staging folder beside `out` and renamed to `out` when complete,
+/// so a failed merge leaves no partial `out`.
 pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<WriteSummary> {
     if shards.is_empty() {
         bail!("merge needs at least one shard folder");
     }
-    crate::generate::prepare_out(out, false, false)?;
+    if non_empty(out)? {
+        bail!("{}: exists and is not empty; choose a new output folder or remove it", out.display());
+    }
     let datasets: Vec<Dataset> = shards.iter().map(Dataset::open).collect::<std::result::Result<_, _>>()?;
+    check_complete(&datasets, shards)?;
+    let staging = staging_dir(out);
+    // A staging folder nobody holds is what a killed merge left: start it over.
+    let (lock, _) = RunLock::acquire(&staging)?;
+    let clear = |dir: &Path| -> Result<()> {
+        for entry in std::fs::read_dir(dir).with_context(|| format!("{}: cannot be read", dir.display()))? {
+            let path = entry?.path();
+            if path.file_name().is_some_and(|n| n == LOCK) {
+                continue;
+            }
+            let removed = if path.is_dir() { std::fs::remove_dir_all(&path) } else { std::fs::remove_file(&path) };
+            removed.with_context(|| format!("{}: cannot be removed", path.display()))?;
+        }
+        Ok(())
+    };
+    clear(&staging)?;
+    match write_merged(&staging, &datasets, shards) {
+        Ok(summary) => {
+            lock.release()?;
+            if out.exists() {
+                std::fs::remove_dir(out).with_context(|| format!("{}: cannot be replaced", out.display()))?;
+            }
+            std::fs::rename(&staging, out).with_context(|| {
+                format!("{}: the merged dataset in {} cannot be moved there", out.display(), staging.display())
+            })?;
+            Ok(summary)
+        }
+        Err(e) => {
+            drop(lock);
+            std::fs::remove_dir_all(&staging).ok();
+            Err(e.context(format!("{}: merge failed; nothing was written there", out.display())))
+        }
+    }
+}
+
+fn write_merged(staging: &Path, datasets: &[Dataset], shards: &[PathBuf]) -> Result<WriteSummary> {
     let first = &datasets[0];
     for (ds, path) in datasets.iter().zip(shards).skip(1) {
         if ds.meta.config != first.meta.config || ds.meta.generator != first.meta.generator {
+            let a = lock::RunIdentity {
+                generator: format!("{} {}", first.meta.generator.name, first.meta.generator.version),
+                shard: None,
+                config: first.meta.config.clone(),
+            };
+            let b = lock::RunIdentity {
+                generator: format!("{} {}", ds.meta.generator.name, ds.meta.generator.version),
+                shard: None,
+                config: ds.meta.config.clone(),
+            };
+            let diffs = lock::differences(&a, &b)
+                .join("; ")
+                .replace("(started)", "(first shard)")
+                .replace("(now)", "(this one)");
             bail!(
-                "{}: written with another config or generator than {}; shards of one run must match",
+                "{}: written with another config or generator than {}: {diffs}; shards of one run must match",
                 path.display(),
                 shards[0].display()
             );
@@ -51,9 +165,9 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<WriteSummary> {
         format!("{}: meta/bricklay.json has a config this version cannot read", shards[0].display())
     })?;
     let tasks = plan(&config);
-    let mut writer = DatasetWriter::create(out, spec(&config, &tasks))?;
+    let mut writer = DatasetWriter::create(staging, spec(&config, &tasks))?;
     let mut failures: Vec<TrialFailure> = Vec::new();
-    for ds in &datasets {
+    for ds in datasets {
         failures.extend(ds.meta.feasibility.failed_trials.iter().cloned());
     }
     for task in &tasks {
@@ -62,7 +176,9 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<WriteSummary> {
         if holders.len() > 1 {
             bail!("task {} has episodes in more than one shard", task.task_index);
         }
-        let Some(ds) = holders.first() else { continue };
+        let Some(ds) = holders.first() else {
+            bail!("task {} has no episodes in any shard; a dataset needs every task", task.task_index);
+        };
         for row in ds.episodes_of_task(task.task_index) {
             let rows = ds.read_frames(row.episode_index)?;
             let depth_mm = if ds.has_depth_png16() {

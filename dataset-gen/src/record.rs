@@ -258,7 +258,8 @@ mod tests {
         assert!(hits > (w * h) as usize / 2, "the scene fills the view");
         // Every frame: the GIF's 8-bit code is the PNG's depth quantised, up to one
         // step (the millimetre rounding can cross a code boundary).
-        let gif = decode(&ep.depth.bytes).unwrap();
+        let limits = bricklay_schema::video::DecodeLimits { width: w, height: h, max_frames: ep.frames.len() as u64 };
+        let gif = decode(&ep.depth.bytes, &limits).unwrap();
         for (png, frame) in images.pngs.iter().zip(&gif.frames) {
             let mm = decode_png16(png, w, h).unwrap();
             for (&v, px) in mm.iter().zip(frame.chunks_exact(3)) {

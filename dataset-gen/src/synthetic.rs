@@ -111,6 +111,7 @@ pub fn synthetic_meta(opts: &SyntheticOptions) -> BricklayMeta {
             trials_written: (opts.tasks * opts.trials_per_task) as u64,
             ..FeasibilityReport::default()
         },
+        shard: None,
     }
 }
 

@@ -11,7 +11,7 @@ use crate::paths::CHECKSUMS;
 
 /// SHA-256 of a file, as lowercase hex.
 pub fn sha256_file(path: &Path) -> Result<String> {
-    let mut file = std::fs::File::open(path).map_err(|e| SchemaError::io(path, e))?;
+    let mut file = crate::bounded::open_regular(path)?;
     let mut hasher = Sha256::new();
     let mut buf = vec![0u8; 1 << 16];
     loop {
@@ -65,6 +65,18 @@ pub fn render(entries: &[(String, String)]) -> String {
     sorted.iter().map(|(path, hash)| format!("{hash}  {path}\n")).collect()
 }
 
+/// A listed path must name a file inside the dataset: relative, without `..`,
+/// `.` or empty components. Returns why not.
+pub fn check_relative(path: &str) -> std::result::Result<(), &'static str> {
+    if path.starts_with('/') || path.starts_with('\\') || path.get(1..2) == Some(":") {
+        return Err("which is an absolute path; SHA256SUMS lists paths relative to the dataset folder");
+    }
+    if path.split(['/', '\\']).any(|c| c.is_empty() || c == "." || c == "..") {
+        return Err("whose path has an empty, `.` or `..` component; only plain relative paths are allowed");
+    }
+    Ok(())
+}
+
 /// Parse `SHA256SUMS` text into `(path, hex)` entries.
 pub fn parse(text: &str) -> std::result::Result<Vec<(String, String)>, String> {
     text.lines()
@@ -79,4 +91,18 @@ pub fn parse(text: &str) -> std::result::Result<Vec<(String, String)>, String> {
             Ok((path.to_string(), hash.to_string()))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn listed_paths_must_be_plain_relative_paths() {
+        assert!(check_relative("meta/info.json").is_ok());
+        assert!(check_relative("/etc/passwd").unwrap_err().contains("absolute"));
+        assert!(check_relative("../x").unwrap_err().contains("`..`"));
+        assert!(check_relative("meta//info.json").is_err());
+        assert!(check_relative("./meta/info.json").is_err());
+    }
 }

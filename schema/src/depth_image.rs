@@ -175,9 +175,22 @@ pub fn encode_png16(width: u32, height: u32, mm: &[u16]) -> std::result::Result<
 }
 
 /// Decode a PNG that must be 16-bit greyscale of `width × height` pixels.
+///
+/// The size in the PNG's header is checked before any pixel is decoded, and the
+/// decoder may allocate no more than the image's own bytes (and some slack).
 pub fn decode_png16(bytes: &[u8], width: u32, height: u32) -> std::result::Result<Vec<u16>, String> {
-    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
-        .map_err(|e| format!("is not a readable PNG: {e}"))?;
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(bytes), image::ImageFormat::Png);
+    let (w, h) = reader.into_dimensions().map_err(|e| format!("is not a readable PNG: {e}"))?;
+    if (w, h) != (width, height) {
+        return Err(format!("is {w}x{h}, the camera {width}x{height}"));
+    }
+    reader = image::ImageReader::with_format(std::io::Cursor::new(bytes), image::ImageFormat::Png);
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(width);
+    limits.max_image_height = Some(height);
+    limits.max_alloc = Some(width as u64 * height as u64 * 8 + (1 << 20));
+    reader.limits(limits);
+    let img = reader.decode().map_err(|e| format!("is not a readable PNG: {e}"))?;
     let (w, h) = (img.width(), img.height());
     let image::DynamicImage::ImageLuma16(buf) = img else {
         return Err(format!("is {:?}, expected 16-bit greyscale (L16)", img.color()));
@@ -224,7 +237,27 @@ mod tests {
         assert_eq!(encode_png16(w, h, &frame).unwrap(), png, "encoding is deterministic");
         assert!(decode_png16(&png, w, h + 1).unwrap_err().contains("256x256"));
         assert!(decode_png16(&png[..png.len() / 2], w, h).is_err());
+        // A header claiming 65535 x 65535 (IHDR width and height at bytes 16..24)
+        // is refused from the header alone.
+        // The chunk's CRC (over its type and data, bytes 12..29) is made right.
+        let mut huge = png.clone();
+        huge[16..24].copy_from_slice(&[0, 0, 0xff, 0xff, 0, 0, 0xff, 0xff]);
+        let crc = crc32(&huge[12..29]);
+        huge[29..33].copy_from_slice(&crc.to_be_bytes());
+        let e = decode_png16(&huge, w, h).unwrap_err();
+        assert!(e.contains("65535x65535"), "{e}");
         assert!(encode_png16(w, h, &frame[1..]).is_err());
+    }
+
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = 0xffff_ffffu32;
+        for &b in bytes {
+            c ^= b as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
+            }
+        }
+        !c
     }
 
     #[test]

@@ -5,12 +5,10 @@ use std::path::PathBuf;
 /// What went wrong while writing or reading a dataset.
 #[derive(Debug, thiserror::Error)]
 pub enum SchemaError {
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    /// The I/O error's description is part of the message (without "(os error
+    /// N)"), so it is not also a `source`: chains would print it twice.
+    #[error("{path}: {}", crate::bounded::io_reason(error))]
+    Io { path: PathBuf, error: std::io::Error },
     #[error("{path}: parquet: {source}")]
     Parquet {
         path: PathBuf,
@@ -44,7 +42,7 @@ pub type Result<T, E = SchemaError> = std::result::Result<T, E>;
 
 impl SchemaError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io { path: path.into(), source }
+        Self::Io { path: path.into(), error: source }
     }
     pub(crate) fn parquet(path: impl Into<PathBuf>, source: parquet::errors::ParquetError) -> Self {
         Self::Parquet { path: path.into(), source }

@@ -20,6 +20,7 @@
 //! # Ok::<(), bricklay_schema::SchemaError>(())
 //! ```
 
+pub mod bounded;
 pub mod camera;
 pub mod card;
 pub mod checksums;

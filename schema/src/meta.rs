@@ -145,6 +145,33 @@ pub struct BricklayMeta {
     pub design_classes: Vec<DesignClassSpec>,
     pub partition: PartitionRule,
     pub feasibility: FeasibilityReport,
+    /// Only in the output of one shard of a sharded run: which shard it is. Such
+    /// a dataset lists every task but holds the episodes of its own tasks only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardInfo>,
+}
+
+/// Shard `index` of `count`: the contiguous range [`ShardInfo::task_range`] of
+/// the tasks in dataset order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShardInfo {
+    pub index: u64,
+    pub count: u64,
+}
+
+impl ShardInfo {
+    /// The dataset-order task range of this shard out of `tasks`.
+    pub fn task_range(&self, tasks: u64) -> std::ops::Range<u64> {
+        let count = self.count.max(1);
+        let share = |i: u64| (i as u128 * tasks as u128 / count as u128) as u64;
+        share(self.index.min(count))..share((self.index + 1).min(count))
+    }
+}
+
+impl std::fmt::Display for ShardInfo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
 }
 
 /// Whether `s` is a semantic version `MAJOR.MINOR.PATCH[-pre][+build]`.

@@ -44,10 +44,39 @@ pub fn write_batch(path: &Path, batch: &RecordBatch) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| SchemaError::io(path, e))
 }
 
-/// Read every row of a parquet file as one batch.
+/// The most rows [`read_all`] reads from one file.
+pub const MAX_TABLE_ROWS: u64 = 10_000_000;
+
+/// Read every row of a parquet file as one batch; at most [`MAX_TABLE_ROWS`] rows.
 pub fn read_all(path: &Path) -> Result<RecordBatch> {
-    let file = File::open(path).map_err(|e| SchemaError::io(path, e))?;
+    read_all_limited(path, MAX_TABLE_ROWS)
+}
+
+/// Refuse a footer whose row groups claim more than `max_rows` rows in all (or
+/// a negative count), before any row is decoded: the counts decide allocations.
+pub fn check_rows(path: &Path, metadata: &parquet::file::metadata::ParquetMetaData, max_rows: u64) -> Result<u64> {
+    let mut total: u64 = 0;
+    for (i, rg) in metadata.row_groups().iter().enumerate() {
+        let rows = u64::try_from(rg.num_rows()).map_err(|_| {
+            SchemaError::invalid(path, "row groups", format!("row group {i} claims {} rows", rg.num_rows()))
+        })?;
+        total = total.saturating_add(rows);
+    }
+    if total > max_rows {
+        return Err(SchemaError::invalid(
+            path,
+            "row groups",
+            format!("claim {total} rows; at most {max_rows} allowed here"),
+        ));
+    }
+    Ok(total)
+}
+
+/// Read every row of a parquet file of at most `max_rows` rows as one batch.
+pub fn read_all_limited(path: &Path, max_rows: u64) -> Result<RecordBatch> {
+    let file = crate::bounded::open_regular(path)?;
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| SchemaError::parquet(path, e))?;
+    check_rows(path, builder.metadata(), max_rows)?;
     let schema = builder.schema().clone();
     let reader = builder.build().map_err(|e| SchemaError::parquet(path, e))?;
     let batches: Vec<RecordBatch> =
@@ -64,9 +93,10 @@ pub fn read_all(path: &Path) -> Result<RecordBatch> {
 pub struct Footers(Arc<Mutex<HashMap<PathBuf, ArrowReaderMetadata>>>);
 
 impl Footers {
-    /// Read one row group of a parquet file as one batch.
-    pub fn read_row_group(&self, path: &Path, row_group: usize) -> Result<RecordBatch> {
-        let file = File::open(path).map_err(|e| SchemaError::io(path, e))?;
+    /// Read one row group of a parquet file as one batch; it must hold
+    /// `expected_rows` rows (checked before anything is decoded).
+    pub fn read_row_group(&self, path: &Path, row_group: usize, expected_rows: u64) -> Result<RecordBatch> {
+        let file = crate::bounded::open_regular(path)?;
         let footer = {
             let mut cached = self.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
             match cached.get(path) {
@@ -88,7 +118,15 @@ impl Footers {
                 format!("has {groups}, row group {row_group} was asked for"),
             ));
         }
-        let rows = builder.metadata().row_group(row_group).num_rows().max(1) as usize;
+        let claimed = builder.metadata().row_group(row_group).num_rows();
+        if claimed < 0 || claimed as u64 != expected_rows {
+            return Err(SchemaError::invalid(
+                path,
+                "row groups",
+                format!("row group {row_group} has {claimed} rows, {expected_rows} expected"),
+            ));
+        }
+        let rows = (claimed as usize).max(1);
         let schema = builder.schema().clone();
         let reader = builder
             .with_row_groups(vec![row_group])
@@ -171,12 +209,18 @@ mod tests {
         let clone = footers.clone();
         for (i, (path, g)) in [(&a, 4), (&b, 2), (&a, 0), (&b, 1), (&a, 3), (&a, 4)].into_iter().enumerate() {
             let reader = if i % 2 == 0 { &footers } else { &clone };
-            let batch = reader.read_row_group(path, g as usize).unwrap();
+            let batch = reader.read_row_group(path, g as usize, g as u64 + 1).unwrap();
             let v: &Int64Array = column(&batch, "v", path).unwrap();
             assert_eq!(v.values().to_vec(), (g * 10..g * 10 + g + 1).collect::<Vec<i64>>(), "{path:?} {g}");
         }
         assert_eq!(footers.0.lock().unwrap().len(), 2, "one footer per file");
-        let e = footers.read_row_group(&b, 3).unwrap_err().to_string();
+        let e = footers.read_row_group(&b, 3, 4).unwrap_err().to_string();
         assert!(e.contains("has 3") && e.contains("row group 3"), "{e}");
+        // A row group is read only with the row count the caller expects.
+        let e = footers.read_row_group(&b, 2, 1_000_000_000).unwrap_err().to_string();
+        assert!(e.contains("row group 2 has 3 rows, 1000000000 expected"), "{e}");
+        let e = read_all_limited(&a, 14).unwrap_err().to_string();
+        assert!(e.contains("claim 15 rows; at most 14"), "{e}");
+        assert_eq!(read_all_limited(&a, 15).unwrap().num_rows(), 15);
     }
 }

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use arrow::array::{Int64Array, RecordBatch};
 
+use crate::bounded;
 use crate::checksums;
 use crate::depth_image::decode_png16;
 use crate::design::Split;
@@ -13,7 +14,7 @@ use crate::error::{Result, SchemaError};
 use crate::features::{declares_depth_png16, DEPTH_MM};
 use crate::frames::{frames_from_batch, images_from_batch, FrameRows};
 use crate::meta::{BricklayMeta, Info, SUPPORTED_SCHEMA_VERSIONS};
-use crate::parquet_io::{column, read_all, Footers};
+use crate::parquet_io::{column, read_all_limited, Footers};
 use crate::paths;
 use crate::tables::{episodes_from_batch, tasks_from_batch, EpisodeRow, TaskRow};
 use crate::video::{self, DecodedVideo};
@@ -31,7 +32,7 @@ pub struct Dataset {
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path).map_err(|e| SchemaError::io(path, e))?;
+    let text = bounded::read_regular_text(path, bounded::MAX_JSON_BYTES)?;
     serde_json::from_str(&text).map_err(|e| SchemaError::json(path, e))
 }
 
@@ -67,9 +68,9 @@ impl Dataset {
         let info_path = root.join(paths::INFO);
         let info: Info = parse_json(&info_path, read_json(&info_path)?)?;
         let tasks_path = root.join(paths::TASKS);
-        let tasks = tasks_from_batch(&read_all(&tasks_path)?, &tasks_path)?;
+        let tasks = tasks_from_batch(&read_all_limited(&tasks_path, bounded::MAX_TASKS)?, &tasks_path)?;
         let episodes_path = root.join(paths::EPISODES);
-        let episodes = episodes_from_batch(&read_all(&episodes_path)?, &episodes_path)?;
+        let episodes = episodes_from_batch(&read_all_limited(&episodes_path, bounded::MAX_EPISODES)?, &episodes_path)?;
         Ok(Self { root, info, meta, tasks, episodes, footers: Footers::default() })
     }
 
@@ -103,7 +104,7 @@ impl Dataset {
         let row_group =
             self.episodes[..episode_index as usize].iter().rev().take_while(|e| e.data_file == ep.data_file).count();
         let path = self.root.join(paths::data_file(ep.data_file));
-        let batch = self.footers.read_row_group(&path, row_group)?;
+        let batch = self.footers.read_row_group(&path, row_group, ep.length)?;
         let episodes: &Int64Array = column(&batch, "episode_index", &path)?;
         if episodes.values().iter().any(|&e| e != episode_index as i64) || batch.num_rows() as u64 != ep.length {
             return Err(SchemaError::invalid(
@@ -160,8 +161,14 @@ impl Dataset {
     pub fn read_video(&self, episode_index: u64, video_key: &str) -> Result<DecodedVideo> {
         let ep = self.episode(episode_index)?;
         let path = self.root.join(paths::video_file(video_key, ep.video_file));
-        let bytes = std::fs::read(&path).map_err(|e| SchemaError::io(&path, e))?;
-        video::decode(&bytes).map_err(|reason| SchemaError::Gif { path, reason })
+        let bytes = bounded::read_regular(&path, bounded::MAX_VIDEO_BYTES)?;
+        video::decode(&bytes, &self.video_limits(ep)).map_err(|reason| SchemaError::Gif { path, reason })
+    }
+
+    /// What an episode's GIFs may hold: the camera's size, the episode's frames.
+    pub fn video_limits(&self, episode: &EpisodeRow) -> video::DecodeLimits {
+        let k = &self.meta.camera.intrinsics;
+        video::DecodeLimits { width: k.width, height: k.height, max_frames: episode.length }
     }
 
     /// A hash of the dataset's content: the SHA-256 of its `SHA256SUMS` file.

@@ -10,11 +10,11 @@
 //! `SHA256SUMS`.
 
 use std::collections::{BTreeSet, HashMap};
-use std::fs::File;
 use std::path::Path;
 
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
+use crate::bounded;
 use crate::checksums;
 use crate::depth_image::{decode_png16, DepthHistogram};
 use crate::error::SchemaError;
@@ -76,9 +76,9 @@ impl Checker<'_> {
 
     fn json(&mut self, rel: &str) -> Option<serde_json::Value> {
         let path = self.root.join(rel);
-        match std::fs::read_to_string(&path) {
+        match bounded::read_regular_text(&path, bounded::MAX_JSON_BYTES) {
             Err(e) => {
-                self.problem(rel, format!("cannot be read: {e}"));
+                self.error(rel, e);
                 None
             }
             Ok(text) => match serde_json::from_str(&text) {
@@ -148,7 +148,7 @@ pub fn validate(root: &Path) -> Report {
         }
     });
     let tasks = read_tasks(&mut c);
-    let episodes = read_table(&mut c, paths::EPISODES, episodes_from_batch);
+    let episodes = read_table(&mut c, paths::EPISODES, bounded::MAX_EPISODES, episodes_from_batch);
 
     let (Some(meta), Some(info), Some(tasks), Some(episodes)) = (meta, info, tasks, episodes) else {
         check_sums(&mut c, &BTreeSet::new(), false);
@@ -162,6 +162,7 @@ pub fn validate(root: &Path) -> Report {
     let depth_png16 = features::declares_depth_png16(&info.features);
     check_info(&mut c, &info, &tasks, &episodes, shape, depth_png16);
     check_episodes(&mut c, &tasks, &episodes, info.fps);
+    check_tasks_have_episodes(&mut c, &meta, &tasks, &episodes);
 
     // Expected files.
     let mut expected: BTreeSet<String> =
@@ -210,10 +211,11 @@ pub fn validate(root: &Path) -> Report {
 fn read_table<T>(
     c: &mut Checker,
     rel: &str,
+    max_rows: u64,
     parse: fn(&arrow::array::RecordBatch, &Path) -> crate::error::Result<Vec<T>>,
 ) -> Option<Vec<T>> {
     let path = c.root.join(rel);
-    match crate::parquet_io::read_all(&path).and_then(|b| parse(&b, &path)) {
+    match crate::parquet_io::read_all_limited(&path, max_rows).and_then(|b| parse(&b, &path)) {
         Ok(rows) => Some(rows),
         Err(e) => {
             c.error(rel, e);
@@ -225,7 +227,7 @@ fn read_table<T>(
 fn read_tasks(c: &mut Checker) -> Option<Vec<TaskRow>> {
     let rel = paths::TASKS;
     let path = c.root.join(rel);
-    if let Ok(file) = File::open(&path) {
+    if let Ok(file) = bounded::open_regular(&path) {
         if let Ok(builder) = ParquetRecordBatchReaderBuilder::try_new(file) {
             let pandas = builder.schema().metadata().get("pandas").cloned();
             let index_ok = pandas
@@ -241,7 +243,7 @@ fn read_tasks(c: &mut Checker) -> Option<Vec<TaskRow>> {
             }
         }
     }
-    let tasks = read_table(c, rel, tasks_from_batch)?;
+    let tasks = read_table(c, rel, bounded::MAX_TASKS, tasks_from_batch)?;
     for (i, t) in tasks.iter().enumerate() {
         if t.task_index != i as u64 {
             c.problem(rel, format!("row {i} has task_index {}, expected {i}", t.task_index));
@@ -249,6 +251,43 @@ fn read_tasks(c: &mut Checker) -> Option<Vec<TaskRow>> {
         }
     }
     Some(tasks)
+}
+
+/// Every task must have episodes: a task without any teaches nothing and
+/// means trials were lost (a shard holds the episodes of its own tasks only).
+fn check_tasks_have_episodes(c: &mut Checker, meta: &BricklayMeta, tasks: &[TaskRow], episodes: &[EpisodeRow]) {
+    let f = paths::EPISODES;
+    if episodes.is_empty() {
+        c.problem(f, "holds no episodes; a dataset needs at least one");
+        return;
+    }
+    let range = match meta.shard {
+        Some(s) => s.task_range(tasks.len() as u64),
+        None => 0..tasks.len() as u64,
+    };
+    let with: BTreeSet<u64> = episodes.iter().map(|e| e.task_index).collect();
+    let without: Vec<u64> = range.clone().filter(|t| !with.contains(t)).collect();
+    if !without.is_empty() {
+        let shown: Vec<String> = without.iter().take(10).map(|t| t.to_string()).collect();
+        c.problem(
+            f,
+            format!(
+                "{} of {} tasks have no episodes (task {}{}){}; every task needs at least one",
+                without.len(),
+                range.end - range.start,
+                shown.join(", "),
+                if without.len() > 10 { ", ..." } else { "" },
+                if meta.shard.is_some() { " in this shard" } else { "" },
+            ),
+        );
+    }
+    if let Some(e) = episodes.iter().find(|e| !range.contains(&e.task_index)) {
+        let shard = meta.shard.map(|s| format!("shard {s}'s")).unwrap_or_else(|| "the".into());
+        c.problem(
+            f,
+            format!("episode {} belongs to task {}, outside {shard} tasks {range:?}", e.episode_index, e.task_index),
+        );
+    }
 }
 
 fn check_info(
@@ -316,6 +355,9 @@ fn check_episodes(c: &mut Checker, tasks: &[TaskRow], episodes: &[EpisodeRow], f
             );
         }
         next_index = e.dataset_to_index;
+        if e.length == 0 || e.length > bounded::MAX_EPISODE_FRAMES {
+            c.problem(f, format!("episode {i}: length {} is outside 1..={}", e.length, bounded::MAX_EPISODE_FRAMES));
+        }
         match tasks.get(e.task_index as usize) {
             None => c.problem(f, format!("episode {i} has task_index {} (tasks: {})", e.task_index, tasks.len())),
             Some(t) if t.task != e.task || t.design_class != e.design_class => {
@@ -356,10 +398,10 @@ fn check_frames(
     for &id in data_files {
         let rel = paths::data_file(id);
         let path = c.root.join(&rel);
-        let file = match File::open(&path) {
+        let file = match bounded::open_regular(&path) {
             Ok(f) => f,
             Err(e) => {
-                c.problem(&rel, format!("cannot be opened: {e}"));
+                c.error(&rel, e);
                 complete = false;
                 continue;
             }
@@ -380,7 +422,49 @@ fn check_frames(
             complete = false;
             continue;
         }
+        // The rows the footer claims decide allocations: read them only if they
+        // are the rows the episodes table gives this file (each episode at most
+        // MAX_EPISODE_FRAMES). A grouping other than one row group per episode
+        // is a problem, but the rows are still checked.
         let groups = builder.metadata().num_row_groups();
+        let eps_here: Vec<&EpisodeRow> = episodes.iter().filter(|e| e.data_file == id).collect();
+        let expected: u64 = eps_here.iter().map(|e| e.length.min(bounded::MAX_EPISODE_FRAMES + 1)).sum();
+        let claimed = builder
+            .metadata()
+            .row_groups()
+            .iter()
+            .try_fold(0u64, |n, rg| u64::try_from(rg.num_rows()).ok().and_then(|r| n.checked_add(r)));
+        if claimed != Some(expected) || eps_here.iter().any(|e| e.length > bounded::MAX_EPISODE_FRAMES) {
+            let claimed = claimed.map(|n| n.to_string()).unwrap_or_else(|| "an invalid number of".into());
+            c.problem(
+                &rel,
+                format!(
+                    "row groups claim {claimed} rows, the episodes table {expected} for this file (at most {} per \
+                     episode); its rows were not read",
+                    bounded::MAX_EPISODE_FRAMES
+                ),
+            );
+            complete = false;
+            continue;
+        }
+        if groups != eps_here.len() {
+            c.problem(
+                &rel,
+                format!("has {groups} row groups for {} episodes (one row group per episode)", eps_here.len()),
+            );
+        } else if let Some((g, (rg, e))) = builder
+            .metadata()
+            .row_groups()
+            .iter()
+            .zip(&eps_here)
+            .enumerate()
+            .find(|(_, (rg, e))| rg.num_rows() as u64 != e.length)
+        {
+            c.problem(
+                &rel,
+                format!("row group {g} has {} rows, episode {} has {}", rg.num_rows(), e.episode_index, e.length),
+            );
+        }
         let reader = match builder.build() {
             Ok(r) => r,
             Err(e) => {
@@ -413,10 +497,6 @@ fn check_frames(
         };
         if let Some(hist) = &mut depth_mm {
             depth_complete &= check_depth_images(c, &rel, &path, &batch, &rows.frame_index, shape, hist);
-        }
-        let eps_here = episodes.iter().filter(|e| e.data_file == id).count();
-        if groups != eps_here {
-            c.problem(&rel, format!("has {groups} row groups for {eps_here} episodes (one row group per episode)"));
         }
         // Row-level checks.
         let mut bad_ts = None;
@@ -527,40 +607,54 @@ fn check_videos(c: &mut Checker, episodes: &[EpisodeRow], shape: VideoShape) -> 
     for e in episodes {
         for (k, key) in VIDEO_KEYS.iter().enumerate() {
             let rel = paths::video_file(key, e.video_file);
-            let bytes = match std::fs::read(c.root.join(&rel)) {
+            let bytes = match bounded::read_regular(&c.root.join(&rel), bounded::MAX_VIDEO_BYTES) {
                 Ok(b) => b,
+                Err(SchemaError::Io { error, .. }) => {
+                    let reason = bounded::io_reason(&error);
+                    c.problem(&rel, format!("missing or unreadable ({reason}); episode {} needs it", e.episode_index));
+                    complete = false;
+                    continue;
+                }
                 Err(err) => {
-                    c.problem(&rel, format!("missing or unreadable ({err}); episode {} needs it", e.episode_index));
+                    c.error(&rel, err);
                     complete = false;
                     continue;
                 }
             };
-            let v = match video::decode(&bytes) {
-                Ok(v) => v,
+            // Frames are counted into a histogram of their own, merged only when
+            // the whole GIF decodes: one frame is in memory at a time.
+            let limits = video::DecodeLimits {
+                width: shape.width,
+                height: shape.height,
+                max_frames: e.length.min(bounded::MAX_EPISODE_FRAMES),
+            };
+            let mut h = ImageHistogram::default();
+            let mut bad_delay = None;
+            let decoded = video::decode_each(&bytes, &limits, |f, d| {
+                for p in f.chunks_exact(3) {
+                    h.add_rgb([p[0], p[1], p[2]]);
+                }
+                if delay.is_some_and(|want| want != d) {
+                    bad_delay.get_or_insert(d);
+                }
+            });
+            let frames = match decoded {
+                Ok(n) => n,
                 Err(err) => {
-                    c.problem(&rel, format!("is not a readable GIF: {err}"));
+                    c.problem(&rel, format!("{err} (episode {} has {} frames)", e.episode_index, e.length));
                     complete = false;
                     continue;
                 }
             };
             c.report.files_checked += 1;
-            if (v.width, v.height) != (shape.width, shape.height) {
-                c.problem(&rel, format!("is {}x{}, the camera {}x{}", v.width, v.height, shape.width, shape.height));
-            }
-            if v.frames.len() as u64 != e.length {
-                c.problem(&rel, format!("has {} frames, episode {} has {}", v.frames.len(), e.episode_index, e.length));
+            if frames != e.length {
+                c.problem(&rel, format!("has {frames} frames, episode {} has {}", e.episode_index, e.length));
                 complete = false;
             }
-            if let Some(d) = delay {
-                if let Some(bad) = v.delays_cs.iter().find(|&&x| x != d) {
-                    c.problem(&rel, format!("frame delay {bad} cs, expected {d} cs (1/fps)"));
-                }
+            if let (Some(bad), Some(d)) = (bad_delay, delay) {
+                c.problem(&rel, format!("frame delay {bad} cs, expected {d} cs (1/fps)"));
             }
-            for f in &v.frames {
-                for p in f.chunks_exact(3) {
-                    hist[k].add_rgb([p[0], p[1], p[2]]);
-                }
-            }
+            hist[k].merge(&h);
         }
     }
     complete.then_some(hist)
@@ -583,10 +677,10 @@ fn check_sums(c: &mut Checker, expected: &BTreeSet<String>, layout_known: bool) 
             c.problem(rel, "is not part of the dataset (stray file)");
         }
     }
-    let text = match std::fs::read_to_string(c.root.join(paths::CHECKSUMS)) {
+    let text = match bounded::read_regular_text(&c.root.join(paths::CHECKSUMS), bounded::MAX_JSON_BYTES) {
         Ok(t) => t,
         Err(e) => {
-            c.problem(paths::CHECKSUMS, format!("cannot be read: {e}"));
+            c.error(paths::CHECKSUMS, e);
             return;
         }
     };
@@ -599,6 +693,10 @@ fn check_sums(c: &mut Checker, expected: &BTreeSet<String>, layout_known: bool) 
     };
     let listed: BTreeSet<String> = entries.iter().map(|(p, _)| p.clone()).collect();
     for (rel, hash) in &entries {
+        if let Err(why) = checksums::check_relative(rel) {
+            c.problem(paths::CHECKSUMS, format!("lists `{rel}`, {why}"));
+            continue;
+        }
         if !present_set.contains(rel) {
             c.problem(paths::CHECKSUMS, format!("lists `{rel}`, which does not exist"));
             continue;

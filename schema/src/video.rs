@@ -187,36 +187,95 @@ pub struct DecodedVideo {
     pub delays_cs: Vec<u16>,
 }
 
-/// Decode every frame of a GIF to RGB.
-pub fn decode(bytes: &[u8]) -> std::result::Result<DecodedVideo, String> {
+/// What a GIF must be before memory is set aside for it: its logical screen
+/// exactly `width × height` (the camera's size), every frame inside the
+/// screen, at most `max_frames` frames (the episode's length).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DecodeLimits {
+    pub width: u32,
+    pub height: u32,
+    pub max_frames: u64,
+}
+
+/// Decode a GIF frame by frame: `on_frame` gets each composed frame's RGB bytes
+/// and its delay. Only one frame is held in memory, and nothing is allocated
+/// from a size the file claims before it is checked against `limits`. Returns
+/// the number of frames. Errors read as the end of a sentence about the file
+/// ("is 65535x65535, the camera 128x72").
+pub fn decode_each(
+    bytes: &[u8],
+    limits: &DecodeLimits,
+    mut on_frame: impl FnMut(&[u8], u16),
+) -> std::result::Result<u64, String> {
+    let (width, height) = (limits.width, limits.height);
+    let pixels = width as u64 * height as u64;
+    if pixels == 0 || width > u16::MAX as u32 || height > u16::MAX as u32 {
+        return Err(format!("cannot hold a {width}x{height} video"));
+    }
     let mut opts = gif::DecodeOptions::new();
     opts.set_color_output(gif::ColorOutput::RGBA);
-    let mut dec = opts.read_info(bytes).map_err(|e| e.to_string())?;
-    let (width, height) = (dec.width() as u32, dec.height() as u32);
+    // The decoder's own buffer for one frame: at most a whole RGBA screen.
+    opts.set_memory_limit(gif::MemoryLimit::Bytes(std::num::NonZeroU64::new(pixels * 4).expect("pixels > 0")));
+    opts.check_frame_consistency(true);
+    let unreadable = |e: gif::DecodingError| format!("is not a readable GIF: {e}");
+    let mut dec = opts.read_info(bytes).map_err(unreadable)?;
+    let (w, h) = (dec.width() as u32, dec.height() as u32);
+    if (w, h) != (width, height) {
+        return Err(format!("is {w}x{h}, the camera {width}x{height}"));
+    }
+    // Compose onto a canvas so partial frames decode as a viewer shows them.
+    let mut canvas = vec![0u8; (pixels * 4) as usize];
+    let mut rgb = vec![0u8; (pixels * 3) as usize];
+    let mut buffer = Vec::new();
+    let mut count = 0u64;
+    loop {
+        let frame = match dec.next_frame_info().map_err(unreadable)? {
+            Some(f) => f,
+            None => break,
+        };
+        let (fx, fy, fw, fh, delay) =
+            (frame.left as u32, frame.top as u32, frame.width as u32, frame.height as u32, frame.delay);
+        if fx + fw > width || fy + fh > height {
+            return Err(format!("has frame {count} ({fw}x{fh} at {fx},{fy}) outside the {width}x{height} screen"));
+        }
+        if count >= limits.max_frames {
+            return Err(format!("has more than {} frames", limits.max_frames));
+        }
+        buffer.resize(dec.buffer_size(), 0);
+        dec.read_into_buffer(&mut buffer).map_err(unreadable)?;
+        if fw > 0 {
+            for (row, line) in buffer.chunks_exact((fw * 4) as usize).take(fh as usize).enumerate() {
+                let start = (((fy + row as u32) * width + fx) * 4) as usize;
+                canvas[start..start + line.len()].copy_from_slice(line);
+            }
+        }
+        for (o, p) in rgb.chunks_exact_mut(3).zip(canvas.chunks_exact(4)) {
+            o.copy_from_slice(&p[..3]);
+        }
+        on_frame(&rgb, delay);
+        count += 1;
+    }
+    Ok(count)
+}
+
+/// Decode every frame of a GIF to RGB, within `limits` (see [`decode_each`]).
+pub fn decode(bytes: &[u8], limits: &DecodeLimits) -> std::result::Result<DecodedVideo, String> {
     let mut frames = Vec::new();
     let mut delays_cs = Vec::new();
-    // Compose onto a canvas so partial frames decode as a viewer shows them.
-    let mut canvas = vec![0u8; (width * height * 4) as usize];
-    while let Some(frame) = dec.read_next_frame().map_err(|e| e.to_string())? {
-        let (fx, fy, fw) = (frame.left as u32, frame.top as u32, frame.width as u32);
-        for (row, line) in frame.buffer.chunks_exact((fw * 4) as usize).enumerate() {
-            let y = fy + row as u32;
-            if y >= height || fx >= width {
-                continue;
-            }
-            let n = (fw.min(width - fx) * 4) as usize;
-            let start = ((y * width + fx) * 4) as usize;
-            canvas[start..start + n].copy_from_slice(&line[..n]);
-        }
-        frames.push(canvas.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect());
-        delays_cs.push(frame.delay);
-    }
-    Ok(DecodedVideo { width, height, frames, delays_cs })
+    decode_each(bytes, limits, |f, d| {
+        frames.push(f.to_vec());
+        delays_cs.push(d);
+    })?;
+    Ok(DecodedVideo { width: limits.width, height: limits.height, frames, delays_cs })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn limits(width: u32, height: u32, max_frames: u64) -> DecodeLimits {
+        DecodeLimits { width, height, max_frames }
+    }
 
     #[test]
     fn rgb_round_trips_through_the_palette() {
@@ -226,7 +285,7 @@ mod tests {
         let refs: Vec<&[u8]> = frames.iter().map(|f| f.as_slice()).collect();
         let enc = encode_rgb(w, h, 10, &refs).unwrap();
         assert_eq!(enc.frames, 3);
-        let dec = decode(&enc.bytes).unwrap();
+        let dec = decode(&enc.bytes, &limits(w, h, 3)).unwrap();
         assert_eq!((dec.width, dec.height), (w, h));
         assert_eq!(dec.delays_cs, vec![10; 3]);
         for (orig, got) in frames.iter().zip(&dec.frames) {
@@ -242,7 +301,7 @@ mod tests {
     fn depth_is_lossless() {
         let frame: Vec<u8> = (0..=255u8).collect();
         let enc = encode_depth(16, 16, 20, &[&frame]).unwrap();
-        let dec = decode(&enc.bytes).unwrap();
+        let dec = decode(&enc.bytes, &limits(16, 16, 1)).unwrap();
         assert_eq!(dec.delays_cs, vec![5]);
         let grey: Vec<u8> = dec.frames[0].chunks_exact(3).map(|p| p[0]).collect();
         assert_eq!(grey, frame);
@@ -265,7 +324,7 @@ mod tests {
         }
         let refs: Vec<&[u8]> = frames.iter().map(|f| f.as_slice()).collect();
         let enc = encode_depth(w, h, 10, &refs).unwrap();
-        let dec = decode(&enc.bytes).unwrap();
+        let dec = decode(&enc.bytes, &limits(w, h, 5)).unwrap();
         assert_eq!(dec.frames.len(), 5);
         for (orig, got) in frames.iter().zip(&dec.frames) {
             let grey: Vec<u8> = got.chunks_exact(3).map(|p| p[0]).collect();
@@ -278,5 +337,34 @@ mod tests {
         assert!(frame_delay_cs(30).is_err());
         assert!(frame_delay_cs(0).is_err());
         assert_eq!(frame_delay_cs(25).unwrap(), 4);
+    }
+
+    /// A GIF whose header claims a 65535 × 65535 screen (bytes 6–9), or a frame
+    /// outside the screen, or more frames than the episode, is refused before
+    /// anything of that size is allocated.
+    #[test]
+    fn sizes_the_file_claims_are_checked_before_allocating() {
+        let frame = vec![9u8; 16 * 8];
+        let enc = encode_depth(16, 8, 10, &[&frame, &frame]).unwrap();
+        let mut huge = enc.bytes.clone();
+        huge[6..10].copy_from_slice(&[0xff; 4]);
+        let e = decode(&huge, &limits(16, 8, 2)).unwrap_err();
+        assert!(e.contains("65535x65535") && e.contains("16x8"), "{e}");
+        // The screen says 16 x 8 but the limits say another size.
+        assert!(decode(&enc.bytes, &limits(128, 72, 2)).unwrap_err().contains("is 16x8, the camera 128x72"));
+        // More frames than the episode has.
+        assert!(decode(&enc.bytes, &limits(16, 8, 1)).unwrap_err().contains("more than 1 frames"));
+        // The first frame descriptor (after its 8-byte graphic control extension
+        // 21 f9 04 ..: image separator 2c, then left, top, width, height)
+        // claiming a 65535 x 65535 frame on the 16 x 8 screen.
+        let mut bytes = enc.bytes.clone();
+        let gce = bytes.windows(3).position(|w| w == [0x21, 0xf9, 0x04]).unwrap();
+        assert_eq!(bytes[gce + 8], 0x2c);
+        bytes[gce + 9 + 4..gce + 9 + 8].copy_from_slice(&[0xff; 4]);
+        let e = decode(&bytes, &limits(16, 8, 2)).unwrap_err();
+        assert!(!e.is_empty());
+        let mut n = 0;
+        assert_eq!(decode_each(&enc.bytes, &limits(16, 8, 2), |f, _| n += f.len()).unwrap(), 2);
+        assert_eq!(n, 2 * 16 * 8 * 3);
     }
 }

@@ -36,7 +36,7 @@ use crate::frames::{
     frames_batch, frames_from_batch, images_from_batch, numeric_rows, EpisodeFrames, FrameIndexing, FrameRows,
 };
 use crate::meta::{BricklayMeta, Info, CODEBASE_VERSION, SCHEMA_VERSION};
-use crate::parquet_io::{read_all, write_batch, writer_properties, Footers};
+use crate::parquet_io::{read_all_limited, write_batch, writer_properties, Footers};
 use crate::paths::{self, temporary, FileId};
 use crate::stats::{FeatureStats, ImageHistogram, StatsAggregator};
 use crate::tables::{episodes_batch, tasks_batch, EpisodeOutcome, EpisodeRow, TaskRow};
@@ -159,6 +159,10 @@ pub struct DatasetWriter {
     staged: Vec<u64>,
 }
 
+/// The largest journal [`DatasetWriter::resume`] reads (a line per episode,
+/// about 3 kB each: the paper preset's is 18 MB).
+const MAX_JOURNAL_BYTES: u64 = 8 << 30;
+
 /// One line of the journal.
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -241,10 +245,12 @@ impl DatasetWriter {
     pub fn resume(root: impl Into<PathBuf>, spec: DatasetSpec) -> Result<(Self, Vec<serde_json::Value>)> {
         let root = root.into();
         let journal_path = root.join(paths::JOURNAL);
-        let text = match std::fs::read(&journal_path) {
+        let text = match crate::bounded::read_regular(&journal_path, MAX_JOURNAL_BYTES) {
             Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((Self::create(root, spec)?, vec![])),
-            Err(e) => return Err(SchemaError::io(&journal_path, e)),
+            Err(SchemaError::Io { error, .. }) if error.kind() == std::io::ErrorKind::NotFound => {
+                return Ok((Self::create(root, spec)?, vec![]))
+            }
+            Err(e) => return Err(e),
         };
         // Entries up to the first torn or unreadable line; the rest is dropped.
         let mut entries = Vec::new();
@@ -304,12 +310,13 @@ impl DatasetWriter {
                     }
                     let batch = if closed.contains(&row.data_file) {
                         let rg = row_groups.entry(row.data_file).or_insert(0);
-                        let b = footers.read_row_group(&w.root.join(paths::data_file(row.data_file)), *rg)?;
+                        let b =
+                            footers.read_row_group(&w.root.join(paths::data_file(row.data_file)), *rg, row.length)?;
                         *rg += 1;
                         w.check_columns(&b, &what())?;
                         b
                     } else {
-                        let b = read_all(&w.root.join(paths::staging_file(row.episode_index)))?;
+                        let b = read_all_limited(&w.root.join(paths::staging_file(row.episode_index)), row.length)?;
                         w.check_columns(&b, &what())?;
                         let open = w.data_file()?;
                         open.writer.write(&b).map_err(|e| SchemaError::parquet(&open.path, e))?;
