@@ -266,3 +266,18 @@ fn depth_stats_that_do_not_match_the_images() {
         "`observation.images.depth_mm`: `max`",
     );
 }
+
+/// A data file whose row groups claim more rows than the episodes table gives
+/// it is reported without its rows being decoded (the counts decide allocations).
+#[test]
+fn row_groups_claiming_other_rows_than_the_episodes_table() {
+    assert_detects(
+        |d| {
+            rewrite_parquet(&d.join(DATA), |batch| {
+                arrow::compute::concat_batches(&batch.schema(), &[batch.clone(), batch.clone()]).unwrap()
+            })
+        },
+        DATA,
+        "row groups claim 144 rows, the episodes table 72 for this file",
+    );
+}
