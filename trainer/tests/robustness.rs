@@ -205,10 +205,6 @@ fn damaged_or_non_finite_checkpoints_are_refused_on_resume_and_eval() {
             out: Some(dir.path().join("eval")),
             cache_dir: Some(cache.clone()),
             progress: false,
-            expect_holdout: None,
-            expect_inputs: None,
-            stop_on_failure: false,
-            expert_only: false,
         })
     };
     // A flipped byte in the tensor data.
@@ -416,10 +412,6 @@ fn eval_refuses_more_rollouts_than_a_task_has_trials_to_roll_out() {
             out: Some(dir.path().join("eval")),
             cache_dir: Some(cache.clone()),
             progress: false,
-            expect_holdout: None,
-            expect_inputs: None,
-            stop_on_failure: false,
-            expert_only: false,
         })
     };
     // The sample's test task has 4 trials.
