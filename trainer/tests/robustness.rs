@@ -205,6 +205,8 @@ fn damaged_or_non_finite_checkpoints_are_refused_on_resume_and_eval() {
             out: Some(dir.path().join("eval")),
             cache_dir: Some(cache.clone()),
             progress: false,
+            expect_holdout: None,
+            expect_inputs: None,
         })
     };
     // A flipped byte in the tensor data.
@@ -412,6 +414,8 @@ fn eval_refuses_more_rollouts_than_a_task_has_trials_to_roll_out() {
             out: Some(dir.path().join("eval")),
             cache_dir: Some(cache.clone()),
             progress: false,
+            expect_holdout: None,
+            expect_inputs: None,
         })
     };
     // The sample's test task has 4 trials.
