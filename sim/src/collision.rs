@@ -90,7 +90,7 @@ use crate::convert;
 use crate::links::{self, part};
 use crate::scene::{brick_box, SceneLayout};
 use crate::shapes::{Material, Obb};
-use crate::wall::{footprint_gap, BrickPose, REQUIRED_CLEARANCE};
+use crate::wall::{footprint_gap, polygon_gap, BrickPose, REQUIRED_CLEARANCE};
 
 /// Clearance kept to placed bricks in free motion (m).
 pub const CLEARANCE: f64 = REQUIRED_CLEARANCE;
@@ -259,6 +259,37 @@ impl CollisionWorld {
         k: usize,
     ) -> Self {
         let target = &bricks[k];
+        let placed =
+            bricks[..k].iter().map(|b| (b.index, brick_box(b, Material::PlacedBrick), footprint_gap(target, b)));
+        Self::with_placed(layout, robot, gripper, placed)
+    }
+
+    /// The world of placing `target` with `placed` boxes on the wall wherever
+    /// they are (each with its placement index), e.g. where physics settled
+    /// them ([`crate::assembly::WallAssembly`]): the rules of
+    /// [`Self::for_trial`], with each box's footprint gap to the target taken
+    /// from its actual footprint ([`Obb::footprint`], exact for tilted boxes
+    /// too). For boxes at their design poses it is the world of
+    /// [`Self::for_trial`] up to rounding of the gaps.
+    pub fn for_placement(
+        layout: &SceneLayout,
+        robot: &RobotDescription,
+        gripper: &GripperDescription,
+        placed: &[(usize, Obb)],
+        target: &BrickPose,
+    ) -> Self {
+        let footprint = target.footprint();
+        let placed = placed.iter().map(|(index, obb)| (*index, *obb, polygon_gap(&footprint, &obb.footprint())));
+        Self::with_placed(layout, robot, gripper, placed)
+    }
+
+    /// The static scene and the placed boxes `(index, box, footprint gap to the target)`.
+    fn with_placed(
+        layout: &SceneLayout,
+        robot: &RobotDescription,
+        gripper: &GripperDescription,
+        placed: impl Iterator<Item = (usize, Obb, f64)>,
+    ) -> Self {
         let mut obstacles = Vec::new();
         let [_, feeder] = layout.static_boxes();
         obstacles.push(Obstacle::new(Part::Feeder, &feeder, [CLEARANCE, -CONTACT_EPS, CLEARANCE]));
@@ -271,14 +302,9 @@ impl CollisionWorld {
             );
             obstacles.push(Obstacle::new(Part::Pedestal, &pedestal, [0.0; 3]));
         }
-        for b in &bricks[..k] {
-            let gap = footprint_gap(target, b);
+        for (index, obb, gap) in placed {
             let place = if gap <= 0.0 { -CONTACT_EPS } else { CLEARANCE.min((gap - CONTACT_EPS) / 3f64.sqrt()) };
-            obstacles.push(Obstacle::new(
-                Part::PlacedBrick(b.index),
-                &brick_box(b, Material::PlacedBrick),
-                [CLEARANCE, CLEARANCE, place],
-            ));
+            obstacles.push(Obstacle::new(Part::PlacedBrick(index), &obb, [CLEARANCE, CLEARANCE, place]));
         }
         Self::new(robot, gripper, obstacles)
     }

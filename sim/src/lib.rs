@@ -37,7 +37,12 @@
 //! * [`physics`] — rapier3d settling of a released brick on the floor and the
 //!   placed bricks (fixed by default): final pose, displacement, yaw change,
 //!   tilt, what it rests on, and a documented stability flag; deterministic.
+//! * [`assembly`] — whole-wall assembly: a wall built brick by brick from an
+//!   empty scene, each release settled with the bricks already in the world
+//!   dynamic and every brick kept where it came to rest (rendered and
+//!   collision-checked there), and whether the wall stands.
 
+pub mod assembly;
 pub mod collision;
 pub mod convert;
 pub mod ik;

@@ -268,6 +268,10 @@ pub struct SettleOutcome {
     pub initial_penetration: f64,
     /// Largest displacement of a placed box's centre (m; always 0 in [`PlacedMode::Fixed`]).
     pub placed_max_displacement: f64,
+    /// The final pose of every placed box, in the order of the `placed` slice
+    /// (the inputs in [`PlacedMode::Fixed`]; where they ended in
+    /// [`PlacedMode::Dynamic`]).
+    pub placed_poses: Vec<Isometry3<f64>>,
     /// Whether every dynamic body came to rest before `max_time`.
     pub at_rest: bool,
     /// What the brick touches at the end, sorted (floor first, then placed boxes by index).
@@ -391,6 +395,7 @@ pub fn settle<P: PlacedBox>(
         tilt_deg,
         initial_penetration,
         placed_max_displacement,
+        placed_poses: poses[1..].to_vec(),
         at_rest,
         touching,
         steps,

@@ -2,7 +2,7 @@
 //! feeder, the robot's links and the gripper are all boxes; the renderer draws
 //! them and the collision checker tests them.
 
-use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3};
 
 /// What a box is, for its colour and for collision rules.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -84,6 +84,32 @@ impl Obb {
             let s = |bit: usize, h: f64| if i & (1 << bit) != 0 { h } else { -h };
             self.pose * Point3::new(s(0, self.half.x), s(1, self.half.y), s(2, self.half.z))
         })
+    }
+
+    /// The box's footprint: the convex hull of its corners projected on the
+    /// floor, counter-clockwise, without repeated or collinear vertices (a
+    /// rectangle for a level box; up to a hexagon for a tilted one).
+    pub fn footprint(&self) -> Vec<Vector2<f64>> {
+        let mut points: Vec<Vector2<f64>> = self.corners().iter().map(|c| Vector2::new(c.x, c.y)).collect();
+        points.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+        // Andrew's monotone chain; turns under 1e-14 m² (rounding of the
+        // coinciding top and bottom corners of a level box) count as straight.
+        let cross = |o: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>| (a - o).perp(&(b - o));
+        let mut hull: Vec<Vector2<f64>> = Vec::with_capacity(9);
+        for pass in 0..2 {
+            let start = hull.len();
+            let ordered: Box<dyn Iterator<Item = &Vector2<f64>>> =
+                if pass == 0 { Box::new(points.iter()) } else { Box::new(points.iter().rev()) };
+            for p in ordered {
+                while hull.len() >= start + 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 1e-14 {
+                    hull.pop();
+                }
+                hull.push(*p);
+            }
+            // The last point of each chain starts the other one.
+            hull.pop();
+        }
+        hull
     }
 
     /// Whether a world point lies inside (or on) the box.

@@ -65,8 +65,16 @@ pub struct SceneSnapshot {
 impl SceneSnapshot {
     /// The scene of `layout` with `placed` bricks on the wall.
     pub fn new(layout: &SceneLayout, placed: &[BrickPose]) -> Self {
+        let placed: Vec<Obb> = placed.iter().map(|b| brick_box(b, Material::PlacedBrick)).collect();
+        Self::with_boxes(layout, &placed)
+    }
+
+    /// The scene of `layout` with `placed` boxes on the wall wherever they are
+    /// (e.g. bricks where physics settled them; drawn as given, so give them
+    /// [`Material::PlacedBrick`] to look like the dataset's placed bricks).
+    pub fn with_boxes(layout: &SceneLayout, placed: &[Obb]) -> Self {
         let mut boxes: Vec<Obb> = layout.static_boxes().to_vec();
-        boxes.extend(placed.iter().map(|b| brick_box(b, Material::PlacedBrick)));
+        boxes.extend_from_slice(placed);
         let fixed = boxes.len();
         let on_feeder = Obb::new(brick_frame_at_tcp(&layout.pick_pose()), BRICK_GRIP, Material::Brick);
         Self { boxes, fixed, on_feeder, arm: Vec::new() }

@@ -381,12 +381,51 @@ pub fn footprint_gap(a: &BrickPose, b: &BrickPose) -> f64 {
     best
 }
 
+/// Signed gap between two convex polygons in the plane (vertices in order,
+/// either orientation, e.g. [`crate::shapes::Obb::footprint`]), with the
+/// meaning of [`footprint_gap`]: the distance when apart, 0 when touching,
+/// minus the penetration depth when they overlap. For two rectangles it is
+/// [`footprint_gap`] up to rounding.
+pub fn polygon_gap(a: &[Vector2<f64>], b: &[Vector2<f64>]) -> f64 {
+    if a.is_empty() || b.is_empty() {
+        return f64::INFINITY;
+    }
+    let edges = |p: &[Vector2<f64>]| -> Vec<Vector2<f64>> {
+        (0..p.len()).map(|i| p[(i + 1) % p.len()] - p[i]).filter(|e| e.norm() > 1e-12).collect()
+    };
+    let range = |p: &[Vector2<f64>], axis: &Vector2<f64>| {
+        p.iter().map(|c| c.dot(axis)).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), d| (lo.min(d), hi.max(d)))
+    };
+    let mut max_separation = f64::NEG_INFINITY;
+    for e in edges(a).into_iter().chain(edges(b)) {
+        let axis = Vector2::new(-e.y, e.x).normalize();
+        let (a_min, a_max) = range(a, &axis);
+        let (b_min, b_max) = range(b, &axis);
+        max_separation = max_separation.max((b_min - a_max).max(a_min - b_max));
+    }
+    if max_separation <= 0.0 {
+        return max_separation;
+    }
+    let mut best = f64::INFINITY;
+    for (corners, poly) in [(a, b), (b, a)] {
+        for p in corners {
+            for i in 0..poly.len() {
+                best = best.min(point_segment_distance(p, &poly[i], &poly[(i + 1) % poly.len()]));
+            }
+        }
+    }
+    best
+}
+
 fn project(corners: &[Vector2<f64>; 4], axis: &Vector2<f64>) -> (f64, f64) {
     corners.iter().map(|c| c.dot(axis)).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), d| (lo.min(d), hi.max(d)))
 }
 
 fn point_segment_distance(p: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>) -> f64 {
     let ab = b - a;
+    if ab.norm_squared() == 0.0 {
+        return (p - a).norm();
+    }
     let t = ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
     (p - (a + t * ab)).norm()
 }

@@ -49,6 +49,9 @@ pub enum LoopMode {
     OpenLoop,
     /// The simulator renders what the policy's motion produces, with collisions and physics.
     ClosedLoop,
+    /// Closed loop, whole walls: each wall built from an empty scene, brick 0 to
+    /// 14, every brick kept where it settled ([`crate::wall`]).
+    Wall,
 }
 
 impl LoopMode {
@@ -56,6 +59,7 @@ impl LoopMode {
         match self {
             LoopMode::OpenLoop => "open-loop",
             LoopMode::ClosedLoop => "closed-loop",
+            LoopMode::Wall => "wall",
         }
     }
 }
@@ -85,6 +89,11 @@ pub struct EvalOptions {
     pub expect_holdout: Option<Option<DesignClass>>,
     /// Likewise for the policy's inputs (`--policy-inputs`).
     pub expect_inputs: Option<PolicyInputs>,
+    /// Wall mode: stop a setting's build after its first faulty brick.
+    pub stop_on_failure: bool,
+    /// Evaluate the expert's replay only (a check of the world; the run's
+    /// checkpoint still sets the image size).
+    pub expert_only: bool,
 }
 
 /// Summary of a distribution.
@@ -162,6 +171,9 @@ pub struct PolicyResult {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub closest_to_pick: Option<ErrorSummary>,
     pub tasks: Vec<TaskResult>,
+    /// Wall mode: the walls, per setting, and their aggregate ([`crate::wall`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall: Option<crate::wall::WallSummary>,
 }
 
 /// The difference of two policies' mean success at one setting, on the same
@@ -411,7 +423,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         bail!("meta/bricklay.json lists no tolerance settings");
     }
     let sim = match opts.mode {
-        LoopMode::ClosedLoop => Some(SimWorld::from_dataset(&data)?),
+        LoopMode::ClosedLoop | LoopMode::Wall => Some(SimWorld::from_dataset(&data)?),
         LoopMode::OpenLoop => None,
     };
     let device = Device::Cpu;
@@ -449,6 +461,9 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         ));
     }
     policies.push(("expert", "the recorded expert increments replayed".into(), None, false));
+    if opts.expert_only {
+        policies.retain(|p| p.2.is_none());
+    }
 
     let bar =
         if opts.progress { ProgressBar::new((policies.len() * tasks.len()) as u64) } else { ProgressBar::hidden() };
@@ -462,10 +477,13 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         for (name, description, source, adapt) in &policies {
             bar.set_message(name.to_string());
             let mut task_results = Vec::new();
+            let mut walls = Vec::new();
             for task in &tasks {
                 let (support, roll) = choose_trials(task, opts.shots, opts.rollouts, opts.seed);
-                let rollouts = match source {
-                    None => run_rollouts(&mut ExpertReplay(&data), &data, sim.as_ref(), task, &roll, &tolerances)?,
+                let (rollouts, wall) = match source {
+                    None => {
+                        run_rollouts(&mut ExpertReplay(&data), &data, sim.as_ref(), task, &roll, &tolerances, opts)?
+                    }
                     Some(src) => {
                         let params = if *adapt {
                             let picks: Vec<Pick> =
@@ -486,9 +504,10 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
                             params,
                             device: &device,
                         };
-                        run_rollouts(&mut ctrl, &data, sim.as_ref(), task, &roll, &tolerances)?
+                        run_rollouts(&mut ctrl, &data, sim.as_ref(), task, &roll, &tolerances, opts)?
                     }
                 };
+                walls.extend(wall);
                 let success = (0..tolerances.len())
                     .map(|s| rollouts.iter().filter(|r| r.settings[s].success).count() as f64 / rollouts.len() as f64)
                     .collect();
@@ -501,7 +520,11 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
                 });
                 bar.inc(1);
             }
-            results.push(summarise(name, description, &tolerances, task_results));
+            let mut result = summarise(name, description, &tolerances, task_results);
+            if opts.mode == LoopMode::Wall {
+                result.wall = Some(crate::wall::summarise(&tolerances, walls, opts.stop_on_failure));
+            }
+            results.push(result);
         }
         Ok(results)
     };
@@ -585,6 +608,7 @@ fn paired_differences(results: &[PolicyResult], tolerances: &[Tolerance]) -> Vec
     out
 }
 
+/// The rollouts of a task (wall mode: one per brick) and, in wall mode, its walls.
 fn run_rollouts(
     ctrl: &mut dyn Controller,
     data: &TrainingData,
@@ -592,10 +616,15 @@ fn run_rollouts(
     task: &TaskData,
     episodes: &[usize],
     tolerances: &[Tolerance],
-) -> Result<Vec<RolloutResult>> {
-    match sim {
-        None => open_loop(ctrl, data, episodes, tolerances),
-        Some(sim) => closed_loop(ctrl, data, sim, task, episodes, tolerances),
+    opts: &EvalOptions,
+) -> Result<(Vec<RolloutResult>, Option<crate::wall::WallTask>)> {
+    match (sim, opts.mode) {
+        (Some(sim), LoopMode::Wall) => {
+            let (rollouts, wall) = crate::wall::build_walls(ctrl, data, sim, task, tolerances, opts.stop_on_failure)?;
+            Ok((rollouts, Some(wall)))
+        }
+        (Some(sim), _) => Ok((closed_loop(ctrl, data, sim, task, episodes, tolerances)?, None)),
+        (None, _) => Ok((open_loop(ctrl, data, episodes, tolerances)?, None)),
     }
 }
 
@@ -643,6 +672,7 @@ fn summarise(name: &str, description: &str, tolerances: &[Tolerance], tasks: Vec
             (!to_pick.is_empty()).then(|| errors(to_pick))
         },
         tasks,
+        wall: None,
     }
 }
 
@@ -824,6 +854,7 @@ pub fn markdown(r: &EvalReport) -> String {
             s += &format!("| {} | {} | {} |\n", t.task_index, t.design_class, v.join(" | "));
         }
     }
+    s += &crate::wall::markdown(r);
     s += "\nPlots: `eval-success.png` (per-task success at each setting, one panel per setting, one bar per \
           policy in the order of the first table) and `eval-errors.png` (histograms of the closest-approach \
           position and yaw errors, tolerances as vertical lines).\n";

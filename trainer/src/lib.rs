@@ -22,6 +22,8 @@
 //!   activation rule and the tolerance settings.
 //! * [`eval`]: adaptation on held-out tasks, the baselines, scores,
 //!   `eval.json`, `eval.md` and plots.
+//! * [`wall`]: whole-wall assembly (`eval --mode wall`): each wall built brick
+//!   by brick in closed loop, settled bricks kept; per-wall and aggregate scores.
 //! * [`train()`]: the run — metrics CSV, loss plot, `.safetensors` checkpoints
 //!   with JSON sidecars, resume; [`train_with_data`] trains from a dataset
 //!   already in memory.
@@ -71,6 +73,7 @@ pub mod stop;
 pub mod train;
 pub mod trunk;
 pub mod tune;
+pub mod wall;
 
 pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
 pub use data::TrainingData;

@@ -3,7 +3,7 @@
 //! The trainer reads datasets only through `bricklay-schema`. `train` meta-trains
 //! a policy (see the library docs); `inspect` shows what the trainer sees of a
 //! dataset; `tune` searches hyper-parameters over Table 1's ranges; `eval` scores
-//! a run on held-out walls (open- or closed-loop).
+//! a run on held-out walls (open-loop, closed-loop, or whole walls).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -103,6 +103,14 @@ enum Command {
         /// Require the run's policy inputs (all, no-design-params, no-design); refuse it otherwise.
         #[arg(long, value_parser = parse_inputs)]
         policy_inputs: Option<PolicyInputs>,
+        /// `--mode wall`: stop a wall's build after its first faulty brick
+        /// (default: go on from the world as it is).
+        #[arg(long)]
+        stop_on_failure: bool,
+        /// Evaluate the expert's replay only (checks the simulated world; the
+        /// run's checkpoint still sets the image size).
+        #[arg(long)]
+        expert_only: bool,
     },
     /// Aggregate the eval.json of several training seeds of one config: per policy
     /// and setting the mean over seeds, each seed's value and a 95 % t interval;
@@ -164,6 +172,9 @@ enum ModeArg {
     OpenLoop,
     /// The simulator renders the policy's own motion, with collisions and physics.
     ClosedLoop,
+    /// Closed loop, whole walls: each test wall built brick by brick from an
+    /// empty scene, every brick kept where it settled.
+    Wall,
 }
 
 fn parse_split(s: &str) -> Result<Split, String> {
@@ -225,6 +236,21 @@ fn eval(opts: EvalOptions) -> anyhow::Result<()> {
             print!(" {:>22}", bricklay_trainer::eval::pct_interval(s.mean_success, &s.interval_95));
         }
         println!();
+    }
+    for p in &report.policies {
+        if let Some(w) = &p.wall {
+            let cells: Vec<String> = w
+                .settings
+                .iter()
+                .map(|s| {
+                    format!(
+                        "{} {}/{} walls complete, {}/{} bricks",
+                        s.tolerance, s.walls_completed, s.walls, s.bricks_placed, s.bricks
+                    )
+                })
+                .collect();
+            println!("{:<14} {}", p.name, cells.join("; "));
+        }
     }
     println!("report {} and {}", out.join("eval.json").display(), out.join("eval.md").display());
     Ok(())
@@ -401,11 +427,14 @@ fn main() -> ExitCode {
             cache_dir,
             holdout_class,
             policy_inputs,
+            stop_on_failure,
+            expert_only,
         } => {
             let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
             let mode = match mode {
                 ModeArg::OpenLoop => LoopMode::OpenLoop,
                 ModeArg::ClosedLoop => LoopMode::ClosedLoop,
+                ModeArg::Wall => LoopMode::Wall,
             };
             eval(EvalOptions {
                 run,
@@ -422,6 +451,8 @@ fn main() -> ExitCode {
                 progress: true,
                 expect_holdout: holdout_class.map(|h| h.0),
                 expect_inputs: policy_inputs,
+                stop_on_failure,
+                expert_only,
             })
         }
         Command::Tune { dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda } => {

@@ -31,6 +31,12 @@
 //!   permissive of the expert's rules: the feeder may be touched, the brick may
 //!   rest on the bricks below, 1 cm clearance elsewhere) ends the rollout as a
 //!   failure. The rollout ends at the release.
+//! * **Wall** ([`crate::wall`]): closed-loop rollouts of a task's trials of
+//!   bricks 0 to 14 in turn, in a world where the earlier bricks are where
+//!   they settled. Both modes run their rollouts through [`simulate`] (motion,
+//!   rendering, collision checks, gripper rule) and score a release with
+//!   [`SettingResult::of_motion`]; they differ only in the world they build
+//!   and in how they settle the released brick.
 //!
 //! Errors: the position error is the distance between TCP and target (open
 //! loop) or between the settled brick's centre and the design's (closed loop);
@@ -133,6 +139,9 @@ pub enum Ending {
     Collision,
     /// The released brick could not be simulated (closed loop).
     PhysicsFailed,
+    /// Not attempted: a wall build stopped after an earlier brick's fault
+    /// (wall mode with `stop_on_failure`).
+    Skipped,
 }
 
 /// One rollout at one tolerance setting.
@@ -174,7 +183,7 @@ pub struct RolloutResult {
 
 impl RolloutResult {
     /// The result of a rollout of episode `e` that has not placed yet: `ending` at every setting.
-    fn unfinished(data: &TrainingData, e: usize, tolerances: &[Tolerance], ending: Ending) -> Self {
+    pub(crate) fn unfinished(data: &TrainingData, e: usize, tolerances: &[Tolerance], ending: Ending) -> Self {
         Self {
             episode_index: data.episodes[e].episode_index,
             steps: data.episodes[e].len - 1,
@@ -188,7 +197,7 @@ impl RolloutResult {
 }
 
 impl SettingResult {
-    fn unfinished(tol: &Tolerance, ending: Ending) -> Self {
+    pub(crate) fn unfinished(tol: &Tolerance, ending: Ending) -> Self {
         Self { tolerance: tol.name.clone(), success: false, ending, frame: None, error: None, contact: None }
     }
 }
@@ -340,12 +349,185 @@ impl SimWorld {
     }
 }
 
-/// The state of one closed-loop rollout at one setting.
+/// One closed-loop rollout to run: episode `episode` (an index into
+/// [`TrainingData::episodes`]: its recorded start state, inputs and length) at
+/// one tolerance setting, in a world — the collision world and the scene the
+/// camera sees, both without the brick being placed.
+pub struct SimRollout {
+    pub episode: usize,
+    pub tolerance: Tolerance,
+    pub world: CollisionWorld,
+    pub scene: SceneSnapshot,
+}
+
+/// How the motion of a closed-loop rollout ended (before any settling).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Motion {
+    /// Never within tolerance of the pick pose.
+    NotGrasped,
+    /// Grasped, never within tolerance of the target.
+    NoRelease,
+    /// Hit something at step `frame`.
+    Collision { frame: usize, contact: String },
+    /// The gripper opened at step `frame` with the TCP at `tcp`.
+    Released { frame: usize, tcp: Isometry3<f64> },
+}
+
+/// What one closed-loop rollout did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimTrace {
+    pub motion: Motion,
+    /// The TCP's closest approach to the target while holding the brick, and its frame.
+    pub closest: Option<(PoseError, usize)>,
+    /// The TCP's closest approach to the pick pose before the grasp.
+    pub closest_to_pick: Option<PoseError>,
+}
+
+/// The state of one closed-loop rollout in progress.
 struct Sim {
+    run: SimRollout,
     q: Joints,
-    world: CollisionWorld,
     brick: BrickState,
+    trace: SimTrace,
     done: bool,
+}
+
+/// Runs closed-loop rollouts side by side (one controller call per step for
+/// all of them), each until it releases the brick, hits something or runs out
+/// of its episode's `T − 1` steps: the robot starts at the episode's recorded
+/// first joint state, the camera renders the rollout's own state
+/// ([`SimWorld::observe`]), every step is collision-checked along its edge, and
+/// the gripper rule grasps and releases (module docs). What happens to a
+/// released brick is the caller's: [`closed_loop`] settles it on the design's
+/// bricks, [`crate::wall`] in the wall being built.
+pub fn simulate(
+    ctrl: &mut dyn Controller,
+    data: &TrainingData,
+    sim: &SimWorld,
+    rollouts: Vec<SimRollout>,
+) -> Result<Vec<SimTrace>> {
+    let robot = &data.robot;
+    let pick = sim.layout.pick_pose();
+    let mut renderer = Renderer::new(sim.full_width as u32, sim.full_height as u32);
+    let factor = data.downscale;
+    let mut sims: Vec<Sim> = rollouts
+        .into_iter()
+        .map(|run| Sim {
+            q: start_state(data, run.episode),
+            run,
+            brick: BrickState::OnFeeder,
+            trace: SimTrace { motion: Motion::NotGrasped, closest: None, closest_to_pick: None },
+            done: false,
+        })
+        .collect();
+    let longest = sims.iter().map(|s| data.episodes[s.run.episode].len).max().unwrap_or(0);
+    let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut px = Vec::new();
+    for t in 0..longest.saturating_sub(1) {
+        images.clear();
+        low.clear();
+        rows.clear();
+        who.clear();
+        for (i, state) in sims.iter_mut().enumerate() {
+            let e = state.run.episode;
+            if state.done || t + 1 >= data.episodes[e].len {
+                continue;
+            }
+            sim.observe(&mut renderer, state.run.scene.at(robot, &sim.gripper, &state.q, state.brick), factor, &mut px);
+            images.extend(px.iter().map(|&p| p as f32 / 255.0));
+            let closed = matches!(state.brick, BrickState::Carried(_));
+            low_dim_input(data, e, t, &state.q, closed, &mut low);
+            rows.push((e, t));
+            who.push(i);
+        }
+        if who.is_empty() {
+            break;
+        }
+        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows })?;
+        for (k, &i) in who.iter().enumerate() {
+            let state = &mut sims[i];
+            let tol = &state.run.tolerance;
+            let world = &mut state.run.world;
+            let next = add(&state.q, &a[k]);
+            let carrying = matches!(state.brick, BrickState::Carried(_));
+            let hit = world.edge_samples(&state.q, &next).iter().find_map(|q| {
+                let grasp = world.in_collision(q, CheckPhase::Grasp)?;
+                world.in_collision(q, CheckPhase::Place).map(|_| grasp)
+            });
+            if let Some(contact) = hit {
+                state.trace.motion = Motion::Collision { frame: t + 1, contact: contact.to_string() };
+                state.done = true;
+                continue;
+            }
+            state.q = next;
+            let tcp = tcp_pose(robot, &state.q);
+            if !carrying {
+                let to_pick = PoseError::between(&tcp, &pick);
+                if state.trace.closest_to_pick.is_none_or(|c| to_pick.position_mm < c.position_mm) {
+                    state.trace.closest_to_pick = Some(to_pick);
+                }
+                if to_pick.within(tol) {
+                    state.brick = BrickState::Carried(tcp);
+                    world.set_carrying(true);
+                    state.trace.motion = Motion::NoRelease;
+                }
+                continue;
+            }
+            state.brick = BrickState::Carried(tcp);
+            let err = PoseError::between(&tcp, &target_of(data, state.run.episode));
+            if state.trace.closest.is_none_or(|(c, _)| err.position_mm < c.position_mm) {
+                state.trace.closest = Some((err, t + 1));
+            }
+            if err.within(tol) {
+                state.trace.motion = Motion::Released { frame: t + 1, tcp };
+                state.done = true;
+            }
+        }
+    }
+    Ok(sims.into_iter().map(|s| s.trace).collect())
+}
+
+impl SettingResult {
+    /// The result at `tol` of a motion that ended without a release, or of a
+    /// release at `frame` whose brick settled as `settled` (against `design`,
+    /// the brick frame of the design's pose).
+    pub fn of_motion(
+        tol: &Tolerance,
+        motion: &Motion,
+        settled: Option<Result<&Isometry3<f64>, String>>,
+        design: &Isometry3<f64>,
+    ) -> Self {
+        let mut out = Self::unfinished(tol, Ending::NotGrasped);
+        match (motion, settled) {
+            (Motion::NotGrasped, _) => {}
+            (Motion::NoRelease, _) => out.ending = Ending::NoRelease,
+            (Motion::Collision { frame, contact }, _) => {
+                out.ending = Ending::Collision;
+                out.frame = Some(*frame);
+                out.contact = Some(contact.clone());
+            }
+            (Motion::Released { frame, .. }, settled) => {
+                out.frame = Some(*frame);
+                match settled {
+                    Some(Ok(pose)) => {
+                        let placed = PoseError::between(pose, design);
+                        out.success = placed.within(tol);
+                        out.ending = if out.success { Ending::Placed } else { Ending::Misplaced };
+                        out.error = Some(placed);
+                    }
+                    Some(Err(e)) => {
+                        out.ending = Ending::PhysicsFailed;
+                        out.contact = Some(e);
+                    }
+                    None => {
+                        out.ending = Ending::PhysicsFailed;
+                        out.contact = Some("the released brick was not simulated".into());
+                    }
+                }
+            }
+        }
+        out
+    }
 }
 
 /// Closed-loop rollouts of `episodes` (all of task `task`), one per episode and
@@ -362,123 +544,41 @@ pub fn closed_loop(
         .map_err(|e| anyhow::anyhow!("task {}: wall parameters {:?}: {e}", task.task_index, task.params))?;
     let bricks = wall.bricks();
     let robot = &data.robot;
-    let pick = sim.layout.pick_pose();
-    let mut renderer = Renderer::new(sim.full_width as u32, sim.full_height as u32);
-    let factor = data.downscale;
     let mut out = Vec::new();
     // One simulation per (episode, setting), stepped together.
-    let mut sims: Vec<(usize, usize, Sim, SceneSnapshot)> = Vec::new();
-    for (r, &e) in episodes.iter().enumerate() {
+    let mut runs = Vec::new();
+    for &e in episodes {
         let k = data.episodes[e].brick_index as usize;
         if k >= bricks.len() {
             bail!("episode {}: brick_index {k} is not on the wall", data.episodes[e].episode_index);
         }
-        for s in 0..tolerances.len() {
-            let world = CollisionWorld::for_trial(&sim.layout, robot, &sim.gripper, &bricks, k);
-            let state = Sim { q: start_state(data, e), world, brick: BrickState::OnFeeder, done: false };
-            sims.push((r, s, state, SceneSnapshot::new(&sim.layout, &bricks[..k])));
+        for tol in tolerances {
+            runs.push(SimRollout {
+                episode: e,
+                tolerance: tol.clone(),
+                world: CollisionWorld::for_trial(&sim.layout, robot, &sim.gripper, &bricks, k),
+                scene: SceneSnapshot::new(&sim.layout, &bricks[..k]),
+            });
         }
         out.push(RolloutResult::unfinished(data, e, tolerances, Ending::NotGrasped));
     }
-    let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
-    let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut px = Vec::new();
-    for t in 0..longest.saturating_sub(1) {
-        images.clear();
-        low.clear();
-        rows.clear();
-        who.clear();
-        for (i, (r, _, state, snapshot)) in sims.iter_mut().enumerate() {
-            let e = episodes[*r];
-            if state.done || t + 1 >= data.episodes[e].len {
-                continue;
-            }
-            sim.observe(&mut renderer, snapshot.at(robot, &sim.gripper, &state.q, state.brick), factor, &mut px);
-            images.extend(px.iter().map(|&p| p as f32 / 255.0));
-            let closed = matches!(state.brick, BrickState::Carried(_));
-            low_dim_input(data, e, t, &state.q, closed, &mut low);
-            rows.push((e, t));
-            who.push(i);
+    let traces = simulate(ctrl, data, sim, runs)?;
+    for (i, trace) in traces.iter().enumerate() {
+        let (r, s) = (i / tolerances.len(), i % tolerances.len());
+        let brick = &bricks[data.episodes[episodes[r]].brick_index as usize];
+        if s == 0 {
+            out[r].closest = trace.closest.map(|(c, _)| c);
+            out[r].closest_frame = trace.closest.map(|(_, f)| f);
+            out[r].closest_to_pick = trace.closest_to_pick;
         }
-        if who.is_empty() {
-            break;
-        }
-        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows })?;
-        for (k, &i) in who.iter().enumerate() {
-            let (r, s, state, _) = &mut sims[i];
-            let (r, s) = (*r, *s);
-            let e = episodes[r];
-            let tol = &tolerances[s];
-            let next = add(&state.q, &a[k]);
-            let carrying = matches!(state.brick, BrickState::Carried(_));
-            let hit = state.world.edge_samples(&state.q, &next).iter().find_map(|q| {
-                let grasp = state.world.in_collision(q, CheckPhase::Grasp)?;
-                state.world.in_collision(q, CheckPhase::Place).map(|_| grasp)
-            });
-            if let Some(contact) = hit {
-                out[r].settings[s] = SettingResult {
-                    tolerance: tol.name.clone(),
-                    success: false,
-                    ending: Ending::Collision,
-                    frame: Some(t + 1),
-                    error: None,
-                    contact: Some(contact.to_string()),
-                };
-                state.done = true;
-                continue;
+        let settled = match &trace.motion {
+            Motion::Released { tcp, .. } => {
+                Some(settle(&bricks[..brick.index], &brick_frame_at_tcp(tcp), &sim.settle).map_err(|e| e.to_string()))
             }
-            state.q = next;
-            let tcp = tcp_pose(robot, &state.q);
-            if !carrying {
-                let to_pick = PoseError::between(&tcp, &pick);
-                if s == 0 && out[r].closest_to_pick.is_none_or(|c| to_pick.position_mm < c.position_mm) {
-                    out[r].closest_to_pick = Some(to_pick);
-                }
-                if to_pick.within(tol) {
-                    state.brick = BrickState::Carried(tcp);
-                    state.world.set_carrying(true);
-                    out[r].settings[s].ending = Ending::NoRelease;
-                }
-                continue;
-            }
-            state.brick = BrickState::Carried(tcp);
-            let target = target_of(data, e);
-            let err = PoseError::between(&tcp, &target);
-            if s == 0 && out[r].closest.is_none_or(|c| err.position_mm < c.position_mm) {
-                out[r].closest = Some(err);
-                out[r].closest_frame = Some(t + 1);
-            }
-            let result = &mut out[r].settings[s];
-            if !err.within(tol) {
-                continue;
-            }
-            state.done = true;
-            let brick = &bricks[data.episodes[e].brick_index as usize];
-            match settle(&bricks[..brick.index], &brick_frame_at_tcp(&tcp), &sim.settle) {
-                Ok(settled) => {
-                    let placed = PoseError::between(&settled.final_pose, &brick.isometry());
-                    let success = placed.within(tol);
-                    *result = SettingResult {
-                        tolerance: tol.name.clone(),
-                        success,
-                        ending: if success { Ending::Placed } else { Ending::Misplaced },
-                        frame: Some(t + 1),
-                        error: Some(placed),
-                        contact: None,
-                    };
-                }
-                Err(e) => {
-                    *result = SettingResult {
-                        tolerance: tol.name.clone(),
-                        success: false,
-                        ending: Ending::PhysicsFailed,
-                        frame: Some(t + 1),
-                        error: None,
-                        contact: Some(e.to_string()),
-                    };
-                }
-            }
-        }
+            _ => None,
+        };
+        let settled = settled.as_ref().map(|r| r.as_ref().map(|o| &o.final_pose).map_err(Clone::clone));
+        out[r].settings[s] = SettingResult::of_motion(&tolerances[s], &trace.motion, settled, &brick.isometry());
     }
     Ok(out)
 }

@@ -50,6 +50,8 @@ fn opts(run: &Path, out: &Path, mode: LoopMode, cache: &Path) -> EvalOptions {
         progress: false,
         expect_holdout: None,
         expect_inputs: None,
+        stop_on_failure: false,
+        expert_only: false,
     }
 }
 

@@ -47,6 +47,8 @@ fn eval_opts(run: &Path, out: &Path, cache: &Path) -> EvalOptions {
         progress: false,
         expect_holdout: None,
         expect_inputs: None,
+        stop_on_failure: false,
+        expert_only: false,
     }
 }
 

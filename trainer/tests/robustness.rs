@@ -207,6 +207,8 @@ fn damaged_or_non_finite_checkpoints_are_refused_on_resume_and_eval() {
             progress: false,
             expect_holdout: None,
             expect_inputs: None,
+            stop_on_failure: false,
+            expert_only: false,
         })
     };
     // A flipped byte in the tensor data.
@@ -416,6 +418,8 @@ fn eval_refuses_more_rollouts_than_a_task_has_trials_to_roll_out() {
             progress: false,
             expect_holdout: None,
             expect_inputs: None,
+            stop_on_failure: false,
+            expert_only: false,
         })
     };
     // The sample's test task has 4 trials.

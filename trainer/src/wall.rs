@@ -1,0 +1,424 @@
+//! Whole-wall assembly (`eval --mode wall`): each evaluated wall is built from
+//! an empty scene, brick 0 to 14 in the dataset's order, by one controller,
+//! every brick kept where physics settled it for the bricks after it
+//! ([`bricklay_sim::assembly::WallAssembly`]).
+//!
+//! Brick k is one closed-loop rollout ([`crate::rollout::simulate`]: the same
+//! renderer and quantisation, gripper rule, edge collision checks) of the
+//! task's trial of brick k: it starts at that trial's recorded first joint
+//! state and sees that trial's recorded low-dimensional inputs (wall
+//! parameters, target: the design pose) with its own state. The world differs
+//! from closed loop's: the bricks already in it are where earlier releases
+//! left them, not at their design poses — rendered there, collision-checked
+//! there (with the clearances of the actual footprint gaps), and settled on
+//! there with every brick dynamic, so a release that knocks an earlier brick
+//! moves it.
+//!
+//! Every tolerance setting builds its own wall (the gripper rule depends on
+//! the setting). A brick that is not grasped, hits something or is never
+//! released is not in the world; a released one is wherever it came to rest,
+//! and the build goes on (with `stop_on_failure`, a setting's build stops after
+//! its first faulty brick and the rest are [`Ending::Skipped`]).
+//!
+//! Per wall and setting: each brick's ending at its release (as in closed
+//! loop), whether it came to rest, its final deviation from the design pose at
+//! the end of the build, how far later releases moved it, and its fault, if
+//! any; the number of bricks placed (in the world at the end, within the
+//! setting's tolerance of their design poses), whether the wall stands (every
+//! brick came to rest and none was moved by a later one by 5 mm, 1° or 2° of
+//! tilt or more: the dataset's settle thresholds, see
+//! [`bricklay_sim::assembly`]) and whether it is complete (all 15 placed and
+//! standing).
+
+use anyhow::{bail, Result};
+use bricklay_schema::meta::Tolerance;
+use bricklay_sim::assembly::WallAssembly;
+use bricklay_sim::snapshot::brick_frame_at_tcp;
+use bricklay_sim::wall::{WallParams, BRICKS};
+use serde::{Deserialize, Serialize};
+
+use crate::data::{TaskData, TrainingData};
+use crate::eval::{Distribution, EvalReport};
+use crate::rollout::{
+    simulate, Controller, Ending, Motion, PoseError, RolloutResult, SettingResult, SimRollout, SimWorld,
+};
+
+/// Why a brick is not placed in a finished wall (the first that applies).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Fault {
+    /// Never within tolerance of the pick pose.
+    NotGrasped,
+    /// Hit something; the brick is not in the world.
+    Collision,
+    /// Never within tolerance of the target; the brick is not in the world.
+    NoRelease,
+    /// The release could not be simulated; the brick is not in the world.
+    PhysicsFailed,
+    /// Came to rest outside the tolerance of its design pose.
+    Misplaced,
+    /// Did not come to rest, or came to rest tilted (it fell).
+    Fell,
+    /// A later release moved it by the stability thresholds or more.
+    Moved,
+    /// Placed, then pushed (less than the thresholds) out of tolerance.
+    OutOfTolerance,
+    /// Not attempted: the build stopped after an earlier fault.
+    Skipped,
+}
+
+impl Fault {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Fault::NotGrasped => "not-grasped",
+            Fault::Collision => "collision",
+            Fault::NoRelease => "no-release",
+            Fault::PhysicsFailed => "physics-failed",
+            Fault::Misplaced => "misplaced",
+            Fault::Fell => "fell",
+            Fault::Moved => "moved",
+            Fault::OutOfTolerance => "out-of-tolerance",
+            Fault::Skipped => "skipped",
+        }
+    }
+}
+
+/// One brick of a wall at one setting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallBrick {
+    pub brick_index: usize,
+    /// The trial whose start and inputs the rollout used.
+    pub episode_index: u64,
+    /// How its rollout ended (at the release: placed within tolerance or not).
+    pub ending: Ending,
+    /// The step of the release or the collision.
+    pub frame: Option<usize>,
+    /// What was hit, or why the physics failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact: Option<String>,
+    /// Released: its own settle came to rest, touching something, level.
+    pub came_to_rest: Option<bool>,
+    /// Released: the largest displacement its release caused to a brick
+    /// already in the world (mm).
+    pub pushed_mm: Option<f64>,
+    /// In the world: its deviation from the design pose at the end of the build.
+    pub final_error: Option<PoseError>,
+    /// In the world: how far later releases moved its centre since it settled (mm) …
+    pub moved_mm: Option<f64>,
+    /// … and turned it (deg).
+    pub moved_yaw_deg: Option<f64>,
+    pub fault: Option<Fault>,
+}
+
+/// One wall at one setting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallSetting {
+    pub tolerance: String,
+    /// Bricks in the world at the end within the setting's tolerance of their design poses.
+    pub placed: usize,
+    /// All bricks placed and the wall standing.
+    pub complete: bool,
+    /// Every brick in the world came to rest and none was moved by a later one.
+    pub stands: bool,
+    /// The largest final deviations of the bricks in the world (mm, deg).
+    pub worst_position_mm: Option<f64>,
+    pub worst_yaw_deg: Option<f64>,
+    /// With `stop_on_failure`: the brick after which the build stopped.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopped_after: Option<usize>,
+    pub bricks: Vec<WallBrick>,
+}
+
+/// One task's walls (one per setting) for one policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallTask {
+    pub task_index: u64,
+    pub design_class: String,
+    pub settings: Vec<WallSetting>,
+}
+
+/// A policy's walls at one setting, aggregated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallSettingScore {
+    pub tolerance: String,
+    pub walls: usize,
+    pub walls_completed: usize,
+    pub walls_standing: usize,
+    /// Bricks placed over all walls, of `bricks` (15 per wall).
+    pub bricks_placed: usize,
+    pub bricks: usize,
+    /// Final deviations of every brick in the world at the end, over all walls.
+    pub final_position_mm: Option<Distribution>,
+    pub final_yaw_deg: Option<Distribution>,
+    /// (fault, bricks), sorted by fault.
+    pub faults: Vec<(String, usize)>,
+}
+
+/// A policy's whole-wall results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallSummary {
+    pub stop_on_failure: bool,
+    /// One per setting, in the tolerances' order.
+    pub settings: Vec<WallSettingScore>,
+    pub walls: Vec<WallTask>,
+}
+
+/// The task's trial of each brick 0..15 (indices into [`TrainingData::episodes`]).
+fn trials_by_brick(data: &TrainingData, task: &TaskData) -> Result<Vec<usize>> {
+    let mut by_brick: Vec<Option<usize>> = vec![None; BRICKS];
+    for &e in &task.episodes {
+        let ep = &data.episodes[e];
+        let k = ep.brick_index as usize;
+        match by_brick.get_mut(k) {
+            None => bail!("episode {}: brick_index {k} is not on the wall", ep.episode_index),
+            Some(Some(other)) => bail!(
+                "task {}: episodes {} and {} both place brick {k}",
+                task.task_index,
+                data.episodes[*other].episode_index,
+                ep.episode_index
+            ),
+            Some(slot) => *slot = Some(e),
+        }
+    }
+    let missing: Vec<usize> = (0..BRICKS).filter(|&k| by_brick[k].is_none()).collect();
+    if !missing.is_empty() {
+        bail!(
+            "task {}: wall mode builds all {BRICKS} bricks, but the dataset has no trial of brick(s) {missing:?} \
+             ({} trials in this task; datasets generated with trials_per_task = 15 have them all)",
+            task.task_index,
+            task.episodes.len()
+        );
+    }
+    Ok(by_brick.into_iter().flatten().collect())
+}
+
+/// Builds the wall of `task` once per tolerance setting with `ctrl`; returns
+/// one rollout result per brick (in brick order; setting `s` of brick k is
+/// brick k's rollout in setting `s`'s wall) and the walls.
+pub fn build_walls(
+    ctrl: &mut dyn Controller,
+    data: &TrainingData,
+    sim: &SimWorld,
+    task: &TaskData,
+    tolerances: &[Tolerance],
+    stop_on_failure: bool,
+) -> Result<(Vec<RolloutResult>, WallTask)> {
+    let params = WallParams::try_from_array(task.params)
+        .map_err(|e| anyhow::anyhow!("task {}: wall parameters {:?}: {e}", task.task_index, task.params))?;
+    let design = params.bricks();
+    let trials = trials_by_brick(data, task)?;
+    let n = tolerances.len();
+    let mut walls: Vec<WallAssembly> = (0..n).map(|_| WallAssembly::new(&design, &sim.settle)).collect();
+    let mut stopped: Vec<Option<usize>> = vec![None; n];
+    // Per setting, per brick: what its release did (came to rest, pushed mm).
+    let mut released: Vec<Vec<Option<(bool, f64)>>> = vec![vec![None; BRICKS]; n];
+    let mut rollouts = Vec::with_capacity(BRICKS);
+    for (k, &e) in trials.iter().enumerate() {
+        let mut result = RolloutResult::unfinished(data, e, tolerances, Ending::Skipped);
+        let active: Vec<usize> = (0..n).filter(|&s| stopped[s].is_none()).collect();
+        let mut runs = Vec::with_capacity(active.len());
+        for &s in &active {
+            runs.push(SimRollout {
+                episode: e,
+                tolerance: tolerances[s].clone(),
+                world: walls[s].collision_world(&sim.layout, &data.robot, &sim.gripper, k)?,
+                scene: walls[s].snapshot(&sim.layout),
+            });
+        }
+        let traces = simulate(ctrl, data, sim, runs)?;
+        for (&s, trace) in active.iter().zip(&traces) {
+            if s == 0 {
+                result.closest = trace.closest.map(|(c, _)| c);
+                result.closest_frame = trace.closest.map(|(_, f)| f);
+                result.closest_to_pick = trace.closest_to_pick;
+            }
+            let settled = match &trace.motion {
+                Motion::Released { tcp, .. } => Some(walls[s].release(k, &brick_frame_at_tcp(tcp))),
+                _ => None,
+            };
+            if let Some(Ok(outcome)) = &settled {
+                let rest = walls[s].brick(k).is_some_and(|b| b.came_to_rest);
+                released[s][k] = Some((rest, outcome.placed_max_displacement * 1000.0));
+            }
+            let pose = settled.as_ref().map(|r| r.as_ref().map(|o| &o.final_pose).map_err(|e| e.to_string()));
+            let setting = SettingResult::of_motion(&tolerances[s], &trace.motion, pose, &design[k].isometry());
+            let fine = setting.success && released[s][k].is_some_and(|(rest, _)| rest) && walls[s].stands();
+            result.settings[s] = setting;
+            if stop_on_failure && !fine {
+                stopped[s] = Some(k);
+            }
+        }
+        rollouts.push(result);
+    }
+
+    let mut settings = Vec::with_capacity(n);
+    for (s, tol) in tolerances.iter().enumerate() {
+        let wall = &walls[s];
+        let thresholds = &wall.settle_config().stability;
+        let mut bricks = Vec::with_capacity(BRICKS);
+        for (k, &e) in trials.iter().enumerate() {
+            let r = &rollouts[k].settings[s];
+            let here = wall.brick(k);
+            let final_error = here.map(|b| PoseError::between(&b.pose, &design[k].isometry()));
+            let moved = here.map(|b| b.moved());
+            let (came_to_rest, pushed_mm) = released[s][k].map_or((None, None), |(rest, p)| (Some(rest), Some(p)));
+            let fault = match r.ending {
+                Ending::NotGrasped => Some(Fault::NotGrasped),
+                Ending::Collision => Some(Fault::Collision),
+                Ending::NoRelease => Some(Fault::NoRelease),
+                Ending::PhysicsFailed => Some(Fault::PhysicsFailed),
+                Ending::Skipped => Some(Fault::Skipped),
+                Ending::Misplaced => Some(Fault::Misplaced),
+                Ending::Placed if came_to_rest != Some(true) => Some(Fault::Fell),
+                Ending::Placed if moved.is_some_and(|m| m.exceeds(thresholds)) => Some(Fault::Moved),
+                Ending::Placed if !final_error.is_some_and(|f| f.within(tol)) => Some(Fault::OutOfTolerance),
+                Ending::Placed => None,
+            };
+            bricks.push(WallBrick {
+                brick_index: k,
+                episode_index: data.episodes[e].episode_index,
+                ending: r.ending,
+                frame: r.frame,
+                contact: r.contact.clone(),
+                came_to_rest,
+                pushed_mm,
+                final_error,
+                moved_mm: moved.map(|m| m.displacement * 1000.0),
+                moved_yaw_deg: moved.map(|m| m.yaw_deg),
+                fault,
+            });
+        }
+        let placed = bricks.iter().filter(|b| b.final_error.is_some_and(|f| f.within(tol))).count();
+        let stands = wall.stands();
+        let worst = |f: fn(&PoseError) -> f64| {
+            bricks
+                .iter()
+                .filter_map(|b| b.final_error.as_ref().map(f))
+                .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+        };
+        settings.push(WallSetting {
+            tolerance: tol.name.clone(),
+            placed,
+            complete: placed == BRICKS && stands,
+            stands,
+            worst_position_mm: worst(|e| e.position_mm),
+            worst_yaw_deg: worst(|e| e.yaw_deg),
+            stopped_after: stopped[s].filter(|&k| k + 1 < BRICKS),
+            bricks,
+        });
+    }
+    let wall = WallTask { task_index: task.task_index, design_class: task.design_class.as_str().to_string(), settings };
+    Ok((rollouts, wall))
+}
+
+/// A policy's walls, aggregated per setting.
+pub fn summarise(tolerances: &[Tolerance], walls: Vec<WallTask>, stop_on_failure: bool) -> WallSummary {
+    let settings = tolerances
+        .iter()
+        .enumerate()
+        .map(|(s, tol)| {
+            let at: Vec<&WallSetting> = walls.iter().filter_map(|w| w.settings.get(s)).collect();
+            let bricks: Vec<&WallBrick> = at.iter().flat_map(|w| &w.bricks).collect();
+            let errors: Vec<PoseError> = bricks.iter().filter_map(|b| b.final_error).collect();
+            let mut faults: Vec<(String, usize)> = Vec::new();
+            let mut kinds: Vec<Fault> = bricks.iter().filter_map(|b| b.fault).collect();
+            kinds.sort();
+            for f in kinds {
+                match faults.last_mut() {
+                    Some((k, n)) if k == f.as_str() => *n += 1,
+                    _ => faults.push((f.as_str().to_string(), 1)),
+                }
+            }
+            WallSettingScore {
+                tolerance: tol.name.clone(),
+                walls: at.len(),
+                walls_completed: at.iter().filter(|w| w.complete).count(),
+                walls_standing: at.iter().filter(|w| w.stands).count(),
+                bricks_placed: at.iter().map(|w| w.placed).sum(),
+                bricks: bricks.len(),
+                final_position_mm: Distribution::of(&errors.iter().map(|e| e.position_mm).collect::<Vec<_>>()),
+                final_yaw_deg: Distribution::of(&errors.iter().map(|e| e.yaw_deg).collect::<Vec<_>>()),
+                faults,
+            }
+        })
+        .collect();
+    WallSummary { stop_on_failure, settings, walls }
+}
+
+fn quantiles(d: &Option<Distribution>) -> String {
+    match d {
+        Some(d) => format!("{:.1} / {:.1} / {:.1}", d.median, d.p90, d.max),
+        None => "–".into(),
+    }
+}
+
+/// The `eval.md` section of a wall-mode report (empty for other modes).
+pub fn markdown(r: &EvalReport) -> String {
+    let with: Vec<(&str, &WallSummary)> =
+        r.policies.iter().filter_map(|p| p.wall.as_ref().map(|w| (p.name.as_str(), w))).collect();
+    if with.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from(
+        "\n## Whole walls\n\nEach wall built from an empty scene, brick 0 to 14, one wall per setting; every \
+         brick stays where physics settled it (the bricks already in the world dynamic). Placed: in the world \
+         at the end within the setting's tolerance of its design pose. Standing: every brick came to rest \
+         (level within 2°) and none was moved by a later one by 5 mm, 1° or 2° of tilt or more. Complete: all \
+         15 placed and standing. Deviation: of every brick in the world at the end from its design pose \
+         (median / p90 / max).\n\n",
+    );
+    if with.iter().any(|(_, w)| w.stop_on_failure) {
+        s += "The builds stopped after a setting's first faulty brick (`--stop-on-failure`).\n\n";
+    }
+    s += "| policy | setting | walls complete | standing | bricks placed | deviation mm | deviation ° | faults |\n\
+          |---|---|---|---|---|---|---|---|\n";
+    for (name, w) in &with {
+        for x in &w.settings {
+            let faults: Vec<String> = x.faults.iter().map(|(k, n)| format!("{k} {n}")).collect();
+            s += &format!(
+                "| {name} | {} | {} / {} | {} | {} / {} | {} | {} | {} |\n",
+                x.tolerance,
+                x.walls_completed,
+                x.walls,
+                x.walls_standing,
+                x.bricks_placed,
+                x.bricks,
+                quantiles(&x.final_position_mm),
+                quantiles(&x.final_yaw_deg),
+                if faults.is_empty() { "–".into() } else { faults.join(", ") }
+            );
+        }
+    }
+    let names: Vec<&str> = r.tolerances.iter().map(|t| t.name.as_str()).collect();
+    s += &format!(
+        "\nPer wall: bricks placed of 15, complete (✓) or not standing (fallen), worst deviation mm / °, and \
+         the first faulty brick.\n\n| policy | task | class | {} |\n|---|---|---|{}\n",
+        names.join(" | "),
+        "---|".repeat(names.len())
+    );
+    for (name, w) in &with {
+        for t in &w.walls {
+            let cells: Vec<String> = t
+                .settings
+                .iter()
+                .map(|x| {
+                    let mut c = format!("{}/{}", x.placed, x.bricks.len());
+                    if x.complete {
+                        c += " ✓";
+                    } else if !x.stands {
+                        c += " fallen";
+                    }
+                    if let (Some(p), Some(y)) = (x.worst_position_mm, x.worst_yaw_deg) {
+                        c += &format!(", {p:.1} mm / {y:.1}°");
+                    }
+                    if let Some(b) = x.bricks.iter().find(|b| b.fault.is_some()) {
+                        c += &format!(", brick {} {}", b.brick_index, b.fault.map_or("", Fault::as_str));
+                    }
+                    c
+                })
+                .collect();
+            s += &format!("| {name} | {} | {} | {} |\n", t.task_index, t.design_class, cells.join(" | "));
+        }
+    }
+    s
+}

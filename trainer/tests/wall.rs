@@ -1,0 +1,209 @@
+//! Whole-wall assembly (`eval --mode wall`) on the tiny preset, generated here
+//! (10 tasks × 15 trials; one test task): the expert's replay builds every
+//! test wall completely, a missing brick is seen by the bricks above it, and
+//! the mode refuses datasets without every brick's trial.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use bricklay_dataset_gen::config::Preset;
+use bricklay_dataset_gen::generate::{run, RunOptions};
+use bricklay_schema::kinematics::Joints;
+use bricklay_schema::Split;
+use bricklay_trainer::eval::{evaluate, EvalOptions, LoopMode};
+use bricklay_trainer::rollout::{closed_loop, Controller, Ending, ExpertReplay, SimWorld, StepInputs};
+use bricklay_trainer::wall::{build_walls, Fault};
+use bricklay_trainer::{train, TrainOptions, TrainingData};
+
+use common::{sample, small};
+
+fn tiny(dir: &Path) -> PathBuf {
+    let out = dir.join("tiny");
+    let opts = RunOptions {
+        out: out.clone(),
+        jobs: 2,
+        shard: None,
+        resume: false,
+        force: false,
+        progress: false,
+        report: dir.join("tiny.run.json"),
+        stop: None,
+    };
+    run(&Preset::Tiny.config(), &opts).unwrap();
+    out
+}
+
+fn trained(dataset: &Path, dir: &Path) -> PathBuf {
+    let out = dir.join("run");
+    train(&TrainOptions {
+        dataset: dataset.to_path_buf(),
+        out: out.clone(),
+        config: small(1),
+        seed: 5,
+        resume: false,
+        cache_dir: Some(dir.join("cache")),
+        progress: false,
+        cuda: false,
+    })
+    .unwrap();
+    out
+}
+
+fn opts(run: &Path, dataset: &Path, out: &Path, cache: &Path) -> EvalOptions {
+    EvalOptions {
+        run: run.to_path_buf(),
+        dataset: dataset.to_path_buf(),
+        split: Split::Test,
+        mode: LoopMode::Wall,
+        shots: 2,
+        rollouts: 2,
+        seed: 7,
+        baseline: None,
+        epoch: None,
+        out: Some(out.to_path_buf()),
+        cache_dir: Some(cache.to_path_buf()),
+        progress: false,
+        stop_on_failure: false,
+        expert_only: false,
+        expect_holdout: None,
+        expect_inputs: None,
+    }
+}
+
+/// The acceptance test of the mode: replaying the recorded expert through wall
+/// mode completes every test wall at every setting (all 15 bricks within
+/// strict tolerance of their design poses at the end, the wall standing), and
+/// the report is deterministic.
+#[test]
+fn expert_replay_completes_every_test_wall_of_the_tiny_preset() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = tiny(dir.path());
+    let run = trained(&dataset, dir.path());
+    let cache = dir.path().join("cache");
+    let report = evaluate(&opts(&run, &dataset, &dir.path().join("all"), &cache)).unwrap();
+    assert_eq!(report.mode, LoopMode::Wall);
+    let names: Vec<&str> = report.policies.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["maml", "meta-init", "expert"]);
+    for p in &report.policies {
+        let w = p.wall.as_ref().expect("wall mode reports the walls");
+        assert_eq!(w.walls.len(), p.tasks.len());
+        for t in &p.tasks {
+            assert_eq!(t.rollouts.len(), 15, "one rollout per brick");
+        }
+    }
+    let expert = report.policies.iter().find(|p| p.name == "expert").unwrap();
+    let w = expert.wall.as_ref().unwrap();
+    assert!(!w.walls.is_empty());
+    for (s, tol) in report.tolerances.iter().enumerate() {
+        let score = &w.settings[s];
+        assert_eq!(score.walls_completed, score.walls, "{}: {score:?}", tol.name);
+        assert_eq!(score.bricks_placed, 15 * score.walls);
+        assert!(score.faults.is_empty(), "{:?}", score.faults);
+        let dev = score.final_position_mm.unwrap();
+        assert!(dev.max < tol.position_mm && score.final_yaw_deg.unwrap().max < tol.yaw_deg, "{score:?}");
+        for wall in &w.walls {
+            let x = &wall.settings[s];
+            assert!(x.complete && x.stands && x.placed == 15, "task {} {}: {x:?}", wall.task_index, tol.name);
+            for b in &x.bricks {
+                assert_eq!(b.ending, Ending::Placed, "brick {}", b.brick_index);
+                assert_eq!(b.came_to_rest, Some(true), "brick {}", b.brick_index);
+                let e = b.final_error.unwrap();
+                // The strict setting, whatever the wall's own setting.
+                assert!(e.within(&report.tolerances[0]), "brick {}: {e:?}", b.brick_index);
+                assert!(b.moved_mm.unwrap() < 5.0, "brick {}: moved {:?} mm", b.brick_index, b.moved_mm);
+            }
+            let bricks: Vec<usize> = x.bricks.iter().map(|b| b.brick_index).collect();
+            assert_eq!(bricks, (0..15).collect::<Vec<_>>());
+        }
+    }
+    for s in &expert.settings {
+        assert_eq!(s.mean_success, 1.0, "{}: {:?}", s.tolerance, s.endings);
+    }
+    let md = std::fs::read_to_string(dir.path().join("all/eval.md")).unwrap();
+    assert!(md.contains("## Whole walls") && md.contains("| expert | strict | 1 / 1 | 1 | 15 / 15 |"), "{md}");
+
+    // The expert alone gives the same walls, and the same bytes every time.
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let alone = evaluate(&EvalOptions { expert_only: true, ..opts(&run, &dataset, &a, &cache) }).unwrap();
+    evaluate(&EvalOptions { expert_only: true, ..opts(&run, &dataset, &b, &cache) }).unwrap();
+    assert_eq!(alone.policies.len(), 1);
+    assert_eq!(&alone.policies[0], expert);
+    let bytes = |d: &Path| std::fs::read(d.join("eval.json")).unwrap();
+    assert_eq!(bytes(&a), bytes(&b));
+    let json: serde_json::Value = serde_json::from_slice(&bytes(&a)).unwrap();
+    assert_eq!(json["mode"], "wall");
+    assert!(
+        json["policies"][0]["wall"]["walls"][0]["settings"][0]["bricks"][14]["final_error"]["position_mm"].is_number()
+    );
+}
+
+/// The expert's increments, except for brick `skip`, where it does not move.
+struct ExpertSkipping<'a> {
+    data: &'a TrainingData,
+    skip: u32,
+}
+
+impl Controller for ExpertSkipping<'_> {
+    fn increments(&mut self, inputs: &StepInputs) -> anyhow::Result<Vec<Joints>> {
+        let mut a = ExpertReplay(self.data).increments(inputs)?;
+        for (i, &(e, _)) in inputs.rows.iter().enumerate() {
+            if self.data.episodes[e].brick_index == self.skip {
+                a[i] = [0.0; 6];
+            }
+        }
+        Ok(a)
+    }
+}
+
+/// The first brick of a wall sees the world of closed loop's trial 0 (an empty
+/// wall): the same rollout. A brick that is never grasped is not in the world,
+/// so the brick above it is released over a gap and falls; the build goes on
+/// from the world as it is, or, with `stop_on_failure`, stops there.
+#[test]
+fn a_missing_brick_lets_the_one_above_it_fall() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = tiny(dir.path());
+    let data = TrainingData::load(&dataset, 4, Some(dir.path())).unwrap();
+    let sim = SimWorld::from_dataset(&data).unwrap();
+    let tolerances = data.dataset_meta().unwrap().tolerances.clone();
+    let task = data.tasks_in(Split::Test)[0];
+    let (rollouts, _) = build_walls(&mut ExpertReplay(&data), &data, &sim, task, &tolerances, false).unwrap();
+    let first = task.episodes.iter().copied().find(|&e| data.episodes[e].brick_index == 0).unwrap();
+    let closed = closed_loop(&mut ExpertReplay(&data), &data, &sim, task, &[first], &tolerances).unwrap();
+    assert_eq!(rollouts[0], closed[0]);
+
+    // Brick 2 (course 0) is never grasped; brick 7 sits on it.
+    let mut ctrl = ExpertSkipping { data: &data, skip: 2 };
+    let (rollouts, wall) = build_walls(&mut ctrl, &data, &sim, task, &tolerances, false).unwrap();
+    let strict = &wall.settings[0];
+    let fault = |k: usize| strict.bricks[k].fault;
+    assert_eq!(fault(2), Some(Fault::NotGrasped));
+    assert_eq!(strict.bricks[2].final_error, None, "a brick never released is not in the world");
+    assert_eq!(rollouts[2].settings[0].ending, Ending::NotGrasped);
+    assert!(matches!(fault(7), Some(Fault::Misplaced | Fault::Fell)), "{:?}", strict.bricks[7]);
+    let dropped = strict.bricks[7].final_error.unwrap();
+    assert!(dropped.height_mm < -40.0, "brick 7 fell into the gap: {dropped:?}");
+    for k in [0, 1, 3, 4, 5, 6] {
+        assert_eq!(fault(k), None, "brick {k}: {:?}", strict.bricks[k]);
+    }
+    assert!(!strict.complete && strict.placed < 15 && strict.stopped_after.is_none());
+
+    let (rollouts, wall) = build_walls(&mut ctrl, &data, &sim, task, &tolerances, true).unwrap();
+    for x in &wall.settings {
+        assert_eq!(x.stopped_after, Some(2));
+        assert_eq!(x.placed, 2);
+        assert!(x.bricks[3..].iter().all(|b| b.fault == Some(Fault::Skipped) && b.ending == Ending::Skipped));
+    }
+    assert!(rollouts[3..].iter().all(|r| r.settings.iter().all(|s| s.ending == Ending::Skipped)));
+}
+
+/// The committed sample has 4 trials per task: wall mode names the missing bricks.
+#[test]
+fn wall_mode_refuses_a_dataset_without_every_bricks_trial() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = trained(&sample(), dir.path());
+    let cache = dir.path().join("cache");
+    let e = format!("{:#}", evaluate(&opts(&run, &sample(), &dir.path().join("out"), &cache)).unwrap_err());
+    assert!(e.contains("wall mode builds all 15 bricks") && e.contains("no trial of brick"), "{e}");
+}
