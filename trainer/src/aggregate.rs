@@ -70,6 +70,16 @@ pub struct AggregatePaired {
     pub difference: OverSeeds,
 }
 
+/// Whole walls (wall mode) over seeds: the fractions of walls completed and of
+/// bricks placed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AggregateWalls {
+    pub policy: String,
+    pub tolerance: String,
+    pub walls_completed: OverSeeds,
+    pub bricks_placed: OverSeeds,
+}
+
 /// `aggregate.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SeedAggregate {
@@ -86,6 +96,9 @@ pub struct SeedAggregate {
     pub runs: Vec<AggregateRun>,
     pub policies: Vec<AggregatePolicy>,
     pub paired: Vec<AggregatePaired>,
+    /// Wall mode only.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub walls: Vec<AggregateWalls>,
 }
 
 /// What `interval_95` means in an aggregate.
@@ -192,6 +205,30 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
             })
         })
         .collect::<Result<Vec<_>>>()?;
+    let mut walls = Vec::new();
+    for (i, p) in first.policies.iter().enumerate() {
+        let Some(w) = &p.wall else { continue };
+        for (s, x) in w.settings.iter().enumerate() {
+            let of = |f: &dyn Fn(&crate::wall::WallSettingScore) -> f64| -> Result<OverSeeds> {
+                let per_seed = reports
+                    .iter()
+                    .zip(paths)
+                    .map(|(r, path)| {
+                        r.policies[i].wall.as_ref().and_then(|w| w.settings.get(s)).map(f).with_context(|| {
+                            format!("{}: no whole-wall result of {} at {}", path.display(), p.name, x.tolerance)
+                        })
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                Ok(OverSeeds::of(per_seed, (0.0, 1.0)))
+            };
+            walls.push(AggregateWalls {
+                policy: p.name.clone(),
+                tolerance: x.tolerance.clone(),
+                walls_completed: of(&|w| w.walls_completed as f64 / w.walls.max(1) as f64)?,
+                bricks_placed: of(&|w| w.bricks_placed as f64 / w.bricks.max(1) as f64)?,
+            });
+        }
+    }
     Ok(SeedAggregate {
         format: "bricklay-trainer seed aggregate".into(),
         format_version: 1,
@@ -214,6 +251,7 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
             .collect(),
         policies,
         paired,
+        walls,
     })
 }
 
@@ -289,6 +327,20 @@ pub fn markdown(a: &SeedAggregate) -> String {
                 })
                 .collect();
             s += &format!("| {x} − {y} | {} |\n", v.join(" | "));
+        }
+    }
+    if !a.walls.is_empty() {
+        s += "\n## Whole walls\n\n| policy | setting | walls completed | bricks placed |\n|---|---|---|---|\n";
+        for w in &a.walls {
+            let cell =
+                |o: &OverSeeds| format!("{} ({})", pct_interval(o.mean, &o.interval_95), per_seed(&o.per_seed, false));
+            s += &format!(
+                "| {} | {} | {} | {} |\n",
+                w.policy,
+                w.tolerance,
+                cell(&w.walls_completed),
+                cell(&w.bricks_placed)
+            );
         }
     }
     s

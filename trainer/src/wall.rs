@@ -39,6 +39,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::{TaskData, TrainingData};
 use crate::eval::{Distribution, EvalReport};
+use crate::interval::{task_bootstrap, Interval};
 use crate::rollout::{
     simulate, Controller, Ending, Motion, PoseError, RolloutResult, SettingResult, SimRollout, SimWorld,
 };
@@ -143,10 +144,18 @@ pub struct WallSettingScore {
     pub tolerance: String,
     pub walls: usize,
     pub walls_completed: usize,
+    /// 95 % interval of the fraction of walls completed (a bootstrap over the
+    /// walls, as [`crate::interval::task_bootstrap`]: one wall per task).
+    #[serde(default)]
+    pub walls_completed_interval_95: Option<Interval>,
     pub walls_standing: usize,
     /// Bricks placed over all walls, of `bricks` (15 per wall).
     pub bricks_placed: usize,
     pub bricks: usize,
+    /// 95 % interval of the fraction of bricks placed (the same bootstrap over
+    /// walls of each wall's placed / 15).
+    #[serde(default)]
+    pub bricks_placed_interval_95: Option<Interval>,
     /// Final deviations of every brick in the world at the end, over all walls.
     pub final_position_mm: Option<Distribution>,
     pub final_yaw_deg: Option<Distribution>,
@@ -329,13 +338,17 @@ pub fn summarise(tolerances: &[Tolerance], walls: Vec<WallTask>, stop_on_failure
                     _ => faults.push((f.as_str().to_string(), 1)),
                 }
             }
+            let completed: Vec<f64> = at.iter().map(|w| if w.complete { 1.0 } else { 0.0 }).collect();
+            let placed: Vec<f64> = at.iter().map(|w| w.placed as f64 / w.bricks.len().max(1) as f64).collect();
             WallSettingScore {
                 tolerance: tol.name.clone(),
                 walls: at.len(),
                 walls_completed: at.iter().filter(|w| w.complete).count(),
+                walls_completed_interval_95: task_bootstrap(&completed),
                 walls_standing: at.iter().filter(|w| w.stands).count(),
                 bricks_placed: at.iter().map(|w| w.placed).sum(),
                 bricks: bricks.len(),
+                bricks_placed_interval_95: task_bootstrap(&placed),
                 final_position_mm: Distribution::of(&errors.iter().map(|e| e.position_mm).collect::<Vec<_>>()),
                 final_yaw_deg: Distribution::of(&errors.iter().map(|e| e.yaw_deg).collect::<Vec<_>>()),
                 faults,
@@ -343,6 +356,10 @@ pub fn summarise(tolerances: &[Tolerance], walls: Vec<WallTask>, stop_on_failure
         })
         .collect();
     WallSummary { stop_on_failure, settings, walls }
+}
+
+fn interval_pct(i: &Option<Interval>) -> String {
+    i.map_or("–".into(), |i| format!("{:.0}–{:.0} %", 100.0 * i.low, 100.0 * i.high))
 }
 
 fn quantiles(d: &Option<Distribution>) -> String {
@@ -365,7 +382,8 @@ pub fn markdown(r: &EvalReport) -> String {
          at the end within the setting's tolerance of its design pose. Standing: every brick came to rest \
          (level within 2°) and none was moved by a later one by 5 mm, 1° or 2° of tilt or more. Complete: all \
          15 placed and standing. Deviation: of every brick in the world at the end from its design pose \
-         (median / p90 / max).\n\n",
+         (median / p90 / max). In brackets: 95 % intervals of the fractions of walls completed and of bricks \
+         placed (bootstrap over walls, 2000 resamples, fixed seed).\n\n",
     );
     if with.iter().any(|(_, w)| w.stop_on_failure) {
         s += "The builds stopped after a setting's first faulty brick (`--stop-on-failure`).\n\n";
@@ -376,13 +394,15 @@ pub fn markdown(r: &EvalReport) -> String {
         for x in &w.settings {
             let faults: Vec<String> = x.faults.iter().map(|(k, n)| format!("{k} {n}")).collect();
             s += &format!(
-                "| {name} | {} | {} / {} | {} | {} / {} | {} | {} | {} |\n",
+                "| {name} | {} | {} / {} [{}] | {} | {} / {} [{}] | {} | {} | {} |\n",
                 x.tolerance,
                 x.walls_completed,
                 x.walls,
+                interval_pct(&x.walls_completed_interval_95),
                 x.walls_standing,
                 x.bricks_placed,
                 x.bricks,
+                interval_pct(&x.bricks_placed_interval_95),
                 quantiles(&x.final_position_mm),
                 quantiles(&x.final_yaw_deg),
                 if faults.is_empty() { "–".into() } else { faults.join(", ") }

@@ -11,7 +11,9 @@ use bricklay_dataset_gen::config::Preset;
 use bricklay_dataset_gen::generate::{run, RunOptions};
 use bricklay_schema::kinematics::Joints;
 use bricklay_schema::Split;
+use bricklay_trainer::aggregate::aggregate;
 use bricklay_trainer::eval::{evaluate, EvalOptions, LoopMode};
+use bricklay_trainer::interval::Interval;
 use bricklay_trainer::rollout::{closed_loop, Controller, Ending, ExpertReplay, SimWorld, StepInputs};
 use bricklay_trainer::wall::{build_walls, Fault};
 use bricklay_trainer::{train, TrainOptions, TrainingData};
@@ -99,6 +101,8 @@ fn expert_replay_completes_every_test_wall_of_the_tiny_preset() {
         let score = &w.settings[s];
         assert_eq!(score.walls_completed, score.walls, "{}: {score:?}", tol.name);
         assert_eq!(score.bricks_placed, 15 * score.walls);
+        let all = Some(Interval { low: 1.0, high: 1.0 });
+        assert_eq!((score.walls_completed_interval_95, score.bricks_placed_interval_95), (all, all));
         assert!(score.faults.is_empty(), "{:?}", score.faults);
         let dev = score.final_position_mm.unwrap();
         assert!(dev.max < tol.position_mm && score.final_yaw_deg.unwrap().max < tol.yaw_deg, "{score:?}");
@@ -121,7 +125,11 @@ fn expert_replay_completes_every_test_wall_of_the_tiny_preset() {
         assert_eq!(s.mean_success, 1.0, "{}: {:?}", s.tolerance, s.endings);
     }
     let md = std::fs::read_to_string(dir.path().join("all/eval.md")).unwrap();
-    assert!(md.contains("## Whole walls") && md.contains("| expert | strict | 1 / 1 | 1 | 15 / 15 |"), "{md}");
+    assert!(
+        md.contains("## Whole walls")
+            && md.contains("| expert | strict | 1 / 1 [100–100 %] | 1 | 15 / 15 [100–100 %] |"),
+        "{md}"
+    );
 
     // The expert alone gives the same walls, and the same bytes every time.
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
@@ -136,6 +144,18 @@ fn expert_replay_completes_every_test_wall_of_the_tiny_preset() {
     assert!(
         json["policies"][0]["wall"]["walls"][0]["settings"][0]["bricks"][14]["final_error"]["position_mm"].is_number()
     );
+    // Two identical seeds aggregate to each: every wall completed, no spread.
+    let agg = aggregate(&[a.join("eval.json"), b.join("eval.json")]).unwrap();
+    assert_eq!(agg.walls.len(), report.tolerances.len());
+    for w in &agg.walls {
+        assert_eq!(w.policy, "expert");
+        for o in [&w.walls_completed, &w.bricks_placed] {
+            assert_eq!(
+                (o.mean, &o.per_seed, o.interval_95),
+                (1.0, &vec![1.0, 1.0], Some(Interval { low: 1.0, high: 1.0 }))
+            );
+        }
+    }
 }
 
 /// The expert's increments, except for brick `skip`, where it does not move.
