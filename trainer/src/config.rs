@@ -285,8 +285,8 @@ impl TrainConfig {
         }
         float("inner_lr", self.inner_lr, 0.0, 1.0)?;
         float("outer_lr", self.outer_lr, 0.0, 1.0)?;
-        float("position_weight", self.position_weight, -f64::MIN_POSITIVE, 100.0)?;
-        float("orientation_weight", self.orientation_weight, -f64::MIN_POSITIVE, 100.0)?;
+        closed("position_weight", self.position_weight, 0.0, 100.0)?;
+        closed("orientation_weight", self.orientation_weight, 0.0, 100.0)?;
         float("position_unit_m", self.position_unit_m, 0.0, 10.0)?;
         float("orientation_unit_rad", self.orientation_unit_rad, 0.0, 10.0)?;
         int("image_downscale", self.image_downscale, 1, 16)?;
@@ -333,5 +333,12 @@ mod tests {
         c.policy.kernels[1] = 4;
         assert_eq!(c.validate().unwrap_err().field, "policy.kernels[1]");
         assert!(TrainConfig::from_toml("no_such_key = 1").unwrap_err().contains("no_such_key"));
+        // A loss weight may be 0 (that loss off), not negative; the range reads plainly.
+        let c = TrainConfig { position_weight: -0.5, ..TrainConfig::default() };
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "`position_weight` = -0.5 is out of range (allowed: 0 ..= 100)"
+        );
+        TrainConfig { orientation_weight: 0.0, ..TrainConfig::default() }.validate().unwrap();
     }
 }

@@ -159,6 +159,13 @@ fn check_partitions(data: &TrainingData, cfg: &TrainConfig) -> Result<(), Config
             ));
         }
         for t in tasks {
+            if t.episodes.is_empty() {
+                return Err(ConfigError::new(
+                    format!("dataset {split} task {}", t.task_index),
+                    "0 trajectories",
+                    format!("at least support + query = {need}"),
+                ));
+            }
             if t.episodes.len() < need {
                 return Err(ConfigError::new(
                     "support + query",
