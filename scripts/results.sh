@@ -10,8 +10,10 @@
 # An experiment is a bash file that uses $BIN/dataset-gen, $BIN/trainer and writes
 # under $WORK (it is run from the repository root). Its result files are every
 # eval.json, aggregate.json, aggregate.md and metrics.csv under WORK, kept with their
-# paths relative to WORK. They are compared byte for byte, except the wall-clock
-# column of metrics.csv (seconds_per_meta_step), which is left out of the comparison.
+# paths relative to WORK; each eval.json is committed gzipped (eval.json.gz, `gzip -n`,
+# a fifteenth of its size; read it with zcat). They are compared byte for byte (an
+# eval.json by its uncompressed content), except the wall-clock column of
+# metrics.csv (seconds_per_meta_step), which is left out of the comparison.
 # Training and evaluation are pure functions of (dataset, config, seed), so a
 # difference means the build changed a result.
 set -euo pipefail
@@ -26,9 +28,9 @@ work=${3:-runs/results/$name}
 
 . scripts/build.sh
 
-result_files() { # the result files under $1, relative to it, sorted
-    (cd "$1" && find . -type f \( -name eval.json -o -name aggregate.json -o -name aggregate.md \
-        -o -name metrics.csv \) | sed 's|^\./||' | LC_ALL=C sort)
+result_files() { # the result files under $1, relative to it, sorted (eval.json as committed: .gz too)
+    (cd "$1" && find . -type f \( -name eval.json -o -name eval.json.gz -o -name aggregate.json \
+        -o -name aggregate.md -o -name metrics.csv \) -not -path './dataset/*' | sed 's|^\./||' | LC_ALL=C sort)
 }
 
 without_times() { # metrics.csv without its wall-clock column
@@ -46,7 +48,10 @@ run)
     dest="docs/results/$name"
     result_files "$work" | while read -r f; do
         mkdir -p "$dest/$(dirname "$f")"
-        cp "$work/$f" "$dest/$f"
+        case "$f" in
+        *eval.json) gzip -n -9 -c "$work/$f" >"$dest/$f.gz" ;;
+        *) cp "$work/$f" "$dest/$f" ;;
+        esac
     done
     echo "results of $name in $dest ($(result_files "$work" | wc -l) files)"
     ;;
@@ -58,12 +63,15 @@ check)
     run_experiment "$work"
     committed="docs/results/$name"
     status=0
-    while read -r f; do
+    while read -r c; do
+        f=${c%.gz}
         if [ ! -f "$work/$f" ]; then
             echo "missing: $f (committed, not produced)"
             status=1
         elif [[ $f == */metrics.csv || $f == metrics.csv ]]; then
             cmp -s <(without_times "$committed/$f") <(without_times "$work/$f") || { echo "differs: $f"; status=1; }
+        elif [[ $c == *.gz ]]; then
+            cmp -s <(gzip -dc "$committed/$c") "$work/$f" || { echo "differs: $f"; status=1; }
         else
             cmp -s "$committed/$f" "$work/$f" || { echo "differs: $f"; status=1; }
         fi
