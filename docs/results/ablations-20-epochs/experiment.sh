@@ -2,18 +2,15 @@
 # the reference) with one change each, three training seeds (0, 1, 2), eval seed 0,
 # open and closed loop, aggregated:
 #   no-state-noise/: state_noise_rad = 0 (no perturbed frames with corrective labels);
-#   outer-lr-3x/:    outer_lr = 0.00234 (3 × Table 1's 0.00078, outside its range):
-#                    is 20 epochs of Table 1's step size too few steps?
 #   frames-8/:       frames_per_trajectory = 8 (the trainer's default) instead of 16.
-# Run by scripts/results.sh (it sets BIN and WORK); about 40 min on 2 cores.
+# Run by scripts/results.sh (it sets BIN and WORK); about 30 min on 2 cores.
 set -euo pipefail
 export RAYON_NUM_THREADS=2
 [ -d "$WORK/dataset" ] || "$BIN/dataset-gen" generate --preset paper --out "$WORK/dataset" >&2
 base='image_downscale = 2\nframes_per_trajectory = 16\nepochs = 20\n'
 printf "${base}state_noise_rad = 0.0\n" >"$WORK/no-state-noise.toml"
-printf "${base}outer_lr = 0.00234\n" >"$WORK/outer-lr-3x.toml"
 printf 'image_downscale = 2\nframes_per_trajectory = 8\nepochs = 20\n' >"$WORK/frames-8.toml"
-for v in no-state-noise outer-lr-3x frames-8; do
+for v in no-state-noise frames-8; do
     for s in 0 1 2; do
         run=$WORK/$v/seed-$s/train
         [ -f "$run/checkpoint-0020.json" ] ||
