@@ -1,6 +1,7 @@
 # protocols-20-epochs on the paper's schedule (60 epochs): holdout_class = "wave"
 # and [policy] inputs = "no-design-params", each maml and its multitask-bc
-# baseline, training seed 0, evaluated open and closed loop with eval seed 0.
+# baseline, training seed 0, evaluated open and closed loop with eval seed 0
+# (closed-loop-maml/: maml and meta-init alone, before the baseline is trained).
 # A run folder that stops short of epoch 60 (e.g. protocols-20-epochs' runs copied
 # here) is resumed: a resumed run equals one trained in one go.
 # Run by scripts/results.sh (it sets BIN and WORK); about 70 min on 2 cores.
@@ -12,6 +13,10 @@ printf "${base}holdout_class = \"wave\"\n" >"$WORK/holdout-wave.toml"
 printf "${base}[policy]\ninputs = \"no-design-params\"\n" >"$WORK/no-design-params.toml"
 for p in holdout-wave no-design-params; do
     for mode in maml multitask-bc; do
+        if [ "$mode" = multitask-bc ] && [ ! -f "$WORK/$p/closed-loop-maml/eval.json" ]; then
+            "$BIN/trainer" eval --run "$WORK/$p/maml/train" --dataset "$WORK/dataset" --mode closed-loop --seed 0 \
+                --out "$WORK/$p/closed-loop-maml"
+        fi
         run=$WORK/$p/$mode/train
         cfg=$WORK/$p.toml
         if [ "$mode" = multitask-bc ]; then
