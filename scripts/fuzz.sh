@@ -4,6 +4,8 @@
 #   png16           the 16-bit depth PNG reader
 #   parquet_tables  the parquet episode/task/frame readers behind validate
 #   config_toml     the dataset TOML config parser and validation
+#   train_toml      the training TOML config parser and validation
+#   checkpoint      the checkpoint loader (sidecar JSON, safetensors tensors)
 # Each starts from real files of datasets/sample (and datasets/sample.toml) and
 # keeps its corpus under ~/.cache/bricklay/fuzz-corpus/<target>.
 #
@@ -27,10 +29,12 @@ for a in "$@"; do
     esac
 done
 [ ${#args[@]} -gt 0 ] || args=(-max_total_time=60)
-[ ${#targets[@]} -gt 0 ] || targets=(gif png16 parquet_tables config_toml)
+[ ${#targets[@]} -gt 0 ] || targets=(gif png16 parquet_tables config_toml train_toml checkpoint)
 
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 s=datasets/sample
+# The workspace's own build (scripts/build.sh), not the fuzz one.
+bin="${BRICKLAY_BIN:-$HOME/.cache/bricklay/target/release}"
 seed() {
     local t=$1 dir="$corpus_root/$1"
     mkdir -p "$dir"
@@ -39,12 +43,28 @@ seed() {
         parquet_tables) cp "$s"/meta/tasks.parquet "$s"/meta/episodes/chunk-000/file-000.parquet "$dir"/
                         cp "$s"/data/chunk-000/file-000.parquet "$dir"/data-file-000.parquet ;;
         config_toml) cp datasets/sample.toml "$dir"/ ;;
+        train_toml)
+            printf 'epochs = 20\nimage_downscale = 2\nframes_per_trajectory = 16\n' >"$dir/paper-20.toml"
+            printf 'mode = "multitask-bc"\nholdout_class = "wave"\nstate_noise_rad = 0.0\n[policy]\ninputs = "no-design"\nchannels = [4, 8, 8, 8]\nhidden = 16\n' \
+                >"$dir/protocols.toml" ;;
+        checkpoint)
+            # A real checkpoint of the small policy the target loads (fuzz_targets/checkpoint.rs):
+            # its sidecar behind a 0 byte, its tensors behind a 1.
+            if [ -z "$(ls -A "$dir")" ]; then
+                local tmp; tmp=$(mktemp -d)
+                printf 'epochs = 1\nsupport = 1\nquery = 1\nframes_per_trajectory = 2\nimage_downscale = 8\n[policy]\nchannels = [2, 2, 2, 2]\nhidden = 4\nse_reduction = 2\n' \
+                    >"$tmp/small.toml"
+                "$bin/trainer" train --dataset "$s" --out "$tmp/run" --config "$tmp/small.toml" --seed 0 \
+                    --cache-dir "$tmp/cache" >/dev/null 2>&1
+                { printf '\0'; cat "$tmp/run/checkpoint-0001.json"; } >"$dir/sidecar"
+                { printf '\1'; cat "$tmp/run/checkpoint-0001.safetensors"; } >"$dir/tensors"
+                rm -rf "$tmp"
+            fi ;;
         png16)
             # 16-bit depth PNGs: the images of a --depth-png16 run of the sample's config.
             if [ -z "$(ls -A "$dir")" ]; then
                 local tmp; tmp=$(mktemp -d)
-                # The workspace's own build (scripts/build.sh), not the fuzz one.
-                "${BRICKLAY_BIN:-$HOME/.cache/bricklay/target/release}/dataset-gen" \
+                "$bin/dataset-gen" \
                     synthetic --out "$tmp/d" --tasks 1 --trials 1 --frames 4 --depth-png16 >/dev/null
                 python3 - "$tmp/d/data/chunk-000/file-000.parquet" "$dir" <<'PY' || true
 import sys

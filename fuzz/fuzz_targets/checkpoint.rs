@@ -1,0 +1,59 @@
+//! The checkpoint loader behind `train --resume` and `eval`: a run folder's
+//! sidecar (JSON) and tensors file (safetensors) give the policy's parameters
+//! or an error, never a panic.
+//!
+//! The first input byte chooses what the rest is: 0, the sidecar's text
+//! (`read_checkpoint_meta`); otherwise the tensors file, beside a sidecar that
+//! records its SHA-256, so the bytes reach the safetensors parser and the name,
+//! shape and finiteness checks of `load_policy_params`. The policy is the small
+//! one of scripts/fuzz.sh's seed run (channels 2, hidden 4, SE reduction 2, 16 × 9 images).
+#![no_main]
+use bricklay_schema::checksums::sha256_bytes;
+use bricklay_trainer::config::{PolicyConfig, TrainConfig};
+use bricklay_trainer::model::Policy;
+use bricklay_trainer::train::{checkpoint_paths, load_policy_params, read_checkpoint_meta, CheckpointMeta};
+use candle_core::Device;
+use libfuzzer_sys::fuzz_target;
+
+fn policy_config() -> PolicyConfig {
+    PolicyConfig { channels: [2, 2, 2, 2], hidden: 4, se_reduction: 2, ..PolicyConfig::default() }
+}
+
+fuzz_target!(|data: &[u8]| {
+    let Some((&kind, body)) = data.split_first() else { return };
+    let tmp = std::env::var_os("BRICKLAY_FUZZ_TMP").map(std::path::PathBuf::from).unwrap_or_else(std::env::temp_dir);
+    let dir = tempfile::tempdir_in(tmp).unwrap();
+    let (tensors, sidecar) = checkpoint_paths(dir.path(), 1);
+    if kind == 0 {
+        std::fs::write(&sidecar, body).unwrap();
+        let _ = read_checkpoint_meta(dir.path(), 1);
+        return;
+    }
+    let policy = Policy::new(&policy_config(), 16, 9).unwrap();
+    let meta = CheckpointMeta {
+        format: "bricklay-trainer checkpoint".into(),
+        format_version: 1,
+        trainer_version: "fuzz".into(),
+        epoch: 1,
+        seed: 0,
+        threads: 1,
+        config: TrainConfig { policy: policy_config(), ..TrainConfig::default() },
+        dataset_content_hash: String::new(),
+        dataset_version: String::new(),
+        dataset_schema_version: 1,
+        low_dim: bricklay_trainer::data::LOW_DIM,
+        input_scaling: bricklay_trainer::data::INPUT_SCALING,
+        image_width: 16,
+        image_height: 9,
+        parameters: policy.num_parameters(),
+        optimiser: serde_json::json!({}),
+        metrics: Vec::new(),
+        tensors: "checkpoint-0001.safetensors".into(),
+        tensors_sha256: Some(sha256_bytes(body)),
+    };
+    std::fs::write(&sidecar, serde_json::to_string(&meta).unwrap()).unwrap();
+    std::fs::write(&tensors, body).unwrap();
+    if let Ok((p, m, v)) = load_policy_params(dir.path(), 1, &policy, &Device::Cpu) {
+        assert_eq!((p.len(), m.len(), v.len()), (policy.params.len(), policy.params.len(), policy.params.len()));
+    }
+});
