@@ -10,10 +10,10 @@ use std::path::{Path, PathBuf};
 use bricklay_schema::{DesignClass, Split};
 use bricklay_trainer::aggregate::{aggregate, write_aggregate};
 use bricklay_trainer::config::{Mode, PolicyInputs};
-use bricklay_trainer::eval::{evaluate, EvalOptions, EvalReport, LoopMode};
+use bricklay_trainer::eval::{evaluate, EvalOptions, EvalReport};
 use bricklay_trainer::{train, TrainConfig, TrainOptions, TrainingData};
 
-use common::{sample, small};
+use common::{sample, sample_eval, small};
 
 fn train_run(dir: &Path, name: &str, config: TrainConfig, seed: u64) -> PathBuf {
     let run = dir.join(name);
@@ -32,24 +32,7 @@ fn train_run(dir: &Path, name: &str, config: TrainConfig, seed: u64) -> PathBuf 
 }
 
 fn eval_opts(run: &Path, out: &Path, cache: &Path) -> EvalOptions {
-    EvalOptions {
-        run: run.to_path_buf(),
-        dataset: sample(),
-        split: Split::Test,
-        mode: LoopMode::OpenLoop,
-        shots: 2,
-        rollouts: 2,
-        seed: 5,
-        baseline: None,
-        epoch: None,
-        out: Some(out.to_path_buf()),
-        cache_dir: Some(cache.to_path_buf()),
-        progress: false,
-        expect_holdout: None,
-        expect_inputs: None,
-        stop_on_failure: false,
-        expert_only: false,
-    }
+    EvalOptions { seed: 5, ..sample_eval(run, out, cache) }
 }
 
 /// The class of the sample's first train task, held out below.

@@ -11,11 +11,11 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use bricklay_schema::checksums::sha256_file;
-use bricklay_trainer::eval::{evaluate, EvalOptions, LoopMode};
+use bricklay_trainer::eval::{evaluate, EvalOptions};
 use bricklay_trainer::stop::Diverged;
 use bricklay_trainer::{train, TrainConfig, TrainOptions, TrainingData};
 
-use common::{sample, small};
+use common::{sample, sample_eval, small};
 
 fn opts(out: &Path, config: TrainConfig, cache: &Path) -> TrainOptions {
     TrainOptions {
@@ -191,26 +191,7 @@ fn damaged_or_non_finite_checkpoints_are_refused_on_resume_and_eval() {
         o.resume = true;
         train(&o)
     };
-    let eval = || {
-        evaluate(&EvalOptions {
-            run: run.clone(),
-            dataset: sample(),
-            split: bricklay_schema::Split::Test,
-            mode: LoopMode::OpenLoop,
-            shots: 2,
-            rollouts: 2,
-            seed: 0,
-            baseline: None,
-            epoch: None,
-            out: Some(dir.path().join("eval")),
-            cache_dir: Some(cache.clone()),
-            progress: false,
-            expect_holdout: None,
-            expect_inputs: None,
-            stop_on_failure: false,
-            expert_only: false,
-        })
-    };
+    let eval = || evaluate(&sample_eval(&run, &dir.path().join("eval"), &cache));
     // A flipped byte in the tensor data.
     flip_byte(&tensors, good_tensors.len() - 100);
     for e in [err(resume()), err(eval())] {
@@ -403,24 +384,7 @@ fn eval_refuses_more_rollouts_than_a_task_has_trials_to_roll_out() {
     let (run, cache) = (dir.path().join("run"), dir.path().join("cache"));
     train(&opts(&run, small(1), &cache)).unwrap();
     let eval = |shots: usize, rollouts: usize| {
-        evaluate(&EvalOptions {
-            run: run.clone(),
-            dataset: sample(),
-            split: bricklay_schema::Split::Test,
-            mode: LoopMode::OpenLoop,
-            shots,
-            rollouts,
-            seed: 0,
-            baseline: None,
-            epoch: None,
-            out: Some(dir.path().join("eval")),
-            cache_dir: Some(cache.clone()),
-            progress: false,
-            expect_holdout: None,
-            expect_inputs: None,
-            stop_on_failure: false,
-            expert_only: false,
-        })
+        evaluate(&EvalOptions { shots, rollouts, ..sample_eval(&run, &dir.path().join("eval"), &cache) })
     };
     // The sample's test task has 4 trials.
     let e = err(eval(2, 100));

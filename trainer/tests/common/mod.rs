@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use bricklay_trainer::eval::{EvalOptions, LoopMode};
 use bricklay_trainer::{PolicyConfig, TrainConfig};
 
 /// The committed sample (5 tasks × 4 trajectories: three train, one validation, one test task).
@@ -22,5 +23,29 @@ pub fn small(epochs: usize) -> TrainConfig {
         inner_lr: 0.01,
         policy: PolicyConfig { channels: [4, 8, 8, 8], hidden: 16, se_reduction: 2, ..PolicyConfig::default() },
         ..TrainConfig::default()
+    }
+}
+
+/// Open-loop evaluation of `run` on the sample's test task: 2 shots, 2
+/// rollouts, eval seed 0, no baseline, report in `out`.
+#[allow(dead_code)] // not every test crate evaluates
+pub fn sample_eval(run: &Path, out: &Path, cache: &Path) -> EvalOptions {
+    EvalOptions {
+        run: run.to_path_buf(),
+        dataset: sample(),
+        split: bricklay_schema::Split::Test,
+        mode: LoopMode::OpenLoop,
+        shots: 2,
+        rollouts: 2,
+        seed: 0,
+        baseline: None,
+        epoch: None,
+        out: Some(out.to_path_buf()),
+        cache_dir: Some(cache.to_path_buf()),
+        progress: false,
+        expect_holdout: None,
+        expect_inputs: None,
+        stop_on_failure: false,
+        expert_only: false,
     }
 }
