@@ -219,6 +219,10 @@ pub struct EvalReport {
     pub checkpoint: CheckpointRef,
     pub baseline: Option<CheckpointRef>,
     pub tolerances: Vec<Tolerance>,
+    /// Closed loop and wall: the tolerance of the pick pose within which the
+    /// gripper closes, the same in every setting ([`crate::rollout::grasp_tolerance`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp_tolerance: Option<Tolerance>,
     /// How the intervals were computed.
     #[serde(default)]
     pub interval_method: String,
@@ -545,6 +549,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         baseline: baseline.as_ref().map(|b| checkpoint_ref(&b.meta)),
         paired: paired_differences(&results, &tolerances),
         tolerances,
+        grasp_tolerance: sim.as_ref().map(|w| w.grasp.clone()),
         interval_method: INTERVAL_METHOD.into(),
         policies: results,
         warnings,
@@ -788,8 +793,15 @@ pub fn markdown(r: &EvalReport) -> String {
         );
     }
     if r.policies.iter().any(|p| p.closest_to_pick.is_some()) {
-        s += "\nClosed loop, before the grasp: the TCP's closest approach to the pick pose (the gripper closes \
-              within a setting's tolerance of it).\n\n| policy | to pick: position mm | to pick: yaw ° |\n|---|---|---|\n";
+        s += &match &r.grasp_tolerance {
+            Some(g) => format!(
+                "\nClosed loop, before the grasp: the TCP's closest approach to the pick pose (the gripper closes \
+                 within {} mm / {}° of it, in every setting).\n\n",
+                g.position_mm, g.yaw_deg
+            ),
+            None => "\nClosed loop, before the grasp: the TCP's closest approach to the pick pose.\n\n".into(),
+        };
+        s += "| policy | to pick: position mm | to pick: yaw ° |\n|---|---|---|\n";
         for p in &r.policies {
             let (pos, yaw) = p
                 .closest_to_pick
@@ -797,12 +809,12 @@ pub fn markdown(r: &EvalReport) -> String {
                 .map_or(("–".into(), "–".into()), |c| (dist(&c.position_mm), dist(&c.yaw_deg)));
             s += &format!("| {} | {pos} | {yaw} |\n", p.name);
         }
-        if let Some(first) = r.tolerances.first() {
+        if let (Some(first), Some(grasp)) = (r.tolerances.first(), &r.grasp_tolerance) {
             s += &format!(
                 "\nRollouts that never grasped at the {} setting, by what their closest approach to the pick \
                  missed ({} mm / {}°):\n\n| policy | never grasped | position only | yaw only | both |\n\
                  |---|---|---|---|---|\n",
-                first.name, first.position_mm, first.yaw_deg
+                first.name, grasp.position_mm, grasp.yaw_deg
             );
             for p in &r.policies {
                 let missed: Vec<(bool, bool)> = p
@@ -811,7 +823,7 @@ pub fn markdown(r: &EvalReport) -> String {
                     .flat_map(|t| &t.rollouts)
                     .filter(|o| o.settings.first().is_some_and(|x| x.ending == crate::rollout::Ending::NotGrasped))
                     .filter_map(|o| o.closest_to_pick)
-                    .map(|c| (c.position_mm > first.position_mm, c.yaw_deg > first.yaw_deg))
+                    .map(|c| (c.position_mm > grasp.position_mm, c.yaw_deg > grasp.yaw_deg))
                     .collect();
                 let n = |want: (bool, bool)| missed.iter().filter(|&&m| m == want).count();
                 s += &format!(

@@ -21,8 +21,9 @@
 //! * **Closed-loop**: the image is rendered from the rollout's own state (robot
 //!   at `q_t`, the brick on the feeder, carried or at rest), quantised exactly
 //!   as the dataset's GIFs are. The gripper closes the first time the TCP is
-//!   within the setting's tolerance of the pick pose, and opens the first time,
-//!   holding the brick, it is within tolerance of the target; the released brick
+//!   within [`grasp_tolerance`] of the pick pose (the widest setting, in every
+//!   setting), and opens the first time, holding the brick, it is within the
+//!   setting's tolerance of the target; the released brick
 //!   (brick frame at the TCP) is settled by physics with the dataset's settle
 //!   config, and the placement succeeds when the brick at rest is within the
 //!   tolerance of the design's brick pose. Every step is collision-checked along
@@ -294,10 +295,13 @@ pub fn open_loop(
 
 /// The simulated world of a dataset, for closed-loop rollouts: its scene layout
 /// and physics settings (the `scene` and `settle` sections of the recorded
-/// generator config, both simulator types), gripper, camera and depth encoding.
+/// generator config, both simulator types), gripper, camera and depth encoding,
+/// and the grasp rule's tolerance ([`grasp_tolerance`]).
 #[derive(Debug, Clone)]
 pub struct SimWorld {
     pub layout: SceneLayout,
+    /// The gripper closes the first time the TCP is within this of the pick pose.
+    pub grasp: Tolerance,
     pub settle: SettleConfig,
     pub gripper: GripperDescription,
     pub camera: Camera,
@@ -318,6 +322,8 @@ impl SimWorld {
             .context("meta/bricklay.json: `config.scene` is not a scene layout")?;
         let settle: SettleConfig = serde_json::from_value(section("settle")?)
             .context("meta/bricklay.json: `config.settle` is not a settle config")?;
+        let grasp = grasp_tolerance(&meta.tolerances)
+            .context("meta/bricklay.json lists no tolerance settings (closed-loop needs one for the grasp)")?;
         let k = &meta.camera.intrinsics;
         let camera = layout.camera(k.width, k.height);
         if camera.intrinsics != *k {
@@ -325,6 +331,7 @@ impl SimWorld {
         }
         Ok(Self {
             layout,
+            grasp,
             settle,
             gripper: meta.gripper.clone(),
             camera,
@@ -333,6 +340,22 @@ impl SimWorld {
             full_height: k.height as usize,
         })
     }
+}
+
+/// The grasp rule's tolerance: the widest of the dataset's settings (largest
+/// position and largest yaw tolerance), the same for every setting, so that the
+/// settings differ only where the paper's do — when the gripper opens at the
+/// target. (With each setting's own tolerance the strict setting closed the
+/// gripper 25 mm above the pick pose, one frame before the expert does; the
+/// policy, imitating the expert's last frame of descent, carried the brick into
+/// the feeder — the most common strict failure at 60 epochs.)
+pub fn grasp_tolerance(settings: &[Tolerance]) -> Option<Tolerance> {
+    let widest = |f: fn(&Tolerance) -> f64| settings.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+    (!settings.is_empty()).then(|| Tolerance {
+        name: "grasp".into(),
+        position_mm: widest(|t| t.position_mm),
+        yaw_deg: widest(|t| t.yaw_deg),
+    })
 }
 
 impl SimWorld {
@@ -466,7 +489,7 @@ pub fn simulate(
                 if state.trace.closest_to_pick.is_none_or(|c| to_pick.position_mm < c.position_mm) {
                     state.trace.closest_to_pick = Some(to_pick);
                 }
-                if to_pick.within(tol) {
+                if to_pick.within(&sim.grasp) {
                     state.brick = BrickState::Carried(tcp);
                     world.set_carrying(true);
                     state.trace.motion = Motion::NoRelease;
@@ -616,5 +639,14 @@ mod tests {
         let at = |p, y| PoseError { position_mm: p, yaw_deg: y, height_mm: 0.0 }.within(&strict);
         assert!(at(42.5, 3.5) && at(0.0, 0.0));
         assert!(!at(42.6, 0.0) && !at(0.0, 3.6) && !at(f64::NAN, 0.0));
+    }
+
+    #[test]
+    fn the_grasp_tolerance_is_the_widest_position_and_the_widest_yaw() {
+        let t = |position_mm, yaw_deg| Tolerance { name: "x".into(), position_mm, yaw_deg };
+        // Position and yaw may be widest in different settings.
+        let g = grasp_tolerance(&[t(42.5, 3.5), t(60.0, 2.0), t(10.0, 4.7)]).unwrap();
+        assert_eq!((g.name.as_str(), g.position_mm, g.yaw_deg), ("grasp", 60.0, 4.7));
+        assert!(grasp_tolerance(&[]).is_none());
     }
 }

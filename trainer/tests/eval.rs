@@ -130,11 +130,17 @@ fn closed_loop_expert_replay_grasps_carries_and_places() {
         let placed = s.placement_errors.position_mm.unwrap();
         assert!(placed.max < s.position_mm, "{}: settled brick {placed:?} mm", s.tolerance);
     }
-    // Before the grasp it came within the first setting's tolerance of the pick pose (then it grasped).
+    // The grasp rule is the widest setting's, in every setting; before the grasp
+    // the expert came within it of the pick pose (then it grasped).
+    let grasp = report.grasp_tolerance.as_ref().expect("closed loop records its grasp tolerance");
+    let widest = |f: fn(&bricklay_schema::meta::Tolerance) -> f64| report.tolerances.iter().map(f).fold(0.0, f64::max);
+    assert_eq!((grasp.position_mm, grasp.yaw_deg), (widest(|t| t.position_mm), widest(|t| t.yaw_deg)));
+    assert!(report.tolerances[0].position_mm < grasp.position_mm, "the sample's strict setting is narrower");
     let to_pick = expert.closest_to_pick.as_ref().expect("closed loop reports the approach to the pick pose");
-    let strict = &report.tolerances[0];
-    assert!(to_pick.position_mm.unwrap().max <= strict.position_mm, "{to_pick:?}");
-    assert!(to_pick.yaw_deg.unwrap().max <= strict.yaw_deg, "{to_pick:?}");
+    assert!(to_pick.position_mm.unwrap().max <= grasp.position_mm, "{to_pick:?}");
+    assert!(to_pick.yaw_deg.unwrap().max <= grasp.yaw_deg, "{to_pick:?}");
+    let md = std::fs::read_to_string(dir.path().join("closed/eval.md")).unwrap();
+    assert!(md.contains(&format!("within {} mm / {}° of it, in every setting", grasp.position_mm, grasp.yaw_deg)), "{md}");
 }
 
 /// The closed-loop camera sees what the dataset recorded: at the first frame
