@@ -26,7 +26,9 @@ experiment="docs/results/$name/experiment.sh"
 [ -f "$experiment" ] || { echo "error: $experiment: no such experiment" >&2; exit 2; }
 work=${3:-runs/results/$name}
 
-. scripts/build.sh
+# BRICKLAY_BIN: a folder holding dataset-gen and trainer to use instead of building
+# (e.g. a copy kept fixed while the source changes during a long queue of runs).
+if [ -n "${BRICKLAY_BIN:-}" ]; then BIN=$BRICKLAY_BIN; else . scripts/build.sh; fi
 
 result_files() { # the result files under $1, relative to it, sorted (eval.json as committed: .gz too)
     (cd "$1" && find . -type f \( -name eval.json -o -name eval.json.gz -o -name aggregate.json \

@@ -776,6 +776,36 @@ mod tests {
         assert!(order[..2].contains(&3), "{order:?}: the straight task is in the first round");
     }
 
+    /// Training refuses, naming split, task and counts, a partition without
+    /// tasks, a task without trajectories and one with fewer than support +
+    /// query (instead of sampling from nothing).
+    #[test]
+    fn partitions_without_tasks_or_trajectories_are_refused() {
+        let cfg = TrainConfig { support: 2, query: 1, ..TrainConfig::default() };
+        let mut data = crate::bench::synthetic_data(&cfg, 0);
+        assert!(data.tasks.len() >= 2 && data.tasks.iter().all(|t| t.split == Split::Train && t.episodes.len() == 3));
+        let refused = |data: &TrainingData| {
+            let e = check_partitions(data, &cfg).unwrap_err();
+            (e.field, e.value, e.allowed)
+        };
+        // The synthetic tasks are all in the train split: no validation task.
+        let (field, value, allowed) = refused(&data);
+        assert_eq!(field, format!("dataset {} partition ({})", Split::Val, cfg.protocol()));
+        assert_eq!((value.as_str(), allowed.as_str()), ("0 tasks", "at least 1 task"));
+        data.tasks[1].split = Split::Val;
+        check_partitions(&data, &cfg).unwrap();
+        let first = data.tasks[0].task_index;
+        data.tasks[0].episodes.clear();
+        assert_eq!(
+            refused(&data),
+            (format!("dataset {} task {first}", Split::Train), "0 trajectories".into(), "at least support + query = 3".into())
+        );
+        data.tasks[0].episodes = vec![0, 1];
+        let (field, value, allowed) = refused(&data);
+        assert_eq!((field.as_str(), value.as_str()), ("support + query", "2 + 1 = 3"));
+        assert_eq!(allowed, format!("at most 2 (the trajectories of {} task {first})", Split::Train));
+    }
+
     /// A diverged epoch's NaN losses are written as null and read back as NaN
     /// (serde_json refuses to read null into an f32 by itself); finite values
     /// round-trip exactly.
