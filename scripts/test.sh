@@ -2,7 +2,8 @@
 # Run every test of bricklay: the Rust workspace (unit, integration and
 # end-to-end tests), then the Python reader tests (pyarrow, polars and LeRobot's
 # own LeRobotDataset) on the committed sample, on a multi-file dataset and on
-# the sample's config generated with the lossless 16-bit depth images.
+# the sample's config generated with the lossless 16-bit depth images; then
+# sharded generation through a real one-node Slurm (scripts/test-slurm.sh).
 # The Python environment is set up on first use and cached (scripts/python-env.sh).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -24,4 +25,7 @@ status=0
 BRICKLAY_DATASET=datasets/sample "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
 BRICKLAY_DATASET="$work/multi" "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
 BRICKLAY_DATASET="$work/png16" "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
+
+echo "== Sharded generation on a real Slurm (scripts/test-slurm.sh)" >&2
+BRICKLAY_BIN=$BIN scripts/test-slurm.sh || status=$?
 exit $status

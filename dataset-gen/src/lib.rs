@@ -15,5 +15,6 @@ pub mod merge;
 pub mod preview;
 pub mod query;
 pub mod record;
+pub mod scheduler;
 pub mod summary;
 pub mod synthetic;

@@ -7,7 +7,8 @@ use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
 
 use bricklay_dataset_gen::config::{GenerationConfig, Preset};
-use bricklay_dataset_gen::generate::{self, RunOptions, Shard};
+use bricklay_dataset_gen::generate::{self, RunOptions};
+use bricklay_dataset_gen::scheduler::{self, ShardChoice};
 use bricklay_dataset_gen::synthetic::{write_synthetic, SyntheticOptions};
 
 #[derive(Parser)]
@@ -38,8 +39,15 @@ enum Command {
         #[arg(long)]
         jobs: Option<usize>,
         /// Generate only shard k of n (e.g. 0/4); join shards with `merge`.
+        /// `auto`: the shard of the Slurm job array task (SLURM_ARRAY_TASK_ID,
+        /// _MIN, _COUNT) or Kubernetes Indexed Job (JOB_COMPLETION_INDEX, with
+        /// --shard-count) this runs in.
         #[arg(long)]
-        shard: Option<Shard>,
+        shard: Option<ShardChoice>,
+        /// With --shard auto: the number of shards (a Kubernetes Indexed Job's
+        /// completions; under Slurm it must equal the array's task count).
+        #[arg(long, requires = "shard")]
+        shard_count: Option<usize>,
         /// Also store every frame's depth losslessly: a 16-bit PNG in millimetres
         /// (`observation.images.depth_mm`, config `image.depth_png16`).
         #[arg(long)]
@@ -244,12 +252,19 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             seed,
             jobs,
             shard,
+            shard_count,
             depth_png16,
             resume,
             force,
             print_config,
             report,
         } => {
+            if shard_count.is_some() && !matches!(shard, Some(ShardChoice::Auto)) {
+                bail!("--shard-count is for --shard auto (an explicit --shard k/n gives its count n)");
+            }
+            let shard = shard
+                .map(|choice| scheduler::resolve(choice, shard_count, |k| std::env::var(k).ok()))
+                .transpose()?;
             let mut config = load_config(preset, config.as_deref(), seed)?;
             config.image.depth_png16 |= depth_png16;
             if print_config {
