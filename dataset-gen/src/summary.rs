@@ -1,11 +1,12 @@
 //! `stats`: a human summary of a dataset — counts per class and split, episode
-//! lengths, feasibility and settling — and optional PNG plots of the design space
-//! and of the episode lengths. Reads only the meta files, never the frames.
+//! lengths, feasibility and settling — and optional figures (PNG and SVG) of the
+//! design space and of the episode lengths. Reads only the meta files, never the frames.
 
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use bricklay_charts::{Figure, Panel, Series};
 use bricklay_schema::{Dataset, DesignClass, Split};
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -89,90 +90,88 @@ pub fn summary(ds: &Dataset) -> String {
 }
 
 /// Class colours of the plots.
-fn colour(class: DesignClass) -> [u8; 3] {
-    match class {
-        DesignClass::Straight => [31, 119, 180],
-        DesignClass::Staggered => [255, 127, 14],
-        DesignClass::Rotated => [44, 160, 44],
-        DesignClass::Wave => [214, 39, 40],
-        DesignClass::WaveRotated => [148, 103, 189],
-    }
-}
-
-struct Canvas {
-    img: image::RgbImage,
-}
-
-impl Canvas {
-    fn new(w: u32, h: u32) -> Self {
-        Self { img: image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255])) }
-    }
-    fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: [u8; 3]) {
-        let (w, h) = (self.img.width() as i64, self.img.height() as i64);
-        for y in y0.max(0)..y1.min(h) {
-            for x in x0.max(0)..x1.min(w) {
-                self.img.put_pixel(x as u32, y as u32, image::Rgb(c));
-            }
+/// The design space and the episode lengths of a dataset as figures: the
+/// design space as four panels of parameter pairs (one dot per task, coloured
+/// by class, each axis the parameter's name, unit and range), the lengths as
+/// one histogram outline per class.
+pub fn figures(ds: &Dataset) -> (Figure, Figure) {
+    let params = &ds.meta.wall_parameters;
+    let axis = |k: usize| {
+        params.get(k).map_or_else(|| format!("parameter {k}"), |p| format!("{} ({})", p.name, p.unit))
+    };
+    let mut panels = Vec::new();
+    for (i, (a, b)) in [(0, 1), (2, 7), (3, 4), (5, 6)].into_iter().enumerate() {
+        let mut panel = Panel::new(&format!("{} against {}", axis(b), axis(a)), &axis(a), &axis(b));
+        if let (Some(pa), Some(pb)) = (params.get(a), params.get(b)) {
+            panel.x.range = Some((pa.range.min, pa.range.max));
+            panel.y.range = Some((pb.range.min, pb.range.max));
         }
+        for (k, class) in DesignClass::ALL.iter().enumerate() {
+            let dots: Vec<(f64, f64)> =
+                ds.tasks.iter().filter(|t| t.design_class == *class).map(|t| (t.params[a], t.params[b])).collect();
+            // The legend once, in the first panel.
+            panel.series.push(Series::markers(if i == 0 { class.as_str() } else { "" }, k, dots));
+        }
+        panels.push(panel);
     }
-    /// A panel's frame: axes along the left and bottom.
-    fn axes(&mut self, x: i64, y: i64, w: i64, h: i64) {
-        self.rect(x, y + h, x + w, y + h + 1, [0, 0, 0]);
-        self.rect(x - 1, y, x, y + h + 1, [0, 0, 0]);
+    let mut design = Figure::new(&format!("Design space: {} tasks, by class", ds.tasks.len()), panels, 2);
+    design.panel_size = (520, 400);
+
+    let max_len = ds.episodes.iter().map(|e| e.length).max().unwrap_or(1) as f64;
+    let min_len = ds.episodes.iter().map(|e| e.length).min().unwrap_or(0) as f64;
+    let bins = ((max_len - min_len) as usize + 1).min(60);
+    let range = (min_len, max_len + 1.0);
+    let mut panel = Panel::new("Episode lengths by class", "episode length (frames)", "episodes");
+    for (k, class) in DesignClass::ALL.iter().enumerate() {
+        let lengths: Vec<f64> =
+            ds.episodes.iter().filter(|e| e.design_class == *class).map(|e| e.length as f64).collect();
+        panel.series.push(Series::histogram(class.as_str(), k, &lengths, range, bins));
     }
-    fn save(&self, path: &Path) -> Result<()> {
-        let tmp = bricklay_schema::paths::temporary(path);
-        self.img
-            .save_with_format(&tmp, image::ImageFormat::Png)
-            .with_context(|| format!("{}: cannot be written", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot be written", path.display()))?;
-        Ok(())
-    }
+    let mut lengths = Figure::new(&format!("Episode lengths: {} episodes", ds.episodes.len()), vec![panel], 1);
+    lengths.panel_size = (720, 360);
+    (design, lengths)
 }
 
-/// Write `design-space.png` (four panels of parameter pairs, one dot per task,
-/// coloured by class, each axis spanning the parameter's range) and
-/// `episode-lengths.png` (a histogram per class, stacked) into `dir`.
+/// Write `design-space.png` and `episode-lengths.png` ([`figures`]), each
+/// with its `.svg`, into `dir`; returns the files written.
 pub fn plots(ds: &Dataset, dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot be created", dir.display()))?;
-    let ranges: Vec<_> = ds.meta.wall_parameters.iter().map(|p| p.range).collect();
-    let pairs = [(0, 1), (2, 7), (3, 4), (5, 6)];
-    let (pw, ph, pad) = (300i64, 300i64, 30i64);
-    let mut c = Canvas::new((pairs.len() as i64 * (pw + pad) + pad) as u32, (ph + 2 * pad) as u32);
-    for (i, &(a, b)) in pairs.iter().enumerate() {
-        let x0 = pad + i as i64 * (pw + pad);
-        c.axes(x0, pad, pw, ph);
-        for t in &ds.tasks {
-            let fx = (t.params[a] - ranges[a].min) / (ranges[a].max - ranges[a].min);
-            let fy = (t.params[b] - ranges[b].min) / (ranges[b].max - ranges[b].min);
-            let (px, py) = (x0 + (fx * pw as f64) as i64, pad + ph - (fy * ph as f64) as i64);
-            c.rect(px - 2, py - 2, px + 3, py + 3, colour(t.design_class));
-        }
+    let (design, lengths) = figures(ds);
+    let mut out = Vec::new();
+    for (figure, name) in [(design, "design-space.png"), (lengths, "episode-lengths.png")] {
+        out.extend(figure.write(&dir.join(name))?);
     }
-    let design = dir.join("design-space.png");
-    c.save(&design)?;
+    Ok(out)
+}
 
-    let max_len = ds.episodes.iter().map(|e| e.length).max().unwrap_or(1) as usize;
-    let mut counts = vec![[0u32; 5]; max_len + 1];
-    for e in &ds.episodes {
-        let k = DesignClass::ALL.iter().position(|c| *c == e.design_class).unwrap_or(0);
-        counts[e.length as usize][k] += 1;
-    }
-    let peak = counts.iter().map(|c| c.iter().sum::<u32>()).max().unwrap_or(1).max(1);
-    let (w, h) = (600i64, 300i64);
-    let bar = (w / (max_len as i64 + 1)).max(1);
-    let mut c = Canvas::new((w + 2 * pad) as u32, (h + 2 * pad) as u32);
-    c.axes(pad, pad, w, h);
-    for (len, per_class) in counts.iter().enumerate() {
-        let mut top = pad + h;
-        for (k, &n) in per_class.iter().enumerate() {
-            let px = (n as i64 * h) / peak as i64;
-            let x = pad + len as i64 * bar;
-            c.rect(x, top - px, x + bar.max(2) - 1, top, colour(DesignClass::ALL[k]));
-            top -= px;
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bricklay_charts::svg_texts;
+
+    /// The figures of the committed sample name the parameters with their
+    /// units, the classes and the axes; drawing them again gives the same bytes.
+    #[test]
+    fn the_figures_name_parameters_units_and_classes() {
+        let ds = Dataset::open(Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/sample")).unwrap();
+        let (design, lengths) = figures(&ds);
+        let texts = svg_texts(&design.render().unwrap().svg);
+        let first = &ds.meta.wall_parameters[0];
+        let axis = format!("{} ({})", first.name, first.unit);
+        assert!(texts.iter().any(|t| *t == axis), "{axis:?} not in {texts:?}");
+        for class in DesignClass::ALL {
+            assert_eq!(texts.iter().filter(|t| *t == class.as_str()).count(), 1, "{class:?}: the legend once");
         }
+        assert!(texts.iter().any(|t| t.starts_with("Design space: ")), "{texts:?}");
+        let drawn = lengths.render().unwrap();
+        let texts = svg_texts(&drawn.svg);
+        for want in ["episode length (frames)", "episodes", "straight", "wave-rotated"] {
+            assert!(texts.iter().any(|t| t == want), "{want:?} not in {texts:?}");
+        }
+        assert_eq!(lengths.render().unwrap().png, drawn.png);
+        let dir = tempfile::tempdir().unwrap();
+        let files = plots(&ds, dir.path()).unwrap();
+        let names: Vec<_> = files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
+        assert_eq!(names, ["design-space.png", "design-space.svg", "episode-lengths.png", "episode-lengths.svg"]);
     }
-    let lengths = dir.join("episode-lengths.png");
-    c.save(&lengths)?;
-    Ok(vec![design, lengths])
 }

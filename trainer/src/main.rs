@@ -123,6 +123,20 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Draw the figures again, PNG and SVG, into OUT: an evaluation's
+    /// eval-success and eval-errors from its eval.json (--eval), a run's loss
+    /// figure from its last checkpoint's metrics (--run). Nothing is re-run.
+    Plot {
+        /// An eval.json.
+        #[arg(long, required_unless_present = "run")]
+        eval: Option<PathBuf>,
+        /// A run folder.
+        #[arg(long)]
+        run: Option<PathBuf>,
+        /// Output folder (created).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Hyper-parameter search over Table 1's ranges (meta-batch, inner steps, inner and
     /// outer learning rate, first order, pose weights): trains every trial into
     /// OUT/trial-NNN, scores it on the validation partition, writes OUT/results.csv
@@ -209,6 +223,33 @@ fn aggregate(reports: Vec<PathBuf>, out: PathBuf) -> anyhow::Result<()> {
     let a = bricklay_trainer::aggregate::write_aggregate(&reports, &out)?;
     print!("{}", bricklay_trainer::aggregate::markdown(&a));
     println!("\nreport {} and {}", out.join("aggregate.json").display(), out.join("aggregate.md").display());
+    Ok(())
+}
+
+fn plot(eval: Option<PathBuf>, run: Option<PathBuf>, out: PathBuf) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot be created", out.display()))?;
+    if let Some(path) = eval {
+        let text = std::fs::read_to_string(&path).with_context(|| format!("{}: cannot be read", path.display()))?;
+        let report: bricklay_trainer::eval::EvalReport =
+            serde_json::from_str(&text).with_context(|| format!("{}: not an eval.json", path.display()))?;
+        bricklay_trainer::plot::eval_plots(&out, &report)?;
+        println!("wrote {0}/eval-success.png, {0}/eval-errors.png (and .svg)", out.display());
+    }
+    if let Some(run) = run {
+        let epoch = bricklay_trainer::train::last_checkpoint_epoch(&run)
+            .with_context(|| format!("{}: no checkpoint in the run folder", run.display()))?;
+        let meta = bricklay_trainer::train::read_checkpoint_meta(&run, epoch)?;
+        let col = |f: fn(&bricklay_trainer::train::EpochMetrics) -> f32| meta.metrics.iter().map(f).collect::<Vec<_>>();
+        let png = out.join("loss.png");
+        bricklay_trainer::plot::loss_plot(
+            &png,
+            &col(|m| m.meta_loss),
+            &col(|m| m.val_query_loss),
+            &col(|m| m.support_loss),
+            &col(|m| m.query_loss),
+        )?;
+        println!("wrote {} (and .svg)", png.display());
+    }
     Ok(())
 }
 
@@ -413,6 +454,7 @@ fn main() -> ExitCode {
             train(dataset, out, config, epochs, seed, resume, cache_dir, cuda)
         }
         Command::Aggregate { reports, out } => aggregate(reports, out),
+        Command::Plot { eval, run, out } => plot(eval, run, out),
         Command::Eval {
             run,
             dataset,

@@ -108,9 +108,26 @@ fn open_loop_report_is_reproducible_and_complete() {
             && md.contains("| expert | 100.0 % [100.0, 100.0] | 100.0 % [100.0, 100.0] | 100.0 % [100.0, 100.0] |"),
         "{md}"
     );
-    for png in ["eval-success.png", "eval-errors.png"] {
-        assert!(image::open(a.join(png)).unwrap().width() > 100, "{png}");
+    // The figures say what they show (their SVGs' text), and are the same bytes
+    // when drawn again from the same report.
+    let success = bricklay_charts::svg_texts(&std::fs::read_to_string(a.join("eval-success.svg")).unwrap());
+    let maml = &report.policies[0].settings[0];
+    let legend = format!(
+        "maml: {:.1} % [{:.1}, {:.1}]",
+        100.0 * maml.mean_success,
+        100.0 * maml.interval_95.as_ref().unwrap().low,
+        100.0 * maml.interval_95.as_ref().unwrap().high
+    );
+    let task = report.policies[0].tasks[0].task_index.to_string();
+    for want in ["strict (42.5 mm / 3.5°)", "relaxed (57.5 mm / 4.7°)", "test task (task index)", &legend, &task] {
+        assert!(success.iter().any(|t| t == want), "{want:?} not in {success:?}");
     }
+    let errors = bricklay_charts::svg_texts(&std::fs::read_to_string(a.join("eval-errors.svg")).unwrap());
+    for want in ["strict, medium 42.5 mm", "relaxed 57.5 mm", "strict 3.5°", "medium, relaxed 4.7°", "rollouts", "expert"] {
+        assert!(errors.iter().any(|t| t == want), "{want:?} not in {errors:?}");
+    }
+    let again = bricklay_trainer::plot::success_figure(&report).render().unwrap();
+    assert_eq!(again.png, std::fs::read(a.join("eval-success.png")).unwrap());
     // The seed chooses the shots; another seed may choose others but keeps them apart.
     let other =
         evaluate(&EvalOptions { seed: 12, ..opts(&run, &dir.path().join("c"), LoopMode::OpenLoop, &cache) }).unwrap();
