@@ -72,11 +72,42 @@ pub fn check_rows(path: &Path, metadata: &parquet::file::metadata::ParquetMetaDa
     Ok(total)
 }
 
+/// Refuse a footer whose column chunks do not lie inside the file: a negative
+/// offset or size (on which the parquet reader asserts and panics, found by the
+/// `parquet_tables` fuzz target) or one that ends past the file's `file_len`
+/// bytes.
+pub fn check_column_chunks(path: &Path, metadata: &parquet::file::metadata::ParquetMetaData, file_len: u64) -> Result<()> {
+    for (i, rg) in metadata.row_groups().iter().enumerate() {
+        for (c, col) in rg.columns().iter().enumerate() {
+            let start = col.dictionary_page_offset().unwrap_or_else(|| col.data_page_offset());
+            let len = col.compressed_size();
+            let end = u64::try_from(start).ok().zip(u64::try_from(len).ok()).and_then(|(s, l)| s.checked_add(l));
+            if !end.is_some_and(|end| end <= file_len) {
+                return Err(SchemaError::invalid(
+                    path,
+                    "column chunks",
+                    format!(
+                        "row group {i} column {c} ({}) claims bytes {start} + {len}; the file has {file_len}",
+                        col.column_path()
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn file_len(path: &Path, file: &File) -> Result<u64> {
+    file.metadata().map(|m| m.len()).map_err(|e| SchemaError::io(path, e))
+}
+
 /// Read every row of a parquet file of at most `max_rows` rows as one batch.
 pub fn read_all_limited(path: &Path, max_rows: u64) -> Result<RecordBatch> {
     let file = crate::bounded::open_regular(path)?;
+    let len = file_len(path, &file)?;
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| SchemaError::parquet(path, e))?;
     check_rows(path, builder.metadata(), max_rows)?;
+    check_column_chunks(path, builder.metadata(), len)?;
     let schema = builder.schema().clone();
     let reader = builder.build().map_err(|e| SchemaError::parquet(path, e))?;
     let batches: Vec<RecordBatch> =
@@ -104,6 +135,7 @@ impl Footers {
                 None => {
                     let footer = ArrowReaderMetadata::load(&file, ArrowReaderOptions::default())
                         .map_err(|e| SchemaError::parquet(path, e))?;
+                    check_column_chunks(path, footer.metadata(), file_len(path, &file)?)?;
                     cached.insert(path.to_path_buf(), footer.clone());
                     footer
                 }
@@ -181,6 +213,7 @@ pub fn vector_array<const N: usize>(rows: &[[f32; N]]) -> ArrayRef {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use parquet::file::metadata::{ColumnChunkMetaDataBuilder, ParquetMetaData, RowGroupMetaData};
     use arrow::array::Int64Array;
     use arrow::datatypes::{DataType, Field, Schema};
 
@@ -222,5 +255,41 @@ mod tests {
         let e = read_all_limited(&a, 14).unwrap_err().to_string();
         assert!(e.contains("claim 15 rows; at most 14"), "{e}");
         assert_eq!(read_all_limited(&a, 15).unwrap().num_rows(), 15);
+    }
+
+    /// A footer whose column chunk has a negative offset or size, or ends past
+    /// the file, is refused with the row group, column and bytes named (the
+    /// parquet reader itself asserts on negative values and panics: a
+    /// `parquet_tables` fuzz finding); the real footer passes.
+    #[test]
+    fn column_chunks_outside_the_file_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.parquet");
+        write_groups(&path, 2);
+        let len = std::fs::metadata(&path).unwrap().len();
+        let file = File::open(&path).unwrap();
+        let meta = ArrowReaderMetadata::load(&file, ArrowReaderOptions::default()).unwrap().metadata().as_ref().clone();
+        check_column_chunks(&path, &meta, len).unwrap();
+        let e = check_column_chunks(&path, &meta, 10).unwrap_err().to_string();
+        assert!(e.contains("row group 0 column 0 (\"v\") claims bytes 4 + ") && e.contains("the file has 10"), "{e}");
+        let patched = |f: &dyn Fn(ColumnChunkMetaDataBuilder) -> ColumnChunkMetaDataBuilder| {
+            let groups: Vec<RowGroupMetaData> = meta
+                .row_groups()
+                .iter()
+                .map(|rg| {
+                    let cols = rg.columns().iter().map(|c| f(c.clone().into_builder()).build().unwrap()).collect();
+                    rg.clone().into_builder().set_column_metadata(cols).build().unwrap()
+                })
+                .collect();
+            ParquetMetaData::new(meta.file_metadata().clone(), groups)
+        };
+        for (what, bad) in [
+            ("offset", patched(&|b| b.set_dictionary_page_offset(None).set_data_page_offset(-4))),
+            ("size", patched(&|b| b.set_total_compressed_size(-1))),
+            ("overflow", patched(&|b| b.set_dictionary_page_offset(None).set_data_page_offset(i64::MAX))),
+        ] {
+            let e = check_column_chunks(&path, &bad, len).unwrap_err().to_string();
+            assert!(e.contains("column chunks") && e.contains("row group 0 column 0"), "{what}: {e}");
+        }
     }
 }

@@ -1,0 +1,24 @@
+//! Inputs the fuzz targets (fuzz/) found crashing a reader, kept as regression
+//! tests: each must now give an error that names the file, never a panic.
+
+use std::path::Path;
+
+use bricklay_schema::parquet_io::{read_all_limited, Footers};
+
+fn fixture(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+}
+
+/// `parquet_tables`: a footer whose column chunk has a negative offset or size
+/// made the parquet crate's reader assert (`column start and length should not
+/// be negative`) and abort. (The file is the fuzzer's input, minimised.)
+#[test]
+fn a_column_chunk_with_a_negative_offset_is_an_error() {
+    let path = fixture("fuzz-negative-column-chunk.parquet");
+    let e = read_all_limited(&path, 100_000).unwrap_err().to_string();
+    assert!(e.contains("fuzz-negative-column-chunk.parquet") && e.contains("column chunks"), "{e}");
+    for rows in [1u64, 12, 57] {
+        let e = Footers::default().read_row_group(&path, 0, rows).unwrap_err().to_string();
+        assert!(e.contains("fuzz-negative-column-chunk.parquet"), "{e}");
+    }
+}
