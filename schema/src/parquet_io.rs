@@ -97,6 +97,22 @@ pub fn check_column_chunks(path: &Path, metadata: &parquet::file::metadata::Parq
     Ok(())
 }
 
+/// Runs the parquet decoder on `path`'s pages, turning a panic inside it into an
+/// error naming the file: the parquet crate asserts on some malformed pages
+/// (an RLE run header longer than 10 varint bytes panics in
+/// `BitReader::get_vlq_int`, a `parquet_tables` fuzz finding), and a damaged
+/// file must not abort `validate` or the trainer.
+fn decoding<T>(path: &Path, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|panic| {
+        let why = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic".into());
+        Err(SchemaError::invalid(path, "pages", format!("the parquet decoder failed on malformed data: {why}")))
+    })
+}
+
 fn file_len(path: &Path, file: &File) -> Result<u64> {
     file.metadata().map(|m| m.len()).map_err(|e| SchemaError::io(path, e))
 }
@@ -110,8 +126,9 @@ pub fn read_all_limited(path: &Path, max_rows: u64) -> Result<RecordBatch> {
     check_column_chunks(path, builder.metadata(), len)?;
     let schema = builder.schema().clone();
     let reader = builder.build().map_err(|e| SchemaError::parquet(path, e))?;
-    let batches: Vec<RecordBatch> =
-        reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e))?;
+    let batches: Vec<RecordBatch> = decoding(path, || {
+        reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e))
+    })?;
     arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(path, e))
 }
 
@@ -165,8 +182,9 @@ impl Footers {
             .with_batch_size(rows)
             .build()
             .map_err(|e| SchemaError::parquet(path, e))?;
-        let batches: Vec<RecordBatch> =
-            reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e))?;
+        let batches: Vec<RecordBatch> = decoding(path, || {
+            reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e))
+        })?;
         arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(path, e))
     }
 }
