@@ -88,6 +88,9 @@ pub fn resolve(
 }
 
 fn from_env(count_flag: Option<usize>, var: &impl Fn(&str) -> Option<String>) -> Result<Option<Shard>, SchedulerError> {
+    if count_flag == Some(0) {
+        return Err(SchedulerError::Invalid { variable: "--shard-count", value: "0".into(), allowed: "must be at least 1".into() });
+    }
     if let Some(shard) = slurm(var)? {
         if let Some(flag) = count_flag.filter(|&n| n != shard.count) {
             return Err(SchedulerError::CountDisagrees { flag, engine: SLURM, count: shard.count });
@@ -243,6 +246,12 @@ mod tests {
             resolve(ShardChoice::Auto, None, e),
             Err(SchedulerError::Invalid { variable: "SLURM_ARRAY_TASK_ID", .. })
         ));
+        // A count of 0, from Slurm or from --shard-count.
+        let e = env(&[("SLURM_ARRAY_TASK_ID", "0"), ("SLURM_ARRAY_TASK_MIN", "0"), ("SLURM_ARRAY_TASK_COUNT", "0")]);
+        let err = resolve(ShardChoice::Auto, None, e).unwrap_err().to_string();
+        assert_eq!(err, "SLURM_ARRAY_TASK_COUNT = `0`: must be at least 1");
+        let err = resolve(ShardChoice::Auto, Some(0), env(&[("JOB_COMPLETION_INDEX", "0")])).unwrap_err().to_string();
+        assert_eq!(err, "--shard-count = `0`: must be at least 1");
         assert_eq!(
             resolve(ShardChoice::Auto, Some(8), env(&ARRAY_0_3)),
             Err(SchedulerError::CountDisagrees { flag: 8, engine: SLURM, count: 4 })
