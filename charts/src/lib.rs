@@ -310,9 +310,9 @@ fn plot_range(axis: &Axis, values: impl Iterator<Item = f64>) -> (f64, f64) {
             }
         }
     }
-    let (lo, hi) = values.filter_map(|v| to_plot(v, axis.log)).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-        (lo.min(v), hi.max(v))
-    });
+    let (lo, hi) = values
+        .filter_map(|v| to_plot(v, axis.log))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -453,7 +453,12 @@ fn draw_panel<DB: DrawingBackend>(panel: &Panel, area: &DrawingArea<DB, Shift>) 
                 .map_err(draw_error)?
                 .label(label)
                 .legend(move |(x, y)| {
-                    plotters::element::DashedPathElement::new(vec![(x, y), (x + 20, y)].into_iter(), 5, 4, MARK.stroke_width(1))
+                    plotters::element::DashedPathElement::new(
+                        vec![(x, y), (x + 20, y)].into_iter(),
+                        5,
+                        4,
+                        MARK.stroke_width(1),
+                    )
                 });
             continue;
         }
@@ -469,7 +474,9 @@ fn draw_panel<DB: DrawingBackend>(panel: &Panel, area: &DrawingArea<DB, Shift>) 
             .draw_series(DashedLineSeries::new(vec![(x_range.0, y), (x_range.1, y)], 5, 4, MARK.stroke_width(1)))
             .map_err(draw_error)?;
         let left = x_range.0 + 0.01 * (x_range.1 - x_range.0);
-        chart.draw_series(std::iter::once(Text::new(label.clone(), (left, y), mark_font.clone()))).map_err(draw_error)?;
+        chart
+            .draw_series(std::iter::once(Text::new(label.clone(), (left, y), mark_font.clone())))
+            .map_err(draw_error)?;
     }
     if legend {
         chart
@@ -568,7 +575,9 @@ mod tests {
         assert_eq!(f.size(), (960, 2 * 320 + TITLE_PX));
         // Text is drawn into the PNG: the title row is not blank.
         let rgb = img.to_rgb8();
-        let dark = (0..f.size().0).flat_map(|x| (0..TITLE_PX).map(move |y| (x, y))).filter(|&(x, y)| rgb.get_pixel(x, y).0[0] < 100);
+        let dark = (0..f.size().0)
+            .flat_map(|x| (0..TITLE_PX).map(move |y| (x, y)))
+            .filter(|&(x, y)| rgb.get_pixel(x, y).0[0] < 100);
         assert!(dark.count() > 50);
     }
 

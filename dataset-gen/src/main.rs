@@ -262,9 +262,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if shard_count.is_some() && !matches!(shard, Some(ShardChoice::Auto)) {
                 bail!("--shard-count is for --shard auto (an explicit --shard k/n gives its count n)");
             }
-            let shard = shard
-                .map(|choice| scheduler::resolve(choice, shard_count, |k| std::env::var(k).ok()))
-                .transpose()?;
+            let shard =
+                shard.map(|choice| scheduler::resolve(choice, shard_count, |k| std::env::var(k).ok())).transpose()?;
             let mut config = load_config(preset, config.as_deref(), seed)?;
             config.image.depth_png16 |= depth_png16;
             if print_config {

@@ -33,7 +33,9 @@ impl std::str::FromStr for ShardChoice {
         if s.trim() == "auto" {
             return Ok(Self::Auto);
         }
-        s.parse().map(Self::Explicit).map_err(|e| format!("{e}, or `auto` (from a Slurm array or Kubernetes Indexed Job)"))
+        s.parse()
+            .map(Self::Explicit)
+            .map_err(|e| format!("{e}, or `auto` (from a Slurm array or Kubernetes Indexed Job)"))
     }
 }
 
@@ -89,7 +91,11 @@ pub fn resolve(
 
 fn from_env(count_flag: Option<usize>, var: &impl Fn(&str) -> Option<String>) -> Result<Option<Shard>, SchedulerError> {
     if count_flag == Some(0) {
-        return Err(SchedulerError::Invalid { variable: "--shard-count", value: "0".into(), allowed: "must be at least 1".into() });
+        return Err(SchedulerError::Invalid {
+            variable: "--shard-count",
+            value: "0".into(),
+            allowed: "must be at least 1".into(),
+        });
     }
     if let Some(shard) = slurm(var)? {
         if let Some(flag) = count_flag.filter(|&n| n != shard.count) {
@@ -267,6 +273,9 @@ mod tests {
         assert_eq!(resolve(ShardChoice::Explicit(shard(1, 3)), None, env(&[])), Ok(shard(1, 3)));
         assert_eq!("auto".parse::<ShardChoice>(), Ok(ShardChoice::Auto));
         assert_eq!("1/3".parse::<ShardChoice>(), Ok(ShardChoice::Explicit(shard(1, 3))));
-        assert!("3/3".parse::<ShardChoice>().unwrap_err().ends_with("or `auto` (from a Slurm array or Kubernetes Indexed Job)"));
+        assert!("3/3"
+            .parse::<ShardChoice>()
+            .unwrap_err()
+            .ends_with("or `auto` (from a Slurm array or Kubernetes Indexed Job)"));
     }
 }

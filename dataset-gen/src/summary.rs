@@ -96,9 +96,8 @@ pub fn summary(ds: &Dataset) -> String {
 /// one histogram outline per class.
 pub fn figures(ds: &Dataset) -> (Figure, Figure) {
     let params = &ds.meta.wall_parameters;
-    let axis = |k: usize| {
-        params.get(k).map_or_else(|| format!("parameter {k}"), |p| format!("{} ({})", p.name, p.unit))
-    };
+    let axis =
+        |k: usize| params.get(k).map_or_else(|| format!("parameter {k}"), |p| format!("{} ({})", p.name, p.unit));
     let mut panels = Vec::new();
     for (i, (a, b)) in [(0, 1), (2, 7), (3, 4), (5, 6)].into_iter().enumerate() {
         let mut panel = Panel::new(&format!("{} against {}", axis(b), axis(a)), &axis(a), &axis(b));

@@ -76,7 +76,11 @@ pub fn check_rows(path: &Path, metadata: &parquet::file::metadata::ParquetMetaDa
 /// offset or size (on which the parquet reader asserts and panics, found by the
 /// `parquet_tables` fuzz target) or one that ends past the file's `file_len`
 /// bytes.
-pub fn check_column_chunks(path: &Path, metadata: &parquet::file::metadata::ParquetMetaData, file_len: u64) -> Result<()> {
+pub fn check_column_chunks(
+    path: &Path,
+    metadata: &parquet::file::metadata::ParquetMetaData,
+    file_len: u64,
+) -> Result<()> {
     for (i, rg) in metadata.row_groups().iter().enumerate() {
         for (c, col) in rg.columns().iter().enumerate() {
             let start = col.dictionary_page_offset().unwrap_or_else(|| col.data_page_offset());
@@ -126,9 +130,8 @@ pub fn read_all_limited(path: &Path, max_rows: u64) -> Result<RecordBatch> {
     check_column_chunks(path, builder.metadata(), len)?;
     let schema = builder.schema().clone();
     let reader = builder.build().map_err(|e| SchemaError::parquet(path, e))?;
-    let batches: Vec<RecordBatch> = decoding(path, || {
-        reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e))
-    })?;
+    let batches: Vec<RecordBatch> =
+        decoding(path, || reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e)))?;
     arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(path, e))
 }
 
@@ -182,9 +185,8 @@ impl Footers {
             .with_batch_size(rows)
             .build()
             .map_err(|e| SchemaError::parquet(path, e))?;
-        let batches: Vec<RecordBatch> = decoding(path, || {
-            reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e))
-        })?;
+        let batches: Vec<RecordBatch> =
+            decoding(path, || reader.collect::<std::result::Result<_, _>>().map_err(|e| SchemaError::arrow(path, e)))?;
         arrow::compute::concat_batches(&schema, &batches).map_err(|e| SchemaError::arrow(path, e))
     }
 }
@@ -231,9 +233,9 @@ pub fn vector_array<const N: usize>(rows: &[[f32; N]]) -> ArrayRef {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use parquet::file::metadata::{ColumnChunkMetaDataBuilder, ParquetMetaData, RowGroupMetaData};
     use arrow::array::Int64Array;
     use arrow::datatypes::{DataType, Field, Schema};
+    use parquet::file::metadata::{ColumnChunkMetaDataBuilder, ParquetMetaData, RowGroupMetaData};
 
     /// A file of `groups` row groups, group `g` holding the values `g·10 .. g·10 + g + 1`.
     fn write_groups(path: &Path, groups: i64) {

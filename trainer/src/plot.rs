@@ -73,11 +73,8 @@ fn percent(x: f64) -> String {
 
 /// The per-task success figure of a report (see the module docs).
 pub fn success_figure(report: &EvalReport) -> Figure {
-    let tasks: Vec<String> = report
-        .policies
-        .first()
-        .map(|p| p.tasks.iter().map(|t| t.task_index.to_string()).collect())
-        .unwrap_or_default();
+    let tasks: Vec<String> =
+        report.policies.first().map(|p| p.tasks.iter().map(|t| t.task_index.to_string()).collect()).unwrap_or_default();
     let policies = report.policies.len().max(1);
     let mut panels = Vec::new();
     for (s, tol) in report.tolerances.iter().enumerate() {
@@ -119,7 +116,11 @@ pub fn success_figure(report: &EvalReport) -> Figure {
         panels.push(panel);
     }
     let mut figure = Figure::new(
-        &format!("Per-task success, {}, {} partition (dots: rollouts; lines: task means)", report.mode.as_str(), report.split),
+        &format!(
+            "Per-task success, {}, {} partition (dots: rollouts; lines: task means)",
+            report.mode.as_str(),
+            report.split
+        ),
         panels,
         1,
     );
@@ -165,8 +166,17 @@ pub fn errors_figure(report: &EvalReport) -> Figure {
         errors(|e| e.position_mm),
         marks(|t| t.position_mm, " mm"),
     );
-    let b = panel("(b) yaw error at the closest approach", "yaw error (°)", errors(|e| e.yaw_deg), marks(|t| t.yaw_deg, "°"));
-    Figure::new(&format!("Errors while holding the brick, {} on the {} partition", report.mode.as_str(), report.split), vec![a, b], 2)
+    let b = panel(
+        "(b) yaw error at the closest approach",
+        "yaw error (°)",
+        errors(|e| e.yaw_deg),
+        marks(|t| t.yaw_deg, "°"),
+    );
+    Figure::new(
+        &format!("Errors while holding the brick, {} on the {} partition", report.mode.as_str(), report.split),
+        vec![a, b],
+        2,
+    )
 }
 
 /// `eval-success.png` and `eval-errors.png` of a report (each with its `.svg`).

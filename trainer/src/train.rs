@@ -798,7 +798,11 @@ mod tests {
         data.tasks[0].episodes.clear();
         assert_eq!(
             refused(&data),
-            (format!("dataset {} task {first}", Split::Train), "0 trajectories".into(), "at least support + query = 3".into())
+            (
+                format!("dataset {} task {first}", Split::Train),
+                "0 trajectories".into(),
+                "at least support + query = 3".into()
+            )
         );
         data.tasks[0].episodes = vec![0, 1];
         let (field, value, allowed) = refused(&data);

@@ -123,7 +123,9 @@ fn open_loop_report_is_reproducible_and_complete() {
         assert!(success.iter().any(|t| t == want), "{want:?} not in {success:?}");
     }
     let errors = bricklay_charts::svg_texts(&std::fs::read_to_string(a.join("eval-errors.svg")).unwrap());
-    for want in ["strict, medium 42.5 mm", "relaxed 57.5 mm", "strict 3.5°", "medium, relaxed 4.7°", "rollouts", "expert"] {
+    for want in
+        ["strict, medium 42.5 mm", "relaxed 57.5 mm", "strict 3.5°", "medium, relaxed 4.7°", "rollouts", "expert"]
+    {
         assert!(errors.iter().any(|t| t == want), "{want:?} not in {errors:?}");
     }
     let again = bricklay_trainer::plot::success_figure(&report).render().unwrap();
@@ -157,7 +159,10 @@ fn closed_loop_expert_replay_grasps_carries_and_places() {
     assert!(to_pick.position_mm.unwrap().max <= grasp.position_mm, "{to_pick:?}");
     assert!(to_pick.yaw_deg.unwrap().max <= grasp.yaw_deg, "{to_pick:?}");
     let md = std::fs::read_to_string(dir.path().join("closed/eval.md")).unwrap();
-    assert!(md.contains(&format!("within {} mm / {}° of it, in every setting", grasp.position_mm, grasp.yaw_deg)), "{md}");
+    assert!(
+        md.contains(&format!("within {} mm / {}° of it, in every setting", grasp.position_mm, grasp.yaw_deg)),
+        "{md}"
+    );
 }
 
 /// The closed-loop camera sees what the dataset recorded: at the first frame
