@@ -10,6 +10,14 @@ use bricklay_schema::tables::{episodes_from_batch, tasks_from_batch};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
+    // The readers contain panics of the parquet decoder (catch_unwind, turned
+    // into an error naming the file); libfuzzer-sys's panic hook would abort
+    // before they can. The default hook prints and lets them unwind; a panic
+    // anywhere else still unwinds into libfuzzer-sys, which reports it.
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let _ = std::panic::take_hook();
+    });
     let mut file = tempfile_in_memory();
     file.as_file_mut().write_all(data).unwrap();
     let path = file.path().to_path_buf();

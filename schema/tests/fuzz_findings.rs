@@ -29,15 +29,21 @@ fn a_column_chunk_with_a_negative_offset_is_an_error() {
 /// the fuzz build, with overflow checks, a shift overflow first) — a panic on
 /// bad input inside parquet 60.2.0. The readers now turn a decoder panic into an
 /// error naming the file. (The file is the fuzzer's input, minimised.)
+/// The second file is a later finding of the same decoder (in the repetition
+/// levels, not minimised).
 #[test]
 fn an_overlong_rle_varint_is_an_error() {
-    let path = fixture("fuzz-bit-reader-shift-overflow.parquet");
-    let e = read_all_limited(&path, 100_000).unwrap_err().to_string();
-    assert!(e.contains("fuzz-bit-reader-shift-overflow.parquet") && e.contains("parquet decoder failed"), "{e}");
-    for rows in [1u64, 12, 57] {
-        match Footers::default().read_row_group(&path, 0, rows) {
-            Ok(batch) => assert_eq!(batch.num_rows() as u64, rows),
-            Err(e) => assert!(e.to_string().contains("fuzz-bit-reader-shift-overflow.parquet"), "{e}"),
+    for name in ["fuzz-bit-reader-shift-overflow.parquet", "fuzz-rep-level-varint-overflow.parquet"] {
+        let path = fixture(name);
+        let e = read_all_limited(&path, 100_000).unwrap_err().to_string();
+        assert!(e.contains(name), "{e}");
+        for rows in [1u64, 12, 57] {
+            match Footers::default().read_row_group(&path, 0, rows) {
+                Ok(batch) => assert_eq!(batch.num_rows() as u64, rows),
+                Err(e) => assert!(e.to_string().contains(name), "{e}"),
+            }
         }
     }
+    let e = read_all_limited(&fixture("fuzz-bit-reader-shift-overflow.parquet"), 100_000).unwrap_err().to_string();
+    assert!(e.contains("parquet decoder failed"), "{e}");
 }
