@@ -8,7 +8,6 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use bricklay_schema::kinematics::Joints;
-use bricklay_schema::Split;
 use bricklay_sim::render::Renderer;
 use bricklay_sim::snapshot::{BrickState, SceneSnapshot};
 use bricklay_sim::wall::WallParams;
@@ -35,24 +34,7 @@ fn trained(dir: &Path) -> PathBuf {
 }
 
 fn opts(run: &Path, out: &Path, mode: LoopMode, cache: &Path) -> EvalOptions {
-    EvalOptions {
-        run: run.to_path_buf(),
-        dataset: sample(),
-        split: Split::Test,
-        mode,
-        shots: 2,
-        rollouts: 2,
-        seed: 11,
-        baseline: None,
-        epoch: None,
-        out: Some(out.to_path_buf()),
-        cache_dir: Some(cache.to_path_buf()),
-        progress: false,
-        expect_holdout: None,
-        expect_inputs: None,
-        stop_on_failure: false,
-        expert_only: false,
-    }
+    EvalOptions { mode, seed: 11, ..common::sample_eval(run, out, cache) }
 }
 
 #[test]
