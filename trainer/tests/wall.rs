@@ -54,22 +54,10 @@ fn trained(dataset: &Path, dir: &Path) -> PathBuf {
 
 fn opts(run: &Path, dataset: &Path, out: &Path, cache: &Path) -> EvalOptions {
     EvalOptions {
-        run: run.to_path_buf(),
         dataset: dataset.to_path_buf(),
-        split: Split::Test,
         mode: LoopMode::Wall,
-        shots: 2,
-        rollouts: 2,
         seed: 7,
-        baseline: None,
-        epoch: None,
-        out: Some(out.to_path_buf()),
-        cache_dir: Some(cache.to_path_buf()),
-        progress: false,
-        stop_on_failure: false,
-        expert_only: false,
-        expect_holdout: None,
-        expect_inputs: None,
+        ..common::sample_eval(run, out, cache)
     }
 }
 
