@@ -132,6 +132,11 @@ pub enum Preset {
     Tiny,
     /// 40 tasks × 15 trials.
     Small,
+    /// 100 tasks × 15 trials at 64 × 36 pixels, 10 test walls: the main job's
+    /// preset (`scripts/pipeline.sh`). It generates in seconds, and a policy
+    /// trained on it for a few minutes on 2 cores places bricks on its unseen
+    /// walls (README, "The main job").
+    Quick,
     /// The paper's 400 tasks × 15 trials = 6,000 episodes.
     Paper,
 }
@@ -141,6 +146,7 @@ impl Preset {
         let (name, tasks) = match self {
             Preset::Tiny => ("bricklay-tiny", 10),
             Preset::Small => ("bricklay-small", 40),
+            Preset::Quick => ("bricklay-quick", 100),
             Preset::Paper => ("bricklay-paper", 400),
         };
         GenerationConfig {
@@ -151,12 +157,17 @@ impl Preset {
             tasks,
             trials_per_task: 15,
             fps: 10,
-            image: ImageConfig { width: 128, height: 72, depth_png16: false },
+            image: if self == Preset::Quick {
+                ImageConfig { width: 64, height: 36, depth_png16: false }
+            } else {
+                ImageConfig { width: 128, height: 72, depth_png16: false }
+            },
             robot_model: "irb2600-12/1.85".into(),
             data_file_mb: 100,
             chunks_size: 1000,
             // 5 % of the tiny preset's 10 tasks would round to no test task.
-            partition: if self == Preset::Tiny {
+            // The quick preset's 10 test walls × 10 rollouts make 100 rollouts a setting.
+            partition: if matches!(self, Preset::Tiny | Preset::Quick) {
                 PartitionRule { test_fraction: 0.1, ..PartitionRule::default() }
             } else {
                 PartitionRule::default()
@@ -490,7 +501,7 @@ mod tests {
 
     #[test]
     fn presets_are_valid_and_round_trip_through_toml() {
-        for preset in [Preset::Tiny, Preset::Small, Preset::Paper] {
+        for preset in [Preset::Tiny, Preset::Small, Preset::Quick, Preset::Paper] {
             let c = preset.config();
             c.validate().unwrap();
             assert_eq!(GenerationConfig::from_toml(&c.to_toml()).unwrap(), c);
