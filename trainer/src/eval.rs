@@ -37,6 +37,7 @@ use crate::maml::Learner;
 use crate::model::Policy;
 use crate::rng::SplitMix64;
 use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, SimWorld, StepInputs};
+use crate::strip::FrameRecorder;
 use crate::train::{last_checkpoint_epoch, load_policy_params, read_checkpoint_meta, CheckpointMeta};
 
 const TAG_EVAL: u64 = 0xE7A1;
@@ -373,7 +374,8 @@ fn choose_trials(task: &TaskData, shots: usize, rollouts: usize, seed: u64) -> (
 }
 
 /// Evaluate, write `eval.json`, `eval.md`, `eval-success.png` and
-/// `eval-errors.png`, and return the report.
+/// `eval-errors.png` (closed loop also the frame strips, [`crate::strip`]),
+/// and return the report.
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     crate::runtime::prepare();
     if opts.shots == 0 || opts.rollouts == 0 {
@@ -476,17 +478,23 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
             .expect("a valid template")
             .progress_chars("=> "),
     );
-    let run_all = || -> Result<Vec<PolicyResult>> {
+    // Closed loop: the frames of the first task's first rollout at the first setting, per policy.
+    let strip_episode = (opts.mode == LoopMode::ClosedLoop)
+        .then(|| choose_trials(&tasks[0], opts.shots, opts.rollouts, opts.seed).1[0]);
+    let run_all = || -> Result<(Vec<PolicyResult>, Vec<(String, Vec<(usize, Vec<u8>)>)>)> {
         let mut results = Vec::new();
+        let mut strips = Vec::new();
         for (name, description, source, adapt) in &policies {
             bar.set_message(name.to_string());
             let mut task_results = Vec::new();
             let mut walls = Vec::new();
-            for task in &tasks {
+            for (task_number, task) in tasks.iter().enumerate() {
                 let (support, roll) = choose_trials(task, opts.shots, opts.rollouts, opts.seed);
-                let (rollouts, wall) = match source {
+                let (mut expert, mut policy);
+                let ctrl: &mut dyn Controller = match source {
                     None => {
-                        run_rollouts(&mut ExpertReplay(&data), &data, sim.as_ref(), task, &roll, &tolerances, opts)?
+                        expert = ExpertReplay(&data);
+                        &mut expert
                     }
                     Some(src) => {
                         let params = if *adapt {
@@ -502,14 +510,23 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
                         } else {
                             src.params.iter().map(|t| t.detach()).collect()
                         };
-                        let mut ctrl = PolicyController {
+                        policy = PolicyController {
                             policy: &src.learner.policy,
                             loss: &src.learner.loss,
                             params,
                             device: &device,
                         };
-                        run_rollouts(&mut ctrl, &data, sim.as_ref(), task, &roll, &tolerances, opts)?
+                        &mut policy
                     }
+                };
+                let (rollouts, wall) = if strip_episode.is_some() && task_number == 0 {
+                    // Rollout 0 of closed_loop is the first episode at the first setting.
+                    let mut recorder = FrameRecorder::new(ctrl, 0);
+                    let out = run_rollouts(&mut recorder, &data, sim.as_ref(), task, &roll, &tolerances, opts)?;
+                    strips.push((name.to_string(), recorder.frames));
+                    out
+                } else {
+                    run_rollouts(ctrl, &data, sim.as_ref(), task, &roll, &tolerances, opts)?
                 };
                 walls.extend(wall);
                 let success = (0..tolerances.len())
@@ -530,11 +547,15 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
             }
             results.push(result);
         }
-        Ok(results)
+        Ok((results, strips))
     };
     // Adaptation needs the adapted values only, so it is first order whatever the run trained with.
-    let results = run_all()?;
+    let (results, strips) = run_all()?;
     bar.finish_and_clear();
+    if let Some(e) = strip_episode {
+        crate::strip::write_strips(&out, &data, e, &tolerances[0].name, &strips)
+            .with_context(|| format!("writing the frame strips in {}", out.display()))?;
+    }
     let report = EvalReport {
         format: "bricklay-trainer eval".into(),
         format_version: 1,
@@ -867,9 +888,13 @@ pub fn markdown(r: &EvalReport) -> String {
         }
     }
     s += &crate::wall::markdown(r);
-    s += "\nPlots: `eval-success.png` (per-task success at each setting, one panel per setting, one bar per \
-          policy in the order of the first table) and `eval-errors.png` (histograms of the closest-approach \
+    s += "\nPlots: `eval-success.png` (per test task, one panel per setting: each rollout's success as a marker \
+          and the task's success rate as a curve, one colour per policy) and `eval-errors.png` (histograms of the closest-approach \
           position and yaw errors, tolerances as vertical lines).\n";
+    if r.mode == LoopMode::ClosedLoop {
+        s += "\nFrames: `frames.md` (the first rollout of the first task at the first setting, each policy's \
+              rendered frames beside the recorded trial's).\n";
+    }
     for w in &r.warnings {
         s += &format!("\n> {w}\n");
     }

@@ -22,6 +22,9 @@
 //!   activation rule and the tolerance settings.
 //! * [`eval`]: adaptation on held-out tasks, the baselines, scores,
 //!   `eval.json`, `eval.md` and plots.
+//! * [`strip`]: frame strips of one closed-loop rollout per policy beside the
+//!   recorded trial (`frames-*.png`, `frames.md`).
+//! * [`html`]: a markdown report as one self-contained HTML page (`trainer html`).
 //! * [`wall`]: whole-wall assembly (`eval --mode wall`): each wall built brick
 //!   by brick in closed loop, settled bricks kept; per-wall and aggregate scores.
 //! * [`train()`]: the run — metrics CSV, loss plot, `.safetensors` checkpoints
@@ -59,6 +62,7 @@ pub mod data;
 pub mod eval;
 mod files;
 pub mod fk;
+pub mod html;
 mod integrity;
 pub mod interval;
 pub mod loss;
@@ -70,6 +74,7 @@ pub mod rng;
 pub mod rollout;
 pub mod runtime;
 pub mod stop;
+pub mod strip;
 pub mod train;
 pub mod trunk;
 pub mod tune;

@@ -64,7 +64,7 @@ enum Command {
     },
     /// Evaluate a run on held-out walls: adapt on `--shots` trials of each task,
     /// roll out `--rollouts` of the others, score at the dataset's tolerance
-    /// settings. Writes eval.json, eval.md, eval-success.png and eval-errors.png.
+    /// settings. Writes eval.json, eval.md, eval-success.png and eval-errors.png (closed loop also frames-*.png and frames.md: the first rollout of each policy beside the recording).
     Eval {
         /// The run folder (its last checkpoint unless --epoch).
         #[arg(long)]
@@ -136,6 +136,19 @@ enum Command {
         /// Output folder (created).
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Render a markdown report (the pipeline's report.md) as one self-contained
+    /// HTML page: tables, code and headings as HTML, every linked PNG/SVG/GIF
+    /// figure inlined, so that the page needs no network and no files beside it.
+    Html {
+        /// The markdown file; image links are relative to its folder.
+        report: PathBuf,
+        /// The page to write (default: the report with `.html` for `.md`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The page's title (default: the report's first heading).
+        #[arg(long)]
+        title: Option<String>,
     },
     /// Hyper-parameter search over Table 1's ranges (meta-batch, inner steps, inner and
     /// outer learning rate, first order, pose weights): trains every trial into
@@ -443,6 +456,13 @@ fn stop_on_signals() {
     }
 }
 
+fn html(report: PathBuf, out: Option<PathBuf>, title: Option<String>) -> anyhow::Result<()> {
+    let out = out.unwrap_or_else(|| report.with_extension("html"));
+    bricklay_trainer::html::write_page(&report, &out, title.as_deref())?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let command = Cli::parse().command;
     if matches!(command, Command::Train { .. } | Command::Tune { .. }) {
@@ -455,6 +475,7 @@ fn main() -> ExitCode {
         }
         Command::Aggregate { reports, out } => aggregate(reports, out),
         Command::Plot { eval, run, out } => plot(eval, run, out),
+        Command::Html { report, out, title } => html(report, out, title),
         Command::Eval {
             run,
             dataset,

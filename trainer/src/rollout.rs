@@ -71,6 +71,9 @@ pub struct StepInputs<'a> {
     pub low_dim: &'a [f32],
     /// For each row: the episode (index into [`TrainingData::episodes`]) and the step.
     pub rows: &'a [(usize, usize)],
+    /// For each row: which of the rollouts being stepped it is (its index in
+    /// the list the rollout function was given).
+    pub rollouts: &'a [usize],
 }
 
 /// Something that chooses joint increments: a policy, or the expert's recording.
@@ -264,7 +267,7 @@ pub fn open_loop(
             rows.push((e, t));
             who.push(r);
         }
-        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows })?;
+        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows, rollouts: &who })?;
         for (k, &r) in who.iter().enumerate() {
             q[r] = add(&q[r], &a[k]);
             if t < grasp[r] {
@@ -466,7 +469,7 @@ pub fn simulate(
         if who.is_empty() {
             break;
         }
-        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows })?;
+        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows, rollouts: &who })?;
         for (k, &i) in who.iter().enumerate() {
             let state = &mut sims[i];
             let tol = &state.run.tolerance;

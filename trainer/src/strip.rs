@@ -1,0 +1,213 @@
+//! Frame strips: what a policy saw in one closed-loop rollout, beside the
+//! recorded frames of the same trial.
+//!
+//! [`FrameRecorder`] wraps any [`Controller`] and keeps the images of one of
+//! the rollouts it steps (as the policy saw them: the simulator's rendering,
+//! quantised and downscaled like the dataset's frames). [`write_strip`] lays
+//! frames side by side into a PNG, at evenly spaced steps of the recorded
+//! trial ([`strip_steps`]), so that the strips of several policies and of the
+//! recording line up column by column.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use bricklay_schema::kinematics::Joints;
+
+use crate::data::{TrainingData, CHANNELS};
+use crate::files::write_atomic;
+use crate::rollout::{Controller, StepInputs};
+
+/// Columns of a strip.
+pub const STRIP_COLUMNS: usize = 8;
+
+/// Strips are scaled up by a whole factor to at least this width (pixels).
+const MIN_STRIP_WIDTH: usize = 640;
+
+/// Pixels between two frames of a strip.
+const GAP: usize = 2;
+
+/// A controller that passes every call to `inner` and keeps, step by step,
+/// the image of rollout `rollout` (its index in the list the rollout function
+/// was given) while it runs.
+pub struct FrameRecorder<'a> {
+    inner: &'a mut dyn Controller,
+    rollout: usize,
+    /// `(step, CHANNELS × h × w bytes)`.
+    pub frames: Vec<(usize, Vec<u8>)>,
+}
+
+impl<'a> FrameRecorder<'a> {
+    pub fn new(inner: &'a mut dyn Controller, rollout: usize) -> Self {
+        Self { inner, rollout, frames: Vec::new() }
+    }
+}
+
+impl Controller for FrameRecorder<'_> {
+    fn increments(&mut self, inputs: &StepInputs) -> Result<Vec<Joints>> {
+        if let Some(k) = inputs.rollouts.iter().position(|&r| r == self.rollout) {
+            let len = inputs.images.len() / inputs.rows.len().max(1);
+            // The images are bytes / 255 in f32: rounding gives the bytes back exactly.
+            let bytes = inputs.images[k * len..(k + 1) * len].iter().map(|&p| (p * 255.0).round() as u8).collect();
+            self.frames.push((inputs.rows[k].1, bytes));
+        }
+        self.inner.increments(inputs)
+    }
+}
+
+/// The steps a strip shows for a trial of `len` frames: [`STRIP_COLUMNS`]
+/// evenly spaced from the first to the last (fewer for a shorter trial).
+pub fn strip_steps(len: usize) -> Vec<usize> {
+    if len <= STRIP_COLUMNS {
+        return (0..len).collect();
+    }
+    (0..STRIP_COLUMNS).map(|j| (j * (len - 1) + (STRIP_COLUMNS - 1) / 2) / (STRIP_COLUMNS - 1)).collect()
+}
+
+/// The recorded frames of episode `e` at `steps`.
+pub fn recorded_frames(data: &TrainingData, e: usize, steps: &[usize]) -> Result<Vec<(usize, Vec<u8>)>> {
+    let frame = CHANNELS * data.width * data.height;
+    let ep = &data.episodes[e];
+    steps
+        .iter()
+        .filter(|&&t| t < ep.len)
+        .map(|&t| {
+            let mut bytes = vec![0u8; frame];
+            ep.pixels
+                .read(t * frame, &mut bytes)
+                .with_context(|| format!("reading frame {t} of episode {}", ep.episode_index))?;
+            Ok((t, bytes))
+        })
+        .collect()
+}
+
+/// A PNG of the RGB channels of `frames` at `steps` (`width × height` each),
+/// left to right; a step with no frame (the rollout had ended) is a grey cell.
+/// The strip is scaled up (nearest neighbour) by a whole factor to at least
+/// [`MIN_STRIP_WIDTH`] pixels, so that small frames stay readable.
+pub fn write_strip(
+    path: &Path,
+    frames: &[(usize, Vec<u8>)],
+    steps: &[usize],
+    width: usize,
+    height: usize,
+) -> Result<()> {
+    let cols = steps.len().max(1);
+    let native = cols * width + (cols - 1) * GAP;
+    let scale = MIN_STRIP_WIDTH.div_ceil(native.max(1)).max(1);
+    let (w, h) = (native * scale, height * scale);
+    let mut img = image::RgbImage::from_pixel(w as u32, h as u32, image::Rgb([255, 255, 255]));
+    let plane = width * height;
+    for (c, &t) in steps.iter().enumerate() {
+        let x0 = c * (width + GAP) * scale;
+        let frame = frames.iter().find(|(s, _)| *s == t).map(|(_, f)| f);
+        for y in 0..h {
+            for x in 0..width * scale {
+                let px = match frame {
+                    Some(f) => {
+                        let i = (y / scale) * width + x / scale;
+                        [f[i], f[plane + i], f[2 * plane + i]]
+                    }
+                    None => [200, 200, 200],
+                };
+                img.put_pixel((x0 + x) as u32, y as u32, image::Rgb(px));
+            }
+        }
+    }
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .with_context(|| format!("encoding {}", path.display()))?;
+    write_atomic(path, &png)
+}
+
+/// Write the strips of one closed-loop rollout into `out`: `frames-recorded.png`
+/// (the dataset's frames of episode `e`), `frames-POLICY.png` for each of
+/// `rendered` (what each policy saw), and `frames.md`, a table of them that
+/// names the trial, the setting and the steps.
+pub fn write_strips(
+    out: &Path,
+    data: &TrainingData,
+    e: usize,
+    setting: &str,
+    rendered: &[(String, Vec<(usize, Vec<u8>)>)],
+) -> Result<()> {
+    let ep = &data.episodes[e];
+    // A rollout is stepped from frame 0 to T − 2 (its last step leads to frame T − 1).
+    let steps = strip_steps(ep.len.saturating_sub(1));
+    let (w, h) = (data.width, data.height);
+    let mut md = format!(
+        "# Frames of one closed-loop rollout\n\nEpisode {} (task {}, brick {}) at the {setting} setting, {w} × {h} \
+         pixels as the policy sees them, at steps {}; grey: the rollout had ended.\n\n| | frames |\n|---|---|\n",
+        ep.episode_index,
+        ep.task_index,
+        ep.brick_index,
+        steps.iter().map(|t| t.to_string()).collect::<Vec<_>>().join(", "),
+    );
+    write_strip(&out.join("frames-recorded.png"), &recorded_frames(data, e, &steps)?, &steps, w, h)?;
+    md.push_str("| recorded (dataset) | ![recorded](frames-recorded.png) |\n");
+    for (name, frames) in rendered {
+        let file = format!("frames-{name}.png");
+        write_strip(&out.join(&file), frames, &steps, w, h)?;
+        md.push_str(&format!("| {name} (rendered) | ![{name}]({file}) |\n"));
+    }
+    write_atomic(&out.join("frames.md"), md.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn strip_steps_span_the_trial_evenly() {
+        assert_eq!(strip_steps(3), vec![0, 1, 2]);
+        assert_eq!(strip_steps(8), (0..8).collect::<Vec<_>>());
+        assert_eq!(strip_steps(57), vec![0, 8, 16, 24, 32, 40, 48, 56]);
+        let s = strip_steps(30);
+        assert_eq!((s[0], s[7], s.len()), (0, 29, 8));
+        assert!(s.windows(2).all(|w| w[1] > w[0]), "{s:?}");
+    }
+
+    struct Zero;
+    impl Controller for Zero {
+        fn increments(&mut self, inputs: &StepInputs) -> Result<Vec<Joints>> {
+            Ok(vec![[0.0; 6]; inputs.rows.len()])
+        }
+    }
+
+    #[test]
+    fn the_recorder_keeps_the_chosen_rollout_only_and_passes_every_call_on() {
+        let mut inner = Zero;
+        let mut rec = FrameRecorder::new(&mut inner, 1);
+        // Two rows of one-pixel 4-channel images: rollouts 0 and 1, then 1 alone, then 0 alone.
+        let calls: [(&[f32], &[(usize, usize)], &[usize]); 3] = [
+            (&[0.0, 0.0, 0.0, 0.0, 1.0, 0.5, 0.2, 0.0], &[(7, 0), (9, 0)], &[0, 1]),
+            (&[10.0 / 255.0, 20.0 / 255.0, 30.0 / 255.0, 0.0], &[(9, 1)], &[1]),
+            (&[1.0, 1.0, 1.0, 1.0], &[(7, 2)], &[0]),
+        ];
+        for (images, rows, rollouts) in calls {
+            let low = vec![0.0; rows.len()];
+            let a = rec.increments(&StepInputs { images, low_dim: &low, rows, rollouts }).unwrap();
+            assert_eq!(a.len(), rows.len());
+        }
+        assert_eq!(rec.frames, vec![(0, vec![255, 128, 51, 0]), (1, vec![10, 20, 30, 0])]);
+    }
+
+    #[test]
+    fn a_strip_shows_each_frame_scaled_and_grey_where_the_rollout_had_ended() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("strip.png");
+        // 2 × 1 frames, channels R, G, B, depth.
+        let red = vec![255, 0, 0, 0, 0, 255, 9, 9];
+        write_strip(&path, &[(0, red)], &[0, 5], 2, 1).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        // native width 2 + 2 + 2 = 6 → scale 107 (≥ 640 px)
+        let scale = 640usize.div_ceil(6) as u32;
+        assert_eq!(img.dimensions(), (6 * scale, scale));
+        assert_eq!(img.get_pixel(0, 0).0, [255, 0, 0]);
+        assert_eq!(img.get_pixel(scale, scale - 1).0, [0, 0, 255]);
+        assert_eq!(img.get_pixel(2 * scale, 0).0, [255, 255, 255], "the gap");
+        assert_eq!(img.get_pixel(4 * scale, 0).0, [200, 200, 200], "no frame at step 5");
+        let again = dir.path().join("again.png");
+        write_strip(&again, &[(0, vec![255, 0, 0, 0, 0, 255, 9, 9])], &[0, 5], 2, 1).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), std::fs::read(&again).unwrap());
+    }
+}
