@@ -1,28 +1,33 @@
 #!/usr/bin/env bash
-# The whole pipeline on one preset (default: the embedded `tiny`):
-# generate → validate → train (MAML, and the multi-task BC baseline) →
-# evaluate on the held-out test walls open-loop and closed-loop → report.
+# The main job, the whole pipeline on one preset (default: the embedded `quick`):
+# generate → validate → train (MAML, and the multi-task BC baseline, side by
+# side) → evaluate on the held-out test walls open-loop and closed-loop →
+# report.md and report.html.
 #
 #   scripts/pipeline.sh [WORK_DIR]      (default: runs/default)
 #
 # Settings (environment):
-#   BRICKLAY_PRESET   generator preset (tiny | small | paper)       [tiny]
-#   BRICKLAY_EPOCHS   training epochs (both runs)                    [3]
+#   BRICKLAY_PRESET   generator preset (tiny | small | quick | paper)  [quick]
 #   BRICKLAY_TRAIN_CONFIG  a trainer TOML config (both runs; the baseline
-#                     gets mode = "multitask-bc" on top)             [defaults = Table 1]
-#   BRICKLAY_SEED     generator, training and evaluation seed        [0]
+#                     gets mode = "multitask-bc" on top)  [configs/quick-train.toml;
+#                     with another preset: Table 1's defaults]
+#   BRICKLAY_EPOCHS   training epochs (both runs)          [the config's]
+#   BRICKLAY_ROLLOUTS rollouts per test wall (of the trials not used as shots) [10]
+#   BRICKLAY_SEED     generator, training and evaluation seed  [0]
 #
 # Writes into WORK_DIR: dataset/ (LeRobot v3.0 layout), dataset.run.json (the
-# generator's run report), train/ (the MAML run: metrics.csv, loss.png,
-# checkpoints, eval.json, eval.md, plots), train/closed-loop/ (the closed-loop
-# evaluation), baseline/ (the BC run), and report.md (every step's wall time,
-# the dataset summary and both evaluations).
+# generator's run report), dataset-figures/ (design space, episode lengths),
+# train/ (the MAML run: metrics.csv, loss.png, checkpoints, eval.json, eval.md,
+# figures), train/closed-loop/ (the closed-loop evaluation and its frame
+# strips), baseline/ (the BC run; its log in baseline.log), report.md (what was
+# trained, every step's wall time, the dataset summary, both evaluations and
+# their figures) and report.html (the same as one self-contained page).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 work=${1:-runs/default}
-preset=${BRICKLAY_PRESET:-tiny}
-epochs=${BRICKLAY_EPOCHS:-3}
+preset=${BRICKLAY_PRESET:-quick}
 seed=${BRICKLAY_SEED:-0}
+rollouts=${BRICKLAY_ROLLOUTS:-10}
 if [[ -e $work ]]; then
     echo "pipeline: $work exists; remove it or pass another folder" >&2
     exit 2
@@ -34,41 +39,83 @@ trainer() { "$BIN/trainer" "$@"; }
 
 times="$work/.times"
 : >"$times"
+now() { date +%s%N; }
+record() { # record NAME START_NS: append the step's wall time since START_NS
+    local ds=$((($(now) - $2) / 100000000))
+    printf '| %s | %d.%d s |\n' "$1" $((ds / 10)) $((ds % 10)) >>"$times"
+}
 step() { # step NAME COMMAND...: run and record the wall time
-    local name=$1 start end
+    local name=$1 start
     shift
     echo "== $name" >&2
-    start=$(date +%s%N)
+    start=$(now)
     "$@"
-    end=$(date +%s%N)
-    local ds=$(((end - start) / 100000000))
-    printf '| %s | %d.%d s |\n' "$name" $((ds / 10)) $((ds % 10)) >>"$times"
+    record "$name" "$start"
 }
 
 base_config="$work/train-config.toml"
 if [[ -n ${BRICKLAY_TRAIN_CONFIG:-} ]]; then
     cp "$BRICKLAY_TRAIN_CONFIG" "$base_config"
+elif [[ $preset == quick ]]; then
+    cp configs/quick-train.toml "$base_config"
 else
     trainer config >"$base_config"
 fi
+# The baseline: the same config with the mode replaced (or added when the file has none).
 bc_config="$work/baseline-config.toml"
-sed 's/^mode = .*/mode = "multitask-bc"/' "$base_config" >"$bc_config"
-grep -q '^mode = "multitask-bc"' "$bc_config" || { echo "pipeline: $base_config has no top-level mode key" >&2; exit 2; }
+{ echo 'mode = "multitask-bc"'; grep -v '^mode = ' "$base_config" || true; } >"$bc_config"
+epoch_args=()
+[[ -n ${BRICKLAY_EPOCHS:-} ]] && epoch_args=(--epochs "$BRICKLAY_EPOCHS")
+# The two trainings run side by side, each on half the cores (the results do not
+# depend on the thread count).
+cores=$(nproc)
+threads=$((cores / 2 > 0 ? cores / 2 : 1))
+each="$threads thread$([[ $threads == 1 ]] || echo s)"
 
 step "generate (preset $preset)" gen generate --preset "$preset" --seed "$seed" --out "$work/dataset"
 step "validate" gen validate "$work/dataset"
 trainer inspect --dataset "$work/dataset"
-step "train MAML ($epochs epochs)" trainer train --dataset "$work/dataset" --out "$work/train" \
-    --config "$base_config" --epochs "$epochs" --seed "$seed"
-step "train multi-task BC baseline ($epochs epochs)" trainer train --dataset "$work/dataset" \
-    --out "$work/baseline" --config "$bc_config" --epochs "$epochs" --seed "$seed"
-step "evaluate open-loop" trainer eval --run "$work/train" --baseline "$work/baseline" \
-    --dataset "$work/dataset" --mode open-loop --seed "$seed"
-step "evaluate closed-loop" trainer eval --run "$work/train" --baseline "$work/baseline" \
-    --dataset "$work/dataset" --mode closed-loop --seed "$seed" --out "$work/train/closed-loop"
+gen stats "$work/dataset" --plots "$work/dataset-figures" | grep -v '^wrote ' >"$work/dataset-stats.txt"
 
+echo "== train MAML and the multi-task BC baseline side by side ($each each; the baseline's log: $work/baseline.log)" >&2
+bc_times="$work/.times-baseline"
+start=$(now)
+(
+    RAYON_NUM_THREADS=$threads trainer train --dataset "$work/dataset" --out "$work/baseline" \
+        --config "$bc_config" "${epoch_args[@]}" --seed "$seed" >"$work/baseline.log" 2>&1
+    times=$bc_times record "train multi-task BC baseline ($each, beside MAML)" "$start"
+) &
+bc_pid=$!
+RAYON_NUM_THREADS=$threads trainer train --dataset "$work/dataset" --out "$work/train" \
+    --config "$base_config" "${epoch_args[@]}" --seed "$seed"
+record "train MAML ($each, beside the baseline)" "$start"
+if ! wait "$bc_pid"; then
+    echo "pipeline: the baseline's training failed; its log:" >&2
+    tail -20 "$work/baseline.log" >&2
+    exit 1
+fi
+cat "$bc_times" >>"$times"
+rm -f "$bc_times"
+step "evaluate open-loop" trainer eval --run "$work/train" --baseline "$work/baseline" \
+    --dataset "$work/dataset" --mode open-loop --rollouts "$rollouts" --seed "$seed"
+step "evaluate closed-loop" trainer eval --run "$work/train" --baseline "$work/baseline" \
+    --dataset "$work/dataset" --mode closed-loop --rollouts "$rollouts" --seed "$seed" --out "$work/train/closed-loop"
+
+epochs=$(tail -1 "$work/train/metrics.csv" | cut -d, -f1)
 {
-    echo "# bricklay pipeline report (preset $preset, $epochs epochs, seed $seed)"
+    echo "# bricklay pipeline report (preset $preset, seed $seed)"
+    echo
+    echo "MAML (5-shot, behaviour cloning in the inner loop) and the multi-task BC baseline, each trained"
+    echo "$epochs epochs on the train walls of the \`$preset\` preset, then evaluated on its held-out test walls:"
+    echo "$rollouts rollouts per wall after adapting on 5 shots, open loop (recorded images) and closed loop"
+    echo "(the simulator renders, collision-checks and settles what the policy does). Training config"
+    echo "(\`train-config.toml\`; every other key is Table 1's default, the baseline adds \`mode = \"multitask-bc\"\`):"
+    echo
+    echo '```toml'
+    grep -v '^#' "$base_config" | sed '/^$/d'
+    echo '```'
+    echo
+    echo "On $cores cores:"
     echo
     echo "| step | wall time |"
     echo "|---|---|"
@@ -77,19 +124,38 @@ step "evaluate closed-loop" trainer eval --run "$work/train" --baseline "$work/b
     echo "## Dataset"
     echo
     echo '```'
-    gen stats "$work/dataset"
+    cat "$work/dataset-stats.txt"
     echo '```'
     echo
-    echo "## Training (last epoch of metrics.csv)"
+    echo "![design space](dataset-figures/design-space.png)"
+    echo
+    echo "![episode lengths](dataset-figures/episode-lengths.png)"
+    echo
+    echo "## Training"
+    echo
+    echo "Last epoch of \`train/metrics.csv\` (MAML) and \`baseline/metrics.csv\` (BC):"
     echo
     echo '```'
     head -1 "$work/train/metrics.csv"
     tail -1 "$work/train/metrics.csv"
+    tail -1 "$work/baseline/metrics.csv"
     echo '```'
     echo
-    sed 's/^#/##/' "$work/train/eval.md"
+    echo "![MAML losses](train/loss.png)"
     echo
-    sed 's/^#/##/' "$work/train/closed-loop/eval.md"
+    echo "![BC losses](baseline/loss.png)"
+    echo
+    # The evaluations, headings one level down and their figures shown.
+    for e in train train/closed-loop; do
+        sed -e 's/^#/##/' -e '/^Plots: /d' -e '/^Frames: /d' "$work/$e/eval.md"
+        echo
+        echo "![success per test wall]($e/eval-success.png)"
+        echo
+        echo "![closest-approach errors]($e/eval-errors.png)"
+        echo
+    done
+    sed -e 's/^#/##/' -e "s|](frames-|](train/closed-loop/frames-|" "$work/train/closed-loop/frames.md"
 } >"$work/report.md"
 rm -f "$times"
-echo "pipeline: done — $work/report.md (dataset card $work/dataset/README.md)"
+trainer html "$work/report.md" >/dev/null
+echo "pipeline: done — $work/report.md, $work/report.html (dataset card $work/dataset/README.md)"
