@@ -4,7 +4,9 @@
 # own LeRobotDataset) on the committed sample, on a multi-file dataset and on
 # the sample's config generated with the lossless 16-bit depth images; then
 # sharded generation through a real one-node Slurm (scripts/test-slurm.sh); and
-# the main job's report.html in headless Chromium (scripts/test-report.sh).
+# the main job's report.html in headless Chromium (scripts/test-report.sh); and
+# the tiny preset's dataset, checkpoint and evaluations against committed hashes
+# (scripts/check-golden.sh: what a refactoring must not change).
 # The Python environment is set up on first use and cached (scripts/python-env.sh).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -29,6 +31,9 @@ BRICKLAY_DATASET="$work/png16" "$PY" -m pytest -q -p no:cacheprovider tests/pyth
 
 echo "== Sharded generation on a real Slurm (scripts/test-slurm.sh)" >&2
 BRICKLAY_BIN=$BIN scripts/test-slurm.sh || status=$?
+
+echo "== Outputs against the committed hashes (scripts/check-golden.sh)" >&2
+BRICKLAY_BIN=$BIN scripts/check-golden.sh || status=$?
 
 echo "== The main job's report.html in headless Chromium (scripts/test-report.sh)" >&2
 scripts/test-report.sh || status=$?
