@@ -27,8 +27,11 @@ use candle_core::{DType, Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
+use crate::checkpoint::{
+    check_inputs, checkpoint_paths, last_checkpoint_epoch, load_policy_params, read_checkpoint_meta, CheckpointMeta,
+};
 use crate::config::{Mode, PolicyInputs};
-use crate::data::{input_scaling_name, Pick, TaskData, TrainingData, CHANNELS, INPUT_SCALING, LOW_DIM};
+use crate::data::{Pick, TaskData, TrainingData, CHANNELS, LOW_DIM};
 use crate::files::write_atomic;
 use crate::fk::TensorFk;
 use crate::interval::{task_bootstrap, Interval};
@@ -38,7 +41,6 @@ use crate::model::Policy;
 use crate::rng::SplitMix64;
 use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, SimWorld, StepInputs};
 use crate::strip::FrameRecorder;
-use crate::train::{last_checkpoint_epoch, load_policy_params, read_checkpoint_meta, CheckpointMeta};
 
 const TAG_EVAL: u64 = 0xE7A1;
 
@@ -273,7 +275,7 @@ fn load(
         None => last_checkpoint_epoch(run).with_context(|| format!("--run {}: no checkpoint in it", run.display()))?,
     };
     let meta = read_checkpoint_meta(run, epoch)?;
-    let sidecar = crate::train::checkpoint_paths(run, epoch).1;
+    let sidecar = checkpoint_paths(run, epoch).1;
     if meta.dataset_schema_version != data.schema_version {
         bail!(
             "{}: the checkpoint was trained on schema_version {} data; the dataset has schema_version {} (allowed: {})",
@@ -283,30 +285,7 @@ fn load(
             meta.dataset_schema_version
         );
     }
-    if meta.low_dim != LOW_DIM || (meta.image_width, meta.image_height) != (data.width, data.height) {
-        bail!(
-            "{}: the checkpoint's inputs ({}×{} images, {} low-dimensional values) do not match the dataset's \
-             ({}×{} at image_downscale {}, {LOW_DIM})",
-            sidecar.display(),
-            meta.image_width,
-            meta.image_height,
-            meta.low_dim,
-            data.width,
-            data.height,
-            meta.config.image_downscale
-        );
-    }
-    if meta.input_scaling != INPUT_SCALING {
-        bail!(
-            "{}: the checkpoint's low-dimensional inputs were scaled with input_scaling {} ({}); this trainer \
-             uses {} ({}): evaluate it with the trainer version that trained it, or train again",
-            sidecar.display(),
-            meta.input_scaling,
-            input_scaling_name(meta.input_scaling),
-            INPUT_SCALING,
-            input_scaling_name(INPUT_SCALING)
-        );
-    }
+    check_inputs(&meta, &sidecar, Some((data.width, data.height)))?;
     if meta.dataset_content_hash != data.content_hash {
         let w = format!(
             "warning: {} was trained on a dataset with content hash {}; this dataset's is {}",
@@ -585,7 +564,7 @@ pub const INTERVAL_METHOD: &str = "95 % task-level percentile bootstrap of the m
 
 /// Refuse a checkpoint trained under another protocol than the caller expects.
 fn check_protocol(opts: &EvalOptions, meta: &CheckpointMeta) -> Result<()> {
-    let sidecar = crate::train::checkpoint_paths(&opts.run, meta.epoch).1;
+    let sidecar = checkpoint_paths(&opts.run, meta.epoch).1;
     let name = |c: Option<DesignClass>| c.map_or("none", |c| c.as_str());
     if let Some(want) = opts.expect_holdout {
         if want != meta.config.holdout_class {

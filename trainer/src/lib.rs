@@ -27,8 +27,11 @@
 //! * [`html`]: a markdown report as one self-contained HTML page (`trainer html`).
 //! * [`wall`]: whole-wall assembly (`eval --mode wall`): each wall built brick
 //!   by brick in closed loop, settled bricks kept; per-wall and aggregate scores.
-//! * [`train()`]: the run — metrics CSV, loss plot, `.safetensors` checkpoints
-//!   with JSON sidecars, resume; [`train_with_data`] trains from a dataset
+//! * [`checkpoint`]: the checkpoint files (`.safetensors` + JSON sidecar):
+//!   save, find, read, load, and the one compatibility check of resume, eval
+//!   and tune.
+//! * [`train()`]: the run — metrics CSV, loss plot, a checkpoint per epoch,
+//!   resume; [`train_with_data`] trains from a dataset
 //!   already in memory.
 //! * [`tune()`](tune::tune): hyper-parameter search over Table 1's ranges
 //!   ([`SearchSpace`]), scored on the validation partition.
@@ -56,6 +59,7 @@
 
 pub mod aggregate;
 pub mod bench;
+pub mod checkpoint;
 pub mod config;
 pub mod conv;
 pub mod data;
@@ -80,9 +84,10 @@ pub mod trunk;
 pub mod tune;
 pub mod wall;
 
+pub use checkpoint::{CheckpointMeta, EpochMetrics};
 pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
 pub use data::TrainingData;
 pub use eval::{evaluate, EvalOptions, EvalReport, LoopMode};
 pub use model::Policy;
-pub use train::{train, train_with_data, EpochMetrics, TrainOptions, TrainSummary};
+pub use train::{train, train_with_data, TrainOptions, TrainSummary};
 pub use tune::{tune, SearchSpace, TrialParams, TrialResult, TuneOptions, TuneSummary};

@@ -249,10 +249,10 @@ fn plot(eval: Option<PathBuf>, run: Option<PathBuf>, out: PathBuf) -> anyhow::Re
         println!("wrote {0}/eval-success.png, {0}/eval-errors.png (and .svg)", out.display());
     }
     if let Some(run) = run {
-        let epoch = bricklay_trainer::train::last_checkpoint_epoch(&run)
+        let epoch = bricklay_trainer::checkpoint::last_checkpoint_epoch(&run)
             .with_context(|| format!("{}: no checkpoint in the run folder", run.display()))?;
-        let meta = bricklay_trainer::train::read_checkpoint_meta(&run, epoch)?;
-        let col = |f: fn(&bricklay_trainer::train::EpochMetrics) -> f32| meta.metrics.iter().map(f).collect::<Vec<_>>();
+        let meta = bricklay_trainer::checkpoint::read_checkpoint_meta(&run, epoch)?;
+        let col = |f: fn(&bricklay_trainer::EpochMetrics) -> f32| meta.metrics.iter().map(f).collect::<Vec<_>>();
         let png = out.join("loss.png");
         bricklay_trainer::plot::loss_plot(
             &png,
@@ -332,8 +332,8 @@ fn train(
     cuda: bool,
 ) -> anyhow::Result<()> {
     // With --resume, what is not given is the checkpoint's (the library refuses a difference).
-    let checkpoint = match bricklay_trainer::train::last_checkpoint_epoch(&out).filter(|_| resume) {
-        Some(epoch) => Some(bricklay_trainer::train::read_checkpoint_meta(&out, epoch)?),
+    let checkpoint = match bricklay_trainer::checkpoint::last_checkpoint_epoch(&out).filter(|_| resume) {
+        Some(epoch) => Some(bricklay_trainer::checkpoint::read_checkpoint_meta(&out, epoch)?),
         None => None,
     };
     let mut cfg = match (&config, &checkpoint) {

@@ -367,7 +367,7 @@ fn a_terminated_training_stops_cleanly_and_resumes() {
     assert_eq!(out.status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("interrupted during epoch") && stderr.contains("--resume"), "{stderr}");
     assert!(files_ending(&run, ".tmp").is_empty() && files_ending(&cache, ".tmp").is_empty());
-    let last = bricklay_trainer::train::last_checkpoint_epoch(&run).unwrap();
+    let last = bricklay_trainer::checkpoint::last_checkpoint_epoch(&run).unwrap();
     assert!(last >= 2 && last < 100_000);
     let mut more = opts(&run, small(last + 1), &cache);
     more.resume = true;
