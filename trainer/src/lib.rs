@@ -10,10 +10,8 @@
 //!   first, spatial attention after the second, two fully connected layers; the
 //!   image features fused with wall parameters, TCP pose, target pose and joint
 //!   state; output the next joint increment.
-//! * [`conv`]: the conv layers' op on CPU (im2col + gemm, fused bias and
-//!   activation, differentiable to any order).
-//! * [`ops`]: the attention blocks' channel/spatial mean, max and scale ops on CPU.
-//! * [`trunk`]: the whole image trunk as one CPU op, for first-order training.
+//!   Its CPU ops (fused conv, attention, the whole trunk) are the
+//!   `bricklay-cpu-kernels` crate's.
 //! * [`fk`]: differentiable OPW forward kinematics from the dataset's robot.
 //! * [`loss`]: BC + weighted pose loss.
 //! * [`maml`]: functional inner loop (first or second order), Adam, the
@@ -61,7 +59,6 @@ pub mod aggregate;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
-pub mod conv;
 pub mod data;
 pub mod eval;
 mod files;
@@ -72,7 +69,6 @@ pub mod interval;
 pub mod loss;
 pub mod maml;
 pub mod model;
-pub mod ops;
 pub mod plot;
 pub mod rng;
 pub mod rollout;
@@ -80,7 +76,6 @@ pub mod runtime;
 pub mod stop;
 pub mod strip;
 pub mod train;
-pub mod trunk;
 pub mod tune;
 pub mod wall;
 

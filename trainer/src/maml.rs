@@ -16,7 +16,7 @@
 //! (`‖θ' − θ‖ ≤ α·max_grad_norm`), so first-order MAML cannot drift into
 //! initialisations that are bad in themselves and good only one large step away.
 
-use candle_core::{Device, Result, Tensor, Var};
+use candle_core::{Result, Tensor, Var};
 use rayon::prelude::*;
 
 use crate::config::{Mode, TrainConfig};
@@ -54,30 +54,7 @@ pub fn clip_global_norm(grads: Vec<Tensor>, max: f64) -> Result<(Vec<Tensor>, f6
     Ok((grads, norm))
 }
 
-/// Whether backward in this thread keeps gradients in the graph (so that they
-/// can be differentiated again).
-pub fn second_order_grads_enabled() -> bool {
-    let probe = || -> Result<bool> {
-        // (3x)²: the gradient passes an intermediate node, which is where candle
-        // detaches unless told not to.
-        let x = Var::new(2f64, &Device::Cpu)?;
-        let g = grads(&(x.as_tensor() * 3.0)?.sqr()?, &[x.as_tensor().clone()])?.remove(0);
-        Ok(g.backward()?.get(x.as_tensor()).is_some())
-    };
-    probe().unwrap_or(false)
-}
-
-/// Run `f` where backward keeps gradients differentiable: in this thread if it
-/// already does, else in a new thread started after setting
-/// `CANDLE_GRAD_DO_NOT_DETACH=1` (candle reads it once per thread). First-order
-/// code detaches explicitly, so the setting does not change its results.
-pub fn with_second_order_grads<T: Send>(f: impl FnOnce() -> T + Send) -> T {
-    if second_order_grads_enabled() {
-        return f();
-    }
-    std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1");
-    std::thread::scope(|s| s.spawn(f).join().expect("training thread panicked"))
-}
+pub use bricklay_cpu_kernels::{second_order_grads_enabled, with_second_order_grads};
 
 /// The losses of one task in one meta-step.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -275,6 +252,7 @@ impl Adam {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::Device;
     use crate::config::{Activation, PolicyConfig};
     use crate::data::{FeatureNorm, CHANNELS, LOW_DIM};
     use crate::fk::TensorFk;

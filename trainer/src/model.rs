@@ -24,11 +24,9 @@
 use candle_core::{DType, Device, Result, Tensor, D};
 
 use crate::config::{Activation, PolicyConfig};
-use crate::conv::Act;
 use crate::data::{removed_inputs, CHANNELS, LOW_DIM};
-use crate::ops;
 use crate::rng::SplitMix64;
-use crate::trunk;
+use bricklay_cpu_kernels::{self as kernels, Act};
 
 /// Output width: the six joint increments.
 pub const ACTION_DIM: usize = 6;
@@ -148,7 +146,7 @@ impl Policy {
         }
     }
 
-    /// `act(conv(x, w) + b)` with padding `k / 2`: [`crate::conv::conv2d`] if
+    /// `act(conv(x, w) + b)` with padding `k / 2`: [`kernels::conv2d`] if
     /// `fused`, else candle's conv2d, where an odd height or width first gets
     /// one more zero row or column at the end before a stride-2 conv: candle
     /// 0.11's conv2d backward derives the transposed conv's output padding from
@@ -158,7 +156,7 @@ impl Policy {
     fn conv(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize, act: Act, fused: bool) -> Result<Tensor> {
         let k = w.dim(2)?;
         if fused {
-            return crate::conv::conv2d(x, w, b, stride, k / 2, act);
+            return kernels::conv2d(x, w, b, stride, k / 2, act);
         }
         let c = w.dim(0)?;
         let mut x = x.clone();
@@ -180,22 +178,22 @@ impl Policy {
 
     /// Normalised joint increments `[B, 6]` for images `[B, 4, H, W]` and
     /// low-dimensional inputs `[B, LOW_DIM]`, at parameters `p`. On CPU the conv
-    /// layers and the attention blocks are this crate's ops ([`crate::conv`],
-    /// [`crate::ops`]); elsewhere candle's (the same function, see
+    /// layers and the attention blocks are the `bricklay-cpu-kernels` ops ([`kernels::conv2d`],
+    /// [`kernels::channel_mean`] …); elsewhere candle's (the same function, see
     /// [`Policy::forward_with`]).
     pub fn forward(&self, p: &[Tensor], images: &Tensor, low_dim: &Tensor) -> Result<Tensor> {
         self.forward_with(p, images, low_dim, images.device().is_cpu())
     }
 
     /// [`Policy::forward`] for first-order training: on CPU the image trunk is
-    /// one op ([`crate::trunk`]) whose parameter gradients are exact but not
+    /// one op ([`kernels::trunk`]) whose parameter gradients are exact but not
     /// themselves differentiable; elsewhere the same as [`Policy::forward`].
     pub fn forward_first_order(&self, p: &[Tensor], images: &Tensor, low_dim: &Tensor) -> Result<Tensor> {
         if !images.device().is_cpu() {
             return self.forward(p, images, low_dim);
         }
         assert_eq!(p.len(), self.params.len(), "parameter count");
-        let x = trunk::trunk(&self.trunk_spec(), images, &p[..trunk::TRUNK_PARAMS])?;
+        let x = kernels::trunk(&self.trunk_spec(), images, &p[..kernels::TRUNK_PARAMS])?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
         let fused = Tensor::cat(&[x.flatten_from(1)?, self.seen_inputs(low_dim)?], D::Minus1)?;
         let h = self.act(&linear(&fused, &p[14], &p[15])?)?;
@@ -218,8 +216,9 @@ impl Policy {
         low_dim.broadcast_mul(&mask.to_device(low_dim.device())?)
     }
 
-    fn trunk_spec(&self) -> trunk::TrunkSpec {
-        trunk::TrunkSpec {
+    fn trunk_spec(&self) -> kernels::TrunkSpec {
+        kernels::TrunkSpec {
+            in_channels: crate::data::CHANNELS,
             channels: self.config.channels,
             kernels: self.config.kernels,
             se_hidden: (self.config.channels[0] / self.config.se_reduction).max(1),
@@ -237,16 +236,17 @@ impl Policy {
         // conv1 + Squeeze-and-Excitation
         let x = Self::conv(images, &p[0], &p[1], 2, act, fused)?;
         let c1 = x.dim(1)?;
-        let squeeze = if fused { ops::channel_mean(&x)? } else { x.mean_keepdim((2, 3))?.reshape((b, c1))? };
+        let squeeze = if fused { kernels::channel_mean(&x)? } else { x.mean_keepdim((2, 3))?.reshape((b, c1))? };
         let e = self.act(&linear(&squeeze, &p[2], &p[3])?)?;
         let scale = sigmoid(&linear(&e, &p[4], &p[5])?)?;
-        let x = if fused { ops::channel_scale(&x, &scale)? } else { x.broadcast_mul(&scale.reshape((b, c1, 1, 1))?)? };
+        let x =
+            if fused { kernels::channel_scale(&x, &scale)? } else { x.broadcast_mul(&scale.reshape((b, c1, 1, 1))?)? };
         // conv2 + spatial attention
         let x = Self::conv(&x, &p[6], &p[7], 2, act, fused)?;
         let pooled =
-            if fused { ops::channel_pool(&x)? } else { Tensor::cat(&[x.mean_keepdim(1)?, x.max_keepdim(1)?], 1)? };
+            if fused { kernels::channel_pool(&x)? } else { Tensor::cat(&[x.mean_keepdim(1)?, x.max_keepdim(1)?], 1)? };
         let attention = Self::conv(&pooled, &p[8], &p[9], 1, Act::Sigmoid, fused)?;
-        let x = if fused { ops::spatial_scale(&x, &attention)? } else { x.broadcast_mul(&attention)? };
+        let x = if fused { kernels::spatial_scale(&x, &attention)? } else { x.broadcast_mul(&attention)? };
         // conv3, conv4
         let x = Self::conv(&x, &p[10], &p[11], 2, act, fused)?;
         let x = Self::conv(&x, &p[12], &p[13], 2, act, fused)?;

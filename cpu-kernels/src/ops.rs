@@ -43,10 +43,7 @@ fn dims4(l: &Layout) -> Result<(usize, usize, usize, usize)> {
     }
 }
 
-/// Whether the backward being run keeps gradients differentiable.
-fn tracking(grad: &Tensor) -> bool {
-    grad.track_op() || std::env::var("CANDLE_GRAD_DO_NOT_DETACH").map(|s| !s.is_empty() && s != "0").unwrap_or(false)
-}
+use crate::grad_mode::keeps_graph as tracking;
 
 fn dtype_error<T>(d: DType) -> Result<T> {
     bail!("attention ops: dtype {d:?} is not supported (f32, f64)")
@@ -378,15 +375,9 @@ pub fn spatial_scale(x: &Tensor, a: &Tensor) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::maml::{grads, with_second_order_grads};
-    use crate::rng::SplitMix64;
-    use candle_core::{Device, Var};
-
-    fn random(shape: &[usize], rng: &mut SplitMix64, dtype: DType) -> Tensor {
-        let n: usize = shape.iter().product();
-        let v: Vec<f64> = (0..n).map(|_| 2.0 * rng.next_f64() - 1.0).collect();
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap().to_dtype(dtype).unwrap()
-    }
+    use crate::grad_mode::with_second_order_grads;
+    use crate::test_support::{grads, random, TestRng as SplitMix64};
+    use candle_core::Var;
 
     type Op = fn(&Tensor, &Tensor) -> Tensor;
     /// The shape of an op's second input for x's dims (None: one input).

@@ -10,9 +10,8 @@
 //! parameter its part).
 //!
 //! Its gradients are exact, but they are plain values: their own gradients
-//! are not tracked. [`crate::model::Policy::forward_first_order`] uses it,
-//! first-order MAML and the multi-task baseline call that; second order uses
-//! [`crate::model::Policy::forward`]. CPU, f32 and f64; work is split over the
+//! are not tracked: it is for first-order training (the trainer's first-order
+//! MAML and multi-task baseline); second order composes the per-layer ops. CPU, f32 and f64; work is split over the
 //! images only (the kernels' own reductions are in a fixed order), so results
 //! do not depend on the number of threads.
 
@@ -25,14 +24,20 @@ use rayon::prelude::*;
 
 use crate::conv::{self, Act, Geom, Scratch, Want};
 
-/// The trunk's sizes (see [`crate::config::PolicyConfig`]).
+/// The trunk's sizes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct TrunkSpec {
+    /// Channels of the input images.
+    pub in_channels: usize,
+    /// Output channels of conv1 … conv4.
     pub channels: [usize; 4],
+    /// Kernel sizes of conv1 … conv4 (square).
     pub kernels: [usize; 4],
     /// Width of the Squeeze-and-Excitation bottleneck.
     pub se_hidden: usize,
+    /// Kernel size of the spatial attention conv (square).
     pub attention_kernel: usize,
+    /// The activation after every conv.
     pub act: Act,
 }
 
@@ -45,7 +50,7 @@ impl TrunkSpec {
     fn param_shapes(&self) -> [Vec<usize>; TRUNK_PARAMS] {
         let (c, k, r, ka) = (self.channels, self.kernels, self.se_hidden, self.attention_kernel);
         [
-            vec![c[0], crate::data::CHANNELS, k[0], k[0]],
+            vec![c[0], self.in_channels, k[0], k[0]],
             vec![c[0]],
             vec![r, c[0]],
             vec![r],
@@ -78,8 +83,8 @@ struct Shapes {
 
 impl Shapes {
     fn new(spec: &TrunkSpec, (b, c, h, w): (usize, usize, usize, usize)) -> Result<Self> {
-        if c != crate::data::CHANNELS {
-            bail!("trunk: images have {c} channels, expected {}", crate::data::CHANNELS);
+        if c != spec.in_channels {
+            bail!("trunk: images have {c} channels, expected {}", spec.in_channels);
         }
         let (ch, k) = (spec.channels, spec.kernels);
         let g1 = Geom::new(b, c, (h, w), ch[0], (k[0], k[0]), 2, k[0] / 2)?;

@@ -33,9 +33,13 @@ use rayon::prelude::*;
 /// Activation fused after the bias.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Act {
+    /// None: `y = x`.
     Identity,
+    /// `max(x, 0)`.
     Relu,
+    /// `tanh(x)`.
     Tanh,
+    /// `1 / (1 + e^−x)`.
     Sigmoid,
 }
 
@@ -646,10 +650,7 @@ pub(crate) fn with_data<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> R) 
     Ok(f(slice(c, l, "a tensor")?))
 }
 
-/// Whether the backward being run keeps gradients differentiable.
-fn tracking(grad: &Tensor) -> bool {
-    grad.track_op() || std::env::var("CANDLE_GRAD_DO_NOT_DETACH").map(|s| !s.is_empty() && s != "0").unwrap_or(false)
-}
+use crate::grad_mode::keeps_graph as tracking;
 
 fn apply2(a: &Tensor, b: &Tensor, op: impl CustomOp2 + Send + Sync + 'static, track: bool) -> Result<Tensor> {
     if track {
@@ -928,15 +929,9 @@ pub fn conv2d(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize, padding: usize,
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::maml::{grads, with_second_order_grads};
-    use crate::rng::SplitMix64;
+    use crate::grad_mode::with_second_order_grads;
+    use crate::test_support::{grads, random, TestRng as SplitMix64};
     use candle_core::{Device, Var};
-
-    fn random(shape: &[usize], rng: &mut SplitMix64, dtype: DType) -> Tensor {
-        let n: usize = shape.iter().product();
-        let v: Vec<f64> = (0..n).map(|_| 2.0 * rng.next_f64() - 1.0).collect();
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap().to_dtype(dtype).unwrap()
-    }
 
     /// (batch, channels in, height, width, channels out, kernel h, kernel w, stride, padding)
     type Case = (usize, usize, usize, usize, usize, usize, usize, usize, usize);
