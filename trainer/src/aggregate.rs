@@ -15,9 +15,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::eval::{pct_interval, points_interval, EvalReport, LoopMode};
 use crate::files::write_atomic;
 use crate::interval::{t_interval, Interval};
+use crate::report::{pct_interval, points_interval, EvalReport, LoopMode};
 
 /// One seed's run in an aggregate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -209,7 +209,7 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
     for (i, p) in first.policies.iter().enumerate() {
         let Some(w) = &p.wall else { continue };
         for (s, x) in w.settings.iter().enumerate() {
-            let of = |f: &dyn Fn(&crate::wall::WallSettingScore) -> f64| -> Result<OverSeeds> {
+            let of = |f: &dyn Fn(&crate::report::WallSettingScore) -> f64| -> Result<OverSeeds> {
                 let per_seed = reports
                     .iter()
                     .zip(paths)
@@ -279,7 +279,7 @@ pub fn markdown(a: &SeedAggregate) -> String {
         a.policies.first().map(|p| p.settings.iter().map(|x| x.tolerance.as_str()).collect()).unwrap_or_default();
     let per_seed = |v: &[f64], points: bool| {
         v.iter()
-            .map(|&x| if points { crate::eval::points(x) } else { format!("{:.1}", 100.0 * x) })
+            .map(|&x| if points { crate::report::points(x) } else { format!("{:.1}", 100.0 * x) })
             .collect::<Vec<_>>()
             .join(" / ")
     };

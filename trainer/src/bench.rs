@@ -1,6 +1,6 @@
 //! `trainer bench`: wall-clock and CPU seconds per meta-step of a training
 //! config on synthetic data of its exact shapes, through the same code path as
-//! training ([`crate::train::meta_step`]: sampling, batching, inner loop,
+//! training ([`crate::maml::meta_step`]: sampling, batching, inner loop,
 //! meta-gradient, Adam).
 //!
 //! The synthetic dataset has `2 × meta_batch` train tasks of
@@ -22,10 +22,9 @@ use crate::config::TrainConfig;
 use crate::data::{EpisodeData, FeatureNorm, Frames, Normaliser, TaskData, TrainingData, CHANNELS, LOW_DIM};
 use crate::fk::TensorFk;
 use crate::loss::Loss;
-use crate::maml::{with_second_order_grads, Adam, Learner};
+use crate::maml::{meta_step, with_second_order_grads, Adam, Learner};
 use crate::model::Policy;
 use crate::rng::SplitMix64;
-use crate::train::meta_step;
 
 /// Frames per synthetic episode.
 pub const EPISODE_LEN: usize = 32;

@@ -253,12 +253,6 @@ impl TrainConfig {
         toml::from_str(text).map_err(|e| e.to_string())
     }
 
-    /// The perturbation of training frames, if any.
-    pub fn state_noise(&self) -> Option<crate::data::StateNoise> {
-        (self.state_noise_rad > 0.0 && self.state_noise_fraction > 0.0)
-            .then_some(crate::data::StateNoise { std_rad: self.state_noise_rad, fraction: self.state_noise_fraction })
-    }
-
     /// The evaluation protocol, for messages and reports: the held-out class
     /// and the policy's inputs.
     pub fn protocol(&self) -> String {

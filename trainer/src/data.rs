@@ -27,7 +27,7 @@ use candle_core::{DType, Device, Tensor};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 
-use crate::config::PolicyInputs;
+use crate::config::{PolicyInputs, TrainConfig};
 use crate::files::Temporary;
 use crate::rng::SplitMix64;
 
@@ -874,6 +874,12 @@ pub struct StateNoise {
 }
 
 impl StateNoise {
+    /// The perturbation of training frames that `cfg` asks for, if any.
+    pub fn of(cfg: &TrainConfig) -> Option<Self> {
+        (cfg.state_noise_rad > 0.0 && cfg.state_noise_fraction > 0.0)
+            .then_some(Self { std_rad: cfg.state_noise_rad, fraction: cfg.state_noise_fraction })
+    }
+
     /// The standard deviation of joint `j`'s perturbation: `std_rad`, but at
     /// most the spread of the expert's increments of that joint (a joint the
     /// expert hardly moves, like the IRB 2600's J4 when placing tool-down, is

@@ -25,7 +25,6 @@ use bricklay_schema::meta::Tolerance;
 use bricklay_schema::{DesignClass, Split};
 use candle_core::{DType, Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
-use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{
     check_inputs, checkpoint_paths, last_checkpoint_epoch, load_policy_params, read_checkpoint_meta, CheckpointMeta,
@@ -34,7 +33,7 @@ use crate::config::{Mode, PolicyInputs};
 use crate::data::{Pick, TaskData, TrainingData, CHANNELS, LOW_DIM};
 use crate::files::write_atomic;
 use crate::fk::TensorFk;
-use crate::interval::{task_bootstrap, Interval};
+use crate::interval::task_bootstrap;
 use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::model::Policy;
@@ -42,30 +41,12 @@ use crate::rng::SplitMix64;
 use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, SimWorld, StepInputs};
 use crate::strip::FrameRecorder;
 
+pub use crate::report::{
+    markdown, pct_interval, points, points_interval, CheckpointRef, Distribution, ErrorSummary, EvalReport, LoopMode,
+    PairedDifference, PolicyResult, SettingScore, TaskResult, INTERVAL_METHOD,
+};
+
 const TAG_EVAL: u64 = 0xE7A1;
-
-/// How the rollouts see the world.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum LoopMode {
-    /// Recorded observations; the policy's own joint state (the paper's).
-    OpenLoop,
-    /// The simulator renders what the policy's motion produces, with collisions and physics.
-    ClosedLoop,
-    /// Closed loop, whole walls: each wall built from an empty scene, brick 0 to
-    /// 14, every brick kept where it settled ([`crate::wall`]).
-    Wall,
-}
-
-impl LoopMode {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            LoopMode::OpenLoop => "open-loop",
-            LoopMode::ClosedLoop => "closed-loop",
-            LoopMode::Wall => "wall",
-        }
-    }
-}
 
 /// What to evaluate, on what, into where.
 #[derive(Debug, Clone)]
@@ -97,143 +78,6 @@ pub struct EvalOptions {
     /// Evaluate the expert's replay only (a check of the world; the run's
     /// checkpoint still sets the image size).
     pub expert_only: bool,
-}
-
-/// Summary of a distribution.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Distribution {
-    pub count: usize,
-    pub mean: f64,
-    pub median: f64,
-    pub p90: f64,
-    pub max: f64,
-}
-
-impl Distribution {
-    pub fn of(values: &[f64]) -> Option<Self> {
-        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by(f64::total_cmp);
-        let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-        Some(Self {
-            count: v.len(),
-            mean: v.iter().sum::<f64>() / v.len() as f64,
-            median: q(0.5),
-            p90: q(0.9),
-            max: q(1.0),
-        })
-    }
-}
-
-/// Position and yaw error distributions.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ErrorSummary {
-    pub position_mm: Option<Distribution>,
-    pub yaw_deg: Option<Distribution>,
-}
-
-/// The score at one tolerance setting.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SettingScore {
-    pub tolerance: String,
-    pub position_mm: f64,
-    pub yaw_deg: f64,
-    /// Mean over tasks of the per-task success factor.
-    pub mean_success: f64,
-    /// Its 95 % task-level bootstrap interval ([`crate::interval`]).
-    #[serde(default)]
-    pub interval_95: Option<Interval>,
-    /// Errors of the placements that happened (TCP at release, or the settled brick).
-    pub placement_errors: ErrorSummary,
-    /// How the rollouts ended: (ending, count).
-    pub endings: Vec<(String, usize)>,
-}
-
-/// One task's result for one policy.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TaskResult {
-    pub task_index: u64,
-    pub design_class: String,
-    pub support_episodes: Vec<u64>,
-    /// Success factor (fraction of rollouts placed) per setting, in the tolerances' order.
-    pub success: Vec<f64>,
-    pub rollouts: Vec<RolloutResult>,
-}
-
-/// One policy's results.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PolicyResult {
-    pub name: String,
-    pub description: String,
-    pub settings: Vec<SettingScore>,
-    /// The TCP's closest approach to the target while holding the brick.
-    pub closest_approach: ErrorSummary,
-    /// Closed loop: the TCP's closest approach to the pick pose before the grasp.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub closest_to_pick: Option<ErrorSummary>,
-    pub tasks: Vec<TaskResult>,
-    /// Wall mode: the walls, per setting, and their aggregate ([`crate::wall`]).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub wall: Option<crate::wall::WallSummary>,
-}
-
-/// The difference of two policies' mean success at one setting, on the same
-/// tasks, shots and rollouts.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PairedDifference {
-    /// `policy − versus`.
-    pub policy: String,
-    pub versus: String,
-    pub tolerance: String,
-    pub mean_difference: f64,
-    /// The 95 % task-level bootstrap interval of the mean per-task difference.
-    pub interval_95: Option<Interval>,
-    pub tasks: usize,
-}
-
-/// The checkpoint evaluated.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CheckpointRef {
-    pub epoch: usize,
-    pub mode: Mode,
-    pub seed: u64,
-    pub dataset_content_hash: String,
-    pub inner_steps: usize,
-    pub inner_lr: f64,
-    /// The protocol it was trained under ([`crate::config::TrainConfig::protocol`]).
-    #[serde(default)]
-    pub protocol: String,
-}
-
-/// `eval.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EvalReport {
-    pub format: String,
-    pub format_version: u32,
-    pub mode: LoopMode,
-    pub split: Split,
-    pub shots: usize,
-    pub rollouts: usize,
-    pub seed: u64,
-    pub dataset_content_hash: String,
-    pub dataset_version: String,
-    pub checkpoint: CheckpointRef,
-    pub baseline: Option<CheckpointRef>,
-    pub tolerances: Vec<Tolerance>,
-    /// Closed loop and wall: the tolerance of the pick pose within which the
-    /// gripper closes, the same in every setting ([`crate::rollout::grasp_tolerance`]).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub grasp_tolerance: Option<Tolerance>,
-    /// How the intervals were computed.
-    #[serde(default)]
-    pub interval_method: String,
-    pub policies: Vec<PolicyResult>,
-    /// The first policy (the adapted one) minus each other learnt policy.
-    #[serde(default)]
-    pub paired: Vec<PairedDifference>,
-    pub warnings: Vec<String>,
 }
 
 /// A policy at fixed parameters as a [`Controller`].
@@ -558,10 +402,6 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     Ok(report)
 }
 
-/// What `interval_95` means in a report.
-pub const INTERVAL_METHOD: &str = "95 % task-level percentile bootstrap of the mean over tasks (tasks resampled \
-     with replacement, 2000 resamples, fixed seed); paired differences resample the per-task differences";
-
 /// Refuse a checkpoint trained under another protocol than the caller expects.
 fn check_protocol(opts: &EvalOptions, meta: &CheckpointMeta) -> Result<()> {
     let sidecar = checkpoint_paths(&opts.run, meta.epoch).1;
@@ -686,196 +526,4 @@ fn write_outputs(out: &Path, report: &EvalReport) -> Result<()> {
     write_atomic(&out.join("eval.md"), markdown(report).as_bytes())?;
     crate::plot::eval_plots(out, report).with_context(|| format!("writing the plots in {}", out.display()))?;
     Ok(())
-}
-
-fn pct(v: f64) -> String {
-    format!("{:.1} %", 100.0 * v)
-}
-
-/// A mean with its interval: `81.0 % [72.0, 89.0]`.
-pub fn pct_interval(v: f64, i: &Option<Interval>) -> String {
-    match i {
-        Some(i) => format!("{} [{:.1}, {:.1}]", pct(v), 100.0 * i.low, 100.0 * i.high),
-        None => pct(v),
-    }
-}
-
-/// A difference in points, `+4.0` (never `-0.0`: a zero difference prints as `+0.0`).
-pub fn points(v: f64) -> String {
-    let x = 100.0 * v;
-    format!("{:+.1}", if x.abs() < 0.05 { 0.0 } else { x })
-}
-
-/// A difference in points with its interval: `+4.0 [-2.0, +10.0]`.
-pub fn points_interval(v: f64, i: &Option<Interval>) -> String {
-    let p = points;
-    match i {
-        Some(i) => format!("{} [{}, {}]", p(v), p(i.low), p(i.high)),
-        None => p(v),
-    }
-}
-
-fn dist(d: &Option<Distribution>) -> String {
-    match d {
-        Some(d) => format!("{:.1} / {:.1}", d.median, d.p90),
-        None => "–".into(),
-    }
-}
-
-/// `eval.md`: the tables of a report.
-pub fn markdown(r: &EvalReport) -> String {
-    let mut s = format!(
-        "# Evaluation: {} on the {} partition\n\n\
-         Checkpoint epoch {} ({:?}, seed {}; {}), {} shots, {} rollouts per task, seed {}; dataset {} (content hash {}).\n\n",
-        r.mode.as_str(),
-        r.split,
-        r.checkpoint.epoch,
-        r.checkpoint.mode,
-        r.checkpoint.seed,
-        r.checkpoint.protocol,
-        r.shots,
-        r.rollouts,
-        r.seed,
-        r.dataset_version,
-        &r.dataset_content_hash[..r.dataset_content_hash.len().min(16)]
-    );
-    let head: Vec<String> =
-        r.tolerances.iter().map(|t| format!("{} ({} mm / {}°)", t.name, t.position_mm, t.yaw_deg)).collect();
-    let tasks = r.policies.first().map_or(0, |p| p.tasks.len());
-    s += &format!(
-        "## Success (mean over {tasks} tasks of the fraction of rollouts placed, [95 % interval])\n\n\
-         Intervals: {}.\n\n",
-        r.interval_method
-    );
-    s += &format!("| policy | {} |\n|---|{}\n", head.join(" | "), "---|".repeat(head.len()));
-    for p in &r.policies {
-        let v: Vec<String> = p.settings.iter().map(|x| pct_interval(x.mean_success, &x.interval_95)).collect();
-        s += &format!("| {} | {} |\n", p.name, v.join(" | "));
-    }
-    if !r.paired.is_empty() {
-        s += "\n## Paired differences (points, same tasks, shots and rollouts, [95 % interval])\n\n";
-        s += &format!("| difference | {} |\n|---|{}\n", head.join(" | "), "---|".repeat(head.len()));
-        let mut pairs: Vec<(&str, &str)> = Vec::new();
-        for d in &r.paired {
-            if !pairs.contains(&(d.policy.as_str(), d.versus.as_str())) {
-                pairs.push((&d.policy, &d.versus));
-            }
-        }
-        for (a, b) in pairs {
-            let v: Vec<String> = r
-                .tolerances
-                .iter()
-                .map(|t| {
-                    r.paired
-                        .iter()
-                        .find(|d| d.policy == a && d.versus == b && d.tolerance == t.name)
-                        .map_or("–".into(), |d| points_interval(d.mean_difference, &d.interval_95))
-                })
-                .collect();
-            s += &format!("| {a} − {b} | {} |\n", v.join(" | "));
-        }
-    }
-    s += "\n## Errors (median / 90th percentile)\n\n";
-    s += "Closest approach: the TCP's smallest distance to the target while holding the brick, and its yaw \
-          error there. Placement: at the release (open loop: the TCP; closed loop: the brick at rest), \
-          at the last setting.\n\n";
-    s += "| policy | closest: position mm | closest: yaw ° | placement: position mm | placement: yaw ° |\n\
-          |---|---|---|---|---|\n";
-    for p in &r.policies {
-        let last = p.settings.last();
-        s += &format!(
-            "| {} | {} | {} | {} | {} |\n",
-            p.name,
-            dist(&p.closest_approach.position_mm),
-            dist(&p.closest_approach.yaw_deg),
-            last.map_or("–".into(), |x| dist(&x.placement_errors.position_mm)),
-            last.map_or("–".into(), |x| dist(&x.placement_errors.yaw_deg)),
-        );
-    }
-    if r.policies.iter().any(|p| p.closest_to_pick.is_some()) {
-        s += &match &r.grasp_tolerance {
-            Some(g) => format!(
-                "\nClosed loop, before the grasp: the TCP's closest approach to the pick pose (the gripper closes \
-                 within {} mm / {}° of it, in every setting).\n\n",
-                g.position_mm, g.yaw_deg
-            ),
-            None => "\nClosed loop, before the grasp: the TCP's closest approach to the pick pose.\n\n".into(),
-        };
-        s += "| policy | to pick: position mm | to pick: yaw ° |\n|---|---|---|\n";
-        for p in &r.policies {
-            let (pos, yaw) = p
-                .closest_to_pick
-                .as_ref()
-                .map_or(("–".into(), "–".into()), |c| (dist(&c.position_mm), dist(&c.yaw_deg)));
-            s += &format!("| {} | {pos} | {yaw} |\n", p.name);
-        }
-        if let (Some(first), Some(grasp)) = (r.tolerances.first(), &r.grasp_tolerance) {
-            s += &format!(
-                "\nRollouts that never grasped at the {} setting, by what their closest approach to the pick \
-                 missed ({} mm / {}°):\n\n| policy | never grasped | position only | yaw only | both |\n\
-                 |---|---|---|---|---|\n",
-                first.name, grasp.position_mm, grasp.yaw_deg
-            );
-            for p in &r.policies {
-                let missed: Vec<(bool, bool)> = p
-                    .tasks
-                    .iter()
-                    .flat_map(|t| &t.rollouts)
-                    .filter(|o| o.settings.first().is_some_and(|x| x.ending == crate::rollout::Ending::NotGrasped))
-                    .filter_map(|o| o.closest_to_pick)
-                    .map(|c| (c.position_mm > grasp.position_mm, c.yaw_deg > grasp.yaw_deg))
-                    .collect();
-                let n = |want: (bool, bool)| missed.iter().filter(|&&m| m == want).count();
-                s += &format!(
-                    "| {} | {} | {} | {} | {} |\n",
-                    p.name,
-                    missed.len(),
-                    n((true, false)),
-                    n((false, true)),
-                    n((true, true))
-                );
-            }
-        }
-    }
-    s += "\n## How rollouts ended\n\nLater than the expert: placements at a frame after the recorded expert's \
-          release frame.\n\n| policy | setting | endings | later than the expert |\n|---|---|---|---|\n";
-    for p in &r.policies {
-        for (i, x) in p.settings.iter().enumerate() {
-            let e: Vec<String> = x.endings.iter().map(|(k, n)| format!("{k} {n}")).collect();
-            let late = p
-                .tasks
-                .iter()
-                .flat_map(|t| &t.rollouts)
-                .filter(|o| {
-                    let placed = o.settings.get(i).filter(|s| s.success).and_then(|s| s.frame);
-                    matches!((placed, o.expert_release_frame), (Some(f), Some(x)) if f > x)
-                })
-                .count();
-            s += &format!("| {} | {} | {} | {late} |\n", p.name, x.tolerance, e.join(", "));
-        }
-    }
-    if let Some(p) = r.policies.first() {
-        s += &format!(
-            "\n## Per task ({})\n\n| task | class | {} |\n|---|---|{}\n",
-            p.name,
-            r.tolerances.iter().map(|t| t.name.as_str()).collect::<Vec<_>>().join(" | "),
-            "---|".repeat(r.tolerances.len())
-        );
-        for t in &p.tasks {
-            let v: Vec<String> = t.success.iter().map(|&x| pct(x)).collect();
-            s += &format!("| {} | {} | {} |\n", t.task_index, t.design_class, v.join(" | "));
-        }
-    }
-    s += &crate::wall::markdown(r);
-    s += "\nPlots: `eval-success.png` (per test task, one panel per setting: each rollout's success as a marker \
-          and the task's success rate as a curve, one colour per policy) and `eval-errors.png` (histograms of the closest-approach \
-          position and yaw errors, tolerances as vertical lines).\n";
-    if r.mode == LoopMode::ClosedLoop {
-        s += "\nFrames: `frames.md` (the first rollout of the first task at the first setting, each policy's \
-              rendered frames beside the recorded trial's).\n";
-    }
-    for w in &r.warnings {
-        s += &format!("\n> {w}\n");
-    }
-    s
 }

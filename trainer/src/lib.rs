@@ -18,8 +18,9 @@
 //!   multi-task BC baseline.
 //! * [`rollout`]: open-loop and closed-loop rollouts with the gripper
 //!   activation rule and the tolerance settings.
-//! * [`eval`]: adaptation on held-out tasks, the baselines, scores,
+//! * [`eval`]: adaptation on held-out tasks, the baselines, scores; writes
 //!   `eval.json`, `eval.md` and plots.
+//! * [`report`]: the evaluation report's types (`eval.json`) and markdown (`eval.md`).
 //! * [`strip`]: frame strips of one closed-loop rollout per policy beside the
 //!   recorded trial (`frames-*.png`, `frames.md`).
 //! * [`html`]: a markdown report as one self-contained HTML page (`trainer html`).
@@ -70,6 +71,7 @@ pub mod loss;
 pub mod maml;
 pub mod model;
 pub mod plot;
+pub mod report;
 pub mod rng;
 pub mod rollout;
 pub mod runtime;
@@ -82,7 +84,8 @@ pub mod wall;
 pub use checkpoint::{CheckpointMeta, EpochMetrics};
 pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
 pub use data::TrainingData;
-pub use eval::{evaluate, EvalOptions, EvalReport, LoopMode};
+pub use eval::{evaluate, EvalOptions};
 pub use model::Policy;
+pub use report::{EvalReport, LoopMode};
 pub use train::{train, train_with_data, TrainOptions, TrainSummary};
 pub use tune::{tune, SearchSpace, TrialParams, TrialResult, TuneOptions, TuneSummary};

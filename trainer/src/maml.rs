@@ -16,13 +16,14 @@
 //! (`‖θ' − θ‖ ≤ α·max_grad_norm`), so first-order MAML cannot drift into
 //! initialisations that are bad in themselves and good only one large step away.
 
-use candle_core::{Result, Tensor, Var};
+use candle_core::{DType, Device, Result, Tensor, Var};
 use rayon::prelude::*;
 
 use crate::config::{Mode, TrainConfig};
-use crate::data::Batch;
+use crate::data::{Batch, StateNoise, TaskData, TrainingData};
 use crate::loss::Loss;
 use crate::model::Policy;
+use crate::rng::SplitMix64;
 
 /// Gradients of `loss` with respect to each of `params` (zeros where it does
 /// not depend on one).
@@ -249,16 +250,48 @@ impl Adam {
     }
 }
 
+/// One meta-step (one Adam update) on `tasks`: samples each task's support and
+/// query frames from `rng` (in task order), computes the meta-gradient
+/// ([`Learner::meta_gradient`]), clips it to `cfg.max_grad_norm` and updates
+/// `vars`. Returns the tasks' losses and the meta-gradient's norm before clipping.
+#[allow(clippy::too_many_arguments)]
+pub fn meta_step(
+    learner: &Learner,
+    cfg: &TrainConfig,
+    data: &TrainingData,
+    tasks: &[&TaskData],
+    vars: &mut [Var],
+    adam: &mut Adam,
+    rng: &mut SplitMix64,
+    device: &Device,
+) -> Result<(Vec<TaskLosses>, f64)> {
+    let batches = tasks
+        .iter()
+        .map(|t| {
+            let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, rng);
+            let noise = StateNoise::of(cfg);
+            let mut batch =
+                |picks: &[_]| data.batch_with(picks, noise.as_ref().map(|n| (n, &mut *rng)), DType::F32, device);
+            Ok((batch(&s)?, batch(&q)?))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let params: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+    let (total, losses) = learner.meta_gradient(cfg.mode, &params, &batches)?;
+    let (total, norm) = clip_global_norm(total, cfg.max_grad_norm)?;
+    adam.update(vars, &total)?;
+    Ok((losses, norm))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
     use crate::config::{Activation, PolicyConfig};
     use crate::data::{FeatureNorm, CHANNELS, LOW_DIM};
     use crate::fk::TensorFk;
     use crate::rng::SplitMix64;
     use bricklay_schema::robot::RobotDescription;
     use candle_core::DType;
+    use candle_core::Device;
 
     fn random(shape: &[usize], scale: f64, rng: &mut SplitMix64) -> Tensor {
         let n: usize = shape.iter().product();

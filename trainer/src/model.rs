@@ -261,7 +261,6 @@ impl Policy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::maml::grads;
     use crate::rng::SplitMix64;
     use candle_core::Var;
 
@@ -295,7 +294,9 @@ mod tests {
                     _ => policy.forward_with(&ts, &images, &low, path == 1),
                 }
                 .unwrap();
-                let g = grads(&(&y * &r).unwrap().sum_all().unwrap(), &ts).unwrap();
+                let store = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+                let g: Vec<Tensor> =
+                    ts.iter().map(|t| store.get(t).expect("every parameter has a gradient").clone()).collect();
                 (y, g)
             };
             let diff = |a: &Tensor, b: &Tensor| -> f64 {

@@ -15,7 +15,7 @@ use std::path::Path;
 
 use bricklay_charts::{ChartError, Figure, Panel, Series};
 
-use crate::eval::EvalReport;
+use crate::report::EvalReport;
 
 /// Log scale when the finite positive values span more than this factor.
 const LOG_SPAN: f64 = 20.0;

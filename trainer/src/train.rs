@@ -27,7 +27,7 @@ use crate::data::{TaskData, TrainingData};
 use crate::files::write_atomic;
 use crate::fk::TensorFk;
 use crate::loss::Loss;
-use crate::maml::{clip_global_norm, with_second_order_grads, Adam, Learner, TaskLosses};
+use crate::maml::{meta_step, with_second_order_grads, Adam, Learner, TaskLosses};
 use crate::model::Policy;
 use crate::rng::SplitMix64;
 use crate::stop::{Diverged, Interrupted};
@@ -159,38 +159,6 @@ fn mean(v: &[f32]) -> f32 {
     } else {
         (v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64) as f32
     }
-}
-
-/// One meta-step (one Adam update) on `tasks`: samples each task's support and
-/// query frames from `rng` (in task order), computes the meta-gradient
-/// ([`Learner::meta_gradient`]), clips it to `cfg.max_grad_norm` and updates
-/// `vars`. Returns the tasks' losses and the meta-gradient's norm before clipping.
-#[allow(clippy::too_many_arguments)]
-pub fn meta_step(
-    learner: &Learner,
-    cfg: &TrainConfig,
-    data: &TrainingData,
-    tasks: &[&TaskData],
-    vars: &mut [Var],
-    adam: &mut Adam,
-    rng: &mut SplitMix64,
-    device: &Device,
-) -> Result<(Vec<TaskLosses>, f64)> {
-    let batches = tasks
-        .iter()
-        .map(|t| {
-            let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, rng);
-            let noise = cfg.state_noise();
-            let mut batch =
-                |picks: &[_]| data.batch_with(picks, noise.as_ref().map(|n| (n, &mut *rng)), DType::F32, device);
-            Ok((batch(&s)?, batch(&q)?))
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let params: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
-    let (total, losses) = learner.meta_gradient(cfg.mode, &params, &batches)?;
-    let (total, norm) = clip_global_norm(total, cfg.max_grad_norm)?;
-    adam.update(vars, &total)?;
-    Ok((losses, norm))
 }
 
 /// The config, seed and checkpoint a run starts from: `opts.config` and

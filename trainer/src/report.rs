@@ -1,0 +1,585 @@
+//! The evaluation report: what `eval.json` holds (a [`EvalReport`] of
+//! [`PolicyResult`]s, each with its per-task results, scores per setting and,
+//! in wall mode, its [`WallSummary`]), and `eval.md`, its markdown
+//! ([`markdown`]).
+//!
+//! The types are data only: [`crate::eval`] fills them, [`crate::wall`] adds the
+//! walls, [`crate::plot`] draws them and [`crate::aggregate`] combines several;
+//! none of those is needed to read a report.
+
+use bricklay_schema::meta::Tolerance;
+use bricklay_schema::Split;
+use serde::{Deserialize, Serialize};
+
+use crate::config::Mode;
+use crate::interval::Interval;
+use crate::rollout::{Ending, PoseError, RolloutResult};
+
+/// How the rollouts see the world.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoopMode {
+    /// Recorded observations; the policy's own joint state (the paper's).
+    OpenLoop,
+    /// The simulator renders what the policy's motion produces, with collisions and physics.
+    ClosedLoop,
+    /// Closed loop, whole walls: each wall built from an empty scene, brick 0 to
+    /// 14, every brick kept where it settled ([`crate::wall`]).
+    Wall,
+}
+
+impl LoopMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LoopMode::OpenLoop => "open-loop",
+            LoopMode::ClosedLoop => "closed-loop",
+            LoopMode::Wall => "wall",
+        }
+    }
+}
+
+/// Summary of a distribution.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Distribution {
+    pub count: usize,
+    pub mean: f64,
+    pub median: f64,
+    pub p90: f64,
+    pub max: f64,
+}
+
+impl Distribution {
+    pub fn of(values: &[f64]) -> Option<Self> {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        Some(Self {
+            count: v.len(),
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+            median: q(0.5),
+            p90: q(0.9),
+            max: q(1.0),
+        })
+    }
+}
+
+/// Position and yaw error distributions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorSummary {
+    pub position_mm: Option<Distribution>,
+    pub yaw_deg: Option<Distribution>,
+}
+
+/// The score at one tolerance setting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SettingScore {
+    pub tolerance: String,
+    pub position_mm: f64,
+    pub yaw_deg: f64,
+    /// Mean over tasks of the per-task success factor.
+    pub mean_success: f64,
+    /// Its 95 % task-level bootstrap interval ([`crate::interval`]).
+    #[serde(default)]
+    pub interval_95: Option<Interval>,
+    /// Errors of the placements that happened (TCP at release, or the settled brick).
+    pub placement_errors: ErrorSummary,
+    /// How the rollouts ended: (ending, count).
+    pub endings: Vec<(String, usize)>,
+}
+
+/// One task's result for one policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskResult {
+    pub task_index: u64,
+    pub design_class: String,
+    pub support_episodes: Vec<u64>,
+    /// Success factor (fraction of rollouts placed) per setting, in the tolerances' order.
+    pub success: Vec<f64>,
+    pub rollouts: Vec<RolloutResult>,
+}
+
+/// One policy's results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyResult {
+    pub name: String,
+    pub description: String,
+    pub settings: Vec<SettingScore>,
+    /// The TCP's closest approach to the target while holding the brick.
+    pub closest_approach: ErrorSummary,
+    /// Closed loop: the TCP's closest approach to the pick pose before the grasp.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closest_to_pick: Option<ErrorSummary>,
+    pub tasks: Vec<TaskResult>,
+    /// Wall mode: the walls, per setting, and their aggregate ([`crate::wall`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall: Option<WallSummary>,
+}
+
+/// The difference of two policies' mean success at one setting, on the same
+/// tasks, shots and rollouts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PairedDifference {
+    /// `policy − versus`.
+    pub policy: String,
+    pub versus: String,
+    pub tolerance: String,
+    pub mean_difference: f64,
+    /// The 95 % task-level bootstrap interval of the mean per-task difference.
+    pub interval_95: Option<Interval>,
+    pub tasks: usize,
+}
+
+/// The checkpoint evaluated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointRef {
+    pub epoch: usize,
+    pub mode: Mode,
+    pub seed: u64,
+    pub dataset_content_hash: String,
+    pub inner_steps: usize,
+    pub inner_lr: f64,
+    /// The protocol it was trained under ([`crate::config::TrainConfig::protocol`]).
+    #[serde(default)]
+    pub protocol: String,
+}
+
+/// `eval.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub format: String,
+    pub format_version: u32,
+    pub mode: LoopMode,
+    pub split: Split,
+    pub shots: usize,
+    pub rollouts: usize,
+    pub seed: u64,
+    pub dataset_content_hash: String,
+    pub dataset_version: String,
+    pub checkpoint: CheckpointRef,
+    pub baseline: Option<CheckpointRef>,
+    pub tolerances: Vec<Tolerance>,
+    /// Closed loop and wall: the tolerance of the pick pose within which the
+    /// gripper closes, the same in every setting ([`crate::rollout::grasp_tolerance`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp_tolerance: Option<Tolerance>,
+    /// How the intervals were computed.
+    #[serde(default)]
+    pub interval_method: String,
+    pub policies: Vec<PolicyResult>,
+    /// The first policy (the adapted one) minus each other learnt policy.
+    #[serde(default)]
+    pub paired: Vec<PairedDifference>,
+    pub warnings: Vec<String>,
+}
+
+/// What `interval_95` means in a report.
+pub const INTERVAL_METHOD: &str = "95 % task-level percentile bootstrap of the mean over tasks (tasks resampled \
+     with replacement, 2000 resamples, fixed seed); paired differences resample the per-task differences";
+
+fn pct(v: f64) -> String {
+    format!("{:.1} %", 100.0 * v)
+}
+
+/// A mean with its interval: `81.0 % [72.0, 89.0]`.
+pub fn pct_interval(v: f64, i: &Option<Interval>) -> String {
+    match i {
+        Some(i) => format!("{} [{:.1}, {:.1}]", pct(v), 100.0 * i.low, 100.0 * i.high),
+        None => pct(v),
+    }
+}
+
+/// A difference in points, `+4.0` (never `-0.0`: a zero difference prints as `+0.0`).
+pub fn points(v: f64) -> String {
+    let x = 100.0 * v;
+    format!("{:+.1}", if x.abs() < 0.05 { 0.0 } else { x })
+}
+
+/// A difference in points with its interval: `+4.0 [-2.0, +10.0]`.
+pub fn points_interval(v: f64, i: &Option<Interval>) -> String {
+    let p = points;
+    match i {
+        Some(i) => format!("{} [{}, {}]", p(v), p(i.low), p(i.high)),
+        None => p(v),
+    }
+}
+
+fn dist(d: &Option<Distribution>) -> String {
+    match d {
+        Some(d) => format!("{:.1} / {:.1}", d.median, d.p90),
+        None => "–".into(),
+    }
+}
+
+/// `eval.md`: the tables of a report.
+pub fn markdown(r: &EvalReport) -> String {
+    let mut s = format!(
+        "# Evaluation: {} on the {} partition\n\n\
+         Checkpoint epoch {} ({:?}, seed {}; {}), {} shots, {} rollouts per task, seed {}; dataset {} (content hash {}).\n\n",
+        r.mode.as_str(),
+        r.split,
+        r.checkpoint.epoch,
+        r.checkpoint.mode,
+        r.checkpoint.seed,
+        r.checkpoint.protocol,
+        r.shots,
+        r.rollouts,
+        r.seed,
+        r.dataset_version,
+        &r.dataset_content_hash[..r.dataset_content_hash.len().min(16)]
+    );
+    let head: Vec<String> =
+        r.tolerances.iter().map(|t| format!("{} ({} mm / {}°)", t.name, t.position_mm, t.yaw_deg)).collect();
+    let tasks = r.policies.first().map_or(0, |p| p.tasks.len());
+    s += &format!(
+        "## Success (mean over {tasks} tasks of the fraction of rollouts placed, [95 % interval])\n\n\
+         Intervals: {}.\n\n",
+        r.interval_method
+    );
+    s += &format!("| policy | {} |\n|---|{}\n", head.join(" | "), "---|".repeat(head.len()));
+    for p in &r.policies {
+        let v: Vec<String> = p.settings.iter().map(|x| pct_interval(x.mean_success, &x.interval_95)).collect();
+        s += &format!("| {} | {} |\n", p.name, v.join(" | "));
+    }
+    if !r.paired.is_empty() {
+        s += "\n## Paired differences (points, same tasks, shots and rollouts, [95 % interval])\n\n";
+        s += &format!("| difference | {} |\n|---|{}\n", head.join(" | "), "---|".repeat(head.len()));
+        let mut pairs: Vec<(&str, &str)> = Vec::new();
+        for d in &r.paired {
+            if !pairs.contains(&(d.policy.as_str(), d.versus.as_str())) {
+                pairs.push((&d.policy, &d.versus));
+            }
+        }
+        for (a, b) in pairs {
+            let v: Vec<String> = r
+                .tolerances
+                .iter()
+                .map(|t| {
+                    r.paired
+                        .iter()
+                        .find(|d| d.policy == a && d.versus == b && d.tolerance == t.name)
+                        .map_or("–".into(), |d| points_interval(d.mean_difference, &d.interval_95))
+                })
+                .collect();
+            s += &format!("| {a} − {b} | {} |\n", v.join(" | "));
+        }
+    }
+    s += "\n## Errors (median / 90th percentile)\n\n";
+    s += "Closest approach: the TCP's smallest distance to the target while holding the brick, and its yaw \
+          error there. Placement: at the release (open loop: the TCP; closed loop: the brick at rest), \
+          at the last setting.\n\n";
+    s += "| policy | closest: position mm | closest: yaw ° | placement: position mm | placement: yaw ° |\n\
+          |---|---|---|---|---|\n";
+    for p in &r.policies {
+        let last = p.settings.last();
+        s += &format!(
+            "| {} | {} | {} | {} | {} |\n",
+            p.name,
+            dist(&p.closest_approach.position_mm),
+            dist(&p.closest_approach.yaw_deg),
+            last.map_or("–".into(), |x| dist(&x.placement_errors.position_mm)),
+            last.map_or("–".into(), |x| dist(&x.placement_errors.yaw_deg)),
+        );
+    }
+    if r.policies.iter().any(|p| p.closest_to_pick.is_some()) {
+        s += &match &r.grasp_tolerance {
+            Some(g) => format!(
+                "\nClosed loop, before the grasp: the TCP's closest approach to the pick pose (the gripper closes \
+                 within {} mm / {}° of it, in every setting).\n\n",
+                g.position_mm, g.yaw_deg
+            ),
+            None => "\nClosed loop, before the grasp: the TCP's closest approach to the pick pose.\n\n".into(),
+        };
+        s += "| policy | to pick: position mm | to pick: yaw ° |\n|---|---|---|\n";
+        for p in &r.policies {
+            let (pos, yaw) = p
+                .closest_to_pick
+                .as_ref()
+                .map_or(("–".into(), "–".into()), |c| (dist(&c.position_mm), dist(&c.yaw_deg)));
+            s += &format!("| {} | {pos} | {yaw} |\n", p.name);
+        }
+        if let (Some(first), Some(grasp)) = (r.tolerances.first(), &r.grasp_tolerance) {
+            s += &format!(
+                "\nRollouts that never grasped at the {} setting, by what their closest approach to the pick \
+                 missed ({} mm / {}°):\n\n| policy | never grasped | position only | yaw only | both |\n\
+                 |---|---|---|---|---|\n",
+                first.name, grasp.position_mm, grasp.yaw_deg
+            );
+            for p in &r.policies {
+                let missed: Vec<(bool, bool)> = p
+                    .tasks
+                    .iter()
+                    .flat_map(|t| &t.rollouts)
+                    .filter(|o| o.settings.first().is_some_and(|x| x.ending == crate::rollout::Ending::NotGrasped))
+                    .filter_map(|o| o.closest_to_pick)
+                    .map(|c| (c.position_mm > grasp.position_mm, c.yaw_deg > grasp.yaw_deg))
+                    .collect();
+                let n = |want: (bool, bool)| missed.iter().filter(|&&m| m == want).count();
+                s += &format!(
+                    "| {} | {} | {} | {} | {} |\n",
+                    p.name,
+                    missed.len(),
+                    n((true, false)),
+                    n((false, true)),
+                    n((true, true))
+                );
+            }
+        }
+    }
+    s += "\n## How rollouts ended\n\nLater than the expert: placements at a frame after the recorded expert's \
+          release frame.\n\n| policy | setting | endings | later than the expert |\n|---|---|---|---|\n";
+    for p in &r.policies {
+        for (i, x) in p.settings.iter().enumerate() {
+            let e: Vec<String> = x.endings.iter().map(|(k, n)| format!("{k} {n}")).collect();
+            let late = p
+                .tasks
+                .iter()
+                .flat_map(|t| &t.rollouts)
+                .filter(|o| {
+                    let placed = o.settings.get(i).filter(|s| s.success).and_then(|s| s.frame);
+                    matches!((placed, o.expert_release_frame), (Some(f), Some(x)) if f > x)
+                })
+                .count();
+            s += &format!("| {} | {} | {} | {late} |\n", p.name, x.tolerance, e.join(", "));
+        }
+    }
+    if let Some(p) = r.policies.first() {
+        s += &format!(
+            "\n## Per task ({})\n\n| task | class | {} |\n|---|---|{}\n",
+            p.name,
+            r.tolerances.iter().map(|t| t.name.as_str()).collect::<Vec<_>>().join(" | "),
+            "---|".repeat(r.tolerances.len())
+        );
+        for t in &p.tasks {
+            let v: Vec<String> = t.success.iter().map(|&x| pct(x)).collect();
+            s += &format!("| {} | {} | {} |\n", t.task_index, t.design_class, v.join(" | "));
+        }
+    }
+    s += &wall_markdown(r);
+    s += "\nPlots: `eval-success.png` (per test task, one panel per setting: each rollout's success as a marker \
+          and the task's success rate as a curve, one colour per policy) and `eval-errors.png` (histograms of the closest-approach \
+          position and yaw errors, tolerances as vertical lines).\n";
+    if r.mode == LoopMode::ClosedLoop {
+        s += "\nFrames: `frames.md` (the first rollout of the first task at the first setting, each policy's \
+              rendered frames beside the recorded trial's).\n";
+    }
+    for w in &r.warnings {
+        s += &format!("\n> {w}\n");
+    }
+    s
+}
+
+/// Why a brick is not placed in a finished wall (the first that applies).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Fault {
+    /// Never within tolerance of the pick pose.
+    NotGrasped,
+    /// Hit something; the brick is not in the world.
+    Collision,
+    /// Never within tolerance of the target; the brick is not in the world.
+    NoRelease,
+    /// The release could not be simulated; the brick is not in the world.
+    PhysicsFailed,
+    /// Came to rest outside the tolerance of its design pose.
+    Misplaced,
+    /// Did not come to rest, or came to rest tilted (it fell).
+    Fell,
+    /// A later release moved it by the stability thresholds or more.
+    Moved,
+    /// Placed, then pushed (less than the thresholds) out of tolerance.
+    OutOfTolerance,
+    /// Not attempted: the build stopped after an earlier fault.
+    Skipped,
+}
+
+impl Fault {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Fault::NotGrasped => "not-grasped",
+            Fault::Collision => "collision",
+            Fault::NoRelease => "no-release",
+            Fault::PhysicsFailed => "physics-failed",
+            Fault::Misplaced => "misplaced",
+            Fault::Fell => "fell",
+            Fault::Moved => "moved",
+            Fault::OutOfTolerance => "out-of-tolerance",
+            Fault::Skipped => "skipped",
+        }
+    }
+}
+
+/// One brick of a wall at one setting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallBrick {
+    pub brick_index: usize,
+    /// The trial whose start and inputs the rollout used.
+    pub episode_index: u64,
+    /// How its rollout ended (at the release: placed within tolerance or not).
+    pub ending: Ending,
+    /// The step of the release or the collision.
+    pub frame: Option<usize>,
+    /// What was hit, or why the physics failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact: Option<String>,
+    /// Released: its own settle came to rest, touching something, level.
+    pub came_to_rest: Option<bool>,
+    /// Released: the largest displacement its release caused to a brick
+    /// already in the world (mm).
+    pub pushed_mm: Option<f64>,
+    /// In the world: its deviation from the design pose at the end of the build.
+    pub final_error: Option<PoseError>,
+    /// In the world: how far later releases moved its centre since it settled (mm) …
+    pub moved_mm: Option<f64>,
+    /// … and turned it (deg).
+    pub moved_yaw_deg: Option<f64>,
+    pub fault: Option<Fault>,
+}
+
+/// One wall at one setting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallSetting {
+    pub tolerance: String,
+    /// Bricks in the world at the end within the setting's tolerance of their design poses.
+    pub placed: usize,
+    /// All bricks placed and the wall standing.
+    pub complete: bool,
+    /// Every brick in the world came to rest and none was moved by a later one.
+    pub stands: bool,
+    /// The largest final deviations of the bricks in the world (mm, deg).
+    pub worst_position_mm: Option<f64>,
+    pub worst_yaw_deg: Option<f64>,
+    /// With `stop_on_failure`: the brick after which the build stopped.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopped_after: Option<usize>,
+    pub bricks: Vec<WallBrick>,
+}
+
+/// One task's walls (one per setting) for one policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallTask {
+    pub task_index: u64,
+    pub design_class: String,
+    pub settings: Vec<WallSetting>,
+}
+
+/// A policy's walls at one setting, aggregated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallSettingScore {
+    pub tolerance: String,
+    pub walls: usize,
+    pub walls_completed: usize,
+    /// 95 % interval of the fraction of walls completed (a bootstrap over the
+    /// walls, as [`crate::interval::task_bootstrap`]: one wall per task).
+    #[serde(default)]
+    pub walls_completed_interval_95: Option<Interval>,
+    pub walls_standing: usize,
+    /// Bricks placed over all walls, of `bricks` (15 per wall).
+    pub bricks_placed: usize,
+    pub bricks: usize,
+    /// 95 % interval of the fraction of bricks placed (the same bootstrap over
+    /// walls of each wall's placed / 15).
+    #[serde(default)]
+    pub bricks_placed_interval_95: Option<Interval>,
+    /// Final deviations of every brick in the world at the end, over all walls.
+    pub final_position_mm: Option<Distribution>,
+    pub final_yaw_deg: Option<Distribution>,
+    /// (fault, bricks), sorted by fault.
+    pub faults: Vec<(String, usize)>,
+}
+
+/// A policy's whole-wall results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallSummary {
+    pub stop_on_failure: bool,
+    /// One per setting, in the tolerances' order.
+    pub settings: Vec<WallSettingScore>,
+    pub walls: Vec<WallTask>,
+}
+
+fn interval_pct(i: &Option<Interval>) -> String {
+    i.map_or("–".into(), |i| format!("{:.0}–{:.0} %", 100.0 * i.low, 100.0 * i.high))
+}
+
+fn quantiles(d: &Option<Distribution>) -> String {
+    match d {
+        Some(d) => format!("{:.1} / {:.1} / {:.1}", d.median, d.p90, d.max),
+        None => "–".into(),
+    }
+}
+
+/// The `eval.md` section of a wall-mode report (empty for other modes).
+pub fn wall_markdown(r: &EvalReport) -> String {
+    let with: Vec<(&str, &WallSummary)> =
+        r.policies.iter().filter_map(|p| p.wall.as_ref().map(|w| (p.name.as_str(), w))).collect();
+    if with.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from(
+        "\n## Whole walls\n\nEach wall built from an empty scene, brick 0 to 14, one wall per setting; every \
+         brick stays where physics settled it (the bricks already in the world dynamic). Placed: in the world \
+         at the end within the setting's tolerance of its design pose. Standing: every brick came to rest \
+         (level within 2°) and none was moved by a later one by 5 mm, 1° or 2° of tilt or more. Complete: all \
+         15 placed and standing. Deviation: of every brick in the world at the end from its design pose \
+         (median / p90 / max). In brackets: 95 % intervals of the fractions of walls completed and of bricks \
+         placed (bootstrap over walls, 2000 resamples, fixed seed).\n\n",
+    );
+    if with.iter().any(|(_, w)| w.stop_on_failure) {
+        s += "The builds stopped after a setting's first faulty brick (`--stop-on-failure`).\n\n";
+    }
+    s += "| policy | setting | walls complete | standing | bricks placed | deviation mm | deviation ° | faults |\n\
+          |---|---|---|---|---|---|---|---|\n";
+    for (name, w) in &with {
+        for x in &w.settings {
+            let faults: Vec<String> = x.faults.iter().map(|(k, n)| format!("{k} {n}")).collect();
+            s += &format!(
+                "| {name} | {} | {} / {} [{}] | {} | {} / {} [{}] | {} | {} | {} |\n",
+                x.tolerance,
+                x.walls_completed,
+                x.walls,
+                interval_pct(&x.walls_completed_interval_95),
+                x.walls_standing,
+                x.bricks_placed,
+                x.bricks,
+                interval_pct(&x.bricks_placed_interval_95),
+                quantiles(&x.final_position_mm),
+                quantiles(&x.final_yaw_deg),
+                if faults.is_empty() { "–".into() } else { faults.join(", ") }
+            );
+        }
+    }
+    let names: Vec<&str> = r.tolerances.iter().map(|t| t.name.as_str()).collect();
+    s += &format!(
+        "\nPer wall: bricks placed of 15, complete (✓) or not standing (fallen), worst deviation mm / °, and \
+         the first faulty brick.\n\n| policy | task | class | {} |\n|---|---|---|{}\n",
+        names.join(" | "),
+        "---|".repeat(names.len())
+    );
+    for (name, w) in &with {
+        for t in &w.walls {
+            let cells: Vec<String> = t
+                .settings
+                .iter()
+                .map(|x| {
+                    let mut c = format!("{}/{}", x.placed, x.bricks.len());
+                    if x.complete {
+                        c += " ✓";
+                    } else if !x.stands {
+                        c += " fallen";
+                    }
+                    if let (Some(p), Some(y)) = (x.worst_position_mm, x.worst_yaw_deg) {
+                        c += &format!(", {p:.1} mm / {y:.1}°");
+                    }
+                    if let Some(b) = x.bricks.iter().find(|b| b.fault.is_some()) {
+                        c += &format!(", brick {} {}", b.brick_index, b.fault.map_or("", Fault::as_str));
+                    }
+                    c
+                })
+                .collect();
+            s += &format!("| {name} | {} | {} | {} |\n", t.task_index, t.design_class, cells.join(" | "));
+        }
+    }
+    s
+}
