@@ -195,14 +195,9 @@ pub enum ChartError {
     /// plotters refused the figure (the message names what).
     #[error("drawing the chart: {0}")]
     Draw(String),
-    /// A file could not be written.
-    #[error("{path}: cannot be written: {source}")]
-    Write {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
+    /// A file could not be written (the error names it).
+    #[error(transparent)]
+    Write(#[from] bricklay_schema::SchemaError),
 }
 
 const TITLE_PX: u32 = 34;
@@ -249,8 +244,8 @@ impl Figure {
     pub fn write(&self, png: &Path) -> Result<[PathBuf; 2], ChartError> {
         let drawn = self.render()?;
         let svg = png.with_extension("svg");
-        write_atomic(png, &drawn.png)?;
-        write_atomic(&svg, drawn.svg.as_bytes())?;
+        bricklay_schema::files::write_atomic(png, &drawn.png)?;
+        bricklay_schema::files::write_atomic(&svg, drawn.svg.as_bytes())?;
         Ok([png.to_path_buf(), svg])
     }
 
@@ -264,16 +259,6 @@ impl Figure {
         }
         Ok(())
     }
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ChartError> {
-    let tmp = bricklay_schema::paths::temporary(path);
-    let err = |source| ChartError::Write { path: path.to_path_buf(), source };
-    std::fs::write(&tmp, bytes).map_err(err)?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        err(e)
-    })
 }
 
 fn draw_error<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> ChartError {

@@ -581,12 +581,9 @@ fn complete_report(config: &GenerationConfig, opts: &RunOptions) -> Result<RunRe
 
 /// Write a run report atomically.
 pub fn write_report(path: &Path, report: &RunReport) -> Result<()> {
-    let tmp = bricklay_schema::paths::temporary(path);
     let mut text = serde_json::to_string_pretty(report)?;
     text.push('\n');
-    std::fs::write(&tmp, text).with_context(|| format!("{}: cannot be written", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot be written", path.display()))?;
-    Ok(())
+    Ok(bricklay_schema::files::write_atomic(path, text)?)
 }
 
 /// The default run report path: beside the dataset folder, `<name>.run.json`.

@@ -25,11 +25,10 @@ fn save_png(path: &Path, r: &Renderer, width: u32, height: u32, scale: u32) -> R
         let i = ((y / scale) * width + x / scale) as usize * 3;
         image::Rgb([r.rgb()[i], r.rgb()[i + 1], r.rgb()[i + 2]])
     });
-    let tmp = bricklay_schema::paths::temporary(path);
-    img.save_with_format(&tmp, image::ImageFormat::Png)
-        .with_context(|| format!("{}: cannot be written", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot be written", path.display()))?;
-    Ok(())
+    let tmp = bricklay_schema::files::Temporary::beside(path);
+    img.save_with_format(tmp.path(), image::ImageFormat::Png)
+        .with_context(|| format!("{}: cannot be written", tmp.path().display()))?;
+    Ok(tmp.commit(path)?)
 }
 
 /// Write the preview files of task `task` (dataset order) and trial `trial` into

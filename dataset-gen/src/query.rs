@@ -194,20 +194,18 @@ pub fn write(df: &mut DataFrame, format: Format, output: Option<&PathBuf>) -> Re
         let mut out = std::io::stdout().lock();
         return write_to(df, format, &mut out);
     };
-    let tmp = bricklay_schema::paths::temporary(path);
+    let tmp = bricklay_schema::files::Temporary::beside(path);
     let written = (|| -> Result<()> {
-        let mut file = std::fs::File::create(&tmp)
-            .map_err(|e| anyhow::anyhow!("{}: cannot be written: {}", tmp.display(), bounded::io_reason(&e)))?;
+        let mut file = std::fs::File::create(tmp.path())
+            .map_err(|e| anyhow::anyhow!("{}: cannot be written: {}", tmp.path().display(), bounded::io_reason(&e)))?;
         write_to(df, format, &mut file)?;
         file.sync_all()?;
         Ok(())
     })();
     if let Err(e) = written {
-        std::fs::remove_file(&tmp).ok();
         return Err(e.context(format!("{}: not written", path.display())));
     }
-    std::fs::rename(&tmp, path)
-        .map_err(|e| anyhow::anyhow!("{}: cannot be written: {}", path.display(), bounded::io_reason(&e)))
+    Ok(tmp.commit(path)?)
 }
 
 fn write_to(df: &mut DataFrame, format: Format, sink: &mut dyn std::io::Write) -> Result<()> {

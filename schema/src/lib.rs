@@ -28,6 +28,7 @@ pub mod depth_image;
 pub mod design;
 pub mod error;
 pub mod features;
+pub mod files;
 pub mod frames;
 pub mod kinematics;
 pub mod meta;

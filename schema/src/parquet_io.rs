@@ -16,7 +16,6 @@ use parquet::file::properties::WriterProperties;
 use parquet::schema::types::ColumnPath;
 
 use crate::error::{Result, SchemaError};
-use crate::paths::temporary;
 
 /// Writer settings shared by every parquet file of a dataset. The PNG bytes of
 /// the depth images are stored as they are: already deflated, each one unique.
@@ -35,13 +34,13 @@ pub fn write_batch(path: &Path, batch: &RecordBatch) -> Result<()> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| SchemaError::io(dir, e))?;
     }
-    let tmp = temporary(path);
-    let file = File::create(&tmp).map_err(|e| SchemaError::io(&tmp, e))?;
+    let tmp = crate::files::Temporary::beside(path);
+    let file = File::create(tmp.path()).map_err(|e| SchemaError::io(tmp.path(), e))?;
     let mut w = ArrowWriter::try_new(file, batch.schema(), Some(writer_properties()))
         .map_err(|e| SchemaError::parquet(path, e))?;
     w.write(batch).map_err(|e| SchemaError::parquet(path, e))?;
     w.close().map_err(|e| SchemaError::parquet(path, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| SchemaError::io(path, e))
+    tmp.commit(path)
 }
 
 /// The most rows [`read_all`] reads from one file.

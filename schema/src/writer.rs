@@ -461,9 +461,7 @@ impl DatasetWriter {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| SchemaError::io(dir, e))?;
         }
-        let tmp = temporary(&path);
-        std::fs::write(&tmp, bytes).map_err(|e| SchemaError::io(&tmp, e))?;
-        std::fs::rename(&tmp, &path).map_err(|e| SchemaError::io(&path, e))?;
+        crate::files::write_atomic(&path, bytes)?;
         self.hashes.push((rel.to_string(), checksums::sha256_bytes(bytes)));
         self.bytes += bytes.len() as u64;
         Ok(())
@@ -694,9 +692,7 @@ impl DatasetWriter {
         self.write_file(paths::CARD, card.as_bytes())?;
         let sums = checksums::render(&self.hashes);
         let path = self.root.join(paths::CHECKSUMS);
-        let tmp = temporary(&path);
-        std::fs::write(&tmp, &sums).map_err(|e| SchemaError::io(&tmp, e))?;
-        std::fs::rename(&tmp, &path).map_err(|e| SchemaError::io(&path, e))?;
+        crate::files::write_atomic(&path, &sums)?;
         let staging = self.root.join(paths::STAGING);
         if staging.exists() {
             std::fs::remove_dir_all(&staging).map_err(|e| SchemaError::io(&staging, e))?;

@@ -15,9 +15,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::files::write_atomic;
 use crate::interval::{t_interval, Interval};
 use crate::report::{pct_interval, points_interval, EvalReport, LoopMode};
+use bricklay_schema::files::write_atomic;
 
 /// One seed's run in an aggregate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

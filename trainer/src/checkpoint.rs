@@ -21,9 +21,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{TaskSampling, TrainConfig};
 use crate::data::{input_scaling_name, INPUT_SCALING, LOW_DIM};
-use crate::files::{temporary, write_atomic, Temporary};
 use crate::maml::Adam;
 use crate::model::Policy;
+use bricklay_schema::files::{write_atomic, Temporary};
 
 /// One row of `metrics.csv`. In a checkpoint's JSON sidecar a loss that is not
 /// finite (a diverged run) is written as `null` (JSON has no NaN) and read back
@@ -167,7 +167,7 @@ pub fn save(
         map.insert(format!("adam.m.{name}"), adam.m[i].clone());
         map.insert(format!("adam.v.{name}"), adam.v[i].clone());
     }
-    let tmp = Temporary::new(temporary(&tensors));
+    let tmp = Temporary::beside(&tensors);
     candle_core::safetensors::save(&map, tmp.path()).with_context(|| format!("writing {}", tmp.path().display()))?;
     let hash = checksums::sha256_file(tmp.path()).with_context(|| format!("reading {}", tmp.path().display()))?;
     tmp.commit(&tensors)?;

@@ -31,7 +31,6 @@ use crate::checkpoint::{
 };
 use crate::config::{Mode, PolicyInputs};
 use crate::data::{Pick, TaskData, TrainingData, CHANNELS, LOW_DIM};
-use crate::files::write_atomic;
 use crate::fk::TensorFk;
 use crate::interval::task_bootstrap;
 use crate::loss::Loss;
@@ -40,6 +39,7 @@ use crate::model::Policy;
 use crate::rng::SplitMix64;
 use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, SimWorld, StepInputs};
 use crate::strip::FrameRecorder;
+use bricklay_schema::files::write_atomic;
 
 pub use crate::report::{
     markdown, pct_interval, points, points_interval, CheckpointRef, Distribution, ErrorSummary, EvalReport, LoopMode,

@@ -66,7 +66,7 @@ pub fn write_page(report: &Path, out: &Path, title: Option<&str>) -> Result<()> 
     };
     let base = report.parent().unwrap_or(Path::new(""));
     let page = render(&text, base, &title).with_context(|| report.display().to_string())?;
-    crate::files::write_atomic(out, page.as_bytes())
+    Ok(bricklay_schema::files::write_atomic(out, page.as_bytes())?)
 }
 
 /// The `data:` URI of the image at `url` (relative to `base`).

@@ -62,7 +62,6 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod eval;
-mod files;
 pub mod fk;
 pub mod html;
 mod integrity;

@@ -14,8 +14,8 @@ use anyhow::{Context, Result};
 use bricklay_schema::kinematics::Joints;
 
 use crate::data::{TrainingData, CHANNELS};
-use crate::files::write_atomic;
 use crate::rollout::{Controller, StepInputs};
+use bricklay_schema::files::write_atomic;
 
 /// Columns of a strip.
 pub const STRIP_COLUMNS: usize = 8;
@@ -116,7 +116,7 @@ pub fn write_strip(
     let mut png = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .with_context(|| format!("encoding {}", path.display()))?;
-    write_atomic(path, &png)
+    Ok(write_atomic(path, &png)?)
 }
 
 /// Write the strips of one closed-loop rollout into `out`: `frames-recorded.png`
@@ -149,7 +149,7 @@ pub fn write_strips(
         write_strip(&out.join(&file), frames, &steps, w, h)?;
         md.push_str(&format!("| {name} (rendered) | ![{name}]({file}) |\n"));
     }
-    write_atomic(&out.join("frames.md"), md.as_bytes())
+    Ok(write_atomic(&out.join("frames.md"), md.as_bytes())?)
 }
 
 #[cfg(test)]

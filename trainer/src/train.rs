@@ -24,13 +24,13 @@ use crate::checkpoint::{
 };
 use crate::config::{ConfigError, Mode, TaskSampling, TrainConfig};
 use crate::data::{TaskData, TrainingData};
-use crate::files::write_atomic;
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::{meta_step, with_second_order_grads, Adam, Learner, TaskLosses};
 use crate::model::Policy;
 use crate::rng::SplitMix64;
 use crate::stop::{Diverged, Interrupted};
+use bricklay_schema::files::write_atomic;
 
 const TAG_EPOCH: u64 = 0xE90C;
 const TAG_VAL: u64 = 0x7A1;
@@ -131,7 +131,7 @@ fn write_metrics(run: &Path, rows: &[EpochMetrics]) -> Result<()> {
             r.epoch, r.meta_loss, r.support_loss, r.query_loss, r.val_query_loss, r.seconds_per_step, r.meta_grad_norm
         ));
     }
-    write_atomic(&run.join("metrics.csv"), s)
+    Ok(write_atomic(&run.join("metrics.csv"), s)?)
 }
 
 fn read_metric_times(run: &Path) -> HashMap<usize, f64> {

@@ -42,13 +42,13 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use crate::checkpoint::{last_checkpoint_epoch, load_policy_params};
 use crate::config::{ConfigError, Mode, TrainConfig};
 use crate::data::TrainingData;
-use crate::files::write_atomic;
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::rng::SplitMix64;
 use crate::stop::Diverged;
 use crate::train::{check_data, train_with_data, validation_loss, TrainOptions};
+use bricklay_schema::files::write_atomic;
 
 const TAG_TUNE: u64 = 0x7E5EA;
 /// The most trials one search runs.

@@ -255,7 +255,7 @@ fn a_diverging_run_stops_and_keeps_its_last_good_checkpoint() {
     assert!(msg.contains("meta loss") && msg.contains("diverged") && msg.contains("checkpoint-0001.json"), "{msg}");
     assert!(!run.join("checkpoint-0002.json").exists() && !run.join("checkpoint-0002.safetensors").exists());
     assert_eq!((std::fs::read(&tensors).unwrap(), std::fs::read(&sidecar).unwrap()), kept);
-    assert!(files_ending(&run, ".tmp").is_empty());
+    assert!(files_ending(&run, ".partial").is_empty() && files_ending(&run, ".tmp").is_empty());
     // The binary exits non-zero with the same message.
     let out = Command::new(env!("CARGO_BIN_EXE_trainer"))
         .args(["train", "--resume", "--epochs", "3", "--dataset"])
@@ -366,7 +366,7 @@ fn a_terminated_training_stops_cleanly_and_resumes() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("interrupted during epoch") && stderr.contains("--resume"), "{stderr}");
-    assert!(files_ending(&run, ".tmp").is_empty() && files_ending(&cache, ".tmp").is_empty());
+    assert!(files_ending(&run, ".partial").is_empty() && files_ending(&cache, ".tmp").is_empty());
     let last = bricklay_trainer::checkpoint::last_checkpoint_epoch(&run).unwrap();
     assert!(last >= 2 && last < 100_000);
     let mut more = opts(&run, small(last + 1), &cache);
