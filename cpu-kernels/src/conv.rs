@@ -26,8 +26,10 @@
 //! the results do not depend on the number of threads.
 
 use candle_core::backend::BackendStorage;
-use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Storage, Tensor, WithDType};
+use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use gemm::{gemm, Parallelism};
+
+use crate::storage::{dims4, on_dtype, slice, with_data};
 use rayon::prelude::*;
 
 /// Activation fused after the bias.
@@ -625,29 +627,8 @@ pub(crate) fn backward<T: Scratch>(
     (want.dx.then_some(dx), dw, db)
 }
 
-/// A contiguous CPU slice of a storage.
-fn slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [T]> {
-    let Some((a, b)) = l.contiguous_offsets() else { bail!("conv2d: {what} is not contiguous") };
-    Ok(&s.as_slice::<T>()?[a..b])
-}
-
-fn dims4(l: &Layout, what: &str) -> Result<(usize, usize, usize, usize)> {
-    match *l.dims() {
-        [a, b, c, d] => Ok((a, b, c, d)),
-        ref d => bail!("conv2d: {what} has shape {d:?}, expected 4 dimensions"),
-    }
-}
-
 fn storage<T: WithDType>(v: Vec<T>) -> CpuStorage {
     T::to_cpu_storage_owned(v)
-}
-
-/// Run `f` on the contiguous CPU data of `t` (of dtype `T`).
-pub(crate) fn with_data<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> R) -> Result<R> {
-    let t = t.contiguous()?;
-    let (s, l) = t.storage_and_layout();
-    let Storage::Cpu(c) = &*s else { bail!("conv2d: CPU tensors only") };
-    Ok(f(slice(c, l, "a tensor")?))
 }
 
 use crate::grad_mode::keeps_graph as tracking;
@@ -670,8 +651,8 @@ struct ConvAct {
 
 impl ConvAct {
     fn geom(&self, xl: &Layout, wl: &Layout) -> Result<Geom> {
-        let (b, c, h, w) = dims4(xl, "the input")?;
-        let (o, c2, kh, kw) = dims4(wl, "the weight")?;
+        let (b, c, h, w) = dims4(xl, "conv2d: the input")?;
+        let (o, c2, kh, kw) = dims4(wl, "conv2d: the weight")?;
         if c != c2 {
             bail!("conv2d: input has {c} channels, weight expects {c2}");
         }
@@ -697,23 +678,13 @@ impl CustomOp3 for ConvAct {
         if bl.dims() != [g.o] {
             bail!("conv2d: bias has shape {:?}, expected [{}]", bl.dims(), g.o);
         }
-        let out = match xs.dtype() {
-            DType::F32 => storage(forward::<f32>(
-                &g,
-                slice(xs, xl, "the input")?,
-                slice(ws, wl, "the weight")?,
-                Some(slice(bs, bl, "the bias")?),
-                self.act,
-            )),
-            DType::F64 => storage(forward::<f64>(
-                &g,
-                slice(xs, xl, "the input")?,
-                slice(ws, wl, "the weight")?,
-                Some(slice(bs, bl, "the bias")?),
-                self.act,
-            )),
-            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
-        };
+        let out = on_dtype!(xs.dtype(), "conv2d", T => storage(forward::<T>(
+            &g,
+            slice(xs, xl, "conv2d: the input")?,
+            slice(ws, wl, "conv2d: the weight")?,
+            Some(slice(bs, bl, "conv2d: the bias")?),
+            self.act,
+        )));
         Ok((out, g.y_shape()))
     }
 
@@ -746,10 +717,12 @@ impl CustomOp3 for ConvAct {
         let dev = x.device();
         macro_rules! run {
             ($t:ty) => {{
-                let (dx, dw, db) = with_data::<$t, _>(&xs, |xd| {
-                    with_data::<$t, _>(w, |wd| {
-                        with_data::<$t, _>(grad, |gd| {
-                            with_data::<$t, _>(y, |yd| backward(&g, Some(xd), wd, gd, Some(yd), self.act, want))
+                let (dx, dw, db) = with_data::<$t, _>(&xs, "conv2d", |xd| {
+                    with_data::<$t, _>(w, "conv2d", |wd| {
+                        with_data::<$t, _>(grad, "conv2d", |gd| {
+                            with_data::<$t, _>(y, "conv2d", |yd| {
+                                backward(&g, Some(xd), wd, gd, Some(yd), self.act, want)
+                            })
                         })
                     })
                 })????;
@@ -760,11 +733,7 @@ impl CustomOp3 for ConvAct {
                 )
             }};
         }
-        Ok(match x.dtype() {
-            DType::F32 => run!(f32),
-            DType::F64 => run!(f64),
-            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
-        })
+        Ok(on_dtype!(x.dtype(), "conv2d", T => run!(T)))
     }
 }
 
@@ -782,11 +751,13 @@ impl CustomOp2 for Conv {
 
     fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = ConvAct { stride: self.stride, pad: self.pad, act: Act::Identity }.geom(xl, wl)?;
-        let out = match xs.dtype() {
-            DType::F32 => storage(forward::<f32>(&g, slice(xs, xl, "x")?, slice(ws, wl, "w")?, None, Act::Identity)),
-            DType::F64 => storage(forward::<f64>(&g, slice(xs, xl, "x")?, slice(ws, wl, "w")?, None, Act::Identity)),
-            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
-        };
+        let out = on_dtype!(xs.dtype(), "conv2d", T => storage(forward::<T>(
+            &g,
+            slice(xs, xl, "conv2d: x")?,
+            slice(ws, wl, "conv2d: w")?,
+            None,
+            Act::Identity,
+        )));
         Ok((out, g.y_shape()))
     }
 
@@ -814,8 +785,8 @@ struct InputGrad {
 
 impl InputGrad {
     fn geom(&self, gl: &Layout, wl: &Layout) -> Result<Geom> {
-        let (b, o, oh, ow) = dims4(gl, "the output gradient")?;
-        let (o2, c, kh, kw) = dims4(wl, "the weight")?;
+        let (b, o, oh, ow) = dims4(gl, "conv2d: the output gradient")?;
+        let (o2, c, kh, kw) = dims4(wl, "conv2d: the weight")?;
         let g = Geom::new(b, c, self.hw, o, (kh, kw), self.stride, self.pad)?;
         if o != o2 || (oh, ow) != (g.oh, g.ow) {
             bail!("conv2d input gradient: gradient {:?} does not match weight {:?}", gl.dims(), wl.dims());
@@ -832,19 +803,15 @@ impl CustomOp2 for InputGrad {
     fn cpu_fwd(&self, gs: &CpuStorage, gl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = self.geom(gl, wl)?;
         let want = Want { dx: true, dw: false, db: false };
-        let out = match gs.dtype() {
-            DType::F32 => storage(
-                backward::<f32>(&g, None, slice(ws, wl, "w")?, slice(gs, gl, "g")?, None, Act::Identity, want)
-                    .0
-                    .unwrap(),
-            ),
-            DType::F64 => storage(
-                backward::<f64>(&g, None, slice(ws, wl, "w")?, slice(gs, gl, "g")?, None, Act::Identity, want)
-                    .0
-                    .unwrap(),
-            ),
-            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
-        };
+        let out = on_dtype!(gs.dtype(), "conv2d", T => storage(backward::<T>(
+                    &g,
+                    None,
+                    slice(ws, wl, "conv2d: w")?,
+                    slice(gs, gl, "conv2d: g")?,
+                    None,
+                    Act::Identity,
+                    want,
+                ).0.unwrap()));
         Ok((out, g.x_shape()))
     }
 
@@ -871,8 +838,8 @@ struct WeightGrad {
 
 impl WeightGrad {
     fn geom(&self, xl: &Layout, gl: &Layout) -> Result<Geom> {
-        let (b, c, h, w) = dims4(xl, "the input")?;
-        let (b2, o, oh, ow) = dims4(gl, "the output gradient")?;
+        let (b, c, h, w) = dims4(xl, "conv2d: the input")?;
+        let (b2, o, oh, ow) = dims4(gl, "conv2d: the output gradient")?;
         let g = Geom::new(b, c, (h, w), o, self.k, self.stride, self.pad)?;
         if b != b2 || (oh, ow) != (g.oh, g.ow) {
             bail!("conv2d weight gradient: input {:?} does not match gradient {:?}", xl.dims(), gl.dims());
@@ -889,19 +856,15 @@ impl CustomOp2 for WeightGrad {
     fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, gs: &CpuStorage, gl: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = self.geom(xl, gl)?;
         let want = Want { dx: false, dw: true, db: false };
-        let out = match xs.dtype() {
-            DType::F32 => storage(
-                backward::<f32>(&g, Some(slice(xs, xl, "x")?), &[], slice(gs, gl, "g")?, None, Act::Identity, want)
-                    .1
-                    .unwrap(),
-            ),
-            DType::F64 => storage(
-                backward::<f64>(&g, Some(slice(xs, xl, "x")?), &[], slice(gs, gl, "g")?, None, Act::Identity, want)
-                    .1
-                    .unwrap(),
-            ),
-            d => bail!("conv2d: dtype {d:?} is not supported (f32, f64)"),
-        };
+        let out = on_dtype!(xs.dtype(), "conv2d", T => storage(backward::<T>(
+                    &g,
+                    Some(slice(xs, xl, "conv2d: x")?),
+                    &[],
+                    slice(gs, gl, "conv2d: g")?,
+                    None,
+                    Act::Identity,
+                    want,
+                ).1.unwrap()));
         Ok((out, g.w_shape()))
     }
 
@@ -931,6 +894,7 @@ mod tests {
     use super::*;
     use crate::grad_mode::with_second_order_grads;
     use crate::test_support::{grads, random, TestRng as SplitMix64};
+    use candle_core::DType;
     use candle_core::{Device, Var};
 
     /// (batch, channels in, height, width, channels out, kernel h, kernel w, stride, padding)

@@ -36,6 +36,7 @@
 mod conv;
 mod grad_mode;
 mod ops;
+mod storage;
 #[cfg(test)]
 mod test_support;
 mod trunk;

@@ -19,52 +19,14 @@
 //! depend on the number of threads. CPU, f32 and f64.
 
 use candle_core::backend::BackendStorage;
-use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Storage, Tensor, WithDType};
+use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-/// A contiguous CPU slice of a storage.
-fn slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [T]> {
-    let Some((a, b)) = l.contiguous_offsets() else { bail!("attention ops: the input is not contiguous") };
-    Ok(&s.as_slice::<T>()?[a..b])
-}
-
-/// Run `f` on the contiguous CPU data of `t` (of dtype `T`).
-fn with_data<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> R) -> Result<R> {
-    let t = t.contiguous()?;
-    let (s, l) = t.storage_and_layout();
-    let Storage::Cpu(c) = &*s else { bail!("attention ops: CPU tensors only") };
-    Ok(f(slice(c, l)?))
-}
-
-fn dims4(l: &Layout) -> Result<(usize, usize, usize, usize)> {
-    match *l.dims() {
-        [a, b, c, d] => Ok((a, b, c, d)),
-        ref d => bail!("attention ops: shape {d:?}, expected [B, C, H, W]"),
-    }
-}
+use crate::storage::{dims4, on_dtype, slice, with_data};
 
 use crate::grad_mode::keeps_graph as tracking;
 
-fn dtype_error<T>(d: DType) -> Result<T> {
-    bail!("attention ops: dtype {d:?} is not supported (f32, f64)")
-}
-
 /// Dispatch a generic kernel on the dtype of a CPU storage.
-macro_rules! on_dtype {
-    ($dtype:expr, $t:ident => $body:expr) => {
-        match $dtype {
-            DType::F32 => {
-                type $t = f32;
-                $body
-            }
-            DType::F64 => {
-                type $t = f64;
-                $body
-            }
-            d => dtype_error(d),
-        }
-    };
-}
 
 /// One image's slices in the backward of a scale op: ((dx, d(scale)), x), (scale, grad).
 type ScaleParts<'a, T> = (((&'a mut [T], &'a mut [T]), &'a [T]), (&'a [T], &'a [T]));
@@ -83,14 +45,14 @@ impl CustomOp1 for ChannelMean {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = dims4(l)?;
+        let (b, c, h, w) = dims4(l, "attention ops: the input")?;
         let p = h * w;
         fn run<T: WithDType>(x: &[T], p: usize) -> CpuStorage {
             let inv = T::from_f64(1.0 / p as f64);
             let v: Vec<T> = x.chunks(p.max(1)).map(|r| crate::conv::sum(r) * inv).collect();
             T::to_cpu_storage_owned(v)
         }
-        let out = on_dtype!(s.dtype(), T => Ok(run::<T>(slice(s, l)?, p)))?;
+        let out = on_dtype!(s.dtype(), "attention ops", T => run::<T>(slice(s, l, "attention ops: the input")?, p));
         Ok((out, (b, c).into()))
     }
 
@@ -111,8 +73,8 @@ impl CustomOp1 for ChannelMean {
             }
             dx
         }
-        on_dtype!(dm.dtype(), T => {
-            let v = with_data::<T, _>(dm, |g| run(g, inv, h * w))?;
+        on_dtype!(dm.dtype(), "attention ops", T => {
+            let v = with_data::<T, _>(dm, "attention ops", |g| run(g, inv, h * w))?;
             Ok(Some(tensor(v, (b, c, h, w), x)?))
         })
     }
@@ -127,7 +89,7 @@ impl CustomOp2 for ChannelScale {
     }
 
     fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, ss: &CpuStorage, sl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = dims4(xl)?;
+        let (b, c, h, w) = dims4(xl, "attention ops: the input")?;
         if sl.dims() != [b, c] {
             bail!("channel scale: scale {:?} for input {:?}", sl.dims(), xl.dims());
         }
@@ -141,7 +103,7 @@ impl CustomOp2 for ChannelScale {
             });
             T::to_cpu_storage_owned(y)
         }
-        let out = on_dtype!(xs.dtype(), T => Ok(run::<T>(slice(xs, xl)?, slice(ss, sl)?, c, p)))?;
+        let out = on_dtype!(xs.dtype(), "attention ops", T => run::<T>(slice(xs, xl, "attention ops: the input")?, slice(ss, sl, "attention ops: the input")?, c, p));
         Ok((out, xl.shape().clone()))
     }
 
@@ -182,15 +144,38 @@ impl CustomOp2 for ChannelScale {
             (dx, ds)
         }
         let p = (h * w).max(1);
-        on_dtype!(x.dtype(), T => {
-            let (dx, ds) = with_data::<T, _>(x, |xd| {
-                with_data::<T, _>(s, |sd| with_data::<T, _>(g, |gd| run(xd, sd, gd, (b, c, p), want_x)))
+        on_dtype!(x.dtype(), "attention ops", T => {
+            let (dx, ds) = with_data::<T, _>(x, "attention ops", |xd| {
+                with_data::<T, _>(s, "attention ops", |sd| with_data::<T, _>(g, "attention ops", |gd| run(xd, sd, gd, (b, c, p), want_x)))
             })???;
             let dx = want_x.then(|| tensor(dx, (b, c, h, w), x)).transpose()?;
             let ds = want_s.then(|| tensor(ds, (b, c), x)).transpose()?;
             Ok((dx, ds))
         })
     }
+}
+
+/// `[B, C, P]` → `[B, 2, P]` (`c` ≥ 1): each image's mean and max over its
+/// channels, summed in channel order (the forward of [`channel_pool`], and the
+/// fused trunk's).
+pub(crate) fn pool_channels<T: WithDType>(x: &[T], (b, c, p): (usize, usize, usize)) -> Vec<T> {
+    let inv = T::from_f64(1.0 / c as f64);
+    let mut y = vec![T::zero(); b * 2 * p];
+    y.par_chunks_mut(2 * p).zip(x.par_chunks(c * p)).for_each(|(y, x)| {
+        let (mean, max) = y.split_at_mut(p);
+        mean.copy_from_slice(&x[..p]);
+        max.copy_from_slice(&x[..p]);
+        for xr in x.chunks(p).skip(1) {
+            for ((m, mx), &v) in mean.iter_mut().zip(max.iter_mut()).zip(xr) {
+                *m += v;
+                if v > *mx {
+                    *mx = v;
+                }
+            }
+        }
+        mean.iter_mut().for_each(|m| *m *= inv);
+    });
+    y
 }
 
 /// `[B, C, H, W]` → `[B, 2, H, W]`: mean and max over the channels.
@@ -202,31 +187,16 @@ impl CustomOp1 for ChannelPool {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = dims4(l)?;
+        let (b, c, h, w) = dims4(l, "attention ops: the input")?;
         if c == 0 {
             bail!("channel pool: no channels");
         }
         let p = (h * w).max(1);
-        fn run<T: WithDType>(x: &[T], (b, c, p): (usize, usize, usize)) -> CpuStorage {
-            let inv = T::from_f64(1.0 / c as f64);
-            let mut y = vec![T::zero(); b * 2 * p];
-            y.par_chunks_mut(2 * p).zip(x.par_chunks(c * p)).for_each(|(y, x)| {
-                let (mean, max) = y.split_at_mut(p);
-                mean.copy_from_slice(&x[..p]);
-                max.copy_from_slice(&x[..p]);
-                for xr in x.chunks(p).skip(1) {
-                    for ((m, mx), &v) in mean.iter_mut().zip(max.iter_mut()).zip(xr) {
-                        *m += v;
-                        if v > *mx {
-                            *mx = v;
-                        }
-                    }
-                }
-                mean.iter_mut().for_each(|m| *m *= inv);
-            });
-            T::to_cpu_storage_owned(y)
+        fn run<T: WithDType>(x: &[T], shape: (usize, usize, usize)) -> CpuStorage {
+            T::to_cpu_storage_owned(pool_channels(x, shape))
         }
-        let out = on_dtype!(s.dtype(), T => Ok(run::<T>(slice(s, l)?, (b, c, p))))?;
+        let out =
+            on_dtype!(s.dtype(), "attention ops", T => run::<T>(slice(s, l, "attention ops: the input")?, (b, c, p)));
         Ok((out, (b, 2, h, w).into()))
     }
 
@@ -260,9 +230,9 @@ impl CustomOp1 for ChannelPool {
             dx
         }
         let p = (h * w).max(1);
-        on_dtype!(x.dtype(), T => {
-            let dx = with_data::<T, _>(x, |xd| {
-                with_data::<T, _>(y, |yd| with_data::<T, _>(g, |gd| run(xd, yd, gd, (c, p))))
+        on_dtype!(x.dtype(), "attention ops", T => {
+            let dx = with_data::<T, _>(x, "attention ops", |xd| {
+                with_data::<T, _>(y, "attention ops", |yd| with_data::<T, _>(g, "attention ops", |gd| run(xd, yd, gd, (c, p))))
             })???;
             Ok(Some(tensor(dx, (b, c, h, w), x)?))
         })
@@ -278,7 +248,7 @@ impl CustomOp2 for SpatialScale {
     }
 
     fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, as_: &CpuStorage, al: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = dims4(xl)?;
+        let (b, c, h, w) = dims4(xl, "attention ops: the input")?;
         if al.dims() != [b, 1, h, w] {
             bail!("spatial scale: map {:?} for input {:?}", al.dims(), xl.dims());
         }
@@ -292,7 +262,7 @@ impl CustomOp2 for SpatialScale {
             });
             T::to_cpu_storage_owned(y)
         }
-        let out = on_dtype!(xs.dtype(), T => Ok(run::<T>(slice(xs, xl)?, slice(as_, al)?, c, p)))?;
+        let out = on_dtype!(xs.dtype(), "attention ops", T => run::<T>(slice(xs, xl, "attention ops: the input")?, slice(as_, al, "attention ops: the input")?, c, p));
         Ok((out, xl.shape().clone()))
     }
 
@@ -334,9 +304,9 @@ impl CustomOp2 for SpatialScale {
             (dx, da)
         }
         let p = (h * w).max(1);
-        on_dtype!(x.dtype(), T => {
-            let (dx, da) = with_data::<T, _>(x, |xd| {
-                with_data::<T, _>(a, |ad| with_data::<T, _>(g, |gd| run(xd, ad, gd, (b, c, p), want_x)))
+        on_dtype!(x.dtype(), "attention ops", T => {
+            let (dx, da) = with_data::<T, _>(x, "attention ops", |xd| {
+                with_data::<T, _>(a, "attention ops", |ad| with_data::<T, _>(g, "attention ops", |gd| run(xd, ad, gd, (b, c, p), want_x)))
             })???;
             let dx = want_x.then(|| tensor(dx, (b, c, h, w), x)).transpose()?;
             let da = want_a.then(|| tensor(da, (b, 1, h, w), x)).transpose()?;
@@ -377,6 +347,7 @@ mod tests {
     use super::*;
     use crate::grad_mode::with_second_order_grads;
     use crate::test_support::{grads, random, TestRng as SplitMix64};
+    use candle_core::DType;
     use candle_core::Var;
 
     type Op = fn(&Tensor, &Tensor) -> Tensor;

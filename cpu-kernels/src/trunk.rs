@@ -19,10 +19,11 @@ use std::any::Any;
 use std::sync::Mutex;
 
 use candle_core::backend::BackendStorage;
-use candle_core::{bail, CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, WithDType};
+use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 use crate::conv::{self, Act, Geom, Scratch, Want};
+use crate::storage::{dims4, on_dtype, slice, with_data};
 
 /// The trunk's sizes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -176,22 +177,7 @@ fn forward<T: Scratch>(sh: &Shapes, images: &[T], p: &Params<T>) -> (Vec<T>, Sav
     let x1 = scale(&y1, &s, (c1, p1), true);
     let y2 = conv::forward(&sh.g2, &x1, p[6], Some(p[7]), act);
     let (c2, p2) = (sh.g2.o, sh.g2.l());
-    let mut pooled = vec![T::zero(); b * 2 * p2];
-    let inv = T::from_f64(1.0 / c2 as f64);
-    pooled.par_chunks_mut(2 * p2).zip(y2.par_chunks(c2 * p2)).for_each(|(out, x)| {
-        let (mean, max) = out.split_at_mut(p2);
-        mean.copy_from_slice(&x[..p2]);
-        max.copy_from_slice(&x[..p2]);
-        for xr in x.chunks(p2).skip(1) {
-            for ((m, mx), &v) in mean.iter_mut().zip(max.iter_mut()).zip(xr) {
-                *m += v;
-                if v > *mx {
-                    *mx = v;
-                }
-            }
-        }
-        mean.iter_mut().for_each(|m| *m *= inv);
-    });
+    let pooled = crate::ops::pool_channels(&y2, (b, c2, p2));
     let a = conv::forward(&sh.ga, &pooled, p[8], Some(p[9]), Act::Sigmoid);
     let x2 = scale(&y2, &a, (c2, p2), false);
     let y3 = conv::forward(&sh.g3, &x2, p[10], Some(p[11]), act);
@@ -312,18 +298,6 @@ struct Trunk {
     saved: Mutex<Option<Box<dyn Any + Send>>>,
 }
 
-fn slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [T]> {
-    let Some((a, b)) = l.contiguous_offsets() else { bail!("trunk: input not contiguous") };
-    Ok(&s.as_slice::<T>()?[a..b])
-}
-
-fn dims4(l: &Layout) -> Result<(usize, usize, usize, usize)> {
-    match *l.dims() {
-        [a, b, c, d] => Ok((a, b, c, d)),
-        ref d => bail!("trunk: images have shape {d:?}, expected [B, 4, H, W]"),
-    }
-}
-
 impl Trunk {
     fn run_forward<T: Scratch>(&self, sh: &Shapes, x: &[T], flat: &[T], keep: bool) -> Result<Vec<T>> {
         let p = Params::split(flat, &self.spec)?;
@@ -344,10 +318,10 @@ impl Trunk {
         let sh = Shapes::new(&self.spec, images.dims4()?)?;
         let saved = self.saved.lock().expect("trunk cache").take().and_then(|s| s.downcast::<Saved<T>>().ok());
         let want_images = images.track_op();
-        let (dx, dflat) = conv::with_data::<T, _>(images, |x| {
-            conv::with_data::<T, _>(flat, |f| {
-                conv::with_data::<T, _>(y4, |y| {
-                    conv::with_data::<T, _>(grad, |g| -> Result<_> {
+        let (dx, dflat) = with_data::<T, _>(images, "trunk", |x| {
+            with_data::<T, _>(flat, "trunk", |f| {
+                with_data::<T, _>(y4, "trunk", |y| {
+                    with_data::<T, _>(grad, "trunk", |g| -> Result<_> {
                         let p = Params::split(f, &self.spec)?;
                         let saved = match saved {
                             Some(s) => *s,
@@ -371,16 +345,13 @@ impl CustomOp2 for Trunk {
     }
 
     fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, fs: &CpuStorage, fl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let sh = Shapes::new(&self.spec, dims4(xl)?)?;
-        let out = match xs.dtype() {
-            DType::F32 => {
-                f32::to_cpu_storage_owned(self.run_forward::<f32>(&sh, slice(xs, xl)?, slice(fs, fl)?, true)?)
-            }
-            DType::F64 => {
-                f64::to_cpu_storage_owned(self.run_forward::<f64>(&sh, slice(xs, xl)?, slice(fs, fl)?, true)?)
-            }
-            d => bail!("trunk: dtype {d:?} is not supported (f32, f64)"),
-        };
+        let sh = Shapes::new(&self.spec, dims4(xl, "trunk: the images")?)?;
+        let out = on_dtype!(xs.dtype(), "trunk", T => T::to_cpu_storage_owned(self.run_forward::<T>(
+            &sh,
+            slice(xs, xl, "trunk: the images")?,
+            slice(fs, fl, "trunk: the parameters")?,
+            true,
+        )?));
         Ok((out, (sh.b, sh.g4.o, sh.g4.oh, sh.g4.ow).into()))
     }
 
@@ -391,11 +362,7 @@ impl CustomOp2 for Trunk {
         y4: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        match images.dtype() {
-            DType::F32 => self.run_backward::<f32>(images, flat, y4, grad),
-            DType::F64 => self.run_backward::<f64>(images, flat, y4, grad),
-            d => bail!("trunk: dtype {d:?} is not supported (f32, f64)"),
-        }
+        on_dtype!(images.dtype(), "trunk", T => self.run_backward::<T>(images, flat, y4, grad))
     }
 }
 
