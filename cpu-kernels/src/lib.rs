@@ -44,4 +44,4 @@ mod trunk;
 pub use conv::{conv2d, Act};
 pub use grad_mode::{second_order_grads_enabled, with_second_order_grads};
 pub use ops::{channel_mean, channel_pool, channel_scale, spatial_scale};
-pub use trunk::{trunk, TrunkSpec, TRUNK_PARAMS};
+pub use trunk::{slot, trunk, TrunkSpec, TRUNK_PARAMS};

@@ -42,30 +42,55 @@ pub struct TrunkSpec {
     pub act: Act,
 }
 
-/// The trunk's parameters in order: conv1 (w, b), SE fc1 (w, b), SE fc2 (w, b),
-/// conv2, attention, conv3, conv4 (w, b each).
+/// The number of the trunk's parameters: conv1 (weight, bias), SE fc1, SE fc2,
+/// conv2, attention, conv3, conv4 (weight and bias each), in that order; the
+/// index of each layer's weight is its slot below, its bias the next.
 pub const TRUNK_PARAMS: usize = 14;
 
+/// The index of each layer's weight among the trunk's parameters (its bias is
+/// the next index): the one declaration of the layout, [`TrunkSpec::params`].
+pub mod slot {
+    /// conv1 (the images → `channels[0]`).
+    pub const CONV1: usize = 0;
+    /// Squeeze-and-Excitation's first fully connected layer.
+    pub const SE_FC1: usize = 2;
+    /// Squeeze-and-Excitation's second fully connected layer.
+    pub const SE_FC2: usize = 4;
+    /// conv2.
+    pub const CONV2: usize = 6;
+    /// The spatial attention conv (2 channels → 1).
+    pub const ATTENTION: usize = 8;
+    /// conv3.
+    pub const CONV3: usize = 10;
+    /// conv4.
+    pub const CONV4: usize = 12;
+}
+
 impl TrunkSpec {
-    /// Shapes of the parameters, in order.
-    fn param_shapes(&self) -> [Vec<usize>; TRUNK_PARAMS] {
+    /// The parameters' names and shapes, in order ([`slot`]).
+    pub fn params(&self) -> [(&'static str, Vec<usize>); TRUNK_PARAMS] {
         let (c, k, r, ka) = (self.channels, self.kernels, self.se_hidden, self.attention_kernel);
         [
-            vec![c[0], self.in_channels, k[0], k[0]],
-            vec![c[0]],
-            vec![r, c[0]],
-            vec![r],
-            vec![c[0], r],
-            vec![c[0]],
-            vec![c[1], c[0], k[1], k[1]],
-            vec![c[1]],
-            vec![1, 2, ka, ka],
-            vec![1],
-            vec![c[2], c[1], k[2], k[2]],
-            vec![c[2]],
-            vec![c[3], c[2], k[3], k[3]],
-            vec![c[3]],
+            ("conv1.weight", vec![c[0], self.in_channels, k[0], k[0]]),
+            ("conv1.bias", vec![c[0]]),
+            ("se.fc1.weight", vec![r, c[0]]),
+            ("se.fc1.bias", vec![r]),
+            ("se.fc2.weight", vec![c[0], r]),
+            ("se.fc2.bias", vec![c[0]]),
+            ("conv2.weight", vec![c[1], c[0], k[1], k[1]]),
+            ("conv2.bias", vec![c[1]]),
+            ("attention.weight", vec![1, 2, ka, ka]),
+            ("attention.bias", vec![1]),
+            ("conv3.weight", vec![c[2], c[1], k[2], k[2]]),
+            ("conv3.bias", vec![c[2]]),
+            ("conv4.weight", vec![c[3], c[2], k[3], k[3]]),
+            ("conv4.bias", vec![c[3]]),
         ]
+    }
+
+    /// Shapes of the parameters, in order.
+    fn param_shapes(&self) -> [Vec<usize>; TRUNK_PARAMS] {
+        self.params().map(|(_, shape)| shape)
     }
 }
 
@@ -169,19 +194,19 @@ fn forward<T: Scratch>(sh: &Shapes, images: &[T], p: &Params<T>) -> (Vec<T>, Sav
     let p = &p.p;
     let (b, act) = (sh.b, sh.act);
     let (c1, p1) = (sh.g1.o, sh.g1.l());
-    let y1 = conv::forward(&sh.g1, images, p[0], Some(p[1]), act);
+    let y1 = conv::forward(&sh.g1, images, p[slot::CONV1], Some(p[slot::CONV1 + 1]), act);
     let inv = T::from_f64(1.0 / p1 as f64);
     let m: Vec<T> = y1.chunks(p1.max(1)).map(|r| conv::sum(r) * inv).collect();
-    let e = fc(&m, p[2], p[3], (b, c1, sh.se), act);
-    let s = fc(&e, p[4], p[5], (b, sh.se, c1), Act::Sigmoid);
+    let e = fc(&m, p[slot::SE_FC1], p[slot::SE_FC1 + 1], (b, c1, sh.se), act);
+    let s = fc(&e, p[slot::SE_FC2], p[slot::SE_FC2 + 1], (b, sh.se, c1), Act::Sigmoid);
     let x1 = scale(&y1, &s, (c1, p1), true);
-    let y2 = conv::forward(&sh.g2, &x1, p[6], Some(p[7]), act);
+    let y2 = conv::forward(&sh.g2, &x1, p[slot::CONV2], Some(p[slot::CONV2 + 1]), act);
     let (c2, p2) = (sh.g2.o, sh.g2.l());
     let pooled = crate::ops::pool_channels(&y2, (b, c2, p2));
-    let a = conv::forward(&sh.ga, &pooled, p[8], Some(p[9]), Act::Sigmoid);
+    let a = conv::forward(&sh.ga, &pooled, p[slot::ATTENTION], Some(p[slot::ATTENTION + 1]), Act::Sigmoid);
     let x2 = scale(&y2, &a, (c2, p2), false);
-    let y3 = conv::forward(&sh.g3, &x2, p[10], Some(p[11]), act);
-    let y4 = conv::forward(&sh.g4, &y3, p[12], Some(p[13]), act);
+    let y3 = conv::forward(&sh.g3, &x2, p[slot::CONV3], Some(p[slot::CONV3 + 1]), act);
+    let y4 = conv::forward(&sh.g4, &y3, p[slot::CONV4], Some(p[slot::CONV4 + 1]), act);
     (y4, Saved { y1, m, e, s, x1, y2, pooled, a, x2, y3 })
 }
 
@@ -198,8 +223,8 @@ fn backward<T: Scratch>(
     let p = &p.p;
     let (b, act, r) = (sh.b, sh.act, sh.se);
     let all = Want { dx: true, dw: true, db: true };
-    let (dy3, dw4, db4) = conv::backward(&sh.g4, Some(&sv.y3), p[12], g4, Some(y4), act, all);
-    let (dx2, dw3, db3) = conv::backward(&sh.g3, Some(&sv.x2), p[10], &dy3.unwrap(), Some(&sv.y3), act, all);
+    let (dy3, dw4, db4) = conv::backward(&sh.g4, Some(&sv.y3), p[slot::CONV4], g4, Some(y4), act, all);
+    let (dx2, dw3, db3) = conv::backward(&sh.g3, Some(&sv.x2), p[slot::CONV3], &dy3.unwrap(), Some(&sv.y3), act, all);
     let dx2 = dx2.unwrap();
     // x2 = y2 · a
     let (c2, p2) = (sh.g2.o, sh.g2.l());
@@ -216,7 +241,8 @@ fn backward<T: Scratch>(
                 }
             }
         });
-    let (dpooled, dwa, dba) = conv::backward(&sh.ga, Some(&sv.pooled), p[8], &da, Some(&sv.a), Act::Sigmoid, all);
+    let (dpooled, dwa, dba) =
+        conv::backward(&sh.ga, Some(&sv.pooled), p[slot::ATTENTION], &da, Some(&sv.a), Act::Sigmoid, all);
     let dpooled = dpooled.unwrap();
     // pooled = (mean, max) over the channels of y2
     let inv = T::from_f64(1.0 / c2 as f64);
@@ -231,7 +257,7 @@ fn backward<T: Scratch>(
                 }
             }
         });
-    let (dx1, dw2, db2) = conv::backward(&sh.g2, Some(&sv.x1), p[6], &dy2, Some(&sv.y2), act, all);
+    let (dx1, dw2, db2) = conv::backward(&sh.g2, Some(&sv.x1), p[slot::CONV2], &dy2, Some(&sv.y2), act, all);
     let dx1 = dx1.unwrap();
     // x1 = y1 · s
     let (c1, p1) = (sh.g1.o, sh.g1.l());
@@ -257,7 +283,7 @@ fn backward<T: Scratch>(
             db_se2[c] += g;
             for j in 0..r {
                 dw_se2[c * r + j] += g * sv.e[n * r + j];
-                de[n * r + j] += g * p[4][c * r + j];
+                de[n * r + j] += g * p[slot::SE_FC2][c * r + j];
             }
         }
     }
@@ -271,7 +297,7 @@ fn backward<T: Scratch>(
             db_se1[j] += g;
             for c in 0..c1 {
                 dw_se1[j * c1 + c] += g * sv.m[n * c1 + c];
-                dm[n * c1 + c] += g * p[2][j * c1 + c];
+                dm[n * c1 + c] += g * p[slot::SE_FC1][j * c1 + c];
             }
         }
     }
@@ -281,7 +307,7 @@ fn backward<T: Scratch>(
         row.iter_mut().for_each(|v| *v += g);
     });
     let want = Want { dx: want_images, dw: true, db: true };
-    let (dimages, dw1, db1) = conv::backward(&sh.g1, Some(images), p[0], &dy1, Some(&sv.y1), act, want);
+    let (dimages, dw1, db1) = conv::backward(&sh.g1, Some(images), p[slot::CONV1], &dy1, Some(&sv.y1), act, want);
     let parts =
         [dw1, db1, Some(dw_se1), Some(db_se1), Some(dw_se2), Some(db_se2), dw2, db2, dwa, dba, dw3, db3, dw4, db4];
     let mut flat = Vec::with_capacity(parts.iter().map(|v| v.as_ref().map_or(0, |v| v.len())).sum());

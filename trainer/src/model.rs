@@ -26,7 +26,7 @@ use candle_core::{DType, Device, Result, Tensor, D};
 use crate::config::{Activation, PolicyConfig};
 use crate::data::{removed_inputs, CHANNELS, LOW_DIM};
 use crate::rng::SplitMix64;
-use bricklay_cpu_kernels::{self as kernels, Act};
+use bricklay_cpu_kernels::{self as kernels, slot, Act, TRUNK_PARAMS};
 
 /// Output width: the six joint increments.
 pub const ACTION_DIM: usize = 6;
@@ -67,32 +67,15 @@ impl Policy {
             h = conv_out(h, k);
             w = conv_out(w, k);
         }
-        let c = config.channels;
-        let k = config.kernels;
-        let se = (c[0] / config.se_reduction).max(1);
-        let ka = config.attention_kernel;
-        let feat = c[3] * h * w;
+        let feat = config.channels[3] * h * w;
+        let mut params: Vec<(String, Vec<usize>)> =
+            trunk_spec(config).params().into_iter().map(|(n, s)| (n.to_string(), s)).collect();
         let p = |n: &str, s: &[usize]| (n.to_string(), s.to_vec());
-        let params = vec![
-            p("conv1.weight", &[c[0], CHANNELS, k[0], k[0]]),
-            p("conv1.bias", &[c[0]]),
-            p("se.fc1.weight", &[se, c[0]]),
-            p("se.fc1.bias", &[se]),
-            p("se.fc2.weight", &[c[0], se]),
-            p("se.fc2.bias", &[c[0]]),
-            p("conv2.weight", &[c[1], c[0], k[1], k[1]]),
-            p("conv2.bias", &[c[1]]),
-            p("attention.weight", &[1, 2, ka, ka]),
-            p("attention.bias", &[1]),
-            p("conv3.weight", &[c[2], c[1], k[2], k[2]]),
-            p("conv3.bias", &[c[2]]),
-            p("conv4.weight", &[c[3], c[2], k[3], k[3]]),
-            p("conv4.bias", &[c[3]]),
-            p("fc1.weight", &[config.hidden, feat + LOW_DIM]),
-            p("fc1.bias", &[config.hidden]),
-            p("fc2.weight", &[ACTION_DIM, config.hidden]),
-            p("fc2.bias", &[ACTION_DIM]),
-        ];
+        // The head after the trunk: slots FC1 and FC2 (weight, then bias).
+        params.push(p("fc1.weight", &[config.hidden, feat + LOW_DIM]));
+        params.push(p("fc1.bias", &[config.hidden]));
+        params.push(p("fc2.weight", &[ACTION_DIM, config.hidden]));
+        params.push(p("fc2.bias", &[ACTION_DIM]));
         Ok(Self { config: config.clone(), width, height, params, feature_hw: (h, w) })
     }
 
@@ -140,10 +123,7 @@ impl Policy {
 
     /// The fused activation of the conv layers.
     fn conv_act(&self) -> Act {
-        match self.config.activation {
-            Activation::Relu => Act::Relu,
-            Activation::Tanh => Act::Tanh,
-        }
+        trunk_spec(&self.config).act
     }
 
     /// `act(conv(x, w) + b)` with padding `k / 2`: [`kernels::conv2d`] if
@@ -193,11 +173,11 @@ impl Policy {
             return self.forward(p, images, low_dim);
         }
         assert_eq!(p.len(), self.params.len(), "parameter count");
-        let x = kernels::trunk(&self.trunk_spec(), images, &p[..kernels::TRUNK_PARAMS])?;
+        let x = kernels::trunk(&self.trunk_spec(), images, &p[..TRUNK_PARAMS])?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
         let fused = Tensor::cat(&[x.flatten_from(1)?, self.seen_inputs(low_dim)?], D::Minus1)?;
-        let h = self.act(&linear(&fused, &p[14], &p[15])?)?;
-        linear(&h, &p[16], &p[17])
+        let h = self.act(&linear(&fused, &p[FC1], &p[FC1 + 1])?)?;
+        linear(&h, &p[FC2], &p[FC2 + 1])
     }
 
     /// The low-dimensional inputs the policy sees: those that
@@ -217,14 +197,7 @@ impl Policy {
     }
 
     fn trunk_spec(&self) -> kernels::TrunkSpec {
-        kernels::TrunkSpec {
-            in_channels: crate::data::CHANNELS,
-            channels: self.config.channels,
-            kernels: self.config.kernels,
-            se_hidden: (self.config.channels[0] / self.config.se_reduction).max(1),
-            attention_kernel: self.config.attention_kernel,
-            act: self.conv_act(),
-        }
+        trunk_spec(&self.config)
     }
 
     /// [`Policy::forward`] with this crate's CPU ops (`fused`) or candle's
@@ -234,29 +207,48 @@ impl Policy {
         let b = images.dim(0)?;
         let act = self.conv_act();
         // conv1 + Squeeze-and-Excitation
-        let x = Self::conv(images, &p[0], &p[1], 2, act, fused)?;
+        let x = Self::conv(images, &p[slot::CONV1], &p[slot::CONV1 + 1], 2, act, fused)?;
         let c1 = x.dim(1)?;
         let squeeze = if fused { kernels::channel_mean(&x)? } else { x.mean_keepdim((2, 3))?.reshape((b, c1))? };
-        let e = self.act(&linear(&squeeze, &p[2], &p[3])?)?;
-        let scale = sigmoid(&linear(&e, &p[4], &p[5])?)?;
+        let e = self.act(&linear(&squeeze, &p[slot::SE_FC1], &p[slot::SE_FC1 + 1])?)?;
+        let scale = sigmoid(&linear(&e, &p[slot::SE_FC2], &p[slot::SE_FC2 + 1])?)?;
         let x =
             if fused { kernels::channel_scale(&x, &scale)? } else { x.broadcast_mul(&scale.reshape((b, c1, 1, 1))?)? };
         // conv2 + spatial attention
-        let x = Self::conv(&x, &p[6], &p[7], 2, act, fused)?;
+        let x = Self::conv(&x, &p[slot::CONV2], &p[slot::CONV2 + 1], 2, act, fused)?;
         let pooled =
             if fused { kernels::channel_pool(&x)? } else { Tensor::cat(&[x.mean_keepdim(1)?, x.max_keepdim(1)?], 1)? };
-        let attention = Self::conv(&pooled, &p[8], &p[9], 1, Act::Sigmoid, fused)?;
+        let attention = Self::conv(&pooled, &p[slot::ATTENTION], &p[slot::ATTENTION + 1], 1, Act::Sigmoid, fused)?;
         let x = if fused { kernels::spatial_scale(&x, &attention)? } else { x.broadcast_mul(&attention)? };
         // conv3, conv4
-        let x = Self::conv(&x, &p[10], &p[11], 2, act, fused)?;
-        let x = Self::conv(&x, &p[12], &p[13], 2, act, fused)?;
+        let x = Self::conv(&x, &p[slot::CONV3], &p[slot::CONV3 + 1], 2, act, fused)?;
+        let x = Self::conv(&x, &p[slot::CONV4], &p[slot::CONV4 + 1], 2, act, fused)?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
         // fuse and decode
         let fused = Tensor::cat(&[x.flatten_from(1)?, self.seen_inputs(low_dim)?], D::Minus1)?;
-        let h = self.act(&linear(&fused, &p[14], &p[15])?)?;
-        linear(&h, &p[16], &p[17])
+        let h = self.act(&linear(&fused, &p[FC1], &p[FC1 + 1])?)?;
+        linear(&h, &p[FC2], &p[FC2 + 1])
     }
 }
+
+/// The image trunk of `config` (the parameter layout's first [`TRUNK_PARAMS`] slots).
+fn trunk_spec(config: &PolicyConfig) -> kernels::TrunkSpec {
+    kernels::TrunkSpec {
+        in_channels: CHANNELS,
+        channels: config.channels,
+        kernels: config.kernels,
+        se_hidden: (config.channels[0] / config.se_reduction).max(1),
+        attention_kernel: config.attention_kernel,
+        act: match config.activation {
+            Activation::Relu => Act::Relu,
+            Activation::Tanh => Act::Tanh,
+        },
+    }
+}
+
+/// The head's slots, after the trunk's: fc1 and fc2 (weight; the bias is next).
+const FC1: usize = TRUNK_PARAMS;
+const FC2: usize = TRUNK_PARAMS + 2;
 
 #[cfg(test)]
 mod tests {
