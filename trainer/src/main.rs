@@ -32,86 +32,11 @@ enum Command {
     },
     /// Meta-train a policy: writes RUN/metrics.csv, RUN/loss.png and a checkpoint
     /// (`.safetensors` + JSON sidecar) per epoch. Threads: RAYON_NUM_THREADS.
-    Train {
-        /// The dataset folder.
-        #[arg(long)]
-        dataset: PathBuf,
-        /// The run folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// A TOML config (missing keys take the defaults; see `trainer config`)
-        /// [default: the defaults, or with --resume the checkpoint's config].
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Override the config's number of epochs.
-        #[arg(long)]
-        epochs: Option<usize>,
-        /// [default: 0, or with --resume the checkpoint's seed]
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Continue from the last checkpoint in the run folder, with its config and
-        /// seed (a different --config or --seed is refused; --epochs may raise the
-        /// number of epochs).
-        #[arg(long)]
-        resume: bool,
-        /// Decoded-frame cache folder [default: $XDG_CACHE_HOME/bricklay/trainer or
-        /// ~/.cache/bricklay/trainer, else RUN/cache].
-        #[arg(long)]
-        cache_dir: Option<PathBuf>,
-        /// Train on CUDA device 0 (a build with `--features cuda`).
-        #[arg(long)]
-        cuda: bool,
-    },
+    Train(TrainArgs),
     /// Evaluate a run on held-out walls: adapt on `--shots` trials of each task,
     /// roll out `--rollouts` of the others, score at the dataset's tolerance
     /// settings. Writes eval.json, eval.md, eval-success.png and eval-errors.png (closed loop also frames-*.png and frames.md: the first rollout of each policy beside the recording).
-    Eval {
-        /// The run folder (its last checkpoint unless --epoch).
-        #[arg(long)]
-        run: PathBuf,
-        /// The dataset folder.
-        #[arg(long)]
-        dataset: PathBuf,
-        #[arg(long, default_value = "test", value_parser = parse_split)]
-        split: Split,
-        #[arg(long, value_enum, default_value_t = ModeArg::OpenLoop)]
-        mode: ModeArg,
-        /// Trials per task to adapt on.
-        #[arg(long, default_value_t = 5)]
-        shots: usize,
-        /// Trials per task to roll out (of those not used as shots).
-        #[arg(long, default_value_t = 5)]
-        rollouts: usize,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// A multi-task behaviour-cloning run (`mode = "multitask-bc"`) to report beside.
-        #[arg(long)]
-        baseline: Option<PathBuf>,
-        /// The checkpoint epoch of --run [default: the last].
-        #[arg(long)]
-        epoch: Option<usize>,
-        /// Output folder [default: the run folder].
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Decoded-frame cache folder (as for train).
-        #[arg(long)]
-        cache_dir: Option<PathBuf>,
-        /// Require the run to have been trained with this held-out design class
-        /// (`none`: the dataset's own partitions); refuse it otherwise.
-        #[arg(long, value_parser = parse_holdout)]
-        holdout_class: Option<HoldoutArg>,
-        /// Require the run's policy inputs (all, no-design-params, no-design); refuse it otherwise.
-        #[arg(long, value_parser = parse_inputs)]
-        policy_inputs: Option<PolicyInputs>,
-        /// `--mode wall`: stop a wall's build after its first faulty brick
-        /// (default: go on from the world as it is).
-        #[arg(long)]
-        stop_on_failure: bool,
-        /// Evaluate the expert's replay only (checks the simulated world; the
-        /// run's checkpoint still sets the image size).
-        #[arg(long)]
-        expert_only: bool,
-    },
+    Eval(EvalArgs),
     /// Aggregate the eval.json of several training seeds of one config: per policy
     /// and setting the mean over seeds, each seed's value and a 95 % t interval;
     /// writes OUT/aggregate.json and OUT/aggregate.md.
@@ -154,43 +79,130 @@ enum Command {
     /// outer learning rate, first order, pose weights): trains every trial into
     /// OUT/trial-NNN, scores it on the validation partition, writes OUT/results.csv
     /// (best first) and OUT/best.toml (a config for `train --config`).
-    Tune {
-        /// The dataset folder.
-        #[arg(long)]
-        dataset: PathBuf,
-        /// The search folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Number of trials (sampled as a Latin hypercube).
-        #[arg(long, default_value_t = 16)]
-        trials: usize,
-        /// Epochs per trial [default: the base config's].
-        #[arg(long)]
-        epochs: Option<usize>,
-        /// Seeds the sampler and every trial's training.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// The base config (everything not searched; see `trainer config`).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// A TOML search space overriding the Table 1 ranges, e.g. `inner_steps = [1, 3]`.
-        #[arg(long)]
-        space: Option<PathBuf>,
-        /// Continue the search in the search folder (finished trials are kept).
-        #[arg(long)]
-        resume: bool,
-        /// Decoded-frame cache folder [default: as for `train`].
-        #[arg(long)]
-        cache_dir: Option<PathBuf>,
-        /// Train on CUDA device 0 (a build with `--features cuda`).
-        #[arg(long)]
-        cuda: bool,
-    },
+    Tune(TuneArgs),
     /// Print the default config as TOML.
     Config,
     /// Seconds per meta-step of a config on synthetic data of its shapes, through
     /// the training code path (bench/trainer_compare.sh compares with PyTorch).
     Bench(bricklay_trainer::bench::BenchArgs),
+}
+
+/// `trainer train`.
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// The dataset folder.
+    #[arg(long)]
+    dataset: PathBuf,
+    /// The run folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// A TOML config (missing keys take the defaults; see `trainer config`)
+    /// [default: the defaults, or with --resume the checkpoint's config].
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override the config's number of epochs.
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// [default: 0, or with --resume the checkpoint's seed]
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Continue from the last checkpoint in the run folder, with its config and
+    /// seed (a different --config or --seed is refused; --epochs may raise the
+    /// number of epochs).
+    #[arg(long)]
+    resume: bool,
+    /// Decoded-frame cache folder [default: $XDG_CACHE_HOME/bricklay/trainer or
+    /// ~/.cache/bricklay/trainer, else RUN/cache].
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
+    /// Train on CUDA device 0 (a build with `--features cuda`).
+    #[arg(long)]
+    cuda: bool,
+}
+
+/// `trainer eval`.
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// The run folder (its last checkpoint unless --epoch).
+    #[arg(long)]
+    run: PathBuf,
+    /// The dataset folder.
+    #[arg(long)]
+    dataset: PathBuf,
+    #[arg(long, default_value = "test", value_parser = parse_split)]
+    split: Split,
+    #[arg(long, value_enum, default_value_t = ModeArg::OpenLoop)]
+    mode: ModeArg,
+    /// Trials per task to adapt on.
+    #[arg(long, default_value_t = 5)]
+    shots: usize,
+    /// Trials per task to roll out (of those not used as shots).
+    #[arg(long, default_value_t = 5)]
+    rollouts: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// A multi-task behaviour-cloning run (`mode = "multitask-bc"`) to report beside.
+    #[arg(long)]
+    baseline: Option<PathBuf>,
+    /// The checkpoint epoch of --run [default: the last].
+    #[arg(long)]
+    epoch: Option<usize>,
+    /// Output folder [default: the run folder].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Decoded-frame cache folder (as for train).
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
+    /// Require the run to have been trained with this held-out design class
+    /// (`none`: the dataset's own partitions); refuse it otherwise.
+    #[arg(long, value_parser = parse_holdout)]
+    holdout_class: Option<HoldoutArg>,
+    /// Require the run's policy inputs (all, no-design-params, no-design); refuse it otherwise.
+    #[arg(long, value_parser = parse_inputs)]
+    policy_inputs: Option<PolicyInputs>,
+    /// `--mode wall`: stop a wall's build after its first faulty brick
+    /// (default: go on from the world as it is).
+    #[arg(long)]
+    stop_on_failure: bool,
+    /// Evaluate the expert's replay only (checks the simulated world; the
+    /// run's checkpoint still sets the image size).
+    #[arg(long)]
+    expert_only: bool,
+}
+
+/// `trainer tune`.
+#[derive(clap::Args)]
+struct TuneArgs {
+    /// The dataset folder.
+    #[arg(long)]
+    dataset: PathBuf,
+    /// The search folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of trials (sampled as a Latin hypercube).
+    #[arg(long, default_value_t = 16)]
+    trials: usize,
+    /// Epochs per trial [default: the base config's].
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Seeds the sampler and every trial's training.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The base config (everything not searched; see `trainer config`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// A TOML search space overriding the Table 1 ranges, e.g. `inner_steps = [1, 3]`.
+    #[arg(long)]
+    space: Option<PathBuf>,
+    /// Continue the search in the search folder (finished trials are kept).
+    #[arg(long)]
+    resume: bool,
+    /// Decoded-frame cache folder [default: as for `train`].
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
+    /// Train on CUDA device 0 (a build with `--features cuda`).
+    #[arg(long)]
+    cuda: bool,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -320,17 +332,8 @@ fn default_cache_dir(run: &std::path::Path) -> PathBuf {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn train(
-    dataset: PathBuf,
-    out: PathBuf,
-    config: Option<PathBuf>,
-    epochs: Option<usize>,
-    seed: Option<u64>,
-    resume: bool,
-    cache_dir: Option<PathBuf>,
-    cuda: bool,
-) -> anyhow::Result<()> {
+fn train(args: TrainArgs) -> anyhow::Result<()> {
+    let TrainArgs { dataset, out, config, epochs, seed, resume, cache_dir, cuda } = args;
     // With --resume, what is not given is the checkpoint's (the library refuses a difference).
     let checkpoint = match bricklay_trainer::checkpoint::last_checkpoint_epoch(&out).filter(|_| resume) {
         Some(epoch) => Some(bricklay_trainer::checkpoint::read_checkpoint_meta(&out, epoch)?),
@@ -370,19 +373,8 @@ fn read_config(path: Option<&std::path::Path>) -> anyhow::Result<TrainConfig> {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn tune(
-    dataset: PathBuf,
-    out: PathBuf,
-    trials: usize,
-    epochs: Option<usize>,
-    seed: u64,
-    config: Option<PathBuf>,
-    space: Option<PathBuf>,
-    resume: bool,
-    cache_dir: Option<PathBuf>,
-    cuda: bool,
-) -> anyhow::Result<()> {
+fn tune(args: TuneArgs) -> anyhow::Result<()> {
+    let TuneArgs { dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda } = args;
     let mut base = read_config(config.as_deref())?;
     if let Some(e) = epochs {
         base.epochs = e;
@@ -465,18 +457,16 @@ fn html(report: PathBuf, out: Option<PathBuf>, title: Option<String>) -> anyhow:
 
 fn main() -> ExitCode {
     let command = Cli::parse().command;
-    if matches!(command, Command::Train { .. } | Command::Tune { .. }) {
+    if matches!(command, Command::Train(_) | Command::Tune(_)) {
         stop_on_signals();
     }
     let result = match command {
         Command::Inspect { dataset } => inspect(dataset),
-        Command::Train { dataset, out, config, epochs, seed, resume, cache_dir, cuda } => {
-            train(dataset, out, config, epochs, seed, resume, cache_dir, cuda)
-        }
+        Command::Train(args) => train(args),
         Command::Aggregate { reports, out } => aggregate(reports, out),
         Command::Plot { eval, run, out } => plot(eval, run, out),
         Command::Html { report, out, title } => html(report, out, title),
-        Command::Eval {
+        Command::Eval(EvalArgs {
             run,
             dataset,
             split,
@@ -492,7 +482,7 @@ fn main() -> ExitCode {
             policy_inputs,
             stop_on_failure,
             expert_only,
-        } => {
+        }) => {
             let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
             let mode = match mode {
                 ModeArg::OpenLoop => LoopMode::OpenLoop,
@@ -518,9 +508,7 @@ fn main() -> ExitCode {
                 expert_only,
             })
         }
-        Command::Tune { dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda } => {
-            tune(dataset, out, trials, epochs, seed, config, space, resume, cache_dir, cuda)
-        }
+        Command::Tune(args) => tune(args),
         Command::Bench(args) => bricklay_trainer::bench::main(args),
         Command::Config => {
             print!("{}", TrainConfig::default().to_toml());
