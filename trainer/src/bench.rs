@@ -153,6 +153,15 @@ pub fn synthetic_data(cfg: &TrainConfig, seed: u64) -> TrainingData {
     }
 }
 
+/// The environment `trainer bench` runs under, to be set by a binary while it
+/// has one thread (setting variables once threads run is unsound): with
+/// `--threads N`, `RAYON_NUM_THREADS=N`, which candle reads for its own loops.
+pub fn set_process_env(args: &BenchArgs) {
+    if let Some(n) = args.threads.filter(|n| (1..=1024).contains(n)) {
+        std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+    }
+}
+
 /// Run the benchmark on rayon's global pool (its size is the thread count).
 pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
     crate::runtime::prepare();
@@ -241,8 +250,9 @@ pub fn main(args: BenchArgs) -> Result<()> {
         if !(1..=1024).contains(&n) {
             anyhow::bail!("--threads {n} is out of range (allowed: 1 ..= 1024)");
         }
-        // candle sizes its own parallel loops from the variable, rayon's pool from the builder.
-        std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+        // candle sizes its own parallel loops from RAYON_NUM_THREADS, which the
+        // binary sets from --threads before any thread starts
+        // (`set_process_env`); rayon's pool comes from the builder.
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads: starting the pool")?;
     }
     let report = run(&BenchOptions { config, steps: args.steps, warmup: args.warmup, seed: args.seed })?;

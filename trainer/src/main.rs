@@ -457,6 +457,11 @@ fn html(report: PathBuf, out: Option<PathBuf>, title: Option<String>) -> anyhow:
 
 fn main() -> ExitCode {
     let command = Cli::parse().command;
+    // The process-wide environment, set while this is the only thread.
+    if let Command::Bench(args) = &command {
+        bricklay_trainer::bench::set_process_env(args);
+    }
+    bricklay_trainer::runtime::prepare();
     if matches!(command, Command::Train(_) | Command::Tune(_)) {
         stop_on_signals();
     }

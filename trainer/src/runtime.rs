@@ -1,5 +1,8 @@
 //! Process-wide settings for training speed, applied once by [`prepare`]
-//! (called by [`crate::train()`] and `trainer bench`). Neither changes results.
+//! (called by [`crate::train()`], evaluation and `trainer bench`; the `trainer`
+//! binary calls it first thing, while it has one thread, so that the variable
+//! below is set before any thread could read the environment). Neither
+//! changes results.
 //!
 //! * candle 0.11 runs large elementwise ops on its own spinning thread pool,
 //!   one op at a time, which fights with the trainer's parallelism over the
