@@ -78,6 +78,17 @@ impl Dataset {
         &self.root
     }
 
+    /// The statistics of `feature` in `meta/stats.json`, typed
+    /// ([`crate::stats::FeatureStats::from_json`]); the error names the file,
+    /// the feature and what is wrong.
+    pub fn feature_stats(&self, feature: &str) -> Result<crate::stats::FeatureStats> {
+        let path = self.root.join(paths::STATS);
+        let all = read_json(&path)?;
+        let what = || format!("{}: `{feature}`", path.display());
+        let entry = all.get(feature).ok_or_else(|| SchemaError::input(what(), "no such feature"))?;
+        crate::stats::FeatureStats::from_json(entry).map_err(|e| SchemaError::input(what(), e))
+    }
+
     /// The tasks of one partition.
     pub fn tasks_in(&self, split: Split) -> impl Iterator<Item = &TaskRow> {
         self.tasks.iter().filter(move |t| t.split == split)

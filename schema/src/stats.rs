@@ -94,6 +94,44 @@ impl FeatureStats {
     }
 }
 
+impl FeatureStats {
+    /// The inverse of [`FeatureStats::to_json`]: one feature's object of
+    /// `meta/stats.json`, vector entries as numbers or (images) as `[[v]]`.
+    /// The error names the key and what is wrong with it.
+    pub fn from_json(v: &Value) -> Result<Self, String> {
+        let numbers = |key: &str| -> Result<Vec<f64>, String> {
+            let entry = v.get(key).ok_or_else(|| format!("no `{key}`"))?;
+            let list = entry.as_array().ok_or_else(|| format!("`{key}` is not a list"))?;
+            list.iter()
+                .map(|x| {
+                    // An image channel's value is nested as [[v]].
+                    let mut x = x;
+                    while let Some([inner]) = x.as_array().map(Vec::as_slice) {
+                        x = inner;
+                    }
+                    x.as_f64().ok_or_else(|| format!("`{key}` holds {x}, not a number"))
+                })
+                .collect()
+        };
+        let (mean, std, min, max) = (numbers("mean")?, numbers("std")?, numbers("min")?, numbers("max")?);
+        let width = mean.len();
+        for (key, list) in [("std", &std), ("min", &min), ("max", &max)] {
+            if list.len() != width {
+                return Err(format!("`{key}` has {} entries and `mean` {width}", list.len()));
+            }
+        }
+        let count = match numbers("count")?.as_slice() {
+            [c] if *c >= 0.0 && c.fract() == 0.0 => *c as u64,
+            c => return Err(format!("`count` is {c:?}, expected one whole number")),
+        };
+        let mut quantiles: [Vec<f64>; 5] = std::array::from_fn(|_| Vec::new());
+        for (k, (_, key)) in QUANTILES.iter().enumerate() {
+            quantiles[k] = numbers(key)?;
+        }
+        Ok(Self { min, max, mean, std, count, quantiles })
+    }
+}
+
 /// Running aggregate of per-episode [`FeatureStats`].
 #[derive(Debug, Clone)]
 pub struct StatsAggregator {
@@ -242,6 +280,22 @@ pub(crate) fn histogram_stats(channels: &[&[u64]], value: impl Fn(usize) -> f64)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stats_read_back_as_written_for_vectors_and_images() {
+        let rows: Vec<Vec<f64>> = (0..7).map(|i| vec![i as f64, 2.0 * i as f64 - 3.0, 0.5]).collect();
+        let refs: Vec<&[f64]> = rows.iter().map(|r| r.as_slice()).collect();
+        let s = FeatureStats::of_rows(&refs);
+        for image in [false, true] {
+            assert_eq!(FeatureStats::from_json(&s.to_json(image)).unwrap(), s, "image {image}");
+        }
+        let mut bad = s.to_json(false);
+        bad["std"] = json!([1.0]);
+        assert!(FeatureStats::from_json(&bad).unwrap_err().contains("`std` has 1 entries"));
+        bad = s.to_json(false);
+        bad.as_object_mut().unwrap().remove("mean");
+        assert_eq!(FeatureStats::from_json(&bad).unwrap_err(), "no `mean`");
+    }
 
     #[test]
     fn row_stats_match_hand_computed_values() {

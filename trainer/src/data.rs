@@ -150,22 +150,16 @@ pub struct FeatureNorm {
 }
 
 impl FeatureNorm {
-    fn from_stats(stats: &serde_json::Value, feature: &str, width: usize) -> Result<Self> {
-        let get = |key: &str| -> Result<Vec<f32>> {
-            let v = stats
-                .get(feature)
-                .and_then(|f| f.get(key))
-                .and_then(|v| v.as_array())
-                .with_context(|| format!("meta/stats.json has no `{feature}.{key}`"))?;
-            let out: Vec<f32> = v.iter().filter_map(|x| x.as_f64()).map(|x| x as f32).collect();
-            if out.len() != width {
-                bail!("meta/stats.json: `{feature}.{key}` has {} numbers, expected {width}", out.len());
-            }
-            Ok(out)
-        };
-        let mean = get("mean")?;
+    /// The mean and std of `feature` (`width` components) from the dataset's `meta/stats.json`.
+    fn from_stats(ds: &Dataset, feature: &str, width: usize) -> Result<Self> {
+        let stats = ds.feature_stats(feature)?;
+        if stats.mean.len() != width {
+            bail!("meta/stats.json: `{feature}` has {} components, expected {width}", stats.mean.len());
+        }
+        let mean = stats.mean.iter().map(|&x| x as f32).collect();
         // A constant component (e.g. an inactive wall parameter) is centred but not scaled.
-        let std = get("std")?.into_iter().map(|s| if s.is_finite() && s > 1e-6 { s } else { 1.0 }).collect();
+        let std =
+            stats.std.iter().map(|&s| s as f32).map(|s| if s.is_finite() && s > 1e-6 { s } else { 1.0 }).collect();
         Ok(Self { mean, std })
     }
 
@@ -193,16 +187,12 @@ pub struct Normaliser {
 impl Normaliser {
     /// Read `meta/stats.json` of a dataset.
     pub fn from_dataset(ds: &Dataset) -> Result<Self> {
-        let path = ds.root().join("meta").join("stats.json");
-        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-        let stats: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
         Ok(Self {
-            wall_params: FeatureNorm::from_stats(&stats, WALL_PARAMS, 8)?,
-            ee_pose: FeatureNorm::from_stats(&stats, EE_POSE, 7)?,
-            target_pose: FeatureNorm::from_stats(&stats, TARGET_POSE, 7)?,
-            state: FeatureNorm::from_stats(&stats, STATE, 6)?.with_min_std(JOINT_INPUT_MIN_STD_RAD),
-            action: FeatureNorm::from_stats(&stats, ACTION, 6)?,
+            wall_params: FeatureNorm::from_stats(ds, WALL_PARAMS, 8)?,
+            ee_pose: FeatureNorm::from_stats(ds, EE_POSE, 7)?,
+            target_pose: FeatureNorm::from_stats(ds, TARGET_POSE, 7)?,
+            state: FeatureNorm::from_stats(ds, STATE, 6)?.with_min_std(JOINT_INPUT_MIN_STD_RAD),
+            action: FeatureNorm::from_stats(ds, ACTION, 6)?,
         })
     }
 }
