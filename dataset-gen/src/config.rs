@@ -499,6 +499,18 @@ impl GenerationConfig {
 mod tests {
     use super::*;
 
+    /// The closed-loop world of a dataset is read back from its recorded
+    /// config by `bricklay_sim::scene::RecordedWorld`: the sections must be
+    /// there under the names it reads.
+    #[test]
+    fn the_recorded_config_gives_the_world_back() {
+        for preset in [Preset::Tiny, Preset::Quick] {
+            let c = preset.config();
+            let world = bricklay_sim::scene::RecordedWorld::from_config(&serde_json::to_value(&c).unwrap()).unwrap();
+            assert_eq!((world.scene, world.settle), (c.scene, c.settle));
+        }
+    }
+
     #[test]
     fn presets_are_valid_and_round_trip_through_toml() {
         for preset in [Preset::Tiny, Preset::Small, Preset::Quick, Preset::Paper] {

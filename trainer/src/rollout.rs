@@ -52,7 +52,7 @@ use bricklay_schema::video::quantise_rgb;
 use bricklay_sim::collision::{CheckPhase, CollisionWorld};
 use bricklay_sim::physics::{settle, SettleConfig};
 use bricklay_sim::render::{Camera, Renderer};
-use bricklay_sim::scene::SceneLayout;
+use bricklay_sim::scene::{RecordedWorld, SceneLayout};
 use bricklay_sim::shapes::Obb;
 use bricklay_sim::snapshot::{brick_frame_at_tcp, BrickState, SceneSnapshot};
 use bricklay_sim::wall::WallParams;
@@ -316,15 +316,8 @@ pub struct SimWorld {
 impl SimWorld {
     pub fn from_dataset(data: &TrainingData) -> Result<Self> {
         let meta = data.dataset_meta()?;
-        let section = |key: &str| {
-            meta.config.get(key).cloned().with_context(|| {
-                format!("meta/bricklay.json: the recorded config has no `{key}` section (closed-loop needs it)")
-            })
-        };
-        let layout: SceneLayout = serde_json::from_value(section("scene")?)
-            .context("meta/bricklay.json: `config.scene` is not a scene layout")?;
-        let settle: SettleConfig = serde_json::from_value(section("settle")?)
-            .context("meta/bricklay.json: `config.settle` is not a settle config")?;
+        let RecordedWorld { scene: layout, settle } = RecordedWorld::from_config(&meta.config)
+            .map_err(|e| anyhow::anyhow!("meta/bricklay.json: {e} (closed-loop needs it)"))?;
         let grasp = grasp_tolerance(&meta.tolerances)
             .context("meta/bricklay.json lists no tolerance settings (closed-loop needs one for the grasp)")?;
         let k = &meta.camera.intrinsics;
