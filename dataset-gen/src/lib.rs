@@ -17,4 +17,5 @@ pub mod query;
 pub mod record;
 pub mod scheduler;
 pub mod summary;
-pub mod synthetic;
+/// The synthetic sample writer (it lives in `bricklay-schema`).
+pub use bricklay_schema::synthetic;

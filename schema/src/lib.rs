@@ -37,6 +37,7 @@ pub mod paths;
 pub mod reader;
 pub mod robot;
 pub mod stats;
+pub mod synthetic;
 pub mod tables;
 pub mod validate;
 pub mod video;

@@ -2,19 +2,23 @@
 //! (robot, camera, tolerances, design space), tasks with paper-range wall
 //! parameters, and episodes whose joint motion and images are simple closed-form
 //! functions. It is clearly marked synthetic in its config.
+//!
+//! It lives in the contract crate so that the writer, the reader and the
+//! validator are tested here against data that needs no simulator (the
+//! generator's `dataset-gen synthetic` writes it for the Python reader tests).
 
 use std::path::Path;
 
-use bricklay_schema::camera::{CameraDescription, DepthQuantisation};
-use bricklay_schema::depth_image::DepthImages;
-use bricklay_schema::design::{paper_wall_parameters, DesignClassSpec};
-use bricklay_schema::meta::{
+use crate::camera::{CameraDescription, DepthQuantisation};
+use crate::depth_image::DepthImages;
+use crate::design::{paper_wall_parameters, DesignClassSpec};
+use crate::meta::{
     paper_tolerances, BoxPart, BrickDescription, BricklayMeta, FeasibilityReport, Generator, GripperDescription,
     SCHEMA_VERSION,
 };
-use bricklay_schema::robot::{PoseXyzQuat, RobotDescription};
-use bricklay_schema::video::{encode_depth, encode_rgb};
-use bricklay_schema::{
+use crate::robot::{PoseXyzQuat, RobotDescription};
+use crate::video::{encode_depth, encode_rgb};
+use crate::{
     DatasetSpec, DatasetWriter, DesignClass, EpisodeFrames, EpisodeInput, EpisodeOutcome, PartitionRule, Result, Split,
     TaskRow, WriteSummary,
 };
@@ -85,6 +89,7 @@ pub fn synthetic_meta(opts: &SyntheticOptions) -> BricklayMeta {
         dataset_version: "0.1.0".into(),
         generator: Generator {
             name: "bricklay dataset-gen (synthetic sample)".into(),
+            // The workspace's version (every crate shares it).
             version: env!("CARGO_PKG_VERSION").into(),
         },
         seed: 0,
