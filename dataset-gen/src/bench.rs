@@ -43,8 +43,11 @@ pub fn peak_rss_bytes() -> Option<u64> {
 /// One benchmark result line.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Measurement {
+    /// What was measured.
     pub name: String,
+    /// The measured value.
     pub value: f64,
+    /// Its unit (e.g. `episodes/s`).
     pub unit: String,
 }
 

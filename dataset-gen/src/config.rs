@@ -14,7 +14,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ImageConfig {
+    /// Width of the rendered frames (pixels).
     pub width: u32,
+    /// Height of the rendered frames (pixels).
     pub height: u32,
     /// Also store every frame's depth losslessly, as a 16-bit PNG in millimetres
     /// (`observation.images.depth_mm`). Off by default; written to configs only
@@ -37,6 +39,7 @@ pub struct GenerationConfig {
     pub dataset_version: String,
     /// Licence identifier written into the dataset card.
     pub license: String,
+    /// The random seed every sampled choice derives from (with task and trial).
     pub seed: u64,
     /// Number of tasks (wall designs), balanced over the five design classes.
     pub tasks: usize,
@@ -44,6 +47,7 @@ pub struct GenerationConfig {
     pub trials_per_task: usize,
     /// Frames per second; must divide 100 (GIF delays are whole centiseconds).
     pub fps: u32,
+    /// Frame size and depth encodings.
     pub image: ImageConfig,
     /// Robot model: `irb2600-12/1.85` or `irb2600-12/1.65`.
     pub robot_model: String,
@@ -51,11 +55,15 @@ pub struct GenerationConfig {
     pub data_file_mb: u64,
     /// Files per chunk folder.
     pub chunks_size: u64,
+    /// How tasks are split into train, validation and test.
     pub partition: PartitionRule,
+    /// Where the robot, feeder, wall and camera stand.
     pub scene: SceneLayout,
+    /// The tolerance settings placements are scored at (the paper's three by default).
     pub tolerances: Vec<Tolerance>,
     /// The expert motion (speeds, approach heights, planner budget, retries).
     pub trial: TrialConfig,
+    /// How released bricks are settled (rapier).
     pub settle: SettleConfig,
 }
 
@@ -76,9 +84,11 @@ pub struct Work {
     pub joint_frames: f64,
     /// Frames held still at the grasp and the release.
     pub dwell_frames: f64,
+    /// Frames of one episode: lines, joint motion and dwells together.
     pub frames_per_episode: f64,
     /// IK solutions along the longest straight line (`trial.cartesian_step`).
     pub ik_steps_per_line: f64,
+    /// Bytes of rendered frames one episode holds in memory before encoding.
     pub episode_memory_bytes: f64,
     /// The dataset on disk: every frame's row and a quarter of its raw image bytes.
     pub dataset_bytes: f64,
@@ -142,6 +152,7 @@ pub enum Preset {
 }
 
 impl Preset {
+    /// The preset's full generation config.
     pub fn config(self) -> GenerationConfig {
         let (name, tasks) = match self {
             Preset::Tiny => ("bricklay-tiny", 10),
@@ -184,8 +195,11 @@ impl Preset {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("config field `{field}` = {value}: {allowed}")]
 pub struct ConfigError {
+    /// The field, e.g. `trial.cartesian_speed`.
     pub field: String,
+    /// The value found.
     pub value: String,
+    /// What is allowed instead.
     pub allowed: String,
 }
 

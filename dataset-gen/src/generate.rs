@@ -119,7 +119,9 @@ pub fn feasibility(
 /// contiguous range of tasks in dataset order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shard {
+    /// This shard's index, `0..count`.
     pub index: usize,
+    /// The number of shards.
     pub count: usize,
 }
 
@@ -154,11 +156,17 @@ impl Shard {
 /// How to run the generator.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
+    /// The dataset folder.
     pub out: PathBuf,
+    /// Worker threads (the output does not depend on it).
     pub jobs: usize,
+    /// Generate only this shard of the tasks (join shards with `merge`).
     pub shard: Option<Shard>,
+    /// Continue an interrupted run in `out` (same config, seed and shard only).
     pub resume: bool,
+    /// Replace a non-empty `out`.
     pub force: bool,
+    /// Show a progress bar on stderr.
     pub progress: bool,
     /// Where the run report goes (outside the dataset's checksummed content).
     pub report: PathBuf,
@@ -172,8 +180,11 @@ pub struct RunOptions {
 #[derive(Debug, thiserror::Error)]
 #[error("{}: stopped after {episodes} of {total} episodes; the folder is left resumable", out.display())]
 pub struct Interrupted {
+    /// The dataset folder, left resumable.
     pub out: PathBuf,
+    /// Episodes written before the stop.
     pub episodes: u64,
+    /// Episodes the run was to write.
     pub total: u64,
 }
 
@@ -185,33 +196,54 @@ pub struct Interrupted {
     out.display(), tasks.len(), of, tasks[0].0, tasks[0].1, report.display()
 )]
 pub struct EmptyTasks {
+    /// The dataset folder.
     pub out: PathBuf,
     /// (task index, first failure reason)
     pub tasks: Vec<(u64, String)>,
+    /// The number of tasks.
     pub of: usize,
+    /// The run report, which lists every failure.
     pub report: PathBuf,
 }
 
 /// What a run did, also written as the run report.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunReport {
+    /// The dataset's name.
     pub dataset: String,
+    /// The generator that wrote it (name and version).
     pub generator: Generator,
+    /// The run's seed.
     pub seed: u64,
+    /// The shard, `k/n`, if the run generated one.
     pub shard: Option<String>,
+    /// Worker threads.
     pub jobs: usize,
+    /// Episodes found already written when the run was resumed.
     pub resumed_episodes: u64,
+    /// Tasks of the dataset (or shard).
     pub tasks: u64,
+    /// Episodes written.
     pub episodes: u64,
+    /// Frames written.
     pub frames: u64,
+    /// Trials that could not be produced.
     pub failures: u64,
+    /// Those failures counted by cause ([`crate::record::failure_kind`]).
     pub failures_by_reason: BTreeMap<String, u64>,
+    /// Designs whose bricks stand closer than the gripper's clearance.
     pub tight_designs: u64,
+    /// Files written.
     pub files: u64,
+    /// Bytes written.
     pub bytes: u64,
+    /// Wall-clock seconds.
     pub seconds: f64,
+    /// Episodes per second.
     pub episodes_per_second: f64,
+    /// Frames per second.
     pub frames_per_second: f64,
+    /// Megabytes written per second.
     pub megabytes_per_second: f64,
     /// Every trial that could not be produced, and why.
     #[serde(default)]

@@ -6,6 +6,7 @@
 //! byte-identical for any thread count, resumable after a kill, and shardable
 //! across machines ([`generate`], [`merge`]). Also the synthetic sample writer
 //! ([`synthetic`]).
+#![deny(missing_docs)]
 
 pub mod bench;
 pub mod config;

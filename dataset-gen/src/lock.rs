@@ -25,8 +25,11 @@ pub const LOCK: &str = ".bricklay.lock";
 /// and shard.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunIdentity {
+    /// The generator and its version.
     pub generator: String,
+    /// The shard, `k/n`, if any.
     pub shard: Option<String>,
+    /// The whole generation config, with the seed.
     pub config: serde_json::Value,
 }
 

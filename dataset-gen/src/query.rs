@@ -27,9 +27,13 @@ use sqlparser::parser::{Parser, ParserOptions};
 /// How the result is written.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
+    /// An aligned text table.
     Table,
+    /// Comma-separated values.
     Csv,
+    /// A JSON array of one object per row.
     Json,
+    /// A parquet file (needs `--output`).
     Parquet,
 }
 

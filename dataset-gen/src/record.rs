@@ -27,9 +27,13 @@ pub struct PlannedTask {
     /// Position in sampling order; every random choice of the task derives from
     /// (seed, generation_index, trial), so splits do not change its trials.
     pub generation_index: u64,
+    /// The task's design class.
     pub class: DesignClass,
+    /// The wall's design parameters.
     pub wall: WallParams,
+    /// The partition the task is in.
     pub split: Split,
+    /// How close its bricks stand, against the gripper's clearance.
     pub clearance: Clearance,
 }
 
@@ -56,22 +60,32 @@ impl PlannedTask {
 /// Everything needed to record episodes, shared by all worker threads.
 #[derive(Debug, Clone)]
 pub struct Recorder {
+    /// The run's seed.
     pub seed: u64,
+    /// Where the robot, feeder, wall and camera stand.
     pub layout: SceneLayout,
+    /// The robot's kinematics.
     pub robot: RobotDescription,
+    /// The gripper's geometry.
     pub gripper: GripperDescription,
+    /// The expert motion settings.
     pub trial: TrialConfig,
+    /// How released bricks are settled.
     pub settle: bricklay_sim::physics::SettleConfig,
+    /// The camera that renders the frames.
     pub camera: Camera,
+    /// How depth is quantised into 8-bit codes.
     pub depth: bricklay_schema::camera::DepthQuantisation,
     /// Whether episodes carry the lossless depth images.
     pub depth_png16: bool,
+    /// Frames per second.
     pub fps: u32,
 }
 
 /// The rendered frames of one episode.
 #[derive(Debug, Clone, Default)]
 pub struct RenderedFrames {
+    /// RGB frames, `width × height × 3` bytes each.
     pub rgb: Vec<Vec<u8>>,
     /// 8-bit depth codes (the GIF).
     pub depth: Vec<Vec<u8>>,
@@ -93,6 +107,7 @@ pub fn failure_kind(e: &TrialError) -> &'static str {
 }
 
 impl Recorder {
+    /// The recorder of a validated config.
     pub fn new(config: &GenerationConfig) -> Self {
         let robot = config.robot().expect("validated config");
         let camera = config.scene.camera(config.image.width, config.image.height);

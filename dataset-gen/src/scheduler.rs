@@ -47,20 +47,53 @@ pub enum SchedulerError {
          SLURM_ARRAY_TASK_COUNT, SLURM_ARRAY_TASK_MIN; Kubernetes Indexed Jobs: JOB_COMPLETION_INDEX with \
          --shard-count N); give --shard k/n outside a scheduler"
     )]
+    /// No scheduler's variables are set.
     NotSet,
+    /// A variable Slurm always sets is missing.
     #[error("{variable} is missing: Slurm sets it beside SLURM_ARRAY_TASK_ID in every job array task")]
-    Missing { variable: &'static str },
+    Missing {
+        /// The variable's name.
+        variable: &'static str,
+    },
+    /// A variable holds a value that cannot be used.
     #[error("{variable} = `{value}`: {allowed}")]
-    Invalid { variable: &'static str, value: String, allowed: String },
+    Invalid {
+        /// The variable's name.
+        variable: &'static str,
+        /// Its value.
+        value: String,
+        /// What it may hold.
+        allowed: String,
+    },
     #[error(
         "JOB_COMPLETION_INDEX = {index} is set: give the Indexed Job's completions as --shard-count N \
          (Kubernetes does not put it in the environment)"
     )]
-    NoCount { index: usize },
+    /// A Kubernetes index without `--shard-count`.
+    NoCount {
+        /// The job's `JOB_COMPLETION_INDEX`.
+        index: usize,
+    },
+    /// `--shard-count` and the scheduler give different shard counts.
     #[error("--shard-count {flag} disagrees with {engine}, which gives {count} shards")]
-    CountDisagrees { flag: usize, engine: &'static str, count: usize },
+    CountDisagrees {
+        /// `--shard-count`.
+        flag: usize,
+        /// Which scheduler variable gave the other count.
+        engine: &'static str,
+        /// The scheduler's count.
+        count: usize,
+    },
+    /// An explicit `--shard` disagrees with the scheduler's.
     #[error("--shard {explicit} disagrees with the Slurm array task's shard {from_env} ({why}); use --shard auto")]
-    ShardDisagrees { explicit: String, from_env: String, why: String },
+    ShardDisagrees {
+        /// The `--shard` given, `k/n`.
+        explicit: String,
+        /// The scheduler's shard, `k/n`.
+        from_env: String,
+        /// How they differ.
+        why: String,
+    },
 }
 
 const SLURM: &str = "the Slurm array (SLURM_ARRAY_TASK_COUNT)";
