@@ -86,6 +86,7 @@ pub struct PoseChange {
 }
 
 impl PoseChange {
+    /// The change from pose `from` to pose `to` (yaw taken modulo a half turn).
     pub fn between(from: &Isometry3<f64>, to: &Isometry3<f64>) -> Self {
         let yaw = |p: &Isometry3<f64>| {
             let x = p.rotation * Vector3::x();
@@ -116,11 +117,27 @@ impl PoseChange {
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum AssemblyError {
     #[error("brick {index} is not on the wall (it has {count} bricks)")]
-    UnknownBrick { index: usize, count: usize },
+    /// The brick index is past the wall's last brick.
+    UnknownBrick {
+        /// The brick asked for.
+        index: usize,
+        /// The wall's number of bricks.
+        count: usize,
+    },
     #[error("brick {index} is already in the world")]
-    AlreadyPlaced { index: usize },
+    /// The brick was released before.
+    AlreadyPlaced {
+        /// The brick.
+        index: usize,
+    },
     #[error("settling brick {index}: {source}")]
-    Physics { index: usize, source: PhysicsError },
+    /// Settling the brick failed.
+    Physics {
+        /// The brick.
+        index: usize,
+        /// Why.
+        source: PhysicsError,
+    },
 }
 
 /// A wall being built (see the module documentation).

@@ -125,9 +125,13 @@ impl CheckPhase {
 pub enum Part {
     /// A robot or gripper box, by its index in [`links::part`] order.
     Robot(usize),
+    /// The brick in the gripper.
     CarriedBrick,
+    /// The floor.
     Floor,
+    /// The feeder the bricks are picked from.
     Feeder,
+    /// The robot's pedestal.
     Pedestal,
     /// A brick on the wall, by its placement index.
     PlacedBrick(usize),
@@ -154,8 +158,11 @@ impl fmt::Display for Part {
 /// Two parts in collision (the moving one first) under a phase's rules.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Contact {
+    /// The moving part.
     pub a: Part,
+    /// What it touches.
     pub b: Part,
+    /// The phase whose rules found the contact.
     pub phase: CheckPhase,
 }
 
@@ -349,6 +356,7 @@ impl CollisionWorld {
         self.carrying = carrying;
     }
 
+    /// Whether the world holds a brick in the gripper.
     pub fn carrying(&self) -> bool {
         self.carrying
     }

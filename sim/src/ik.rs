@@ -44,13 +44,19 @@ pub struct LimitViolation {
 pub enum IkError {
     /// The target pose or the current configuration contains NaN or infinity.
     #[error("inverse kinematics input is not finite: {what}")]
-    NonFinite { what: &'static str },
+    NonFinite {
+        /// Which input.
+        what: &'static str,
+    },
     /// No arm configuration puts the wrist centre where the pose needs it.
     #[error(
         "pose out of reach: the wrist centre would be at ({:.4}, {:.4}, {:.4}) m in the robot base frame",
         wrist_centre[0], wrist_centre[1], wrist_centre[2]
     )]
-    Unreachable { wrist_centre: [f64; 3] },
+    Unreachable {
+        /// Where the wrist centre would have to be (m, robot base frame).
+        wrist_centre: [f64; 3],
+    },
     /// The pose has solutions, but each breaks a joint limit.
     #[error("{}", limits_message(violations))]
     NoSolutionWithinLimits {
@@ -116,6 +122,7 @@ pub struct IkSolver {
 }
 
 impl IkSolver {
+    /// The solver of `robot`'s arm (its OPW parameters, joint offsets and limits).
     pub fn new(robot: &RobotDescription) -> Self {
         let o = robot.opw;
         Self {

@@ -41,6 +41,7 @@
 //!   empty scene, each release settled with the bricks already in the world
 //!   dynamic and every brick kept where it came to rest (rendered and
 //!   collision-checked there), and whether the wall stands.
+#![deny(missing_docs)]
 
 pub mod assembly;
 pub mod collision;

@@ -58,14 +58,21 @@ pub fn robot_with_gripper(mut robot: RobotDescription, base: PoseXyzQuat) -> Rob
 
 /// Indices into the box list of [`robot_boxes`], for self-collision rules.
 pub mod part {
+    /// The base (fixed).
     pub const BASE: usize = 0;
+    /// The turret (joint 1).
     pub const TURRET: usize = 1;
+    /// The upper arm (joint 2).
     pub const UPPER_ARM: usize = 2;
+    /// The elbow housing (joint 3).
     pub const ELBOW: usize = 3;
+    /// The forearm (joint 4).
     pub const FOREARM: usize = 4;
+    /// The wrist (joint 5).
     pub const WRIST: usize = 5;
     /// Gripper body and fingers follow the wrist.
     pub const GRIPPER: usize = 6;
+    /// The number of boxes (robot and gripper).
     pub const COUNT: usize = 9;
 }
 

@@ -244,6 +244,7 @@ impl SettleConfig {
 /// What the settled brick touches.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Touch {
+    /// The floor.
     Floor,
     /// A placed box, by its index in the `placed` slice.
     Placed(usize),
@@ -296,19 +297,42 @@ impl SettleOutcome {
 pub enum PhysicsError {
     /// The release pose has a non-finite entry or a rotation that is not a unit quaternion.
     #[error("release pose is invalid: {reason}")]
-    InvalidRelease { reason: &'static str },
+    InvalidRelease {
+        /// What is wrong.
+        reason: &'static str,
+    },
     /// A placed box has a non-finite pose or a non-unit rotation.
     #[error("placed box {index} has an invalid pose: {reason}")]
-    InvalidPlacedPose { index: usize, reason: &'static str },
+    InvalidPlacedPose {
+        /// The box.
+        index: usize,
+        /// What is wrong.
+        reason: &'static str,
+    },
     /// A placed box has a half extent that is not finite and positive.
     #[error("placed box {index} has invalid half extents {half:?} (m): each must be finite and > 0")]
-    InvalidPlacedSize { index: usize, half: [f64; 3] },
+    InvalidPlacedSize {
+        /// The box.
+        index: usize,
+        /// Its half extents (m).
+        half: [f64; 3],
+    },
     /// A config field is out of range.
     #[error("settle config `{field}` = {value} {reason}")]
-    InvalidConfig { field: &'static str, value: f64, reason: &'static str },
+    InvalidConfig {
+        /// The field.
+        field: &'static str,
+        /// Its value.
+        value: f64,
+        /// What it must be.
+        reason: &'static str,
+    },
     /// The simulation produced a non-finite pose.
     #[error("the simulation diverged after {steps} steps")]
-    Diverged { steps: usize },
+    Diverged {
+        /// Simulation steps run.
+        steps: usize,
+    },
 }
 
 /// Settles a brick released at `release` (the brick frame: centre, x along the

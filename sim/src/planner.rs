@@ -46,13 +46,39 @@ impl Default for PlannerConfig {
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum PlanError {
     #[error("start configuration {q:?} is in collision: {contact}")]
-    StartInCollision { q: Joints, contact: Contact },
+    /// The start configuration is in collision.
+    StartInCollision {
+        /// The configuration (rad).
+        q: Joints,
+        /// What touches.
+        contact: Contact,
+    },
     #[error("goal configuration {q:?} is in collision: {contact}")]
-    GoalInCollision { q: Joints, contact: Contact },
+    /// The goal configuration is in collision.
+    GoalInCollision {
+        /// The configuration (rad).
+        q: Joints,
+        /// What touches.
+        contact: Contact,
+    },
     #[error("goal pose (xyz {xyz:?}, quat {quat:?}) has no IK solution: {source}")]
-    GoalUnreachable { xyz: [f64; 3], quat: [f64; 4], source: IkError },
+    /// The goal pose has no inverse-kinematics solution.
+    GoalUnreachable {
+        /// Its position (m).
+        xyz: [f64; 3],
+        /// Its orientation (quaternion x, y, z, w).
+        quat: [f64; 4],
+        /// Why.
+        source: IkError,
+    },
     #[error("budget exhausted after {iterations} iterations and {nodes} nodes")]
-    BudgetExhausted { iterations: usize, nodes: usize },
+    /// The planner ran out of its iterations without joining the trees.
+    BudgetExhausted {
+        /// Iterations run.
+        iterations: usize,
+        /// Nodes in both trees.
+        nodes: usize,
+    },
 }
 
 /// Deterministic statistics of one plan.
@@ -75,7 +101,9 @@ pub struct PlanStats {
 /// A collision-free joint path from start to goal.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
+    /// The joint configurations from start to goal (rad).
     pub path: Vec<Joints>,
+    /// How the plan was found.
     pub stats: PlanStats,
 }
 

@@ -21,7 +21,9 @@ const NEAR: f64 = 0.02;
 /// axes: x right, y down, z forward).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {
+    /// Image size, focal lengths and principal point.
     pub intrinsics: Intrinsics,
+    /// The camera's pose in the world.
     pub world_from_camera: Isometry3<f64>,
 }
 
@@ -76,6 +78,7 @@ fn light() -> Vector3<f64> {
 }
 
 impl Renderer {
+    /// A renderer of `width` × `height` frames.
     pub fn new(width: u32, height: u32) -> Self {
         let n = width as usize * height as usize;
         Self { width: width as usize, height: height as usize, rgb: vec![0; n * 3], depth: vec![f32::INFINITY; n] }

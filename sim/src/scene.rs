@@ -48,6 +48,7 @@ pub struct SceneLayout {
     pub camera_target: [f64; 3],
     /// Depth quantisation range (m).
     pub depth_near_m: f64,
+    /// The far end of that range (m).
     pub depth_far_m: f64,
 }
 

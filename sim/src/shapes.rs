@@ -7,14 +7,19 @@ use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vecto
 /// What a box is, for its colour and for collision rules.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Material {
+    /// The floor.
     Floor,
+    /// The feeder.
     Feeder,
     /// The brick being carried or placed in this trial.
     Brick,
     /// Bricks already on the wall.
     PlacedBrick,
+    /// The robot's links.
     Robot,
+    /// The robot's base and pedestal.
     RobotBase,
+    /// The gripper's body and fingers.
     Gripper,
 }
 
@@ -36,12 +41,16 @@ impl Material {
 /// A box: pose of its centre (its axes are the box axes) and half extents (m).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Obb {
+    /// The pose of the box's centre (its axes are the box's).
     pub pose: Isometry3<f64>,
+    /// Half extents along the box's axes (m).
     pub half: Vector3<f64>,
+    /// What the box is.
     pub material: Material,
 }
 
 impl Obb {
+    /// A box of full `size` (m) at `pose`.
     pub fn new(pose: Isometry3<f64>, size: [f64; 3], material: Material) -> Self {
         Self { pose, half: Vector3::new(size[0] / 2.0, size[1] / 2.0, size[2] / 2.0), material }
     }

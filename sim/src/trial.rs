@@ -159,11 +159,15 @@ pub struct Frame {
     pub joints: Joints,
     /// TCP position (m) and orientation (quaternion x, y, z, w; w ≥ 0).
     pub tcp_xyz: [f64; 3],
+    /// TCP orientation (quaternion x, y, z, w; w ≥ 0).
     pub tcp_quat: [f64; 4],
     /// The placement TCP pose of this trial.
     pub target_xyz: [f64; 3],
+    /// Its orientation (quaternion x, y, z, w).
     pub target_quat: [f64; 4],
+    /// Whether the gripper is closed (holding the brick).
     pub gripper_closed: bool,
+    /// The part of the motion this frame belongs to.
     pub phase: Phase,
 }
 
@@ -183,16 +187,21 @@ pub struct TrialStats {
 /// The expert motion of one trial.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trial {
+    /// The task (wall design) of the trial.
     pub task_index: u64,
     /// Trial index = index of the brick placed.
     pub k: usize,
+    /// Where the brick goes.
     pub brick: BrickPose,
     /// The TCP pose at the release (the brick's pose, with the chosen yaw).
     pub target: Isometry3<f64>,
     /// Yaw of the tool's x axis at the release (the brick's yaw or yaw + π).
     pub place_yaw: f64,
+    /// The joint configuration the trial starts and ends in (rad).
     pub home: Joints,
+    /// The recorded frames, at the dataset's rate.
     pub frames: Vec<Frame>,
+    /// How the motion was found.
     pub stats: TrialStats,
 }
 
@@ -209,21 +218,67 @@ impl Trial {
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum TrialError {
     #[error("trial {k} does not exist: a wall has {BRICKS} bricks")]
-    NoSuchBrick { k: usize },
+    /// The trial's brick is not on the wall.
+    NoSuchBrick {
+        /// The trial (brick) index.
+        k: usize,
+    },
     #[error("invalid trial config: {reason}")]
-    InvalidConfig { reason: String },
+    /// The trial config is unusable.
+    InvalidConfig {
+        /// Why.
+        reason: String,
+    },
     #[error("{stage}: pose (xyz {xyz:?}, quat {quat:?}) has no IK solution: {source}")]
-    Unreachable { stage: &'static str, xyz: [f64; 3], quat: [f64; 4], source: IkError },
+    /// A pose of the motion has no inverse-kinematics solution.
+    Unreachable {
+        /// The part of the motion.
+        stage: &'static str,
+        /// The pose's position (m).
+        xyz: [f64; 3],
+        /// Its orientation (quaternion x, y, z, w).
+        quat: [f64; 4],
+        /// Why.
+        source: IkError,
+    },
     #[error("{stage}: the straight-line motion jumps between IK branches near xyz {xyz:?}")]
-    Discontinuous { stage: &'static str, xyz: [f64; 3] },
+    /// A straight line cannot be followed on one IK branch.
+    Discontinuous {
+        /// The part of the motion.
+        stage: &'static str,
+        /// Near where the branch changes (m).
+        xyz: [f64; 3],
+    },
     #[error("{stage}: in collision: {contact}")]
-    Blocked { stage: &'static str, contact: Contact },
+    /// A straight line of the motion is in collision.
+    Blocked {
+        /// The part of the motion.
+        stage: &'static str,
+        /// What touches.
+        contact: Contact,
+    },
     #[error(
         "brick {brick}: none of {candidates} IK solutions at the target has a free descent and retreat; last: {last}"
     )]
-    NoFreePlacement { brick: usize, candidates: usize, last: Box<TrialError> },
+    /// No IK solution at the target has a free descent and retreat.
+    NoFreePlacement {
+        /// The brick.
+        brick: usize,
+        /// IK solutions tried.
+        candidates: usize,
+        /// The last one's failure.
+        last: Box<TrialError>,
+    },
     #[error("brick {brick}: planning failed after {attempts} attempt(s): {last}")]
-    Planning { brick: usize, attempts: u32, last: PlanError },
+    /// The joint-space planner failed on every attempt.
+    Planning {
+        /// The brick.
+        brick: usize,
+        /// Attempts made.
+        attempts: u32,
+        /// The last attempt's failure.
+        last: PlanError,
+    },
 }
 
 /// Largest joint change between consecutive IK solutions on a straight line

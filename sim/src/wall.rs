@@ -47,13 +47,21 @@ pub const REQUIRED_CLEARANCE: f64 = 0.01;
 /// One entry of the wall design vector, in storage order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Param {
+    /// The wall's start point, x (m).
     StartX,
+    /// The wall's start point, y (m).
     StartY,
+    /// The wall's direction θ from +x towards +y (deg).
     Rotation,
+    /// The curvature amplitude A (m).
     Amplitude,
+    /// The wave factor f (cycles per metre).
     Frequency,
+    /// The alternating brick offset along the wall's normal (m).
     Displacement,
+    /// The alternating brick yaw offset (mrad).
     RotOffset,
+    /// The clear gap between neighbouring bricks (m).
     Spacing,
 }
 
@@ -125,10 +133,26 @@ impl fmt::Display for Param {
 pub enum WallParamError {
     /// A value (possibly NaN or infinite) outside its range.
     #[error("wall parameter `{param}` = {value} {unit} is outside its range [{min}, {max}] {unit}", unit = param.unit())]
-    OutOfRange { param: Param, value: f64, min: f64, max: f64 },
+    OutOfRange {
+        /// The parameter.
+        param: Param,
+        /// Its value.
+        value: f64,
+        /// The smallest value allowed.
+        min: f64,
+        /// The largest value allowed.
+        max: f64,
+    },
     /// A parameter that the class does not sample is not stored as 0.
     #[error("wall parameter `{param}` = {value} {unit} must be 0 in class `{class}`, which does not use it", unit = param.unit())]
-    InactiveNotZero { param: Param, value: f64, class: DesignClass },
+    InactiveNotZero {
+        /// The parameter.
+        param: Param,
+        /// Its value.
+        value: f64,
+        /// The design class.
+        class: DesignClass,
+    },
 }
 
 /// The wall design vector: `start_x, start_y, rotation, amplitude, frequency,
@@ -324,7 +348,9 @@ impl ClassParams for DesignClass {
 pub struct BrickPose {
     /// Placement order, 5·course + column.
     pub index: usize,
+    /// The course (row) from the bottom, 0–2.
     pub course: usize,
+    /// The column along the course, 0–4.
     pub column: usize,
     /// Centre of the brick in the world (m).
     pub centre: [f64; 3],
