@@ -22,8 +22,8 @@ skip() {
 if ! command -v chromium >/dev/null; then
     [ "$(id -u)" = 0 ] || skip "chromium is missing and installing it needs root (this is uid $(id -u))"
     echo "== installing chromium" >&2
-    install() { DEBIAN_FRONTEND=noninteractive timeout 900 apt-get install -y -q --no-install-recommends chromium >&2; }
-    install || { timeout 600 apt-get update -q >&2 && install; } || skip "apt-get could not install chromium"
+    . scripts/apt-install.sh
+    apt_install chromium || skip "apt-get could not install chromium"
 fi
 PY=$(scripts/python-env.sh | tail -1)
 

@@ -32,8 +32,8 @@ missing=()
 for c in munged slurmctld slurmd sbatch squeue scontrol scancel; do command -v "$c" >/dev/null || missing+=("$c"); done
 if [ ${#missing[@]} -gt 0 ]; then
     echo "== installing slurm-wlm and munge (missing: ${missing[*]})" >&2
-    install() { DEBIAN_FRONTEND=noninteractive timeout 900 apt-get install -y -q --no-install-recommends slurm-wlm munge >&2; }
-    install || { timeout 600 apt-get update -q >&2 && install; } || skip "apt-get could not install slurm-wlm and munge"
+    . scripts/apt-install.sh
+    apt_install slurm-wlm munge || skip "apt-get could not install slurm-wlm and munge"
 fi
 
 if [ -n "${BRICKLAY_BIN:-}" ]; then BIN=$BRICKLAY_BIN; else . scripts/build.sh; fi
