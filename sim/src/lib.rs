@@ -41,9 +41,15 @@
 //!   empty scene, each release settled with the bricks already in the world
 //!   dynamic and every brick kept where it came to rest (rendered and
 //!   collision-checked there), and whether the wall stands.
+//! * [`closed_loop`] — a controller's attempt in the world, step by step: the
+//!   dataset's world ([`closed_loop::ClosedLoopWorld`]), what its camera sees
+//!   (quantised as the dataset's videos), edge collision checks, the gripper
+//!   rule, and how an attempt ended ([`closed_loop::Ending`]) — shared by the
+//!   trainer's closed-loop evaluation and the Python environment.
 #![deny(missing_docs)]
 
 pub mod assembly;
+pub mod closed_loop;
 pub mod collision;
 pub mod convert;
 pub mod ik;

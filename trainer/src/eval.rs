@@ -37,9 +37,10 @@ use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::model::Policy;
 use crate::rng::SplitMix64;
-use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, SimWorld, StepInputs};
+use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, StepInputs};
 use crate::strip::FrameRecorder;
 use bricklay_schema::files::write_atomic;
+use bricklay_sim::closed_loop::ClosedLoopWorld;
 
 pub use crate::report::{
     markdown, pct_interval, points, points_interval, CheckpointRef, Distribution, ErrorSummary, EvalReport, LoopMode,
@@ -252,7 +253,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         bail!("meta/bricklay.json lists no tolerance settings");
     }
     let sim = match opts.mode {
-        LoopMode::ClosedLoop | LoopMode::Wall => Some(SimWorld::from_dataset(&data)?),
+        LoopMode::ClosedLoop | LoopMode::Wall => Some(ClosedLoopWorld::from_meta(data.dataset_meta()?)?),
         LoopMode::OpenLoop => None,
     };
     let device = Device::Cpu;
@@ -457,7 +458,7 @@ fn paired_differences(results: &[PolicyResult], tolerances: &[Tolerance]) -> Vec
 fn run_rollouts(
     ctrl: &mut dyn Controller,
     data: &TrainingData,
-    sim: Option<&SimWorld>,
+    sim: Option<&ClosedLoopWorld>,
     task: &TaskData,
     episodes: &[usize],
     tolerances: &[Tolerance],

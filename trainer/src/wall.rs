@@ -43,9 +43,7 @@ use crate::interval::task_bootstrap;
 pub use crate::report::{
     wall_markdown as markdown, Fault, WallBrick, WallSetting, WallSettingScore, WallSummary, WallTask,
 };
-use crate::rollout::{
-    simulate, Controller, Ending, Motion, PoseError, RolloutResult, SettingResult, SimRollout, SimWorld,
-};
+use crate::rollout::{simulate, Controller, Ending, Motion, PoseError, RolloutResult, SettingResult, SimRollout};
 
 /// The task's trial of each brick 0..15 (indices into [`TrainingData::episodes`]).
 fn trials_by_brick(data: &TrainingData, task: &TaskData) -> Result<Vec<usize>> {
@@ -82,7 +80,7 @@ fn trials_by_brick(data: &TrainingData, task: &TaskData) -> Result<Vec<usize>> {
 pub fn build_walls(
     ctrl: &mut dyn Controller,
     data: &TrainingData,
-    sim: &SimWorld,
+    sim: &bricklay_sim::closed_loop::ClosedLoopWorld,
     task: &TaskData,
     tolerances: &[Tolerance],
     stop_on_failure: bool,

@@ -8,11 +8,10 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use bricklay_schema::kinematics::Joints;
-use bricklay_sim::render::Renderer;
+use bricklay_sim::closed_loop::ClosedLoopWorld;
 use bricklay_sim::snapshot::{BrickState, SceneSnapshot};
 use bricklay_sim::wall::WallParams;
 use bricklay_trainer::eval::{evaluate, EvalOptions, LoopMode};
-use bricklay_trainer::rollout::SimWorld;
 use bricklay_trainer::{train, TrainOptions, TrainingData};
 
 use common::{sample, small};
@@ -154,8 +153,8 @@ fn closed_loop_expert_replay_grasps_carries_and_places() {
 fn closed_loop_observation_matches_the_recorded_first_frame() {
     let dir = tempfile::tempdir().unwrap();
     let data = TrainingData::load(&sample(), 2, Some(dir.path())).unwrap();
-    let sim = SimWorld::from_dataset(&data).unwrap();
-    let mut renderer = Renderer::new(sim.full_width as u32, sim.full_height as u32);
+    let sim = ClosedLoopWorld::from_meta(data.dataset_meta().unwrap()).unwrap();
+    let mut renderer = sim.renderer();
     let mut px = Vec::new();
     let frame = 4 * data.width * data.height;
     for task in &data.tasks {
@@ -165,7 +164,7 @@ fn closed_loop_observation_matches_the_recorded_first_frame() {
             let q: Joints = std::array::from_fn(|j| ep.q[j] as f64);
             let mut snapshot = SceneSnapshot::new(&sim.layout, &bricks[..ep.brick_index as usize]);
             let boxes = snapshot.at(&data.robot, &sim.gripper, &q, BrickState::OnFeeder);
-            sim.observe(&mut renderer, boxes, data.downscale, &mut px);
+            bricklay_trainer::rollout::observe(&sim, &mut renderer, boxes, data.downscale, &mut px);
             assert_eq!(px, ep.pixels.to_vec(frame).unwrap(), "episode {}", ep.episode_index);
         }
     }

@@ -11,10 +11,11 @@ use bricklay_dataset_gen::config::Preset;
 use bricklay_dataset_gen::generate::{run, RunOptions};
 use bricklay_schema::kinematics::Joints;
 use bricklay_schema::Split;
+use bricklay_sim::closed_loop::ClosedLoopWorld;
 use bricklay_trainer::aggregate::aggregate;
 use bricklay_trainer::eval::{evaluate, EvalOptions, LoopMode};
 use bricklay_trainer::interval::Interval;
-use bricklay_trainer::rollout::{closed_loop, Controller, Ending, ExpertReplay, SimWorld, StepInputs};
+use bricklay_trainer::rollout::{closed_loop, Controller, Ending, ExpertReplay, StepInputs};
 use bricklay_trainer::wall::{build_walls, Fault};
 use bricklay_trainer::{train, TrainOptions, TrainingData};
 
@@ -173,7 +174,7 @@ fn a_missing_brick_lets_the_one_above_it_fall() {
     let dir = tempfile::tempdir().unwrap();
     let dataset = tiny(dir.path());
     let data = TrainingData::load(&dataset, 4, Some(dir.path())).unwrap();
-    let sim = SimWorld::from_dataset(&data).unwrap();
+    let sim = ClosedLoopWorld::from_meta(data.dataset_meta().unwrap()).unwrap();
     let tolerances = data.dataset_meta().unwrap().tolerances.clone();
     let task = data.tasks_in(Split::Test)[0];
     let (rollouts, _) = build_walls(&mut ExpertReplay(&data), &data, &sim, task, &tolerances, false).unwrap();
