@@ -9,11 +9,19 @@ use crate::robot::PoseXyzQuat;
 /// Pinhole intrinsics in pixels (OpenCV convention: x right, y down, z forward).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Intrinsics {
+    /// Image width (pixels).
     pub width: u32,
+    /// Image height (pixels).
     pub height: u32,
+    /// Focal length along x (pixels).
     pub fx: f64,
+    /// Focal length along y (pixels).
     pub fy: f64,
+    /// Principal point, x (pixels from the left image edge; `width / 2` for
+    /// [`Intrinsics::from_fov`]).
     pub cx: f64,
+    /// Principal point, y (pixels from the top image edge; `height / 2` for
+    /// [`Intrinsics::from_fov`]).
     pub cy: f64,
 }
 
@@ -37,11 +45,15 @@ impl Intrinsics {
 /// `near_m…far_m` linearly.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DepthQuantisation {
+    /// The code mapping (today only [`DepthEncoding::Linear8`]).
     pub encoding: DepthEncoding,
+    /// Nearest depth that gets a code (m); it maps to code 1.
     pub near_m: f64,
+    /// Farthest depth that gets a code (m); it maps to code 255.
     pub far_m: f64,
 }
 
+/// How depth values are coded into the 8-bit depth GIF (serialised in snake case).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DepthEncoding {
@@ -50,6 +62,7 @@ pub enum DepthEncoding {
 }
 
 impl DepthQuantisation {
+    /// A linear 8-bit quantisation of depths in `[near_m, far_m]` (m).
     pub fn linear8(near_m: f64, far_m: f64) -> Self {
         Self { encoding: DepthEncoding::Linear8, near_m, far_m }
     }
@@ -78,11 +91,15 @@ impl DepthQuantisation {
 pub struct CameraDescription {
     /// Which device it imitates, e.g. `"Intel RealSense D456 (virtual)"`.
     pub model: String,
+    /// Full horizontal field of view (degrees; 87 for the D456).
     pub hfov_deg: f64,
+    /// Full vertical field of view (degrees; 58 for the D456).
     pub vfov_deg: f64,
+    /// Pinhole intrinsics of the rendered images (RGB and depth share them).
     pub intrinsics: Intrinsics,
     /// Pose of the camera frame (OpenCV axes) in the world: `world_from_camera`.
     pub extrinsics: PoseXyzQuat,
+    /// How the depth GIF codes metric depth.
     pub depth_quantisation: DepthQuantisation,
     /// Depth range of the real device (m), for reference.
     pub device_depth_range_m: [f64; 2],

@@ -75,6 +75,7 @@ impl DepthHistogram {
         }
     }
 
+    /// Count every value of one frame of millimetres ([`NO_DEPTH`] pixels included).
     pub fn add(&mut self, mm: &[u16]) {
         if mm.is_empty() {
             return;
@@ -87,6 +88,7 @@ impl DepthHistogram {
         }
     }
 
+    /// Add the counts of `other` (e.g. another episode's) to these.
     pub fn merge(&mut self, other: &DepthHistogram) {
         if other.bins.is_empty() {
             return;
@@ -112,9 +114,13 @@ impl DepthHistogram {
 /// One episode's depth images: a PNG per frame and the histogram of their values.
 #[derive(Debug, Clone)]
 pub struct DepthImages {
+    /// Image width (pixels).
     pub width: u32,
+    /// Image height (pixels).
     pub height: u32,
+    /// One 16-bit greyscale PNG per frame, in frame order.
     pub pngs: Vec<Vec<u8>>,
+    /// Counts of the millimetre values of every pixel of every frame.
     pub histogram: DepthHistogram,
 }
 
@@ -145,6 +151,7 @@ impl DepthImages {
         Ok(Self { width, height, pngs, histogram })
     }
 
+    /// Number of frames (PNGs).
     pub fn frames(&self) -> usize {
         self.pngs.len()
     }

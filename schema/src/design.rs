@@ -13,9 +13,13 @@ use crate::robot::Range;
 /// One entry of the 8-float wall parameter vector.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WallParameter {
+    /// Parameter name as in DESIGN §2, e.g. `start_x` or `rot_offset`.
     pub name: String,
+    /// Unit the value is stored in: `m`, `deg`, `1/m` (cycles per metre) or `mrad`.
     pub unit: String,
+    /// The range values are sampled from (inclusive), in [`WallParameter::unit`].
     pub range: Range,
+    /// A short human-readable description.
     pub meaning: String,
 }
 
@@ -44,14 +48,22 @@ pub fn paper_wall_parameters() -> Vec<WallParameter> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DesignClass {
+    /// Linear: start, rotation and spacing sampled; bricks in a straight line.
     Straight,
+    /// Linear: as [`DesignClass::Straight`] plus the alternating `displacement` along
+    /// the wall normal.
     Staggered,
+    /// Linear: as [`DesignClass::Straight`] plus the alternating yaw offset `rot_offset`.
     Rotated,
+    /// Curvilinear: start, rotation, spacing, `amplitude` and `frequency` (a sine-wave wall).
     Wave,
+    /// Curvilinear: all seven parameters (a wave with alternating displacement and yaw offset).
     WaveRotated,
 }
 
 impl DesignClass {
+    /// Every class, in the canonical order (the order of [`Ord`], and the one
+    /// partitions share tasks out in).
     pub const ALL: [DesignClass; 5] = [
         DesignClass::Straight,
         DesignClass::Staggered,
@@ -60,6 +72,8 @@ impl DesignClass {
         DesignClass::WaveRotated,
     ];
 
+    /// The class name as stored in the dataset (kebab case, e.g. `wave-rotated`); the
+    /// inverse of [`FromStr`].
     pub fn as_str(self) -> &'static str {
         match self {
             DesignClass::Straight => "straight",
@@ -112,8 +126,11 @@ impl FromStr for DesignClass {
 /// A description of one design class for the metadata.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DesignClassSpec {
+    /// The class.
     pub name: DesignClass,
+    /// Its typology, `linear` or `curvilinear` ([`DesignClass::typology`]).
     pub typology: String,
+    /// Names of the parameters the class samples ([`DesignClass::sampled_parameters`]).
     pub sampled_parameters: Vec<String>,
 }
 
@@ -131,13 +148,18 @@ impl From<DesignClass> for DesignClassSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {
+    /// Tasks for (meta-)training.
     Train,
+    /// Validation tasks.
     Val,
+    /// Held-out test tasks (unseen wall designs for evaluation); written last.
     Test,
 }
 
 impl Split {
+    /// Every split, in the order tasks are written (train, val, test).
     pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
+    /// The split name as stored (`train`, `val` or `test`); the inverse of [`FromStr`].
     pub fn as_str(self) -> &'static str {
         match self {
             Split::Train => "train",
@@ -174,14 +196,21 @@ impl FromStr for Split {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PartitionRule {
+    /// Fraction of all tasks that go to test, in [0, 1] (0.05 in the paper rule);
+    /// rounded to whole tasks.
     pub test_fraction: f64,
+    /// Fraction of the non-test tasks that go to validation, in [0, 1] (0.20 in the
+    /// paper rule); rounded to whole tasks.
     pub val_fraction: f64,
+    /// What the partition is stratified by (always the design class).
     pub stratified_by: StratifyBy,
 }
 
+/// What a [`PartitionRule`] stratifies tasks by (serialised in snake case).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StratifyBy {
+    /// Each design class gets its proportional share of test and validation tasks.
     DesignClass,
 }
 

@@ -5,36 +5,88 @@ use std::path::PathBuf;
 /// What went wrong while writing or reading a dataset.
 #[derive(Debug, thiserror::Error)]
 pub enum SchemaError {
+    /// Reading or writing a file failed at the operating-system level.
+    ///
     /// The I/O error's description is part of the message (without "(os error
     /// N)"), so it is not also a `source`: chains would print it twice.
     #[error("{path}: {}", crate::bounded::io_reason(error))]
-    Io { path: PathBuf, error: std::io::Error },
+    Io {
+        /// The file or folder concerned.
+        path: PathBuf,
+        /// The underlying I/O error.
+        error: std::io::Error,
+    },
+    /// A parquet file could not be written or read.
     #[error("{path}: parquet: {source}")]
     Parquet {
+        /// The parquet file concerned.
         path: PathBuf,
+        /// The parquet library's error.
         #[source]
         source: parquet::errors::ParquetError,
     },
+    /// Building or reading arrow data for a file failed (e.g. a column of the
+    /// wrong type or length).
     #[error("{path}: arrow: {source}")]
     Arrow {
+        /// The file the arrow data belongs to.
         path: PathBuf,
+        /// The arrow library's error.
         #[source]
         source: arrow::error::ArrowError,
     },
+    /// A JSON meta file could not be serialised, parsed or mapped onto its type.
     #[error("{path}: JSON: {source}")]
     Json {
+        /// The JSON file concerned.
         path: PathBuf,
+        /// The `serde_json` error.
         #[source]
         source: serde_json::Error,
     },
+    /// A GIF video could not be decoded, or is not what the dataset says (screen
+    /// size other than the camera's, a frame outside the screen, more frames than
+    /// the episode has).
     #[error("{path}: GIF: {reason}")]
-    Gif { path: PathBuf, reason: String },
+    Gif {
+        /// The GIF file concerned.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// `meta/bricklay.json` declares a `schema_version` this reader does not know;
+    /// the reader refuses the dataset rather than misread it.
     #[error("{path}: schema_version {found} is not supported by this reader (it reads schema_version {supported})")]
-    UnsupportedSchemaVersion { path: PathBuf, found: u64, supported: String },
+    UnsupportedSchemaVersion {
+        /// The `meta/bricklay.json` read.
+        path: PathBuf,
+        /// The `schema_version` the file declares.
+        found: u64,
+        /// The versions this reader supports, comma-separated (from
+        /// [`crate::meta::SUPPORTED_SCHEMA_VERSIONS`]).
+        supported: String,
+    },
+    /// A file was read, but one of its fields, columns or parts is missing or
+    /// holds a value the contract does not allow.
     #[error("{path}: field `{field}`: {reason}")]
-    Invalid { path: PathBuf, field: String, reason: String },
+    Invalid {
+        /// The file concerned.
+        path: PathBuf,
+        /// The field, column or part of the file at fault (e.g. a column name).
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The caller's input is unusable: a path that is not a dataset folder or not
+    /// a regular file, a file over its size limit, episode data that cannot be
+    /// written, and the like.
     #[error("{what}: {reason}")]
-    Input { what: String, reason: String },
+    Input {
+        /// What the input is (a path, or a description such as `depth images`).
+        what: String,
+        /// What is wrong with it.
+        reason: String,
+    },
 }
 
 /// Result alias for the schema crate.

@@ -10,20 +10,38 @@ use std::sync::Arc;
 use arrow::datatypes::{DataType, Field, Fields, Schema, SchemaRef};
 use serde_json::{json, Map, Value};
 
+/// The RGB video feature: one GIF per episode under `videos/observation.images.rgb/`,
+/// shape `[height, width, 3]`.
 pub const RGB: &str = "observation.images.rgb";
+/// The 8-bit depth video feature: one grey GIF per episode under
+/// `videos/observation.images.depth/`, coded as in [`crate::camera::DepthQuantisation`]
+/// (decoded as 3 equal channels).
 pub const DEPTH: &str = "observation.images.depth";
 /// Optional: depth in millimetres as a 16-bit PNG per frame, inside the data files.
 pub const DEPTH_MM: &str = "observation.images.depth_mm";
+/// Joint angles of the six joints (rad), float32 × 6 ([`JOINT_NAMES`]).
 pub const STATE: &str = "observation.state";
+/// TCP pose in the world: x, y, z (m) and a unit quaternion qx, qy, qz, qw; float32 × 7
+/// ([`POSE_NAMES`]).
 pub const EE_POSE: &str = "observation.ee_pose";
+/// Target pose of the brick being placed, in the form of [`EE_POSE`]; float32 × 7.
 pub const TARGET_POSE: &str = "observation.target_pose";
+/// The wall's 8 stored design parameters, constant over an episode; float32 × 8
+/// ([`WALL_PARAM_NAMES`]).
 pub const WALL_PARAMS: &str = "observation.wall_params";
+/// Gripper state, one float32: 1 while it holds the brick (closed), 0 when open.
 pub const GRIPPER: &str = "observation.gripper";
+/// Joint increments `q[t+1] − q[t]` (rad), 0 on the last frame; float32 × 6.
 pub const ACTION: &str = "action";
+/// Time of the frame in its episode (s): `frame_index / fps`, float32.
 pub const TIMESTAMP: &str = "timestamp";
+/// Index of the frame within its episode, from 0 (int64).
 pub const FRAME_INDEX: &str = "frame_index";
+/// Index of the frame's episode in the dataset, from 0 (int64).
 pub const EPISODE_INDEX: &str = "episode_index";
+/// Global index of the frame over the whole dataset, from 0 (int64).
 pub const INDEX: &str = "index";
+/// Index of the frame's task (its row in `meta/tasks.parquet`; int64).
 pub const TASK_INDEX: &str = "task_index";
 
 /// The two video features, in the order they are written.
@@ -40,14 +58,18 @@ pub const WALL_PARAM_NAMES: [&str; 8] =
 /// Element type of a feature, as LeRobot names it in `info.json`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Dtype {
+    /// 32-bit float numbers (scalars or `fixed_size_list<float32>` vectors).
     Float32,
+    /// 64-bit signed integers (the index columns).
     Int64,
+    /// A video stored as files beside the parquet data (here one GIF per episode).
     Video,
     /// An encoded image per frame, stored in the parquet files.
     Image,
 }
 
 impl Dtype {
+    /// The name LeRobot uses in `info.json` (`float32`, `int64`, `video` or `image`).
     pub fn as_str(self) -> &'static str {
         match self {
             Dtype::Float32 => "float32",
@@ -61,9 +83,14 @@ impl Dtype {
 /// One frame feature.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Feature {
+    /// Feature name, e.g. `observation.state` (the column or video key).
     pub name: &'static str,
+    /// Element type.
     pub dtype: Dtype,
+    /// Shape per frame: `[n]` for vectors and scalars, `[height, width, channels]` for
+    /// images and videos.
     pub shape: Vec<usize>,
+    /// Names of the entries of a vector (or of the image axes); empty for plain scalars.
     pub names: Vec<&'static str>,
 }
 
@@ -117,8 +144,11 @@ pub fn image_struct_type() -> DataType {
 /// Size and rate of the video features.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct VideoShape {
+    /// Frame width (pixels).
     pub width: u32,
+    /// Frame height (pixels).
     pub height: u32,
+    /// Frames per second; must divide 100 (GIF delays are whole centiseconds).
     pub fps: u32,
 }
 

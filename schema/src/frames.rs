@@ -24,15 +24,18 @@ pub struct EpisodeFrames {
     pub wall_params: Vec<[f32; 8]>,
     /// 1 while the gripper holds the brick, 0 when open.
     pub gripper: Vec<f32>,
-    /// Joint increments q[t+1] − q[t] (rad); 0 on the last frame.
+    /// Joint increments `q[t+1] − q[t]` (rad); 0 on the last frame.
     pub action: Vec<[f32; 6]>,
 }
 
 impl EpisodeFrames {
+    /// Number of frames (the length of [`EpisodeFrames::state`]; see
+    /// [`EpisodeFrames::check_lengths`]).
     pub fn len(&self) -> usize {
         self.state.len()
     }
 
+    /// Whether the episode has no frames.
     pub fn is_empty(&self) -> bool {
         self.state.is_empty()
     }
@@ -60,10 +63,13 @@ impl EpisodeFrames {
 /// The index columns of one episode's frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FrameIndexing {
+    /// The episode's `episode_index`.
     pub episode_index: u64,
     /// Global `index` of the episode's first frame.
     pub first_index: u64,
+    /// The episode's `task_index`.
     pub task_index: u64,
+    /// Frames per second, for `timestamp = frame_index / fps`.
     pub fps: u32,
 }
 
@@ -133,11 +139,17 @@ pub fn images_from_batch(batch: &RecordBatch, name: &str, path: &Path) -> Result
 /// Frames and index columns read back from a frame parquet file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameRows {
+    /// The episode's per-frame feature values.
     pub frames: EpisodeFrames,
+    /// `timestamp` of each frame (s).
     pub timestamp: Vec<f32>,
+    /// `frame_index` of each frame (position within its episode).
     pub frame_index: Vec<i64>,
+    /// `episode_index` of each frame.
     pub episode_index: Vec<i64>,
+    /// Global `index` of each frame.
     pub index: Vec<i64>,
+    /// `task_index` of each frame.
     pub task_index: Vec<i64>,
 }
 

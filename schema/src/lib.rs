@@ -20,6 +20,8 @@
 //! # Ok::<(), bricklay_schema::SchemaError>(())
 //! ```
 
+#![deny(missing_docs)]
+
 pub mod bounded;
 pub mod camera;
 pub mod card;

@@ -20,19 +20,33 @@ pub const SUPPORTED_SCHEMA_VERSIONS: &[u64] = &[1];
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Info {
+    /// LeRobot's format version, [`CODEBASE_VERSION`] (`"v3.0"`).
     pub codebase_version: String,
+    /// LeRobot's `robot_type`.
     pub robot_type: String,
+    /// Number of episodes.
     pub total_episodes: u64,
+    /// Number of frames over all episodes.
     pub total_frames: u64,
+    /// Number of tasks (wall designs).
     pub total_tasks: u64,
+    /// Files per chunk folder.
     pub chunks_size: u64,
+    /// Size (MB, rounded up) after which a data file is closed.
     pub data_files_size_in_mb: u64,
+    /// LeRobot's video file size limit (MB); bricklay writes the data-file limit here,
+    /// as every episode has its own GIFs.
     pub video_files_size_in_mb: u64,
+    /// Frames per second of every episode and video.
     pub fps: u32,
     /// Split name → `"start:end"` episode range.
     pub splits: BTreeMap<String, String>,
+    /// Path template of the frame parquet files ([`crate::paths::DATA_PATH_TEMPLATE`]).
     pub data_path: String,
+    /// Path template of the videos ([`crate::paths::VIDEO_PATH_TEMPLATE`]); `None` for
+    /// a dataset without videos.
     pub video_path: Option<String>,
+    /// The frame features: name → `dtype`, `shape`, `names` (and `info` for videos and images).
     pub features: serde_json::Value,
 }
 
@@ -47,22 +61,28 @@ impl Info {
 /// Name and version of the program that wrote a dataset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Generator {
+    /// Program name, e.g. `"bricklay dataset-gen"`.
     pub name: String,
+    /// Program version.
     pub version: String,
 }
 
 /// A box-shaped part, placed in its parent's frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BoxPart {
+    /// Part name, e.g. `body`, `finger_left`.
     pub name: String,
     /// Full edge lengths (m).
     pub size: [f64; 3],
+    /// Pose of the box centre in the parent frame.
     pub pose: PoseXyzQuat,
 }
 
 /// The two-finger gripper on the flange.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GripperDescription {
+    /// A description of the gripper, e.g. `"two-finger parallel gripper (OnRobot 2FGP20
+    /// stand-in)"`.
     pub model: String,
     /// Body and fingers in the flange frame (fingers closed on a brick).
     pub parts: Vec<BoxPart>,
@@ -75,6 +95,7 @@ pub struct GripperDescription {
 pub struct BrickDescription {
     /// Length, width, height (m).
     pub size_m: [f64; 3],
+    /// Mass (kg).
     pub mass_kg: f64,
 }
 
@@ -89,8 +110,11 @@ impl Default for BrickDescription {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Tolerance {
+    /// Setting name: `strict`, `medium` or `relaxed` for the paper's.
     pub name: String,
+    /// Largest TCP distance from the target position (mm).
     pub position_mm: f64,
+    /// Largest yaw difference from the target (degrees).
     pub yaw_deg: f64,
 }
 
@@ -103,47 +127,74 @@ pub fn paper_tolerances() -> Vec<Tolerance> {
 /// A trial that could not be produced, and why.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrialFailure {
+    /// The task whose trial failed.
     pub task_index: u64,
+    /// The trial (brick) number k, 0…14.
     pub trial: u32,
+    /// Why it failed, e.g. a planning failure and its cause.
     pub reason: String,
+    /// Planning attempts made before giving up (1 for failures other than planning).
     pub attempts: u32,
 }
 
 /// A design whose bricks come closer than the required clearance.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TightDesign {
+    /// The task (wall design).
     pub task_index: u64,
+    /// Smallest signed gap between neighbouring bricks (m); negative where they overlap.
     pub min_gap_m: f64,
 }
 
 /// What the generator could and could not produce.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct FeasibilityReport {
+    /// Number of tasks (wall designs) generated.
     pub tasks: u64,
+    /// Trials asked for: tasks × trials per task.
     pub trials_requested: u64,
+    /// Trials written as episodes.
     pub trials_written: u64,
+    /// Every trial that could not be produced, ordered by task and trial.
     pub failed_trials: Vec<TrialFailure>,
+    /// Designs whose bricks come closer than the generator's required clearance
+    /// (1 cm, DESIGN §2); reported, not dropped.
     pub tight_designs: Vec<TightDesign>,
 }
 
 /// `meta/bricklay.json`: everything a reader needs beyond LeRobot's fields.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BricklayMeta {
+    /// Our schema version; a reader refuses versions outside
+    /// [`SUPPORTED_SCHEMA_VERSIONS`]. The writer sets it to [`SCHEMA_VERSION`].
     pub schema_version: u64,
     /// The publisher's semantic version of this dataset.
     pub dataset_version: String,
+    /// Name and version of the program that wrote the dataset.
     pub generator: Generator,
+    /// The generation seed: with the generator version and config it determines every
+    /// byte of the dataset.
     pub seed: u64,
     /// The full generation config, as the generator understood it.
     pub config: serde_json::Value,
+    /// The robot: OPW kinematics, joint limits and speeds, base pose and TCP offset.
     pub robot: RobotDescription,
+    /// The gripper on the flange.
     pub gripper: GripperDescription,
+    /// The brick laid.
     pub brick: BrickDescription,
+    /// The camera: intrinsics, extrinsics and depth quantisation.
     pub camera: CameraDescription,
+    /// The gripper-activation tolerance settings used in evaluation.
     pub tolerances: Vec<Tolerance>,
+    /// The stored wall parameters, with units and ranges, in the order of
+    /// `observation.wall_params`.
     pub wall_parameters: Vec<WallParameter>,
+    /// The design classes and the parameters each samples.
     pub design_classes: Vec<DesignClassSpec>,
+    /// How tasks were partitioned into train, val and test.
     pub partition: PartitionRule,
+    /// What the generator could not produce, and tight designs.
     pub feasibility: FeasibilityReport,
     /// Only in the output of one shard of a sharded run: which shard it is. Such
     /// a dataset lists every task but holds the episodes of its own tasks only.
@@ -155,7 +206,9 @@ pub struct BricklayMeta {
 /// the tasks in dataset order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ShardInfo {
+    /// This shard's index, `0..count`.
     pub index: u64,
+    /// The number of shards (at least 1; 0 is treated as 1).
     pub count: u64,
 }
 

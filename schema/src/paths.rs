@@ -3,12 +3,19 @@
 
 use std::path::{Path, PathBuf};
 
+/// LeRobot's dataset info (`info.json`: version, fps, features, totals, splits, path templates).
 pub const INFO: &str = "meta/info.json";
+/// Per-feature statistics (min, max, mean, std, count and quantiles).
 pub const STATS: &str = "meta/stats.json";
+/// The tasks table: one row per wall design.
 pub const TASKS: &str = "meta/tasks.parquet";
+/// The episodes table: one row per episode (LeRobot's columns, then bricklay's); always one file.
 pub const EPISODES: &str = "meta/episodes/chunk-000/file-000.parquet";
+/// Bricklay's own metadata ([`crate::meta::BricklayMeta`]).
 pub const BRICKLAY: &str = "meta/bricklay.json";
+/// SHA-256 checksums of every other file, `sha256sum -c` compatible.
 pub const CHECKSUMS: &str = "SHA256SUMS";
+/// The dataset card (Hugging Face front matter, features, how to load).
 pub const CARD: &str = "README.md";
 /// The writer's journal of an unfinished dataset (removed when it is finished).
 pub const JOURNAL: &str = ".journal.jsonl";
@@ -31,11 +38,15 @@ pub const DEFAULT_CHUNKS_SIZE: u64 = 1000;
 /// A (chunk, file) pair: file number `n` lives in chunk `n / chunks_size`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize)]
 pub struct FileId {
+    /// Chunk folder number (`chunk-CCC`).
     pub chunk: u64,
+    /// File number within the chunk (`file-FFF`), `0..chunks_size`.
     pub file: u64,
 }
 
 impl FileId {
+    /// The id of the `n`-th file (from 0) when each chunk holds `chunks_size` files
+    /// (which must not be 0).
     pub fn from_sequence(n: u64, chunks_size: u64) -> Self {
         Self { chunk: n / chunks_size, file: n % chunks_size }
     }

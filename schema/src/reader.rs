@@ -23,9 +23,13 @@ use crate::video::{self, DecodedVideo};
 #[derive(Debug, Clone)]
 pub struct Dataset {
     root: PathBuf,
+    /// `meta/info.json`.
     pub info: Info,
+    /// `meta/bricklay.json` (its `schema_version` checked before parsing).
     pub meta: BricklayMeta,
+    /// The rows of `meta/tasks.parquet`, in dataset order.
     pub tasks: Vec<TaskRow>,
+    /// The rows of the episodes table, in episode order.
     pub episodes: Vec<EpisodeRow>,
     /// The data files' footers, parsed on first use.
     footers: Footers,
@@ -74,6 +78,7 @@ impl Dataset {
         Ok(Self { root, info, meta, tasks, episodes, footers: Footers::default() })
     }
 
+    /// The dataset folder.
     pub fn root(&self) -> &Path {
         &self.root
     }

@@ -8,7 +8,9 @@ use serde::{Deserialize, Serialize};
 /// quaternion in `[x, y, z, w]` order.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PoseXyzQuat {
+    /// Translation (m): x, y, z.
     pub xyz: [f64; 3],
+    /// Rotation as a unit quaternion in `[x, y, z, w]` order.
     pub quat: [f64; 4],
 }
 
@@ -26,23 +28,35 @@ impl PoseXyzQuat {
 /// (Brandstötter et al., 2014), in metres.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct OpwParameters {
+    /// Shoulder offset (m): J2 axis from the J1 axis, along the base x axis in the zero
+    /// position (0.150 for the IRB 2600).
     pub a1: f64,
+    /// Elbow offset (m): offset of the forearm (the J4 axis) from the J3 axis,
+    /// perpendicular to the forearm (−0.115 for the IRB 2600).
     pub a2: f64,
+    /// Lateral offset (m) of the arm plane from the J1 axis, along base y (0 for the IRB 2600).
     pub b: f64,
+    /// Height of the J2 axis above the base (m; 0.445 for the IRB 2600).
     pub c1: f64,
+    /// Upper-arm length (m), J2 axis to J3 axis (0.900 for the 12/1.85, 0.700 for the 12/1.65).
     pub c2: f64,
+    /// Forearm length (m), J3 axis to the wrist centre (0.795 for the IRB 2600).
     pub c3: f64,
+    /// Wrist length (m), wrist centre to the flange (0.085 for the IRB 2600).
     pub c4: f64,
 }
 
 /// A lower and upper bound.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Range {
+    /// Lower bound (inclusive).
     pub min: f64,
+    /// Upper bound (inclusive).
     pub max: f64,
 }
 
 impl Range {
+    /// A range from `min` to `max` (both inclusive; not checked that `min ≤ max`).
     pub const fn new(min: f64, max: f64) -> Self {
         Self { min, max }
     }
@@ -58,6 +72,7 @@ impl Range {
 pub struct RobotDescription {
     /// Model name, e.g. `"ABB IRB 2600-12/1.85"`.
     pub model: String,
+    /// The OPW geometry of the arm (m).
     pub opw: OpwParameters,
     /// Subtracted from the signed joint angles to give the OPW model's angles:
     /// θ = sign·q − offset (rad); see [`crate::kinematics`].

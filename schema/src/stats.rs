@@ -17,10 +17,15 @@ pub const QUANTILES: [(f64, &str); 5] = [(0.01, "q01"), (0.10, "q10"), (0.50, "q
 /// Statistics of one feature, one entry per vector component (or image channel).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeatureStats {
+    /// Smallest value per entry.
     pub min: Vec<f64>,
+    /// Largest value per entry.
     pub max: Vec<f64>,
+    /// Mean per entry.
     pub mean: Vec<f64>,
+    /// Population standard deviation per entry (divided by `count`, NumPy's default).
     pub std: Vec<f64>,
+    /// Number of values each entry was computed over (frames; pixels for images).
     pub count: u64,
     /// One vector per entry of [`QUANTILES`].
     pub quantiles: [Vec<f64>; 5],
@@ -144,6 +149,7 @@ pub struct StatsAggregator {
 }
 
 impl StatsAggregator {
+    /// An empty aggregate of features with `width` entries.
     pub fn new(width: usize) -> Self {
         Self {
             min: vec![f64::INFINITY; width],
@@ -155,6 +161,7 @@ impl StatsAggregator {
         }
     }
 
+    /// Add one episode's statistics (of the aggregate's width), weighted by its `count`.
     pub fn add(&mut self, s: &FeatureStats) {
         let n = s.count as f64;
         for j in 0..self.min.len() {
@@ -169,6 +176,8 @@ impl StatsAggregator {
         self.count += s.count;
     }
 
+    /// The aggregate so far: min of minima, max of maxima, count-weighted means and
+    /// quantiles, pooled standard deviation. With nothing added, min and max are ±∞.
     pub fn finish(&self) -> FeatureStats {
         let n = self.count.max(1) as f64;
         let mean: Vec<f64> = self.sum_mean.iter().map(|s| s / n).collect();
@@ -187,6 +196,7 @@ impl StatsAggregator {
 /// Per-channel 256-bin histogram of RGB pixel values.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ImageHistogram {
+    /// `bins[channel][value]`: how many pixels have `value` in `channel` (R, G, B).
     pub bins: [[u64; 256]; 3],
 }
 
@@ -197,6 +207,7 @@ impl Default for ImageHistogram {
 }
 
 impl ImageHistogram {
+    /// Count one pixel's three channel values.
     pub fn add_rgb(&mut self, px: [u8; 3]) {
         for (bins, &v) in self.bins.iter_mut().zip(&px) {
             bins[v as usize] += 1;
@@ -225,6 +236,7 @@ impl ImageHistogram {
         Some(h)
     }
 
+    /// Add the counts of `other` to these.
     pub fn merge(&mut self, other: &ImageHistogram) {
         for c in 0..3 {
             for v in 0..256 {

@@ -26,11 +26,18 @@ use crate::{
 /// Size of the synthetic sample.
 #[derive(Debug, Clone, Copy)]
 pub struct SyntheticOptions {
+    /// Number of tasks (designs cycle through the five classes); the last is test and,
+    /// from 3 tasks on, the one before it val.
     pub tasks: usize,
+    /// Episodes per task (trial k places brick k, so at most 15 make sense).
     pub trials_per_task: usize,
+    /// Frames per episode (at least 2: the gripper opens on the last two frames).
     pub frames_per_trial: usize,
+    /// Image width (pixels).
     pub width: u32,
+    /// Image height (pixels).
     pub height: u32,
+    /// Frames per second; must divide 100.
     pub fps: u32,
     /// Roll over to a new data file past this size (bytes).
     pub data_file_bytes: u64,

@@ -19,10 +19,14 @@ use crate::paths::FileId;
 /// One task (one wall design).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TaskRow {
+    /// Position of the task in dataset order, from 0.
     pub task_index: u64,
-    /// A readable description, e.g. `"lay brick wall: wave, start (0.012, 0.953) m, ..."`.
+    /// A readable description, e.g. `"lay a wave wall of 15 bricks: start (0.0120,
+    /// 0.9530) m, ..."`.
     pub task: String,
+    /// The task's design class.
     pub design_class: DesignClass,
+    /// The partition the task belongs to.
     pub split: Split,
     /// The 8 wall parameters, in the order of [`WALL_PARAM_NAMES`].
     pub params: [f64; 8],
@@ -123,21 +127,36 @@ pub struct EpisodeOutcome {
 /// One row of `meta/episodes/chunk-000/file-000.parquet`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeRow {
+    /// Position of the episode in the dataset, from 0.
     pub episode_index: u64,
+    /// The episode's task (its row in `meta/tasks.parquet`).
     pub task_index: u64,
+    /// The task's description ([`TaskRow::task`]); LeRobot's `tasks` column holds it as
+    /// a one-element list.
     pub task: String,
+    /// Number of frames.
     pub length: u64,
+    /// The frame parquet file holding the episode (`data/chunk_index`, `data/file_index`).
     pub data_file: FileId,
+    /// Global `index` of the episode's first frame.
     pub dataset_from_index: u64,
+    /// Global `index` one past the episode's last frame (`dataset_from_index + length`).
     pub dataset_to_index: u64,
     /// Both videos of an episode share the file number.
     pub video_file: FileId,
+    /// Start of the episode in its video files (s); 0, as each episode has its own GIFs.
     pub video_from_timestamp: f64,
+    /// End of the episode in its video files (s): `length / fps`.
     pub video_to_timestamp: f64,
+    /// The task's design class (repeated from the tasks table for filtering).
     pub design_class: DesignClass,
+    /// Which brick of the wall the episode places, 0…14 (= the trial number k).
     pub brick_index: u32,
+    /// Course (row) of that brick, from 0 at the bottom: `brick_index / 5`.
     pub course: u32,
+    /// Column of that brick, from 0 at the wall start: `brick_index % 5`.
     pub column: u32,
+    /// What planning and settling produced.
     pub outcome: EpisodeOutcome,
 }
 

@@ -30,7 +30,9 @@ use crate::video::{self, frame_delay_cs};
 /// One problem: the file (relative to the dataset root) and what is wrong.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
 pub struct Problem {
+    /// The file concerned, relative to the dataset root (`.` for the folder itself).
     pub file: String,
+    /// What is wrong, as the end of a sentence about the file (e.g. `is missing`).
     pub reason: String,
 }
 
@@ -43,13 +45,19 @@ impl std::fmt::Display for Problem {
 /// What a validation run saw.
 #[derive(Debug, Clone, Default)]
 pub struct Report {
+    /// Every problem found, sorted and without duplicates; empty for a valid dataset.
     pub problems: Vec<Problem>,
+    /// Episodes in the episodes table (0 when the meta files could not be read).
     pub episodes: u64,
+    /// Frames over those episodes (the sum of their `length`).
     pub frames: u64,
+    /// File checks made: each GIF decoded plus each `SHA256SUMS` entry hashed
+    /// (so a video counts twice).
     pub files_checked: u64,
 }
 
 impl Report {
+    /// Whether no problem was found.
     pub fn is_valid(&self) -> bool {
         self.problems.is_empty()
     }

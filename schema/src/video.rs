@@ -20,8 +20,12 @@ const B_LEVELS: usize = 6;
 /// the decoded pixel values.
 #[derive(Debug, Clone)]
 pub struct EncodedVideo {
+    /// The complete GIF file.
     pub bytes: Vec<u8>,
+    /// Number of frames encoded.
     pub frames: usize,
+    /// Per-channel counts of the pixel values a decoder will see (after palette
+    /// quantisation), for `meta/stats.json`.
     pub histogram: ImageHistogram,
 }
 
@@ -181,9 +185,13 @@ pub fn encode_depth(width: u32, height: u32, fps: u32, frames: &[&[u8]]) -> Resu
 /// A decoded GIF: its size, the RGB bytes of each frame and each frame's delay.
 #[derive(Debug, Clone)]
 pub struct DecodedVideo {
+    /// Frame width (pixels).
     pub width: u32,
+    /// Frame height (pixels).
     pub height: u32,
+    /// Each frame composed to full size as RGB bytes (`width · height · 3`, row-major).
     pub frames: Vec<Vec<u8>>,
+    /// Each frame's delay (centiseconds; `100 / fps` in a valid dataset).
     pub delays_cs: Vec<u16>,
 }
 
@@ -192,8 +200,11 @@ pub struct DecodedVideo {
 /// screen, at most `max_frames` frames (the episode's length).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct DecodeLimits {
+    /// Required logical screen width (pixels).
     pub width: u32,
+    /// Required logical screen height (pixels).
     pub height: u32,
+    /// Most frames allowed; decoding fails on the next one.
     pub max_frames: u64,
 }
 

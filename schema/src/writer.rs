@@ -51,12 +51,15 @@ pub struct DatasetSpec {
     pub license: String,
     /// LeRobot's `robot_type`.
     pub robot_type: String,
+    /// Frames per second; must divide 100 (GIF delays are whole centiseconds).
     pub fps: u32,
     /// Files per chunk folder.
     pub chunks_size: u64,
     /// A data file is closed once it reaches this many bytes (LeRobot's default
     /// is 100 MB).
     pub data_file_bytes: u64,
+    /// Everything for `meta/bricklay.json`; its `schema_version` is replaced by
+    /// [`crate::meta::SCHEMA_VERSION`] when written.
     pub meta: BricklayMeta,
     /// All tasks, in dataset order: `task_index` equals the position, and splits
     /// come in the order train, val, test.
@@ -112,13 +115,21 @@ impl DatasetSpec {
 /// One episode to add.
 #[derive(Debug, Clone)]
 pub struct EpisodeInput {
+    /// The episode's task; episodes must come in non-decreasing task order.
     pub task_index: u64,
+    /// Which brick of the wall the episode places, 0…14 (the trial number k).
     pub brick_index: u32,
+    /// Course (row) of that brick, from 0 at the bottom.
     pub course: u32,
+    /// Column of that brick, from 0 at the wall start.
     pub column: u32,
+    /// What planning and settling produced.
     pub outcome: EpisodeOutcome,
+    /// The per-frame values (at least one frame).
     pub frames: EpisodeFrames,
+    /// The RGB GIF, with as many frames as [`EpisodeInput::frames`].
     pub rgb: EncodedVideo,
+    /// The 8-bit depth GIF, with as many frames as [`EpisodeInput::frames`].
     pub depth: EncodedVideo,
     /// The lossless depth images: present exactly when the spec asks for them.
     pub depth_mm: Option<DepthImages>,
@@ -127,9 +138,13 @@ pub struct EpisodeInput {
 /// What `finish()` wrote.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct WriteSummary {
+    /// Episodes written.
     pub episodes: u64,
+    /// Frames written over all episodes.
     pub frames: u64,
+    /// Files in the dataset, `SHA256SUMS` included.
     pub files: u64,
+    /// Total size of those files (bytes).
     pub bytes: u64,
 }
 
