@@ -13,6 +13,8 @@
 #   BRICKLAY_PY_SMOKE         Python statements that must run in the finished venv
 #   BRICKLAY_PY_FFMPEG        1 to make sure Debian's FFmpeg libraries are there (1)
 #   BRICKLAY_PY_SDIST         1 to build wheels from sdists where none exist (0)
+#   BRICKLAY_PY_PACKAGE       1 to build and install bricklay's own package
+#                             (python/) into the venv (1 for the test venv, else 0)
 #
 # * Finds a Python of the accepted versions (>= 3.12 by default: lerobot 0.6
 #   needs it): $BRICKLAY_PYTHON, then pythonX.Y / python3 on PATH, then pyenv's.
@@ -178,5 +180,33 @@ else
     touch "$stamp"
     log "venv ready in $(( $(date +%s) - start )) s ($(du -sh "$venv" | cut -f1))"
 fi
+
+# --------------------------------------------------- the bricklay package itself
+# The test venv also gets bricklay's own Python package (python/: the
+# Gymnasium environment, a pyo3 extension built by maturin), rebuilt only when
+# its sources or those of the crates it wraps changed. The build goes into the
+# shared cargo target folder (not ./target).
+install_package() {
+    local root key pstamp
+    root=$(cd "$here/.." && pwd)
+    key=$(cd "$root" && find python/src python/bricklay python/Cargo.toml python/pyproject.toml \
+            sim/src sim/Cargo.toml schema/src schema/Cargo.toml Cargo.toml Cargo.lock \
+            -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -c1-16)
+    pstamp="$venv/.bricklay-package"
+    if [[ -f $pstamp && $(cat "$pstamp") == "$key" ]]; then
+        log "bricklay package up to date in the venv"
+        return 0
+    fi
+    log "building and installing the bricklay package (python/, maturin + cargo)"
+    local start=$(date +%s)
+    # maturin's PEP 517 hooks run the `maturin` executable: the venv's bin goes first on PATH.
+    PATH="$venv/bin:$PATH" CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$cache/target}" "$venv/bin/python" -m pip install \
+        --no-input --no-deps --no-build-isolation --no-index --force-reinstall "$root/python" >&2 ||
+        die "pip install ./python failed"
+    "$venv/bin/python" -c "import bricklay, bricklay.env" >&2 || die "bricklay installed but does not import"
+    echo "$key" >"$pstamp"
+    log "bricklay package installed in $(( $(date +%s) - start )) s"
+}
+[[ ${BRICKLAY_PY_PACKAGE:-$([[ $req == "$here/requirements-test.txt" ]] && echo 1 || echo 0)} == 1 ]] && install_package
 
 echo "$venv/bin/python"

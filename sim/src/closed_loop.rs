@@ -301,6 +301,12 @@ impl Attempt {
         self.trace
     }
 
+    /// The released brick came to rest at `pose` (its brick frame): from now on
+    /// the camera sees it there, and the gripper is open.
+    pub fn rest_at(&mut self, pose: Isometry3<f64>) {
+        self.brick = BrickState::Resting(pose);
+    }
+
     /// Every box of the scene now (for [`ClosedLoopWorld::observe`]).
     pub fn boxes(&mut self, world: &ClosedLoopWorld) -> &[Obb] {
         self.scene.at(&world.robot, &world.gripper, &self.q, self.brick)

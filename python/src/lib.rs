@@ -1,0 +1,583 @@
+//! `bricklay._bricklay`: the bricklay world as a Python extension module.
+//!
+//! One class, [`Simulator`]: a dataset's simulated world (or the default
+//! preset's) in which one attempt at a time is stepped — the same
+//! [`bricklay_sim::closed_loop`] code as the trainer's closed-loop and wall
+//! evaluation: renderer and GIF quantisation, edge collision checks, gripper
+//! rule, rapier settling. The Gymnasium environment (`bricklay.env`) is
+//! written in Python on top of it; this module only converts and checks.
+//!
+//! * Errors are Python exceptions naming the value and what is allowed
+//!   (`ValueError`, `IndexError`); a Rust panic is caught at the boundary and
+//!   becomes a `RuntimeError` (the attempt in progress is dropped).
+//! * `step` releases the GIL, so environments in threads step in parallel.
+//! * Images and vectors come back as `bytes` (uint8 pixels, little-endian
+//!   float32 vectors) for `numpy.frombuffer`: no copy through Python lists.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::PathBuf;
+use std::sync::{Mutex, MutexGuard};
+
+use bricklay_schema::camera::DepthQuantisation;
+use bricklay_schema::kinematics::{tcp_pose, to_xyz_quat, Joints};
+use bricklay_schema::meta::{paper_tolerances, Tolerance};
+use bricklay_schema::reader::Dataset;
+use bricklay_schema::robot::RobotDescription;
+use bricklay_sim::assembly::WallAssembly;
+use bricklay_sim::closed_loop::{settle_on_design, Attempt, ClosedLoopWorld, Ending, Motion, SettingResult};
+use bricklay_sim::collision::CollisionWorld;
+use bricklay_sim::links::gripper;
+use bricklay_sim::physics::SettleConfig;
+use bricklay_sim::render::Renderer;
+use bricklay_sim::scene::SceneLayout;
+use bricklay_sim::snapshot::{brick_frame_at_tcp, SceneSnapshot};
+use bricklay_sim::trial::{home_configuration, TrialConfig};
+use bricklay_sim::wall::{BrickPose, Param, WallParams, BRICKS};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use pyo3::exceptions::{PyIndexError, PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+
+/// The attempt in progress.
+struct Current {
+    /// The wall's design: brick poses 0..15.
+    design: Vec<BrickPose>,
+    /// The wall parameters as the dataset stores them (float32).
+    params: [f32; 8],
+    /// The brick being placed.
+    brick: usize,
+    /// The TCP target, as the dataset stores it (x, y, z, qx, qy, qz, qw).
+    target: [f32; 7],
+    attempt: Attempt,
+    /// Steps taken.
+    steps: usize,
+    /// The recorded TCP pose of frame 0, reported until the first step (the
+    /// recorded joint state is float32; forward kinematics of it can differ
+    /// from the recorded pose in the last bit, or in the quaternion's sign
+    /// where w is near 0).
+    start_ee_pose: Option<[f32; 7]>,
+    /// How it ended, once it has.
+    ending: Option<SettingResult>,
+    /// Where the released brick came to rest (its brick frame).
+    settled: Option<Isometry3<f64>>,
+}
+
+/// What changes while stepping.
+struct State {
+    renderer: Renderer,
+    rgb: Vec<u8>,
+    depth: Vec<u8>,
+    current: Option<Current>,
+    /// Whole-wall mode: the wall being built, every brick where it came to rest.
+    wall: Option<WallAssembly>,
+}
+
+/// A simulated world in which one attempt at a time is stepped.
+#[pyclass(module = "bricklay._bricklay", frozen)]
+struct Simulator {
+    world: ClosedLoopWorld,
+    fps: u32,
+    home: Joints,
+    dataset: Option<Dataset>,
+    state: Mutex<State>,
+}
+
+fn value_error(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// Runs `f`, turning a panic into a `RuntimeError` (and dropping the attempt).
+fn guarded<T>(state: &Mutex<State>, what: &str, f: impl FnOnce(&mut State) -> PyResult<T>) -> PyResult<T> {
+    let mut guard: MutexGuard<State> = state.lock().unwrap_or_else(|p| p.into_inner());
+    match catch_unwind(AssertUnwindSafe(|| f(&mut guard))) {
+        Ok(r) => r,
+        Err(panic) => {
+            guard.current = None;
+            guard.wall = None;
+            let msg = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown panic".into());
+            Err(PyRuntimeError::new_err(format!(
+                "bricklay: internal error in {what}: {msg} (the attempt was dropped; call reset)"
+            )))
+        }
+    }
+}
+
+fn finite_vector<const N: usize>(name: &str, v: &[f64]) -> PyResult<[f64; N]> {
+    if v.len() != N {
+        return Err(PyValueError::new_err(format!("{name} has {} entries: it must have {N}", v.len())));
+    }
+    if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+        return Err(PyValueError::new_err(format!("{name}[{i}] = {x}: every entry must be finite")));
+    }
+    Ok(std::array::from_fn(|i| v[i]))
+}
+
+fn pose_f32(iso: &Isometry3<f64>) -> [f32; 7] {
+    let (p, q) = to_xyz_quat(iso);
+    [p[0], p[1], p[2], q[0], q[1], q[2], q[3]].map(|x| x as f32)
+}
+
+fn isometry_of(pose: &[f32; 7]) -> Isometry3<f64> {
+    let v = pose.map(|x| x as f64);
+    Isometry3::from_parts(
+        Translation3::new(v[0], v[1], v[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(v[6], v[3], v[4], v[5])),
+    )
+}
+
+fn f32_bytes<'py>(py: Python<'py>, values: &[f32]) -> Bound<'py, PyBytes> {
+    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    PyBytes::new(py, &bytes)
+}
+
+fn tolerance_tuple(t: &Tolerance) -> (String, f64, f64) {
+    (t.name.clone(), t.position_mm, t.yaw_deg)
+}
+
+impl Simulator {
+    fn with_world(world: ClosedLoopWorld, fps: u32, home: Joints, dataset: Option<Dataset>) -> Self {
+        let state = State { renderer: world.renderer(), rgb: Vec::new(), depth: Vec::new(), current: None, wall: None };
+        Self { world, fps, home, dataset, state: Mutex::new(state) }
+    }
+
+    fn dataset(&self) -> PyResult<&Dataset> {
+        self.dataset
+            .as_ref()
+            .ok_or_else(|| PyValueError::new_err("this world has no dataset (built from wall parameters alone)"))
+    }
+
+    fn tolerance(&self, name: &str) -> PyResult<Tolerance> {
+        self.world.tolerances.iter().find(|t| t.name == name).cloned().ok_or_else(|| {
+            let names: Vec<&str> = self.world.tolerances.iter().map(|t| t.name.as_str()).collect();
+            PyValueError::new_err(format!("tolerance {name:?} is not one of the dataset's settings {names:?}"))
+        })
+    }
+}
+
+#[pymethods]
+impl Simulator {
+    /// The world a dataset was recorded in: scene, robot, gripper, camera,
+    /// depth encoding, physics and tolerance settings from its `meta/`.
+    #[staticmethod]
+    fn open(path: PathBuf) -> PyResult<Self> {
+        let ds = Dataset::open(&path).map_err(value_error)?;
+        let world =
+            ClosedLoopWorld::from_meta(&ds.meta).map_err(|e| value_error(format!("{}: {e}", path.display())))?;
+        let trial: TrialConfig = match ds.meta.config.get("trial") {
+            Some(v) => serde_json::from_value(v.clone())
+                .map_err(|e| value_error(format!("{}: meta/bricklay.json: `config.trial`: {e}", path.display())))?,
+            None => {
+                return Err(value_error(format!(
+                    "{}: meta/bricklay.json: the recorded config has no `trial` section",
+                    path.display()
+                )))
+            }
+        };
+        let home = home_configuration(&world.layout, &world.robot, &trial).map_err(value_error)?;
+        let fps = ds.info.fps;
+        Ok(Self::with_world(world, fps, home, Some(ds)))
+    }
+
+    /// The default preset's world (scene layout, IRB 2600-12/1.85, physics,
+    /// the paper's three tolerance settings, 10 fps) at `width × height`.
+    #[staticmethod]
+    fn default_world(width: u32, height: u32) -> PyResult<Self> {
+        if !(16..=4096).contains(&width) || !(16..=4096).contains(&height) {
+            return Err(PyValueError::new_err(format!(
+                "image size {width} × {height}: each side must be 16–4096 pixels"
+            )));
+        }
+        let layout = SceneLayout::default();
+        let robot = layout.robot(RobotDescription::irb2600_12_185());
+        let camera = layout.camera(width, height);
+        let depth = DepthQuantisation::linear8(layout.depth_near_m, layout.depth_far_m);
+        let trial = TrialConfig::default();
+        let home = home_configuration(&layout, &robot, &trial).map_err(value_error)?;
+        let world =
+            ClosedLoopWorld::new(layout, robot, SettleConfig::default(), gripper(), camera, depth, paper_tolerances())
+                .map_err(value_error)?;
+        Ok(Self::with_world(world, trial.fps as u32, home, None))
+    }
+
+    /// Image width (pixels).
+    #[getter]
+    fn width(&self) -> usize {
+        self.world.width
+    }
+
+    /// Image height (pixels).
+    #[getter]
+    fn height(&self) -> usize {
+        self.world.height
+    }
+
+    /// Frames (steps) per second.
+    #[getter]
+    fn fps(&self) -> u32 {
+        self.fps
+    }
+
+    /// The tolerance settings: (name, position mm, yaw deg).
+    #[getter]
+    fn tolerances(&self) -> Vec<(String, f64, f64)> {
+        self.world.tolerances.iter().map(tolerance_tuple).collect()
+    }
+
+    /// The grasp rule's tolerance (the widest setting).
+    #[getter]
+    fn grasp(&self) -> (String, f64, f64) {
+        tolerance_tuple(&self.world.grasp)
+    }
+
+    /// The largest joint increment per step (rad): each joint's maximum speed over the frame rate.
+    #[getter]
+    fn max_increment(&self) -> Vec<f64> {
+        self.world.robot.max_joint_speeds.iter().map(|s| s / self.fps as f64).collect()
+    }
+
+    /// Joint limits (rad), (min, max) per joint.
+    #[getter]
+    fn joint_limits(&self) -> Vec<(f64, f64)> {
+        self.world.robot.joint_limits.iter().map(|r| (r.min, r.max)).collect()
+    }
+
+    /// The home configuration every recorded trial starts from (rad).
+    #[getter]
+    fn home(&self) -> Vec<f64> {
+        self.home.to_vec()
+    }
+
+    /// The allowed range of each wall parameter: (name, min, max).
+    #[staticmethod]
+    fn wall_parameter_ranges() -> Vec<(String, f64, f64)> {
+        Param::ALL.iter().map(|p| (p.name().to_string(), p.range().min, p.range().max)).collect()
+    }
+
+    /// Number of tasks (wall designs) of the dataset; 0 without one.
+    #[getter]
+    fn task_count(&self) -> usize {
+        self.dataset.as_ref().map_or(0, |d| d.tasks.len())
+    }
+
+    /// The dataset's schema version, if built from one.
+    #[getter]
+    fn schema_version(&self) -> Option<u64> {
+        self.dataset.as_ref().map(|d| d.meta.schema_version)
+    }
+
+    /// The partition of a task: "train", "val" or "test".
+    fn task_split(&self, task: usize) -> PyResult<String> {
+        let ds = self.dataset()?;
+        let row = ds.tasks.get(task).ok_or_else(|| {
+            PyIndexError::new_err(format!(
+                "task {task} is not in the dataset (it has tasks 0..={})",
+                ds.tasks.len().saturating_sub(1)
+            ))
+        })?;
+        Ok(row.split.as_str().to_string())
+    }
+
+    /// The 8 wall parameters of a task.
+    fn task_params(&self, task: usize) -> PyResult<Vec<f64>> {
+        let ds = self.dataset()?;
+        let row = ds.tasks.get(task).ok_or_else(|| {
+            PyIndexError::new_err(format!(
+                "task {task} is not in the dataset (it has tasks 0..={})",
+                ds.tasks.len().saturating_sub(1)
+            ))
+        })?;
+        Ok(row.params.to_vec())
+    }
+
+    /// The recorded episodes as (episode_index, task_index, brick_index, length).
+    fn episodes(&self) -> PyResult<Vec<(u64, u64, u32, u64)>> {
+        Ok(self.dataset()?.episodes.iter().map(|e| (e.episode_index, e.task_index, e.brick_index, e.length)).collect())
+    }
+
+    /// The recorded episode of brick `brick` of task `task` (the first if there
+    /// are several): a dict with `episode_index`, `length`, `start` (joint
+    /// state of frame 0, float32 values), `target` (the TCP target pose) and
+    /// `ee_pose` (the TCP pose of frame 0).
+    /// None when the dataset has no such episode.
+    fn recorded<'py>(&self, py: Python<'py>, task: usize, brick: usize) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let ds = self.dataset()?;
+        if task >= ds.tasks.len() {
+            return Err(PyIndexError::new_err(format!(
+                "task {task} is not in the dataset (it has tasks 0..={})",
+                ds.tasks.len().saturating_sub(1)
+            )));
+        }
+        if brick >= BRICKS {
+            return Err(PyIndexError::new_err(format!("brick {brick} is not on the wall (bricks 0..={})", BRICKS - 1)));
+        }
+        let Some(row) = ds.episodes.iter().find(|e| e.task_index == task as u64 && e.brick_index as usize == brick)
+        else {
+            return Ok(None);
+        };
+        let frames = ds.read_frames(row.episode_index).map_err(value_error)?.frames;
+        let (Some(start), Some(target), Some(ee_pose)) =
+            (frames.state.first(), frames.target_pose.first(), frames.ee_pose.first())
+        else {
+            return Err(value_error(format!("episode {} has no frames", row.episode_index)));
+        };
+        let out = PyDict::new(py);
+        out.set_item("episode_index", row.episode_index)?;
+        out.set_item("length", row.length)?;
+        out.set_item("start", start.map(|x| x as f64).to_vec())?;
+        out.set_item("target", target.map(|x| x as f64).to_vec())?;
+        out.set_item("ee_pose", ee_pose.map(|x| x as f64).to_vec())?;
+        Ok(Some(out))
+    }
+
+    /// Starts an attempt at brick `brick` of the wall `params`, from joint
+    /// state `start`, aiming the TCP at `target` (x, y, z, qx, qy, qz, qw; by
+    /// default the design's place pose), released at the tolerance setting
+    /// `tolerance`.
+    ///
+    /// `wall = False`: bricks 0..brick stand at their design poses (as in the
+    /// dataset and the trainer's closed loop). `wall = True`: whole-wall mode —
+    /// brick 0 starts a new wall from an empty scene; brick k > 0 continues the
+    /// wall being built (it must be the next brick), with every earlier
+    /// released brick where it came to rest.
+    ///
+    /// `start_ee_pose` (the recorded frame 0's `observation.ee_pose`) is what
+    /// `observe` reports as the TCP pose until the first step.
+    #[pyo3(signature = (params, brick, start, tolerance, target=None, wall=false, start_ee_pose=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn begin(
+        &self,
+        params: Vec<f64>,
+        brick: usize,
+        start: Vec<f64>,
+        tolerance: &str,
+        target: Option<Vec<f64>>,
+        wall: bool,
+        start_ee_pose: Option<Vec<f64>>,
+    ) -> PyResult<()> {
+        let start_ee_pose = match start_ee_pose {
+            Some(p) => Some(finite_vector::<7>("start_ee_pose", &p)?.map(|x| x as f32)),
+            None => None,
+        };
+        let p: [f64; 8] = finite_vector("wall parameters", &params)?;
+        let design_params =
+            WallParams::try_from_array(p).map_err(|e| value_error(format!("wall parameters {params:?}: {e}")))?;
+        if brick >= BRICKS {
+            return Err(PyIndexError::new_err(format!("brick {brick} is not on the wall (bricks 0..={})", BRICKS - 1)));
+        }
+        let start: Joints = finite_vector("start", &start)?;
+        let tolerance = self.tolerance(tolerance)?;
+        let design: Vec<BrickPose> = design_params.bricks().to_vec();
+        let target: [f32; 7] = match target {
+            Some(t) => finite_vector::<7>("target", &t)?.map(|x| x as f32),
+            None => pose_f32(&SceneLayout::place_pose(&design[brick])),
+        };
+        let w = &self.world;
+        guarded(&self.state, "begin", |state| {
+            let (collision, scene): (CollisionWorld, SceneSnapshot) = if wall {
+                if brick == 0 {
+                    state.wall = Some(WallAssembly::new(&design, &w.settle));
+                }
+                let assembly = state.wall.as_ref().ok_or_else(|| {
+                    PyValueError::new_err(format!(
+                        "brick {brick}: whole-wall mode starts at brick 0 (no wall is being built)"
+                    ))
+                })?;
+                if assembly.design() != design.as_slice() {
+                    return Err(PyValueError::new_err(
+                        "whole-wall mode: the wall parameters differ from the wall being built",
+                    ));
+                }
+                let next = state.current.as_ref().map_or(0, |c| c.brick + 1);
+                if brick != 0 && brick != next {
+                    return Err(PyValueError::new_err(format!(
+                        "whole-wall mode: brick {brick} is not the next brick ({next})"
+                    )));
+                }
+                let collision =
+                    assembly.collision_world(&w.layout, &w.robot, &w.gripper, brick).map_err(value_error)?;
+                (collision, assembly.snapshot(&w.layout))
+            } else {
+                state.wall = None;
+                (
+                    CollisionWorld::for_trial(&w.layout, &w.robot, &w.gripper, &design, brick),
+                    SceneSnapshot::new(&w.layout, &design[..brick]),
+                )
+            };
+            let attempt = Attempt::new(collision, scene, tolerance, start, isometry_of(&target));
+            state.current = Some(Current {
+                design,
+                params: p.map(|x| x as f32),
+                brick,
+                target,
+                attempt,
+                steps: 0,
+                start_ee_pose,
+                ending: None,
+                settled: None,
+            });
+            Ok(())
+        })
+    }
+
+    /// What the camera and the robot's sensors see now: `(rgb, depth,
+    /// vectors)` — rgb `height × width × 3` bytes quantised as the dataset's
+    /// GIF, depth `height × width` 8-bit codes, and 29 little-endian float32
+    /// values: state (6), ee_pose (7), target_pose (7), wall_params (8), gripper (1).
+    fn observe<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyBytes>, Bound<'py, PyBytes>, Bound<'py, PyBytes>)> {
+        let w = &self.world;
+        let (rgb, depth, vectors) = guarded(&self.state, "observe", |state| {
+            let State { renderer, rgb, depth, current, .. } = state;
+            let c =
+                current.as_mut().ok_or_else(|| PyRuntimeError::new_err("no attempt in progress: call begin first"))?;
+            w.observe(renderer, c.attempt.boxes(w), rgb, depth);
+            let q = *c.attempt.joints();
+            let mut v: Vec<f32> = q.iter().map(|&x| x as f32).collect();
+            match c.start_ee_pose.filter(|_| c.steps == 0) {
+                Some(recorded) => v.extend(recorded),
+                None => v.extend(pose_f32(&tcp_pose(&w.robot, &q))),
+            }
+            v.extend(c.target);
+            v.extend(c.params);
+            v.push(if c.attempt.gripper_closed() { 1.0 } else { 0.0 });
+            Ok((rgb.clone(), depth.clone(), v))
+        })?;
+        Ok((PyBytes::new(py, &rgb), PyBytes::new(py, &depth), f32_bytes(py, &vectors)))
+    }
+
+    /// One step by the joint increment `action` (rad, 6 entries, finite),
+    /// clipped to ±`max_increment`. Returns None while the attempt goes on, or
+    /// how it ended: a dict with `ending` (placed, misplaced, collision,
+    /// physics-failed), `success`, `frame`, `error_mm`, `error_yaw_deg`,
+    /// `height_mm`, `contact`, `settled_pose` and `clipped`. Releases the GIL.
+    fn step<'py>(&self, py: Python<'py>, action: Vec<f64>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let a: Joints = finite_vector("action", &action)?;
+        let limits = self.max_increment();
+        let clipped = a.iter().zip(&limits).any(|(x, l)| x.abs() > *l);
+        let a: Joints = std::array::from_fn(|j| a[j].clamp(-limits[j], limits[j]));
+        let w = &self.world;
+        let state = &self.state;
+        let ended = py.detach(|| {
+            guarded(state, "step", |state| {
+                let State { current, wall, .. } = state;
+                let c = current
+                    .as_mut()
+                    .ok_or_else(|| PyRuntimeError::new_err("no attempt in progress: call begin first"))?;
+                if c.ending.is_some() {
+                    return Err(PyRuntimeError::new_err("the attempt has ended: call begin for the next one"));
+                }
+                c.steps += 1;
+                c.attempt.step(w, &a, c.steps);
+                if !c.attempt.is_done() {
+                    return Ok(None);
+                }
+                let motion = c.attempt.trace().motion.clone();
+                let settled = match &motion {
+                    Motion::Released { tcp, .. } => Some(match wall {
+                        Some(assembly) => assembly
+                            .release(c.brick, &brick_frame_at_tcp(tcp))
+                            .map(|o| o.final_pose)
+                            .map_err(|e| e.to_string()),
+                        None => settle_on_design(w, &c.design[..c.brick], tcp).map(|o| o.final_pose),
+                    }),
+                    _ => None,
+                };
+                if let Some(Ok(pose)) = &settled {
+                    c.attempt.rest_at(*pose);
+                    c.settled = Some(*pose);
+                }
+                let design = c.design[c.brick].isometry();
+                let result = SettingResult::of_motion(
+                    c.attempt.tolerance(),
+                    &motion,
+                    settled.as_ref().map(|r| r.as_ref().map_err(Clone::clone)),
+                    &design,
+                );
+                c.ending = Some(result.clone());
+                Ok(Some(result))
+            })
+        })?;
+        let Some(result) = ended else { return Ok(None) };
+        Ok(Some(self.ending_dict(py, &result, clipped)?))
+    }
+
+    /// How the attempt in progress would be scored if it stopped now without a
+    /// release (for truncation): a dict as `step` returns, `ending`
+    /// not-grasped or no-release.
+    fn unfinished<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let result = guarded(&self.state, "unfinished", |state| {
+            let c = state
+                .current
+                .as_ref()
+                .ok_or_else(|| PyRuntimeError::new_err("no attempt in progress: call begin first"))?;
+            if let Some(r) = &c.ending {
+                return Ok(r.clone());
+            }
+            let ending = if c.attempt.gripper_closed() { Ending::NoRelease } else { Ending::NotGrasped };
+            Ok(SettingResult::unfinished(c.attempt.tolerance(), ending))
+        })?;
+        self.ending_dict(py, &result, false)
+    }
+
+    /// The TCP's closest approach to the target while holding the brick
+    /// (mm), and to the pick pose before the grasp (mm), so far.
+    fn closest(&self) -> PyResult<(Option<f64>, Option<f64>)> {
+        guarded(&self.state, "closest", |state| {
+            let c = state
+                .current
+                .as_ref()
+                .ok_or_else(|| PyRuntimeError::new_err("no attempt in progress: call begin first"))?;
+            let t = c.attempt.trace();
+            Ok((t.closest.map(|(e, _)| e.position_mm), t.closest_to_pick.map(|e| e.position_mm)))
+        })
+    }
+
+    /// Whole-wall mode: per brick placed so far, (index, settled pose as
+    /// x, y, z, qx, qy, qz, qw, came to rest); and whether the wall stands.
+    fn wall_state(&self) -> PyResult<(Vec<(usize, Vec<f64>, bool)>, bool)> {
+        guarded(&self.state, "wall_state", |state| {
+            let Some(wall) = &state.wall else { return Ok((Vec::new(), true)) };
+            let bricks = wall
+                .bricks()
+                .iter()
+                .map(|b| (b.index, pose_f32(&b.pose).map(|x| x as f64).to_vec(), b.came_to_rest))
+                .collect();
+            Ok((bricks, wall.stands()))
+        })
+    }
+}
+
+impl Simulator {
+    fn ending_dict<'py>(&self, py: Python<'py>, r: &SettingResult, clipped: bool) -> PyResult<Bound<'py, PyDict>> {
+        let settled = guarded(&self.state, "ending", |state| {
+            Ok(state.current.as_ref().and_then(|c| c.settled).map(|p| pose_f32(&p).map(|x| x as f64).to_vec()))
+        })?;
+        let d = PyDict::new(py);
+        d.set_item("ending", r.ending.as_str())?;
+        d.set_item("success", r.success)?;
+        d.set_item("tolerance", &r.tolerance)?;
+        d.set_item("frame", r.frame)?;
+        d.set_item("error_mm", r.error.map(|e| e.position_mm))?;
+        d.set_item("error_yaw_deg", r.error.map(|e| e.yaw_deg))?;
+        d.set_item("height_mm", r.error.map(|e| e.height_mm))?;
+        d.set_item("contact", r.contact.clone())?;
+        d.set_item("settled_pose", settled)?;
+        d.set_item("clipped", clipped)?;
+        Ok(d)
+    }
+}
+
+/// The extension module.
+#[pymodule]
+fn _bricklay(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Simulator>()?;
+    m.add("BRICKS", BRICKS)?;
+    m.add("SUPPORTED_SCHEMA_VERSIONS", bricklay_schema::meta::SUPPORTED_SCHEMA_VERSIONS.to_vec())?;
+    Ok(())
+}
