@@ -24,13 +24,16 @@ use bricklay_schema::files::write_atomic;
 pub struct AggregateRun {
     /// The `eval.json` as named on the command line.
     pub report: String,
+    /// The training seed of the evaluated checkpoint (its `checkpoint.seed`).
     pub seed: u64,
+    /// The epoch of the evaluated checkpoint (its `checkpoint.epoch`).
     pub epoch: usize,
 }
 
 /// One value over seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OverSeeds {
+    /// The mean of `per_seed` (a fraction, or a difference of fractions).
     pub mean: f64,
     /// In the order of [`SeedAggregate::runs`].
     pub per_seed: Vec<f64>,
@@ -51,22 +54,34 @@ impl OverSeeds {
 /// A policy's success at one setting over seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AggregateSetting {
+    /// The tolerance setting's name (`strict`, `medium`, `relaxed`).
     pub tolerance: String,
+    /// The policy's mean success over tasks at this setting (a fraction in
+    /// [0, 1]), per seed and over seeds.
     pub success: OverSeeds,
 }
 
+/// One policy's success over seeds at every tolerance setting.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AggregatePolicy {
+    /// The policy's name in the reports (`maml`, `meta-init`, `multitask-bc`,
+    /// `bc-finetuned`, `expert`).
     pub name: String,
+    /// One per tolerance setting, in the reports' order.
     pub settings: Vec<AggregateSetting>,
 }
 
 /// A paired difference over seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AggregatePaired {
+    /// The policy whose success is the minuend (the report's first learnt policy).
     pub policy: String,
+    /// The policy subtracted.
     pub versus: String,
+    /// The tolerance setting's name.
     pub tolerance: String,
+    /// `policy − versus` of the mean success over tasks (in [−1, 1]), per seed
+    /// and over seeds.
     pub difference: OverSeeds,
 }
 
@@ -74,27 +89,45 @@ pub struct AggregatePaired {
 /// bricks placed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AggregateWalls {
+    /// The policy's name.
     pub policy: String,
+    /// The tolerance setting's name.
     pub tolerance: String,
+    /// The fraction of walls completed (all 15 bricks placed and standing).
     pub walls_completed: OverSeeds,
+    /// The fraction of bricks placed, over all walls.
     pub bricks_placed: OverSeeds,
 }
 
 /// `aggregate.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SeedAggregate {
+    /// Always `"bricklay-trainer seed aggregate"`.
     pub format: String,
+    /// The version of this format (1).
     pub format_version: u32,
+    /// The loop mode the reports were evaluated in.
     pub mode: LoopMode,
+    /// The partition evaluated (`train`, `val` or `test`).
     pub split: String,
+    /// Support trials per task the policies adapted on.
     pub shots: usize,
+    /// Rollouts per task.
     pub rollouts: usize,
+    /// Tasks evaluated (the same in every report).
     pub tasks: usize,
+    /// The protocol the checkpoints were trained under
+    /// ([`crate::config::TrainConfig::protocol`]).
     pub protocol: String,
+    /// The content hash of the dataset evaluated on.
     pub dataset_content_hash: String,
+    /// What `interval_95` means here ([`SEED_INTERVAL_METHOD`]).
     pub interval_method: String,
+    /// The reports aggregated, one per seed, in the command line's order.
     pub runs: Vec<AggregateRun>,
+    /// Each policy's success over seeds, in the reports' order.
     pub policies: Vec<AggregatePolicy>,
+    /// The paired differences of the first report, over seeds.
     pub paired: Vec<AggregatePaired>,
     /// Wall mode only.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]

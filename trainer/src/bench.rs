@@ -30,33 +30,42 @@ use crate::rng::SplitMix64;
 pub const EPISODE_LEN: usize = 32;
 /// Full image size of the synthetic camera (the paper preset's).
 pub const WIDTH: usize = 128;
+/// Full image height of the synthetic camera (pixels).
 pub const HEIGHT: usize = 72;
 
 /// What to measure.
 #[derive(Debug, Clone)]
 pub struct BenchOptions {
+    /// The training config whose meta-step is timed (validated first).
     pub config: TrainConfig,
     /// Timed meta-steps.
     pub steps: usize,
     /// Untimed meta-steps first.
     pub warmup: usize,
+    /// Seed of the synthetic data, the initialisation and the task sampling.
     pub seed: u64,
 }
 
 /// What was measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
+    /// What was measured, e.g. `bricklay-trainer 0.1.0 (candle 0.11, CPU)`.
     pub implementation: String,
     /// Threads of rayon's pool (and candle's `get_num_threads`).
     pub threads: usize,
+    /// Timed meta-steps.
     pub steps: usize,
+    /// Wall-clock seconds of each timed meta-step.
     pub seconds_per_step: Vec<f64>,
+    /// Their median (seconds).
     pub median_s: f64,
     /// Process CPU seconds (user + system) per step, where the OS reports them (Linux).
     pub cpu_seconds_per_step: Option<Vec<f64>>,
+    /// The median of `cpu_seconds_per_step` (seconds).
     pub median_cpu_s: Option<f64>,
-    /// Peak resident set size of the process (Linux).
+    /// Peak resident set size of the process (Linux), in MiB despite the name.
     pub peak_rss_mb: Option<f64>,
+    /// Number of scalar parameters of the policy.
     pub parameters: usize,
 }
 
@@ -230,6 +239,7 @@ pub struct BenchArgs {
     /// Threads [default: RAYON_NUM_THREADS, else the number of cores].
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Seed of the synthetic data, the initialisation and the task sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Print only the JSON report.

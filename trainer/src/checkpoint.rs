@@ -30,6 +30,7 @@ use bricklay_schema::files::{write_atomic, Temporary};
 /// as NaN, so such a checkpoint still loads.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EpochMetrics {
+    /// The epoch (1-based: epochs completed when the row was written).
     pub epoch: usize,
     /// Mean over meta-steps of the meta-objective (query BC + pose after adaptation).
     #[serde(deserialize_with = "null_as_nan")]
@@ -63,14 +64,24 @@ fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f3
 /// The JSON sidecar of a checkpoint.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CheckpointMeta {
+    /// Always `"bricklay-trainer checkpoint"`.
     pub format: String,
+    /// The version of this format (1).
     pub format_version: u32,
+    /// The version of the trainer crate that wrote it.
     pub trainer_version: String,
+    /// Epochs completed (the `EEEE` of the file names).
     pub epoch: usize,
+    /// The run's training seed.
     pub seed: u64,
+    /// The thread count candle reports when it was written (`RAYON_NUM_THREADS`,
+    /// else the machine's); recorded only: the tensors do not depend on it.
     pub threads: usize,
+    /// The run's full config.
     pub config: TrainConfig,
+    /// The content hash of the dataset it was trained on.
     pub dataset_content_hash: String,
+    /// The publisher's `dataset_version` (semver) of that dataset.
     pub dataset_version: String,
     /// The dataset's `schema_version` (what its features mean).
     pub dataset_schema_version: u64,
@@ -80,11 +91,16 @@ pub struct CheckpointMeta {
     /// checkpoints from before the field.
     #[serde(default = "scaling_before_the_field")]
     pub input_scaling: u32,
+    /// Width (pixels) of the images the policy was trained on (after `image_downscale`).
     pub image_width: usize,
+    /// Height (pixels) of those images.
     pub image_height: usize,
+    /// Number of scalar parameters of the policy.
     pub parameters: usize,
     /// Adam's hyper-parameters and step count (its moments are in the tensors file).
     pub optimiser: serde_json::Value,
+    /// Every epoch's metrics so far, epoch 1 first (`seconds_per_step` is
+    /// not stored: it reads back as 0).
     pub metrics: Vec<EpochMetrics>,
     /// The tensors file beside this one.
     pub tensors: String,

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Activation {
+    /// `max(0, x)` (the default).
     Relu,
     /// Smooth; useful where second derivatives matter (tests of second-order MAML).
     Tanh,
@@ -65,6 +66,8 @@ pub enum PolicyInputs {
 }
 
 impl PolicyInputs {
+    /// The name used in configs, on the command line (`--policy-inputs`) and
+    /// in protocols (`all`, `no-design-params`, `no-design`).
     pub fn as_str(self) -> &'static str {
         match self {
             PolicyInputs::All => "all",
@@ -88,6 +91,7 @@ pub struct PolicyConfig {
     pub attention_kernel: usize,
     /// Width of the first fully connected layer (the second outputs the 6 joint increments).
     pub hidden: usize,
+    /// Activation of the conv layers and the hidden fully connected layer.
     pub activation: Activation,
     /// The low-dimensional inputs the policy sees.
     pub inputs: PolicyInputs,
@@ -112,6 +116,7 @@ impl Default for PolicyConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
+    /// The training algorithm: MAML (the default) or multi-task BC.
     pub mode: Mode,
     /// Passes over the train tasks (each pass is split into meta-batches).
     pub epochs: usize,
@@ -162,6 +167,7 @@ pub struct TrainConfig {
     /// on every task of this one (whatever its split in the dataset). None: the
     /// dataset's own partitions.
     pub holdout_class: Option<DesignClass>,
+    /// The policy network's sizes and inputs (the `[policy]` table).
     pub policy: PolicyConfig,
 }
 
@@ -214,6 +220,7 @@ impl std::fmt::Display for ConfigError {
 impl std::error::Error for ConfigError {}
 
 impl ConfigError {
+    /// A refusal of `field` = `value`, with what is `allowed` in words.
     pub fn new(field: impl Into<String>, value: impl ToString, allowed: impl Into<String>) -> Self {
         Self { field: field.into(), value: value.to_string(), allowed: allowed.into() }
     }
@@ -263,6 +270,7 @@ impl TrainConfig {
         )
     }
 
+    /// The config as TOML, every field written (what [`Self::from_toml`] reads back).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a config serialises")
     }

@@ -56,7 +56,10 @@ pub const OWN_STATE_DIM: usize = POSE_DIM + POSE_DIM + 6;
 /// Where in the low-dimensional input the design reaches the policy: the wall
 /// parameters, the target pose, and the target seen from the TCP.
 pub const WALL_PARAMS_INPUT: std::ops::Range<usize> = 0..8;
+/// Where the (recorded) target pose is in the low-dimensional input.
 pub const TARGET_POSE_INPUT: std::ops::Range<usize> = 8..RECORDED_DIM;
+/// Where the target seen from the TCP is in the low-dimensional input (after
+/// the TCP pose, in the controller's own state).
 pub const TARGET_FROM_TCP_INPUT: std::ops::Range<usize> = RECORDED_DIM + POSE_DIM..RECORDED_DIM + 2 * POSE_DIM;
 
 /// The input positions `inputs` removes (held at 0), see [`PolicyInputs`].
@@ -145,7 +148,10 @@ pub const CHANNELS: usize = 4;
 /// Mean and standard deviation of one feature (std ≈ 0 replaced by 1).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeatureNorm {
+    /// Per component, the dataset's mean (in the feature's unit: m, rad).
     pub mean: Vec<f32>,
+    /// Per component, the dataset's standard deviation; 1 where that is at
+    /// most 1e-6 or not finite, so a constant component is centred but not scaled.
     pub std: Vec<f32>,
 }
 
@@ -177,10 +183,18 @@ impl FeatureNorm {
 /// Normalisation of every low-dimensional feature the policy reads or predicts.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Normaliser {
+    /// `observation.wall_params` (8 components).
     pub wall_params: FeatureNorm,
+    /// `observation.ee_pose` (7: xyz, quaternion); its position part scales
+    /// the TCP position input.
     pub ee_pose: FeatureNorm,
+    /// `observation.target_pose` (7); its position part scales the target
+    /// position input.
     pub target_pose: FeatureNorm,
+    /// `observation.state` (6 joint angles, rad), each std at least
+    /// [`JOINT_INPUT_MIN_STD_RAD`].
     pub state: FeatureNorm,
+    /// `action` (6 joint increments, rad): the scale of the policy's output.
     pub action: FeatureNorm,
 }
 
@@ -200,8 +214,11 @@ impl Normaliser {
 /// One episode, ready for batching.
 #[derive(Debug, Clone)]
 pub struct EpisodeData {
+    /// The episode's index in the dataset.
     pub episode_index: u64,
+    /// The task (wall design) it belongs to.
     pub task_index: u64,
+    /// Its number of frames.
     pub len: usize,
     /// `len × LOW_DIM` normalised inputs.
     pub low_dim: Vec<f32>,
@@ -225,10 +242,13 @@ pub struct EpisodeData {
 /// Where an episode's decoded frames are.
 #[derive(Debug, Clone)]
 pub enum Frames {
+    /// In memory: all of the episode's frames, one after another.
     Memory(Vec<u8>),
     /// In the frame cache file, from byte `offset`.
     File {
+        /// The open cache file (shared by every episode in it).
         file: Arc<File>,
+        /// Where the episode's first frame starts in it (bytes).
         offset: u64,
     },
 }
@@ -281,31 +301,44 @@ impl Frames {
 /// A task (wall design) and its episodes (indices into [`TrainingData::episodes`]).
 #[derive(Debug, Clone)]
 pub struct TaskData {
+    /// The task's index in `meta/tasks.parquet`.
     pub task_index: u64,
+    /// Its partition in the dataset (`train`, `val` or `test`).
     pub split: Split,
+    /// Its design class.
     pub design_class: DesignClass,
     /// The wall design vector (`meta/tasks.parquet` `params`).
     pub params: [f64; 8],
+    /// Its episodes (trials), as indices into [`TrainingData::episodes`], in
+    /// dataset order.
     pub episodes: Vec<usize>,
 }
 
 /// A dataset in memory, as the trainer uses it.
 #[derive(Debug, Clone)]
 pub struct TrainingData {
+    /// Every episode, in dataset order.
     pub episodes: Vec<EpisodeData>,
+    /// Every task, in dataset order.
     pub tasks: Vec<TaskData>,
+    /// Width of the (downscaled) images the policy sees (pixels).
     pub width: usize,
+    /// Height of those images (pixels).
     pub height: usize,
     /// The factor the dataset's frames were box-downscaled by (`image_downscale`).
     pub downscale: usize,
+    /// The normalisation of the low-dimensional features (`meta/stats.json`).
     pub norm: Normaliser,
+    /// The dataset's robot (kinematics for the TCP pose inputs and the pose loss).
     pub robot: RobotDescription,
     /// The dataset's `schema_version`.
     pub schema_version: u64,
     /// The dataset's own metadata (`meta/bricklay.json`): camera, gripper,
     /// tolerances, config (`None` for synthetic benchmark data).
     pub meta: Option<BricklayMeta>,
+    /// The dataset's content hash: the SHA-256 of its `SHA256SUMS`.
     pub content_hash: String,
+    /// The publisher's `dataset_version` (semver).
     pub dataset_version: String,
     /// Whether the frames came from the cache (no GIF was decoded).
     pub from_cache: bool,
@@ -552,7 +585,7 @@ impl TrainingData {
     /// a cache file named by the dataset's content hash and the image size,
     /// one process at a time (see `lock_path`). Every file read — and every
     /// video whose frames the cache holds — is first checked against
-    /// `SHA256SUMS` ([`crate::integrity`]).
+    /// `SHA256SUMS` (the crate's private `integrity` module).
     pub fn load(dir: &Path, downscale: usize, cache_dir: Option<&Path>) -> Result<Self> {
         if !dir.is_dir() {
             bail!("--dataset {}: no such dataset folder", dir.display());
@@ -859,7 +892,10 @@ impl TrainingData {
 /// `q + a`, so the pose loss still aims at the expert's next pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StateNoise {
+    /// Standard deviation of the perturbation (rad), before the per-joint cap
+    /// of [`StateNoise::joint_std`] (`state_noise_rad`).
     pub std_rad: f64,
+    /// The probability that a frame is perturbed (`state_noise_fraction`).
     pub fraction: f64,
 }
 

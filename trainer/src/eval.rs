@@ -54,11 +54,17 @@ const TAG_EVAL: u64 = 0xE7A1;
 pub struct EvalOptions {
     /// The run folder (its last checkpoint, or `epoch`).
     pub run: PathBuf,
+    /// The dataset folder to evaluate on.
     pub dataset: PathBuf,
+    /// The partition whose tasks are evaluated (under the run's protocol).
     pub split: Split,
+    /// Open loop, closed loop or whole walls.
     pub mode: LoopMode,
+    /// Support trials per task to adapt on (at least 1).
     pub shots: usize,
+    /// Rollouts per task, of its trials that are not shots (at least 1).
     pub rollouts: usize,
+    /// With the task index, chooses each task's support and rollout trials.
     pub seed: u64,
     /// A multi-task behaviour-cloning run to report beside.
     pub baseline: Option<PathBuf>,
@@ -66,7 +72,9 @@ pub struct EvalOptions {
     pub epoch: Option<usize>,
     /// Where `eval.json`, `eval.md` and the plots go (default: the run folder).
     pub out: Option<PathBuf>,
+    /// Where decoded frames are cached (none: decode every run).
     pub cache_dir: Option<PathBuf>,
+    /// Show a progress bar on stderr.
     pub progress: bool,
     /// The protocol the caller expects the checkpoint to have been trained
     /// under (`--holdout-class`: a class, or `Some(None)` for none); another

@@ -21,7 +21,9 @@ pub struct TensorFk {
 /// A batch of poses: `position` `[B, 3]` (m) and `rotation` `[B, 3, 3]` (row-major).
 #[derive(Debug, Clone)]
 pub struct Poses {
+    /// TCP positions in the world frame, `[B, 3]` (m).
     pub position: Tensor,
+    /// TCP orientations, `[B, 3, 3]` rotation matrices (world from TCP).
     pub rotation: Tensor,
 }
 
@@ -54,6 +56,8 @@ fn constant(values: &[f64], shape: &[usize], like: &Tensor) -> Result<Tensor> {
 }
 
 impl TensorFk {
+    /// The forward kinematics of `robot` (its OPW parameters, joint signs and
+    /// offsets, base pose and TCP offset).
     pub fn new(robot: &RobotDescription) -> Self {
         Self {
             robot: robot.clone(),
@@ -62,6 +66,7 @@ impl TensorFk {
         }
     }
 
+    /// The robot it was built from.
     pub fn robot(&self) -> &RobotDescription {
         &self.robot
     }

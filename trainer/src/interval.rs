@@ -27,7 +27,9 @@ pub const BOOTSTRAP_SEED: u64 = 0xB007_57A9;
 /// A two-sided 95 % interval.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Interval {
+    /// The lower bound (in the unit of the statistic: a fraction for success rates).
     pub low: f64,
+    /// The upper bound.
     pub high: f64,
 }
 

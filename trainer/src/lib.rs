@@ -56,6 +56,8 @@
 //! (every parallel reduction is split and summed in an order fixed by the
 //! shapes; tested for 1 and 3 threads).
 
+#![deny(missing_docs)]
+
 pub mod aggregate;
 pub mod bench;
 pub mod checkpoint;

@@ -32,13 +32,18 @@ pub struct Loss {
 /// The parts of a loss, as scalar tensors.
 #[derive(Debug, Clone)]
 pub struct LossParts {
+    /// Behaviour cloning: the mean squared error of the normalised increments.
     pub bc: Tensor,
     /// Weighted position + orientation terms (zero when the pose loss is off).
     pub pose: Tensor,
+    /// `bc + pose`.
     pub total: Tensor,
 }
 
 impl Loss {
+    /// The loss of `cfg` (pose loss on or off, its weights and units) with the
+    /// dataset's forward kinematics `fk` and action normalisation `action`
+    /// (to de-normalise predicted increments).
     pub fn new(cfg: &TrainConfig, fk: TensorFk, action: &FeatureNorm) -> Self {
         Self {
             fk,

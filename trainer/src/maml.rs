@@ -71,16 +71,23 @@ pub struct TaskLosses {
 /// The policy, its loss and the run's hyper-parameters.
 #[derive(Debug, Clone)]
 pub struct Learner {
+    /// The policy network (its parameters are passed separately, functionally).
     pub policy: Policy,
+    /// The training loss (BC, and the pose loss if the config has it).
     pub loss: Loss,
+    /// Inner-loop SGD steps.
     pub inner_steps: usize,
+    /// Inner-loop learning rate.
     pub inner_lr: f64,
+    /// Whether the inner gradients are detached (first-order MAML).
     pub first_order: bool,
     /// Inner-loop gradients are clipped to this global norm (0: not clipped).
     pub max_grad_norm: f64,
 }
 
 impl Learner {
+    /// `policy` and `loss` with `cfg`'s inner loop (steps, learning rate,
+    /// order) and gradient clipping.
     pub fn new(policy: Policy, loss: Loss, cfg: &TrainConfig) -> Self {
         Self {
             policy,
@@ -92,8 +99,6 @@ impl Learner {
         }
     }
 
-    /// Adapted parameters after the inner loop on `support`, and the support BC
-    /// loss before adaptation.
     /// The policy's output; first order needs no gradients of gradients, so it
     /// takes the faster [`Policy::forward_first_order`].
     fn predict(&self, params: &[Tensor], batch: &Batch, first_order: bool) -> Result<Tensor> {
@@ -104,6 +109,8 @@ impl Learner {
         }
     }
 
+    /// Adapted parameters after the inner loop on `support`, and the support BC
+    /// loss before adaptation (NaN with no inner step). `params` are untouched.
     pub fn adapt(&self, params: &[Tensor], support: &Batch) -> Result<(Vec<Tensor>, f32)> {
         let mut current = params.to_vec();
         let mut before = f32::NAN;
@@ -214,17 +221,25 @@ impl Learner {
 /// so that checkpoints can store it.
 #[derive(Debug, Clone)]
 pub struct Adam {
+    /// Learning rate (`outer_lr`).
     pub lr: f64,
+    /// Decay rate of the first-moment estimate (0.9).
     pub beta1: f64,
+    /// Decay rate of the second-moment estimate (0.999).
     pub beta2: f64,
+    /// Added to the square root of the second moment in the denominator (1e-8).
     pub eps: f64,
     /// Updates taken so far.
     pub step: u64,
+    /// First-moment estimates, one per parameter (biased, before correction).
     pub m: Vec<Tensor>,
+    /// Second-moment estimates, one per parameter (biased, before correction).
     pub v: Vec<Tensor>,
 }
 
 impl Adam {
+    /// A fresh optimiser for `params` at learning rate `lr`: β₁ = 0.9,
+    /// β₂ = 0.999, ε = 1e-8, moments zero.
     pub fn new(lr: f64, params: &[Var]) -> Result<Self> {
         let zeros = params.iter().map(|p| p.as_tensor().zeros_like()).collect::<Result<Vec<_>>>()?;
         Ok(Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, step: 0, m: zeros.clone(), v: zeros })

@@ -6,7 +6,8 @@
 //! RGB-D [B,4,H,W] ─ conv1 (stride 2) ─ act ─ Squeeze-and-Excitation
 //!                 ─ conv2 (stride 2) ─ act ─ spatial attention
 //!                 ─ conv3 (stride 2) ─ act ─ conv4 (stride 2) ─ act ─ flatten ─┐
-//! wall params (8), TCP pose (9), target pose (9), joint state (6), gripper (1) ──┴ concat
+//! wall params (8), target pose (9), TCP pose (9), target from the TCP (9),     │
+//! joint state (6), gripper (1): the low-dimensional input (42) ────────────────┴ concat
 //!                 ─ fc1 ─ act ─ fc2 ─ normalised joint increment (6)
 //! ```
 //!
@@ -34,8 +35,11 @@ pub const ACTION_DIM: usize = 6;
 /// The shapes of the policy for one input size.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Policy {
+    /// The network's sizes and inputs.
     pub config: PolicyConfig,
+    /// Width of the input images (pixels).
     pub width: usize,
+    /// Height of the input images (pixels).
     pub height: usize,
     /// Parameter names and shapes, in the order [`Policy::forward`] expects.
     pub params: Vec<(String, Vec<usize>)>,

@@ -29,6 +29,8 @@ pub enum LoopMode {
 }
 
 impl LoopMode {
+    /// The name used in `eval.json` and on the command line (`open-loop`,
+    /// `closed-loop`, `wall`).
     pub fn as_str(self) -> &'static str {
         match self {
             LoopMode::OpenLoop => "open-loop",
@@ -38,17 +40,25 @@ impl LoopMode {
     }
 }
 
-/// Summary of a distribution.
+/// Summary of a distribution (in the unit of the values summarised).
+/// Quantiles are nearest-rank: the sorted value at index `round((count − 1) · p)`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Distribution {
+    /// Number of (finite) values.
     pub count: usize,
+    /// Their arithmetic mean.
     pub mean: f64,
+    /// The 50th percentile.
     pub median: f64,
+    /// The 90th percentile.
     pub p90: f64,
+    /// The largest value.
     pub max: f64,
 }
 
 impl Distribution {
+    /// The summary of the finite values of `values` (non-finite ones are
+    /// dropped); `None` when none is left.
     pub fn of(values: &[f64]) -> Option<Self> {
         let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
         if v.is_empty() {
@@ -69,15 +79,20 @@ impl Distribution {
 /// Position and yaw error distributions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ErrorSummary {
+    /// Position errors (mm); `None` when there are none.
     pub position_mm: Option<Distribution>,
+    /// Yaw errors (degrees, 0–90); `None` when there are none.
     pub yaw_deg: Option<Distribution>,
 }
 
 /// The score at one tolerance setting.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SettingScore {
+    /// The setting's name (`strict`, `medium`, `relaxed` for the paper's).
     pub tolerance: String,
+    /// The setting's position tolerance (mm).
     pub position_mm: f64,
+    /// The setting's yaw tolerance (degrees).
     pub yaw_deg: f64,
     /// Mean over tasks of the per-task success factor.
     pub mean_success: f64,
@@ -93,25 +108,34 @@ pub struct SettingScore {
 /// One task's result for one policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TaskResult {
+    /// The task (wall design) as in `meta/tasks.parquet`.
     pub task_index: u64,
+    /// Its design class (`straight`, `staggered`, `rotated`, `wave`, `wave-rotated`).
     pub design_class: String,
+    /// The `episode_index` of the trials the policy adapted on (none adapt for
+    /// `meta-init`, `multitask-bc` and `expert`, but the same are listed).
     pub support_episodes: Vec<u64>,
     /// Success factor (fraction of rollouts placed) per setting, in the tolerances' order.
     pub success: Vec<f64>,
+    /// Every rollout of the task (wall mode: one per brick, in brick order).
     pub rollouts: Vec<RolloutResult>,
 }
 
 /// One policy's results.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PolicyResult {
+    /// `maml`, `meta-init`, `multitask-bc`, `bc-finetuned` or `expert` ([`crate::eval`]).
     pub name: String,
+    /// What the policy is, in words.
     pub description: String,
+    /// One score per tolerance setting, in the tolerances' order.
     pub settings: Vec<SettingScore>,
     /// The TCP's closest approach to the target while holding the brick.
     pub closest_approach: ErrorSummary,
     /// Closed loop: the TCP's closest approach to the pick pose before the grasp.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub closest_to_pick: Option<ErrorSummary>,
+    /// Per task, in the partition's order.
     pub tasks: Vec<TaskResult>,
     /// Wall mode: the walls, per setting, and their aggregate ([`crate::wall`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -124,22 +148,32 @@ pub struct PolicyResult {
 pub struct PairedDifference {
     /// `policy − versus`.
     pub policy: String,
+    /// The policy subtracted.
     pub versus: String,
+    /// The tolerance setting's name.
     pub tolerance: String,
+    /// The mean over tasks of the per-task difference of success factors (in [−1, 1]).
     pub mean_difference: f64,
     /// The 95 % task-level bootstrap interval of the mean per-task difference.
     pub interval_95: Option<Interval>,
+    /// Tasks the differences are over.
     pub tasks: usize,
 }
 
 /// The checkpoint evaluated.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointRef {
+    /// Its epoch (1-based: the epochs completed).
     pub epoch: usize,
+    /// What the run trained (MAML or multi-task BC).
     pub mode: Mode,
+    /// The run's training seed.
     pub seed: u64,
+    /// The content hash of the dataset it was trained on.
     pub dataset_content_hash: String,
+    /// Inner-loop gradient steps of the run's config.
     pub inner_steps: usize,
+    /// Inner-loop learning rate of the run's config.
     pub inner_lr: f64,
     /// The protocol it was trained under ([`crate::config::TrainConfig::protocol`]).
     #[serde(default)]
@@ -149,29 +183,47 @@ pub struct CheckpointRef {
 /// `eval.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
+    /// Always `"bricklay-trainer eval"`.
     pub format: String,
+    /// The version of this format (1).
     pub format_version: u32,
+    /// How the rollouts saw the world.
     pub mode: LoopMode,
+    /// The partition evaluated.
     pub split: Split,
+    /// Support trials per task the policies adapted on.
     pub shots: usize,
+    /// Rollouts per task (wall mode: the trials of the 15 bricks are used instead).
     pub rollouts: usize,
+    /// The evaluation seed: with the task index it chooses each task's
+    /// support and rollout trials.
     pub seed: u64,
+    /// The content hash of the dataset evaluated on.
     pub dataset_content_hash: String,
+    /// The publisher's `dataset_version` (semver) of that dataset.
     pub dataset_version: String,
+    /// The run evaluated.
     pub checkpoint: CheckpointRef,
+    /// The multi-task behaviour-cloning run reported beside, if any.
     pub baseline: Option<CheckpointRef>,
+    /// The dataset's tolerance settings, in its order; every per-setting list
+    /// of the report follows it.
     pub tolerances: Vec<Tolerance>,
     /// Closed loop and wall: the tolerance of the pick pose within which the
-    /// gripper closes, the same in every setting ([`crate::rollout::grasp_tolerance`]).
+    /// gripper closes, the same in every setting ([`bricklay_sim::closed_loop::grasp_tolerance`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grasp_tolerance: Option<Tolerance>,
     /// How the intervals were computed.
     #[serde(default)]
     pub interval_method: String,
+    /// Every policy's results: the run's adapted initialisation first (`maml`,
+    /// or `bc-finetuned` for a multi-task BC run), `expert` last.
     pub policies: Vec<PolicyResult>,
     /// The first policy (the adapted one) minus each other learnt policy.
     #[serde(default)]
     pub paired: Vec<PairedDifference>,
+    /// Warnings printed while evaluating (e.g. a checkpoint trained on a
+    /// dataset with another content hash), repeated in `eval.md`.
     pub warnings: Vec<String>,
 }
 
@@ -396,6 +448,7 @@ pub enum Fault {
 }
 
 impl Fault {
+    /// The name used in `eval.json` (kebab-case, e.g. `out-of-tolerance`).
     pub fn as_str(self) -> &'static str {
         match self {
             Fault::NotGrasped => "not-grasped",
@@ -414,6 +467,7 @@ impl Fault {
 /// One brick of a wall at one setting.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WallBrick {
+    /// The brick's place in the wall, 0–14 (course `k / 5`, column `k % 5`).
     pub brick_index: usize,
     /// The trial whose start and inputs the rollout used.
     pub episode_index: u64,
@@ -435,12 +489,14 @@ pub struct WallBrick {
     pub moved_mm: Option<f64>,
     /// … and turned it (deg).
     pub moved_yaw_deg: Option<f64>,
+    /// Why it is not placed at the end of the build; `None`: placed.
     pub fault: Option<Fault>,
 }
 
 /// One wall at one setting.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WallSetting {
+    /// The setting's name.
     pub tolerance: String,
     /// Bricks in the world at the end within the setting's tolerance of their design poses.
     pub placed: usize,
@@ -448,43 +504,57 @@ pub struct WallSetting {
     pub complete: bool,
     /// Every brick in the world came to rest and none was moved by a later one.
     pub stands: bool,
-    /// The largest final deviations of the bricks in the world (mm, deg).
+    /// The largest final position deviation of the bricks in the world (mm);
+    /// `None` with no brick in the world.
     pub worst_position_mm: Option<f64>,
+    /// The largest final yaw deviation of the bricks in the world (degrees).
     pub worst_yaw_deg: Option<f64>,
     /// With `stop_on_failure`: the brick after which the build stopped.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stopped_after: Option<usize>,
+    /// Every brick, in brick order (15).
     pub bricks: Vec<WallBrick>,
 }
 
 /// One task's walls (one per setting) for one policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WallTask {
+    /// The task (wall design).
     pub task_index: u64,
+    /// Its design class.
     pub design_class: String,
+    /// One wall per tolerance setting, in the tolerances' order.
     pub settings: Vec<WallSetting>,
 }
 
 /// A policy's walls at one setting, aggregated.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WallSettingScore {
+    /// The setting's name.
     pub tolerance: String,
+    /// Walls built (one per task).
     pub walls: usize,
+    /// Walls complete: all 15 bricks placed and the wall standing.
     pub walls_completed: usize,
     /// 95 % interval of the fraction of walls completed (a bootstrap over the
     /// walls, as [`crate::interval::task_bootstrap`]: one wall per task).
     #[serde(default)]
     pub walls_completed_interval_95: Option<Interval>,
+    /// Walls standing: every brick in the world came to rest and none was
+    /// moved by a later one.
     pub walls_standing: usize,
     /// Bricks placed over all walls, of `bricks` (15 per wall).
     pub bricks_placed: usize,
+    /// Bricks over all walls (15 per wall).
     pub bricks: usize,
     /// 95 % interval of the fraction of bricks placed (the same bootstrap over
     /// walls of each wall's placed / 15).
     #[serde(default)]
     pub bricks_placed_interval_95: Option<Interval>,
-    /// Final deviations of every brick in the world at the end, over all walls.
+    /// Final position deviations (mm) of every brick in the world at the end,
+    /// over all walls.
     pub final_position_mm: Option<Distribution>,
+    /// Final yaw deviations (degrees) of the same bricks.
     pub final_yaw_deg: Option<Distribution>,
     /// (fault, bricks), sorted by fault.
     pub faults: Vec<(String, usize)>,
@@ -493,9 +563,12 @@ pub struct WallSettingScore {
 /// A policy's whole-wall results.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WallSummary {
+    /// Whether each setting's build stopped after its first faulty brick
+    /// (`--stop-on-failure`).
     pub stop_on_failure: bool,
     /// One per setting, in the tolerances' order.
     pub settings: Vec<WallSettingScore>,
+    /// Every wall, one per task, in the partition's order.
     pub walls: Vec<WallTask>,
 }
 

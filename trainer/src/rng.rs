@@ -20,6 +20,8 @@ fn mix(mut z: u64) -> u64 {
 }
 
 impl SplitMix64 {
+    /// The generator whose state is `seed` (use [`SplitMix64::derive`] for a
+    /// stream of a purpose).
     pub fn new(seed: u64) -> Self {
         Self { state: seed }
     }
@@ -33,6 +35,7 @@ impl SplitMix64 {
         Self::new(s)
     }
 
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         mix(self.state)

@@ -91,11 +91,14 @@ impl Controller for ExpertReplay<'_> {
 /// One rollout.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RolloutResult {
+    /// The recorded trial rolled out (its `episode_index` in the dataset).
     pub episode_index: u64,
+    /// Steps available: the trial's length − 1.
     pub steps: usize,
     /// The TCP's closest approach to the target while holding the brick (open
     /// loop; in closed loop, of the rollout at the first setting), and its frame.
     pub closest: Option<PoseError>,
+    /// The frame (step + 1) of `closest`.
     pub closest_frame: Option<usize>,
     /// Closed loop: the TCP's closest approach to the pick pose before the
     /// grasp (of the rollout at the first setting) — how far a rollout that
@@ -231,9 +234,14 @@ pub fn observe(world: &ClosedLoopWorld, renderer: &mut Renderer, boxes: &[Obb], 
 /// one tolerance setting, in a world — the collision world and the scene the
 /// camera sees, both without the brick being placed.
 pub struct SimRollout {
+    /// The episode, an index into [`TrainingData::episodes`].
     pub episode: usize,
+    /// The tolerance setting of its gripper release rule and its scoring.
     pub tolerance: Tolerance,
+    /// The collision world: the scene and the bricks already on the wall.
     pub world: CollisionWorld,
+    /// The scene the camera renders, with the bricks already on the wall (the
+    /// robot and the brick being placed are added at each step).
     pub scene: SceneSnapshot,
 }
 

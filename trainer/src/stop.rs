@@ -54,6 +54,7 @@ impl std::error::Error for Interrupted {}
 /// A run stopped because a loss or a weight became NaN or infinite.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Diverged {
+    /// The epoch that was running (1-based).
     pub epoch: usize,
     /// What stopped being finite, e.g. "the meta loss of meta-step 3" and its value.
     pub what: String,

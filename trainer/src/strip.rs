@@ -37,6 +37,7 @@ pub struct FrameRecorder<'a> {
 }
 
 impl<'a> FrameRecorder<'a> {
+    /// Wrap `inner`, keeping the images of rollout `rollout`.
     pub fn new(inner: &'a mut dyn Controller, rollout: usize) -> Self {
         Self { inner, rollout, frames: Vec::new() }
     }
@@ -83,7 +84,7 @@ pub fn recorded_frames(data: &TrainingData, e: usize, steps: &[usize]) -> Result
 /// A PNG of the RGB channels of `frames` at `steps` (`width × height` each),
 /// left to right; a step with no frame (the rollout had ended) is a grey cell.
 /// The strip is scaled up (nearest neighbour) by a whole factor to at least
-/// [`MIN_STRIP_WIDTH`] pixels, so that small frames stay readable.
+/// 640 pixels, so that small frames stay readable.
 pub fn write_strip(
     path: &Path,
     frames: &[(usize, Vec<u8>)],

@@ -38,10 +38,14 @@ const TAG_VAL: u64 = 0x7A1;
 /// What to train, from what, into where.
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
+    /// The dataset folder (LeRobot v3.0 layout with `meta/bricklay.json`).
     pub dataset: PathBuf,
     /// The run folder: metrics, plot and checkpoints.
     pub out: PathBuf,
+    /// The run's hyper-parameters (validated before anything is trained).
     pub config: TrainConfig,
+    /// The training seed: initialisation, task order and frame sampling
+    /// derive from it.
     pub seed: u64,
     /// Continue from the last checkpoint in `out`: `config` and `seed` must be
     /// the checkpoint's (only `epochs` may differ, not below the epochs done);
@@ -58,9 +62,15 @@ pub struct TrainOptions {
 /// What a run did.
 #[derive(Debug, Clone)]
 pub struct TrainSummary {
+    /// Every epoch's metrics, those of a resumed run's earlier epochs included.
     pub metrics: Vec<EpochMetrics>,
+    /// The sidecar (`checkpoint-EEEE.json`) of the last checkpoint this run
+    /// wrote; `None` if it wrote none (a resumed run with no epoch left).
     pub last_checkpoint: Option<PathBuf>,
+    /// Warnings printed on the way (e.g. a resumed run's dataset content hash
+    /// differing from its checkpoint's).
     pub warnings: Vec<String>,
+    /// Whether the decoded frames came from the frame cache.
     pub frames_from_cache: bool,
 }
 

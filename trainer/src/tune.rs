@@ -97,12 +97,19 @@ impl Default for SearchSpace {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrialParams {
+    /// Tasks per meta-step ([`TrainConfig::meta_batch`]).
     pub meta_batch: usize,
+    /// Inner-loop SGD steps ([`TrainConfig::inner_steps`]).
     pub inner_steps: usize,
+    /// Inner-loop learning rate ([`TrainConfig::inner_lr`]).
     pub inner_lr: f64,
+    /// Outer-loop Adam learning rate ([`TrainConfig::outer_lr`]).
     pub outer_lr: f64,
+    /// First-order MAML or second order ([`TrainConfig::first_order`]).
     pub first_order: bool,
+    /// Weight of the TCP position error ([`TrainConfig::position_weight`]).
     pub position_weight: f64,
+    /// Weight of the TCP orientation error ([`TrainConfig::orientation_weight`]).
     pub orientation_weight: f64,
 }
 
@@ -165,6 +172,7 @@ impl SearchSpace {
         toml::from_str(text).map_err(|e| e.to_string())
     }
 
+    /// The space as TOML, every range written (what [`Self::from_toml`] reads back).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a search space serialises")
     }
@@ -217,12 +225,15 @@ impl SearchSpace {
 /// What to search, on what, into where.
 #[derive(Debug, Clone)]
 pub struct TuneOptions {
+    /// The dataset folder, loaded once for every trial.
     pub dataset: PathBuf,
     /// The search folder (`tune.json`, `results.csv`, `best.toml`, `trial-NNN/`).
     pub out: PathBuf,
     /// Every trial's config outside the searched values (including `epochs`).
     pub base: TrainConfig,
+    /// The ranges searched (validated first).
     pub space: SearchSpace,
+    /// Number of trials (1 ..= [`MAX_TRIALS`]).
     pub trials: usize,
     /// Seeds the sampler and every trial's training.
     pub seed: u64,
@@ -251,7 +262,9 @@ fn de_f32<'de, D: Deserializer<'de>>(d: D) -> std::result::Result<f32, D::Error>
 /// The outcome of one trial (`trial-NNN/result.json`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrialResult {
+    /// The trial's number (0-based: the `NNN` of `trial-NNN`).
     pub trial: usize,
+    /// The trial's sampled values.
     pub params: TrialParams,
     /// Validation query loss after adaptation under the fixed objective (see the module docs); NaN: diverged.
     #[serde(serialize_with = "ser_f32", deserialize_with = "de_f32")]
