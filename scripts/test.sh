@@ -2,7 +2,8 @@
 # Run every test of bricklay: the Rust workspace (unit, integration and
 # end-to-end tests), then the Python reader tests (pyarrow, polars and LeRobot's
 # own LeRobotDataset) on the committed sample, on a multi-file dataset and on
-# the sample's config generated with the lossless 16-bit depth images; then
+# the sample's config generated with the lossless 16-bit depth images; the
+# Gymnasium environment of python/ (tests/python/env, on the sample); then
 # sharded generation through a real one-node Slurm (scripts/test-slurm.sh); and
 # the main job's report.html in headless Chromium (scripts/test-report.sh); and
 # the tiny preset's dataset, checkpoint and evaluations against committed hashes
@@ -25,9 +26,13 @@ trap 'rm -rf "$work"' EXIT
 # The sample's config with --depth-png16 (20 episodes, about a second).
 "$BIN/dataset-gen" generate --config datasets/sample.toml --depth-png16 --out "$work/png16" >&2
 status=0
-BRICKLAY_DATASET=datasets/sample "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
-BRICKLAY_DATASET="$work/multi" "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
-BRICKLAY_DATASET="$work/png16" "$PY" -m pytest -q -p no:cacheprovider tests/python || status=$?
+readers=(-q -p no:cacheprovider tests/python --ignore=tests/python/env)
+BRICKLAY_DATASET=datasets/sample "$PY" -m pytest "${readers[@]}" || status=$?
+BRICKLAY_DATASET="$work/multi" "$PY" -m pytest "${readers[@]}" || status=$?
+BRICKLAY_DATASET="$work/png16" "$PY" -m pytest "${readers[@]}" || status=$?
+
+echo "== The Gymnasium environment (python/: bricklay.BricklayEnv, LeRobot's train and eval)" >&2
+BRICKLAY_DATASET=datasets/sample "$PY" -m pytest -q -p no:cacheprovider tests/python/env || status=$?
 
 echo "== Sharded generation on a real Slurm (scripts/test-slurm.sh)" >&2
 BRICKLAY_BIN=$BIN scripts/test-slurm.sh || status=$?

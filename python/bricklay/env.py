@@ -249,7 +249,7 @@ class BricklayEnv(gym.Env):
         if bad:
             raise ValueError(f"action[{bad[0]}] = {a[bad[0]]}: every entry must be finite")
         clipped = bool(np.any(np.abs(a) > self._max_increment))
-        ended = self.sim.step(a.tolist())
+        ended, *frame = self.sim.step_observe(a.tolist())
         self._steps += 1
         self._brick_steps += 1
         limit_hit = ended is None and self._brick_steps >= self._brick_limit
@@ -273,11 +273,11 @@ class BricklayEnv(gym.Env):
                 truncated = limit_hit
         if terminated or truncated:
             self._started = False
-        return self._observation(), reward, terminated, truncated, self._info(brick_info) | {"clipped": clipped}
+        return self._observation(frame), reward, terminated, truncated, self._info(brick_info) | {"clipped": clipped}
 
     # ------------------------------------------------------------ observations
-    def _observation(self) -> dict[str, Any]:
-        rgb, depth, vectors = self.sim.observe()
+    def _observation(self, frame=None) -> dict[str, Any]:
+        rgb, depth, vectors = frame if frame is not None else self.sim.observe()
         h, w = self.sim.height, self.sim.width
         self._rgb = np.frombuffer(rgb, np.uint8).reshape(h, w, 3).copy()
         codes = np.frombuffer(depth, np.uint8).reshape(h, w, 1)

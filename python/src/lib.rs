@@ -427,28 +427,10 @@ impl Simulator {
     /// vectors)` — rgb `height × width × 3` bytes quantised as the dataset's
     /// GIF, depth `height × width` 8-bit codes, and 29 little-endian float32
     /// values: state (6), ee_pose (7), target_pose (7), wall_params (8), gripper (1).
-    fn observe<'py>(
-        &self,
-        py: Python<'py>,
-    ) -> PyResult<(Bound<'py, PyBytes>, Bound<'py, PyBytes>, Bound<'py, PyBytes>)> {
-        let w = &self.world;
-        let (rgb, depth, vectors) = guarded(&self.state, "observe", |state| {
-            let State { renderer, rgb, depth, current, .. } = state;
-            let c =
-                current.as_mut().ok_or_else(|| PyRuntimeError::new_err("no attempt in progress: call begin first"))?;
-            w.observe(renderer, c.attempt.boxes(w), rgb, depth);
-            let q = *c.attempt.joints();
-            let mut v: Vec<f32> = q.iter().map(|&x| x as f32).collect();
-            match c.start_ee_pose.filter(|_| c.steps == 0) {
-                Some(recorded) => v.extend(recorded),
-                None => v.extend(pose_f32(&tcp_pose(&w.robot, &q))),
-            }
-            v.extend(c.target);
-            v.extend(c.params);
-            v.push(if c.attempt.gripper_closed() { 1.0 } else { 0.0 });
-            Ok((rgb.clone(), depth.clone(), v))
-        })?;
-        Ok((PyBytes::new(py, &rgb), PyBytes::new(py, &depth), f32_bytes(py, &vectors)))
+    fn observe<'py>(&self, py: Python<'py>) -> PyResult<Observation<'py>> {
+        let (w, state) = (&self.world, &self.state);
+        let frame = py.detach(|| guarded(state, "observe", |state| observation(w, state)))?;
+        Ok(frame.into_py(py))
     }
 
     /// One step by the joint increment `action` (rad, 6 entries, finite),
@@ -457,54 +439,22 @@ impl Simulator {
     /// physics-failed), `success`, `frame`, `error_mm`, `error_yaw_deg`,
     /// `height_mm`, `contact`, `settled_pose` and `clipped`. Releases the GIL.
     fn step<'py>(&self, py: Python<'py>, action: Vec<f64>) -> PyResult<Option<Bound<'py, PyDict>>> {
-        let a: Joints = finite_vector("action", &action)?;
-        let limits = self.max_increment();
-        let clipped = a.iter().zip(&limits).any(|(x, l)| x.abs() > *l);
-        let a: Joints = std::array::from_fn(|j| a[j].clamp(-limits[j], limits[j]));
-        let w = &self.world;
-        let state = &self.state;
-        let ended = py.detach(|| {
-            guarded(state, "step", |state| {
-                let State { current, wall, .. } = state;
-                let c = current
-                    .as_mut()
-                    .ok_or_else(|| PyRuntimeError::new_err("no attempt in progress: call begin first"))?;
-                if c.ending.is_some() {
-                    return Err(PyRuntimeError::new_err("the attempt has ended: call begin for the next one"));
-                }
-                c.steps += 1;
-                c.attempt.step(w, &a, c.steps);
-                if !c.attempt.is_done() {
-                    return Ok(None);
-                }
-                let motion = c.attempt.trace().motion.clone();
-                let settled = match &motion {
-                    Motion::Released { tcp, .. } => Some(match wall {
-                        Some(assembly) => assembly
-                            .release(c.brick, &brick_frame_at_tcp(tcp))
-                            .map(|o| o.final_pose)
-                            .map_err(|e| e.to_string()),
-                        None => settle_on_design(w, &c.design[..c.brick], tcp).map(|o| o.final_pose),
-                    }),
-                    _ => None,
-                };
-                if let Some(Ok(pose)) = &settled {
-                    c.attempt.rest_at(*pose);
-                    c.settled = Some(*pose);
-                }
-                let design = c.design[c.brick].isometry();
-                let result = SettingResult::of_motion(
-                    c.attempt.tolerance(),
-                    &motion,
-                    settled.as_ref().map(|r| r.as_ref().map_err(Clone::clone)),
-                    &design,
-                );
-                c.ending = Some(result.clone());
-                Ok(Some(result))
-            })
-        })?;
-        let Some(result) = ended else { return Ok(None) };
-        Ok(Some(self.ending_dict(py, &result, clipped)?))
+        let (ended, clipped, _) = self.advance(py, action, false)?;
+        ended.map(|r| self.ending_dict(py, &r, clipped)).transpose()
+    }
+
+    /// `step` and then `observe` in one call (the GIL released for both):
+    /// `(ending or None, rgb, depth, vectors)`.
+    #[allow(clippy::type_complexity)]
+    fn step_observe<'py>(
+        &self,
+        py: Python<'py>,
+        action: Vec<f64>,
+    ) -> PyResult<(Option<Bound<'py, PyDict>>, Bound<'py, PyBytes>, Bound<'py, PyBytes>, Bound<'py, PyBytes>)> {
+        let (ended, clipped, frame) = self.advance(py, action, true)?;
+        let ended = ended.map(|r| self.ending_dict(py, &r, clipped)).transpose()?;
+        let (rgb, depth, vectors) = frame.expect("advance observes when asked").into_py(py);
+        Ok((ended, rgb, depth, vectors))
     }
 
     /// How the attempt in progress would be scored if it stopped now without a
@@ -554,6 +504,29 @@ impl Simulator {
 }
 
 impl Simulator {
+    /// One step (module docs of `step`), and the observation after it when
+    /// `observe`; the GIL is released throughout.
+    fn advance(
+        &self,
+        py: Python<'_>,
+        action: Vec<f64>,
+        observe: bool,
+    ) -> PyResult<(Option<SettingResult>, bool, Option<Frame>)> {
+        let a: Joints = finite_vector("action", &action)?;
+        let limits = self.max_increment();
+        let clipped = a.iter().zip(&limits).any(|(x, l)| x.abs() > *l);
+        let a: Joints = std::array::from_fn(|j| a[j].clamp(-limits[j], limits[j]));
+        let w = &self.world;
+        let state = &self.state;
+        py.detach(|| {
+            guarded(state, "step", |state| {
+                let ended = step_attempt(w, state, &a)?;
+                let frame = if observe { Some(observation(w, state)?) } else { None };
+                Ok((ended, clipped, frame))
+            })
+        })
+    }
+
     fn ending_dict<'py>(&self, py: Python<'py>, r: &SettingResult, clipped: bool) -> PyResult<Bound<'py, PyDict>> {
         let settled = guarded(&self.state, "ending", |state| {
             Ok(state.current.as_ref().and_then(|c| c.settled).map(|p| pose_f32(&p).map(|x| x as f64).to_vec()))
@@ -571,6 +544,73 @@ impl Simulator {
         d.set_item("clipped", clipped)?;
         Ok(d)
     }
+}
+
+/// Rendered RGB (quantised), depth codes and the 29 float32 vector values.
+struct Frame(Vec<u8>, Vec<u8>, Vec<f32>);
+
+/// `Simulator.observe`'s return: rgb, depth and vectors as bytes.
+type Observation<'py> = (Bound<'py, PyBytes>, Bound<'py, PyBytes>, Bound<'py, PyBytes>);
+
+impl Frame {
+    fn into_py(self, py: Python<'_>) -> Observation<'_> {
+        (PyBytes::new(py, &self.0), PyBytes::new(py, &self.1), f32_bytes(py, &self.2))
+    }
+}
+
+/// What the camera and sensors see of the attempt in progress.
+fn observation(w: &ClosedLoopWorld, state: &mut State) -> PyResult<Frame> {
+    let State { renderer, rgb, depth, current, .. } = state;
+    let c = current.as_mut().ok_or_else(|| PyRuntimeError::new_err("no attempt in progress: call begin first"))?;
+    w.observe(renderer, c.attempt.boxes(w), rgb, depth);
+    let q = *c.attempt.joints();
+    let mut v: Vec<f32> = q.iter().map(|&x| x as f32).collect();
+    match c.start_ee_pose.filter(|_| c.steps == 0) {
+        Some(recorded) => v.extend(recorded),
+        None => v.extend(pose_f32(&tcp_pose(&w.robot, &q))),
+    }
+    v.extend(c.target);
+    v.extend(c.params);
+    v.push(if c.attempt.gripper_closed() { 1.0 } else { 0.0 });
+    Ok(Frame(rgb.clone(), depth.clone(), v))
+}
+
+/// One step of the attempt in progress by the (clipped) increment `a`; how it
+/// ended, if it did.
+fn step_attempt(w: &ClosedLoopWorld, state: &mut State, a: &Joints) -> PyResult<Option<SettingResult>> {
+    let State { current, wall, .. } = state;
+    let c = current.as_mut().ok_or_else(|| PyRuntimeError::new_err("no attempt in progress: call begin first"))?;
+    if c.ending.is_some() {
+        return Err(PyRuntimeError::new_err("the attempt has ended: call begin for the next one"));
+    }
+    c.steps += 1;
+    c.attempt.step(w, a, c.steps);
+    if !c.attempt.is_done() {
+        return Ok(None);
+    }
+    let motion = c.attempt.trace().motion.clone();
+    let settled = match &motion {
+        Motion::Released { tcp, .. } => Some(match wall {
+            Some(assembly) => {
+                assembly.release(c.brick, &brick_frame_at_tcp(tcp)).map(|o| o.final_pose).map_err(|e| e.to_string())
+            }
+            None => settle_on_design(w, &c.design[..c.brick], tcp).map(|o| o.final_pose),
+        }),
+        _ => None,
+    };
+    if let Some(Ok(pose)) = &settled {
+        c.attempt.rest_at(*pose);
+        c.settled = Some(*pose);
+    }
+    let design = c.design[c.brick].isometry();
+    let result = SettingResult::of_motion(
+        c.attempt.tolerance(),
+        &motion,
+        settled.as_ref().map(|r| r.as_ref().map_err(Clone::clone)),
+        &design,
+    );
+    c.ending = Some(result.clone());
+    Ok(Some(result))
 }
 
 /// The extension module.
