@@ -14,6 +14,8 @@
 //! * Images and vectors come back as `bytes` (uint8 pixels, little-endian
 //!   float32 vectors) for `numpy.frombuffer`: no copy through Python lists.
 
+#![deny(missing_docs)]
+
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard};
