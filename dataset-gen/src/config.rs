@@ -191,20 +191,12 @@ impl Preset {
     }
 }
 
-/// A config value that is out of range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("config field `{field}` = {value}: {allowed}")]
-pub struct ConfigError {
-    /// The field, e.g. `trial.cartesian_speed`.
-    pub field: String,
-    /// The value found.
-    pub value: String,
-    /// What is allowed instead.
-    pub allowed: String,
-}
+/// A config value that is out of range: the workspace's one config-error
+/// type, shared with the trainer.
+pub use bricklay_schema::ConfigError;
 
 fn bad(field: &str, value: impl std::fmt::Display, allowed: impl Into<String>) -> ConfigError {
-    ConfigError { field: field.into(), value: value.to_string(), allowed: allowed.into() }
+    ConfigError::new(field, value, allowed)
 }
 
 impl GenerationConfig {
@@ -230,40 +222,40 @@ impl GenerationConfig {
         let value = serde_json::to_value(self).expect("configs serialise");
         if let Some(field) = non_finite(&value, "") {
             let v = toml_value(self, &field).unwrap_or_else(|| "nan or inf".into());
-            return Err(bad(&field, v, "must be a finite number"));
+            return Err(bad(&field, v, "a finite number"));
         }
         if self.tasks == 0 || self.tasks > 100_000 {
-            return Err(bad("tasks", self.tasks, "must be in 1..=100000"));
+            return Err(bad("tasks", self.tasks, "1 ..= 100000"));
         }
         if self.trials_per_task == 0 || self.trials_per_task > 15 {
-            return Err(bad("trials_per_task", self.trials_per_task, "must be in 1..=15 (a wall has 15 bricks)"));
+            return Err(bad("trials_per_task", self.trials_per_task, "1 ..= 15 (a wall has 15 bricks)"));
         }
         if self.fps == 0 || 100 % self.fps != 0 {
-            return Err(bad("fps", self.fps, "must divide 100 (1, 2, 4, 5, 10, 20, 25, 50 or 100)"));
+            return Err(bad("fps", self.fps, "a divisor of 100: 1, 2, 4, 5, 10, 20, 25, 50 or 100"));
         }
         for (field, v) in [("image.width", self.image.width), ("image.height", self.image.height)] {
             if !(8..=1280).contains(&v) {
-                return Err(bad(field, v, "must be in 8..=1280 pixels"));
+                return Err(bad(field, v, "8 ..= 1280 pixels"));
             }
         }
         if self.robot().is_none() {
-            return Err(bad("robot_model", &self.robot_model, "must be `irb2600-12/1.85` or `irb2600-12/1.65`"));
+            return Err(bad("robot_model", &self.robot_model, "`irb2600-12/1.85` or `irb2600-12/1.65`"));
         }
         if !bricklay_schema::meta::is_semver(&self.dataset_version) {
-            return Err(bad("dataset_version", &self.dataset_version, "must be a semantic version MAJOR.MINOR.PATCH"));
+            return Err(bad("dataset_version", &self.dataset_version, "a semantic version MAJOR.MINOR.PATCH"));
         }
         if self.data_file_mb == 0 {
-            return Err(bad("data_file_mb", self.data_file_mb, "must be at least 1"));
+            return Err(bad("data_file_mb", self.data_file_mb, "at least 1"));
         }
         if self.chunks_size == 0 {
-            return Err(bad("chunks_size", self.chunks_size, "must be at least 1"));
+            return Err(bad("chunks_size", self.chunks_size, "at least 1"));
         }
         let p = &self.partition;
         if !(0.0..1.0).contains(&p.test_fraction) {
-            return Err(bad("partition.test_fraction", p.test_fraction, "must be in [0, 1)"));
+            return Err(bad("partition.test_fraction", p.test_fraction, "[0, 1)"));
         }
         if !(0.0..1.0).contains(&p.val_fraction) {
-            return Err(bad("partition.val_fraction", p.val_fraction, "must be in [0, 1)"));
+            return Err(bad("partition.val_fraction", p.val_fraction, "[0, 1)"));
         }
         // The trainer meta-trains on the train tasks: there must be one.
         let splits = p.assign(&vec![bricklay_schema::DesignClass::Straight; self.tasks]);
@@ -278,8 +270,8 @@ impl GenerationConfig {
                 "partition.test_fraction / val_fraction",
                 format!("{} / {}", p.test_fraction, p.val_fraction),
                 format!(
-                    "leave no train task of {} ({test} test, {val} val; val_fraction is a share of the non-test tasks); \
-                     lower them so that at least one task trains",
+                    "lower fractions, so that at least one of the {} tasks trains (these leave no train task: \
+                     {test} test, {val} val; val_fraction is a share of the non-test tasks)",
                     self.tasks
                 ),
             ));
@@ -288,7 +280,7 @@ impl GenerationConfig {
             return Err(bad(
                 "tolerances",
                 format!("{} settings", self.tolerances.len()),
-                "must list 1 to 16 tolerance settings (the paper's: strict, medium, relaxed)",
+                "1 to 16 tolerance settings (the paper's: strict, medium, relaxed)",
             ));
         }
         for (i, t) in self.tolerances.iter().enumerate() {
@@ -296,14 +288,14 @@ impl GenerationConfig {
                 return Err(bad(
                     &format!("tolerances[{i}].name"),
                     format!("{:?}", t.name),
-                    "must be non-empty and unique",
+                    "a non-empty name, unique among the settings",
                 ));
             }
             if !(t.position_mm > 0.0 && t.position_mm.is_finite()) {
-                return Err(bad(&format!("tolerances[{i}].position_mm"), t.position_mm, "must be positive"));
+                return Err(bad(&format!("tolerances[{i}].position_mm"), t.position_mm, "a positive number (mm)"));
             }
             if !(t.yaw_deg > 0.0 && t.yaw_deg <= 180.0) {
-                return Err(bad(&format!("tolerances[{i}].yaw_deg"), t.yaw_deg, "must be in (0, 180]"));
+                return Err(bad(&format!("tolerances[{i}].yaw_deg"), t.yaw_deg, "(0, 180] degrees"));
             }
         }
         let s = &self.scene;
@@ -311,11 +303,11 @@ impl GenerationConfig {
             return Err(bad(
                 "scene.depth_near_m / depth_far_m",
                 format!("{} / {}", s.depth_near_m, s.depth_far_m),
-                "need 0 < near < far <= 100 m",
+                "0 < near < far <= 100 (m)",
             ));
         }
         if s.feeder_yaw_deg.abs() > 360.0 {
-            return Err(bad("scene.feeder_yaw_deg", s.feeder_yaw_deg, "must be in -360..=360 degrees"));
+            return Err(bad("scene.feeder_yaw_deg", s.feeder_yaw_deg, "-360 ..= 360 degrees"));
         }
         for (field, v) in [
             ("scene.robot_base", s.robot_base),
@@ -324,7 +316,7 @@ impl GenerationConfig {
             ("scene.camera_target", s.camera_target),
         ] {
             if v.iter().any(|x| !x.is_finite() || x.abs() > 20.0) {
-                return Err(bad(field, format!("{v:?}"), "coordinates must be finite and within ±20 m"));
+                return Err(bad(field, format!("{v:?}"), "finite coordinates within ±20 m"));
             }
         }
         let sight = nalgebra::Vector3::from(s.camera_target) - nalgebra::Vector3::from(s.camera_eye);
@@ -332,7 +324,7 @@ impl GenerationConfig {
             return Err(bad(
                 "scene.camera_target",
                 format!("{:?}", s.camera_target),
-                format!("must be at least 0.1 m from scene.camera_eye {:?} (the camera looks at it)", s.camera_eye),
+                format!("a point at least 0.1 m from scene.camera_eye {:?} (the camera looks at it)", s.camera_eye),
             ));
         }
         if sight.normalize().z.abs() > 0.999 {
@@ -340,16 +332,21 @@ impl GenerationConfig {
                 "scene.camera_target",
                 format!("{:?}", s.camera_target),
                 format!(
-                    "must not be straight above or below scene.camera_eye {:?}: the image's up direction is undefined",
+                    "a point not straight above or below scene.camera_eye {:?} (there the image's up direction is \
+                     undefined)",
                     s.camera_eye
                 ),
             ));
         }
         if self.trial.fps != self.fps as f64 {
-            return Err(bad("trial.fps", self.trial.fps, format!("must equal fps ({})", self.fps)));
+            return Err(bad("trial.fps", self.trial.fps, format!("{} (the same as fps)", self.fps)));
         }
-        self.trial.validate().map_err(|e| bad("trial", "(see reason)", e.to_string()))?;
-        self.settle.validate().map_err(|e| bad("settle", "(see reason)", e.to_string()))?;
+        self.trial
+            .validate()
+            .map_err(|e| bad("trial", "(the table)", format!("what the simulator accepts; it says: {e}")))?;
+        self.settle
+            .validate()
+            .map_err(|e| bad("settle", "(the table)", format!("what the simulator accepts; it says: {e}")))?;
         let pl = &self.trial.planner;
         for (field, v, max) in [
             ("trial.planner.max_iterations", pl.max_iterations, 10_000_000),
@@ -358,7 +355,7 @@ impl GenerationConfig {
             ("trial.max_attempts", self.trial.max_attempts as usize, 100),
         ] {
             if v > max {
-                return Err(bad(field, v, format!("must be at most {max}")));
+                return Err(bad(field, v, format!("at most {max}")));
             }
         }
         // The feeder must be reachable with the tool down, or no trial can start.
@@ -369,8 +366,9 @@ impl GenerationConfig {
                 "scene.robot_base / scene.feeder_pick",
                 format!("{:?} / {:?}", s.robot_base, s.feeder_pick),
                 format!(
-                    "the robot cannot reach the brick on the feeder with the tool down (yaw {} deg); \
-                     the default layout is robot_base = {:?}, feeder_pick = {:?}",
+                    "a base and a feeder from which the robot reaches the brick on the feeder with the tool down \
+                     (from these it cannot reach it at yaw {} deg; the default layout is robot_base = {:?}, \
+                     feeder_pick = {:?})",
                     s.feeder_yaw_deg,
                     SceneLayout::default().robot_base,
                     SceneLayout::default().feeder_pick
@@ -432,17 +430,17 @@ impl GenerationConfig {
                 "trial.cartesian_step",
                 readable(t.cartesian_step),
                 format!(
-                    "means {} IK solutions along a {longest:.3} m line; at most {} allowed, so at least {} m",
+                    "at least {} m (this step means {} IK solutions along a {longest:.3} m line; at most {} allowed)",
+                    readable(longest / MAX_IK_STEPS_PER_LINE),
                     readable(w.ik_steps_per_line),
-                    readable(MAX_IK_STEPS_PER_LINE),
-                    readable(longest / MAX_IK_STEPS_PER_LINE)
+                    readable(MAX_IK_STEPS_PER_LINE)
                 ),
             ));
         }
         let max_frames = bricklay_schema::bounded::MAX_EPISODE_FRAMES as f64;
         if w.frames_per_episode > max_frames {
             let why = format!(
-                "with the rest of this config means about {} frames per episode; at most {} allowed",
+                "with the rest of this config this value means about {} frames per episode; at most {} allowed",
                 readable(w.frames_per_episode),
                 readable(max_frames)
             );
@@ -453,18 +451,18 @@ impl GenerationConfig {
                 bad(
                     "trial.dwell_frames",
                     t.dwell_frames,
-                    format!("{why}, so at most {}", (room(others_dwell) / 2.0).floor()),
+                    format!("at most {} ({why})", (room(others_dwell) / 2.0).floor()),
                 )
             } else if w.line_frames >= w.joint_frames {
                 let speed = w.line_frames * t.cartesian_speed / room(others_line);
                 bad(
                     "trial.cartesian_speed",
                     readable(t.cartesian_speed),
-                    format!("{why}, so at least {} m/s", readable(speed)),
+                    format!("at least {} m/s ({why})", readable(speed)),
                 )
             } else {
                 let f = w.joint_frames * t.speed_fraction / room(others_joint);
-                bad("trial.speed_fraction", readable(t.speed_fraction), format!("{why}, so in [{}, 1]", readable(f)))
+                bad("trial.speed_fraction", readable(t.speed_fraction), format!("[{}, 1] ({why})", readable(f)))
             };
             return Err(err);
         }
@@ -473,7 +471,8 @@ impl GenerationConfig {
                 "image.width x image.height",
                 format!("{} x {}", self.image.width, self.image.height),
                 format!(
-                    "with about {} frames per episode means {} of rendered frames in memory per episode; at most {} allowed",
+                    "a smaller image (with about {} frames per episode this one means {} of rendered frames in memory \
+                     per episode; at most {} allowed)",
                     readable(w.frames_per_episode),
                     bricklay_schema::bounded::human_bytes(w.episode_memory_bytes as u64),
                     bricklay_schema::bounded::human_bytes(MAX_EPISODE_MEMORY_BYTES as u64)
@@ -485,7 +484,7 @@ impl GenerationConfig {
                 "tasks",
                 self.tasks,
                 format!(
-                    "with {} trials of about {} frames of {} x {} means up to {}; at most {} allowed",
+                    "fewer tasks (with {} trials of about {} frames of {} x {} these mean up to {}; at most {} allowed)",
                     self.trials_per_task,
                     readable(w.frames_per_episode),
                     self.image.width,
@@ -541,7 +540,10 @@ mod tests {
         c.fps = 30;
         let e = c.validate().unwrap_err();
         assert_eq!((e.field.as_str(), e.value.as_str()), ("fps", "30"));
-        assert!(e.to_string().contains("must divide 100"));
+        assert_eq!(
+            e.to_string(),
+            "`fps` = 30 is out of range (allowed: a divisor of 100: 1, 2, 4, 5, 10, 20, 25, 50 or 100)"
+        );
         let mut c = Preset::Tiny.config();
         c.tasks = 0;
         assert_eq!(c.validate().unwrap_err().field, "tasks");
@@ -574,7 +576,8 @@ mod tests {
         slow.trial.dwell_frames = 10_000;
         let e = slow.validate().unwrap_err();
         assert_eq!((e.field.as_str(), e.value.as_str()), ("trial.dwell_frames", "10000"));
-        assert!(e.allowed.contains("at most 20000 allowed, so at most 9961"), "{e}");
+        assert!(e.allowed.starts_with("at most 9961 ("), "{e}");
+        assert!(e.allowed.ends_with(" frames per episode; at most 20000 allowed)"), "{e}");
         // The bound given is one that passes.
         slow.trial.dwell_frames = 9_961;
         slow.validate().unwrap();

@@ -26,6 +26,7 @@ pub mod bounded;
 pub mod camera;
 pub mod card;
 pub mod checksums;
+pub mod config_error;
 pub mod depth_image;
 pub mod design;
 pub mod error;
@@ -45,6 +46,7 @@ pub mod validate;
 pub mod video;
 pub mod writer;
 
+pub use config_error::ConfigError;
 pub use design::{DesignClass, PartitionRule, Split};
 pub use error::{Result, SchemaError};
 pub use frames::{EpisodeFrames, FrameRows};

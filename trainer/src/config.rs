@@ -200,31 +200,9 @@ impl Default for TrainConfig {
     }
 }
 
-/// A config or input value outside what the trainer accepts.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ConfigError {
-    /// The field, e.g. `inner_lr` or `policy.channels[2]`.
-    pub field: String,
-    /// The value found.
-    pub value: String,
-    /// What is allowed, e.g. `1 ..= 64`.
-    pub allowed: String,
-}
-
-impl std::fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "`{}` = {} is out of range (allowed: {})", self.field, self.value, self.allowed)
-    }
-}
-
-impl std::error::Error for ConfigError {}
-
-impl ConfigError {
-    /// A refusal of `field` = `value`, with what is `allowed` in words.
-    pub fn new(field: impl Into<String>, value: impl ToString, allowed: impl Into<String>) -> Self {
-        Self { field: field.into(), value: value.to_string(), allowed: allowed.into() }
-    }
-}
+/// A config or input value outside what the trainer accepts: the workspace's
+/// one config-error type, shared with the generator.
+pub use bricklay_schema::ConfigError;
 
 fn int(field: &str, v: usize, lo: usize, hi: usize) -> Result<(), ConfigError> {
     if v < lo || v > hi {
