@@ -9,11 +9,17 @@
 
 use candle_core::{Device, Result, Tensor, Var};
 
+/// The environment variable candle reads, once per thread, to keep gradients
+/// differentiable.
+pub const DO_NOT_DETACH_VAR: &str = "CANDLE_GRAD_DO_NOT_DETACH";
+
+fn set_in_environment() -> bool {
+    std::env::var(DO_NOT_DETACH_VAR).map(|s| !s.is_empty() && s != "0").unwrap_or(false)
+}
+
 thread_local! {
     /// `CANDLE_GRAD_DO_NOT_DETACH`, as this thread first saw it (as candle reads it).
-    static DO_NOT_DETACH: bool = std::env::var("CANDLE_GRAD_DO_NOT_DETACH")
-        .map(|s| !s.is_empty() && s != "0")
-        .unwrap_or(false);
+    static DO_NOT_DETACH: bool = set_in_environment();
 }
 
 /// Whether the backward being run keeps gradients differentiable: `grad`
@@ -36,15 +42,34 @@ pub fn second_order_grads_enabled() -> bool {
     probe().unwrap_or(false)
 }
 
+/// Turns second-order gradients on for this process: sets
+/// `CANDLE_GRAD_DO_NOT_DETACH=1`, which candle and these kernels read in each
+/// thread when it first runs backward. A binary calls this once, at the start,
+/// when its work needs second-order MAML; [`with_second_order_grads`] then has
+/// nothing to set. First-order code detaches explicitly, so the setting does
+/// not change its results.
+///
+/// # Safety
+///
+/// No other thread may be running: changing the environment while another
+/// thread may read it is undefined behaviour on most platforms (which is why
+/// `std::env::set_var` is `unsafe` from edition 2024 on).
+pub unsafe fn enable_second_order_grads_for_process() {
+    std::env::set_var(DO_NOT_DETACH_VAR, "1");
+}
+
 /// Run `f` where backward keeps gradients differentiable: in this thread if it
-/// already does, else in a new thread started after setting
-/// `CANDLE_GRAD_DO_NOT_DETACH=1` (candle, and these kernels, read it once per
-/// thread). First-order code detaches explicitly, so the setting does not
-/// change its results.
+/// already does, else in a new thread (which reads the variable afresh). When
+/// the process has not been prepared by
+/// [`enable_second_order_grads_for_process`] — a library caller, a test — the
+/// variable is set here first, while other threads may run: the one remaining
+/// `set_var` in threaded code, which the binaries never reach.
 pub fn with_second_order_grads<T: Send>(f: impl FnOnce() -> T + Send) -> T {
     if second_order_grads_enabled() {
         return f();
     }
-    std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1");
+    if !set_in_environment() {
+        std::env::set_var(DO_NOT_DETACH_VAR, "1");
+    }
     std::thread::scope(|s| s.spawn(f).join().expect("training thread panicked"))
 }

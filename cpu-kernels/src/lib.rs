@@ -42,6 +42,8 @@ mod test_support;
 mod trunk;
 
 pub use conv::{conv2d, Act};
-pub use grad_mode::{second_order_grads_enabled, with_second_order_grads};
+pub use grad_mode::{
+    enable_second_order_grads_for_process, second_order_grads_enabled, with_second_order_grads, DO_NOT_DETACH_VAR,
+};
 pub use ops::{channel_mean, channel_pool, channel_scale, spatial_scale};
 pub use trunk::{slot, trunk, TrunkSpec, TRUNK_PARAMS};

@@ -165,9 +165,23 @@ pub fn synthetic_data(cfg: &TrainConfig, seed: u64) -> TrainingData {
 /// The environment `trainer bench` runs under, to be set by a binary while it
 /// has one thread (setting variables once threads run is unsound): with
 /// `--threads N`, `RAYON_NUM_THREADS=N`, which candle reads for its own loops.
+///
+/// With a `--config` that asks for second-order MAML it also turns
+/// second-order gradients on for the process (the config is read again, with
+/// its errors, by [`main`]).
 pub fn set_process_env(args: &BenchArgs) {
     if let Some(n) = args.threads.filter(|n| (1..=1024).contains(n)) {
         std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+    }
+    let second_order = args
+        .config
+        .as_ref()
+        .and_then(|path| std::fs::read_to_string(path).ok())
+        .and_then(|text| TrainConfig::from_toml(&text).ok())
+        .is_some_and(|c| !c.first_order);
+    if second_order {
+        // SAFETY: the binary calls this while it has one thread (above).
+        unsafe { crate::maml::enable_second_order_grads_for_process() };
     }
 }
 

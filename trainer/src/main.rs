@@ -347,6 +347,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     if let Some(e) = epochs {
         cfg.epochs = e;
     }
+    prepare_threads(!cfg.first_order);
     let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&out)));
     let opts = TrainOptions { dataset, out: out.clone(), config: cfg, seed, resume, cache_dir, progress: true, cuda };
     let summary = bricklay_trainer::train(&opts)?;
@@ -392,6 +393,7 @@ fn tune(args: TuneArgs) -> anyhow::Result<()> {
         }
         None => SearchSpace::default(),
     };
+    prepare_threads(space.first_order.contains(&false));
     let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&out)));
     let opts =
         TuneOptions { dataset, out: out.clone(), base, space, trials, seed, resume, cache_dir, progress: true, cuda };
@@ -434,6 +436,19 @@ fn inspect(dir: PathBuf) -> anyhow::Result<()> {
 /// On SIGINT or SIGTERM, ask the training to stop after its current meta-step
 /// (it keeps its last checkpoint and removes its temporary files); a second
 /// signal ends the process at once.
+/// What `train` and `tune` set up once their configs are read and before
+/// anything starts a thread (reading configs and checkpoint metadata does not):
+/// second-order gradients for the process when the work may need them (candle
+/// reads its switch from the environment), then the signal handler, whose
+/// thread comes after the environment is final.
+fn prepare_threads(second_order: bool) {
+    if second_order {
+        // SAFETY: the process has one thread here (see above).
+        unsafe { bricklay_trainer::maml::enable_second_order_grads_for_process() };
+    }
+    stop_on_signals();
+}
+
 fn stop_on_signals() {
     let installed = ctrlc::set_handler(|| {
         if bricklay_trainer::stop::requested() {
@@ -462,9 +477,6 @@ fn main() -> ExitCode {
         bricklay_trainer::bench::set_process_env(args);
     }
     bricklay_trainer::runtime::prepare();
-    if matches!(command, Command::Train(_) | Command::Tune(_)) {
-        stop_on_signals();
-    }
     let result = match command {
         Command::Inspect { dataset } => inspect(dataset),
         Command::Train(args) => train(args),

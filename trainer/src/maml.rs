@@ -55,7 +55,9 @@ pub fn clip_global_norm(grads: Vec<Tensor>, max: f64) -> Result<(Vec<Tensor>, f6
     Ok((grads, norm))
 }
 
-pub use bricklay_cpu_kernels::{second_order_grads_enabled, with_second_order_grads};
+pub use bricklay_cpu_kernels::{
+    enable_second_order_grads_for_process, second_order_grads_enabled, with_second_order_grads,
+};
 
 /// The losses of one task in one meta-step.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
