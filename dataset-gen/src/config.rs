@@ -513,13 +513,14 @@ mod tests {
     use super::*;
 
     /// The closed-loop world of a dataset is read back from its recorded
-    /// config by `bricklay_sim::scene::RecordedWorld`: the sections must be
+    /// config by `bricklay_sim::closed_loop::RecordedWorld`: the sections must be
     /// there under the names it reads.
     #[test]
     fn the_recorded_config_gives_the_world_back() {
         for preset in [Preset::Tiny, Preset::Quick] {
             let c = preset.config();
-            let world = bricklay_sim::scene::RecordedWorld::from_config(&serde_json::to_value(&c).unwrap()).unwrap();
+            let world =
+                bricklay_sim::closed_loop::RecordedWorld::from_config(&serde_json::to_value(&c).unwrap()).unwrap();
             assert_eq!((world.scene, world.settle), (c.scene, c.settle));
         }
     }

@@ -623,3 +623,61 @@ pub fn default_report_path(out: &Path) -> PathBuf {
     let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "dataset".into());
     out.with_file_name(format!("{name}.run.json"))
 }
+
+#[cfg(test)]
+mod tests {
+    use bricklay_schema::depth_image::decode_png16;
+    use bricklay_schema::video::decode;
+
+    use bricklay_sim::render::Renderer;
+
+    use super::*;
+    use crate::config::Preset;
+
+    #[test]
+    fn lossless_depth_is_the_renderers_depth_rounded_to_millimetres() {
+        let mut config = Preset::Tiny.config();
+        config.image.depth_png16 = true;
+        let task = &plan(&config)[0];
+        let recorder = Recorder::new(&config);
+        let (w, h) = (config.image.width, config.image.height);
+        let mut renderer = Renderer::new(w, h);
+        let ep = recorder.record(task, 3, &mut renderer).unwrap();
+        let images = ep.depth_mm.as_ref().expect("depth images are on");
+        assert_eq!(images.frames(), ep.frames.len());
+        // The renderer still holds the last frame's depth (m, f32).
+        let last = decode_png16(images.pngs.last().unwrap(), w, h).unwrap();
+        let mut hits = 0;
+        for (&mm, &z) in last.iter().zip(renderer.depth()) {
+            if z.is_finite() {
+                assert!((mm as f64 / 1000.0 - z as f64).abs() <= 0.0005 + 1e-7, "z = {z} m stored as {mm} mm");
+                hits += 1;
+            } else {
+                assert_eq!(mm, 0, "no hit must be stored as 0");
+            }
+        }
+        assert!(hits > (w * h) as usize / 2, "the scene fills the view");
+        // Every frame: the GIF's 8-bit code is the PNG's depth quantised, up to one
+        // step (the millimetre rounding can cross a code boundary).
+        let limits = bricklay_schema::video::DecodeLimits { width: w, height: h, max_frames: ep.frames.len() as u64 };
+        let gif = decode(&ep.depth.bytes, &limits).unwrap();
+        for (png, frame) in images.pngs.iter().zip(&gif.frames) {
+            let mm = decode_png16(png, w, h).unwrap();
+            for (&v, px) in mm.iter().zip(frame.chunks_exact(3)) {
+                let q = &recorder.depth;
+                let at_edge = |edge_m: f64| (v as f64 - edge_m * 1000.0).abs() <= 1.0;
+                if at_edge(q.near_m) || at_edge(q.far_m) {
+                    continue; // the rounding may cross the GIF's window
+                }
+                let code = recorder.depth.encode(v as f64 / 1000.0) as i32;
+                assert!((code - px[0] as i32).abs() <= 1, "{v} mm is code {code}, the GIF has {}", px[0]);
+            }
+        }
+        // Off: no depth images, the same GIFs.
+        config.image.depth_png16 = false;
+        let plain = Recorder::new(&config).record(task, 3, &mut renderer).unwrap();
+        assert!(plain.depth_mm.is_none());
+        assert_eq!(plain.depth.bytes, ep.depth.bytes);
+        assert_eq!(plain.rgb.bytes, ep.rgb.bytes);
+    }
+}

@@ -45,15 +45,7 @@ pub fn human_bytes(n: u64) -> String {
     }
 }
 
-/// What an I/O error says, without the "(os error N)" that follows the
-/// description of an OS error.
-pub fn io_reason(e: &std::io::Error) -> String {
-    let text = e.to_string();
-    match text.rfind(" (os error ") {
-        Some(i) if text.ends_with(')') => text[..i].to_string(),
-        _ => text,
-    }
-}
+pub use crate::error::io_reason;
 
 /// Open `path` for reading if it is a regular file (symbolic links followed),
 /// so that a FIFO, a socket or a device in its place is refused instead of

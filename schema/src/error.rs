@@ -9,7 +9,7 @@ pub enum SchemaError {
     ///
     /// The I/O error's description is part of the message (without "(os error
     /// N)"), so it is not also a `source`: chains would print it twice.
-    #[error("{path}: {}", crate::bounded::io_reason(error))]
+    #[error("{path}: {}", io_reason(error))]
     Io {
         /// The file or folder concerned.
         path: PathBuf,
@@ -110,5 +110,15 @@ impl SchemaError {
     }
     pub(crate) fn input(what: impl Into<String>, reason: impl Into<String>) -> Self {
         Self::Input { what: what.into(), reason: reason.into() }
+    }
+}
+
+/// What an I/O error says, without the "(os error N)" that follows the
+/// description of an OS error.
+pub fn io_reason(e: &std::io::Error) -> String {
+    let text = e.to_string();
+    match text.rfind(" (os error ") {
+        Some(i) if text.ends_with(')') => text[..i].to_string(),
+        _ => text,
     }
 }

@@ -36,10 +36,38 @@ use serde::{Deserialize, Serialize};
 use crate::collision::{CheckPhase, CollisionWorld};
 use crate::physics::{settle, SettleConfig, SettleOutcome};
 use crate::render::{Camera, Renderer};
-use crate::scene::{RecordedWorld, SceneLayout};
+use crate::scene::SceneLayout;
 use crate::shapes::Obb;
 use crate::snapshot::{brick_frame_at_tcp, BrickState, SceneSnapshot};
 use crate::wall::BrickPose;
+
+/// The part of a recorded generation config that the simulated world needs
+/// again to roll policies out in it: the scene layout and the physics settings.
+/// A generator config serialises with these two sections under these names
+/// (`dataset-gen`'s `GenerationConfig` fields `scene` and `settle`, which its
+/// tests check against this type); a reader of a dataset's `meta/bricklay.json`
+/// takes them from its `config` here, in one typed place.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordedWorld {
+    /// Where the robot, the feeder, the wall and the camera stand.
+    pub scene: SceneLayout,
+    /// How released bricks are settled.
+    pub settle: SettleConfig,
+}
+
+impl RecordedWorld {
+    /// The world of a recorded generation config (other sections are ignored);
+    /// the error names the section that is missing or malformed.
+    pub fn from_config(config: &serde_json::Value) -> Result<Self, String> {
+        let section =
+            |key: &str| config.get(key).cloned().ok_or_else(|| format!("the recorded config has no `{key}` section"));
+        let scene = serde_json::from_value(section("scene")?)
+            .map_err(|e| format!("`config.scene` is not a scene layout: {e}"))?;
+        let settle = serde_json::from_value(section("settle")?)
+            .map_err(|e| format!("`config.settle` is not a settle config: {e}"))?;
+        Ok(Self { scene, settle })
+    }
+}
 
 /// Position and yaw error of a pose against a target (module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

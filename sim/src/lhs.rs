@@ -159,4 +159,26 @@ mod tests {
             assert_eq!(*design, sample_class(5, *class, class_counts(12)[class.index()])[t / 5]);
         }
     }
+
+    /// DESIGN §2: 20,000 sampled designs have no overlapping neighbours, and only
+    /// a rare `wave-rotated` design comes under the 1 cm clearance.
+    #[test]
+    fn sampled_designs_never_overlap() {
+        use crate::wall::REQUIRED_CLEARANCE;
+        let mut tight = Vec::new();
+        let mut smallest = f64::INFINITY;
+        for class in DesignClass::ALL {
+            for design in sample_class(2024, class, 4000) {
+                let c = design.clearance();
+                assert!(!c.overlaps(), "{class}: {design:?} overlaps: {c:?}");
+                smallest = smallest.min(c.min_gap);
+                if c.is_tighter_than(REQUIRED_CLEARANCE) {
+                    tight.push(class);
+                }
+            }
+        }
+        eprintln!("20,000 designs: smallest gap {smallest:.4} m, {} under {REQUIRED_CLEARANCE} m", tight.len());
+        assert!(tight.iter().all(|c| *c == DesignClass::WaveRotated), "{tight:?}");
+        assert!(tight.len() < 20, "{} tight designs", tight.len());
+    }
 }

@@ -134,34 +134,6 @@ pub fn isometry(pose: &PoseXyzQuat) -> Isometry3<f64> {
     pose_to_isometry(pose)
 }
 
-/// The part of a recorded generation config that the simulated world needs
-/// again to roll policies out in it: the scene layout and the physics settings.
-/// A generator config serialises with these two sections under these names
-/// (`dataset-gen`'s `GenerationConfig` fields `scene` and `settle`, which its
-/// tests check against this type); a reader of a dataset's `meta/bricklay.json`
-/// takes them from its `config` here, in one typed place.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecordedWorld {
-    /// Where the robot, the feeder, the wall and the camera stand.
-    pub scene: SceneLayout,
-    /// How released bricks are settled.
-    pub settle: crate::physics::SettleConfig,
-}
-
-impl RecordedWorld {
-    /// The world of a recorded generation config (other sections are ignored);
-    /// the error names the section that is missing or malformed.
-    pub fn from_config(config: &serde_json::Value) -> Result<Self, String> {
-        let section =
-            |key: &str| config.get(key).cloned().ok_or_else(|| format!("the recorded config has no `{key}` section"));
-        let scene = serde_json::from_value(section("scene")?)
-            .map_err(|e| format!("`config.scene` is not a scene layout: {e}"))?;
-        let settle = serde_json::from_value(section("settle")?)
-            .map_err(|e| format!("`config.settle` is not a settle config: {e}"))?;
-        Ok(Self { scene, settle })
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

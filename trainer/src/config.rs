@@ -19,15 +19,8 @@ pub enum Activation {
     Tanh,
 }
 
-/// The training algorithm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Mode {
-    /// MAML with behaviour cloning in the inner loop (the paper's method).
-    Maml,
-    /// Multi-task behaviour cloning: the same network and sampling, no inner loop.
-    MultitaskBc,
-}
+/// The training algorithm (defined with the reports that record it).
+pub use bricklay_eval_report::report::Mode;
 
 /// How the train tasks of an epoch are dealt into meta-batches.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -12,10 +12,10 @@
 //!   task-to-task variation they share cancels. The same resampling (seed and
 //!   task count) is used for every policy and setting of a report, so the
 //!   intervals are deterministic and comparable.
-//! * [`t_interval`] — Student's t interval of a mean over independent
+//! * [`t_interval`] (from `bricklay-eval-report`, re-exported) — Student's t interval of a mean over independent
 //!   replicates (training seeds): `mean ± t₀.₉₇₅,ₙ₋₁ · s / √n`.
 
-use serde::{Deserialize, Serialize};
+pub use bricklay_eval_report::interval::{t_interval, t_quantile_975, Interval};
 
 use crate::rng::SplitMix64;
 
@@ -23,26 +23,6 @@ use crate::rng::SplitMix64;
 pub const BOOTSTRAP_RESAMPLES: usize = 2000;
 /// The bootstrap's seed: fixed, so a report's intervals are a function of its results.
 pub const BOOTSTRAP_SEED: u64 = 0xB007_57A9;
-
-/// A two-sided 95 % interval.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Interval {
-    /// The lower bound (in the unit of the statistic: a fraction for success rates).
-    pub low: f64,
-    /// The upper bound.
-    pub high: f64,
-}
-
-impl Interval {
-    /// Whether the interval excludes `v`.
-    pub fn excludes(&self, v: f64) -> bool {
-        v < self.low || v > self.high
-    }
-}
-
-fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len() as f64
-}
 
 /// The task-level percentile bootstrap interval (95 %) of the mean of
 /// `per_task` (one value per task). `None` for no tasks.
@@ -60,41 +40,13 @@ pub fn task_bootstrap(per_task: &[f64]) -> Option<Interval> {
     Some(Interval { low: at(0.025), high: at(0.975) })
 }
 
-/// The 97.5th percentile of Student's t with `df` degrees of freedom (`df ≥ 1`).
-pub fn t_quantile_975(df: usize) -> f64 {
-    // Exact to three decimals for 1–30; beyond, the Cornish–Fisher expansion
-    // around the normal quantile (error below 1e-4 for df > 30).
-    const TABLE: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
-    ];
-    match df {
-        0 => f64::NAN,
-        1..=30 => TABLE[df - 1],
-        _ => {
-            let z: f64 = 1.959_964;
-            let n = df as f64;
-            z + (z.powi(3) + z) / (4.0 * n) + (5.0 * z.powi(5) + 16.0 * z.powi(3) + 3.0 * z) / (96.0 * n * n)
-        }
-    }
-}
-
-/// Student's t interval (95 %) of the mean of independent `values`; `None`
-/// for fewer than two values.
-pub fn t_interval(values: &[f64]) -> Option<Interval> {
-    let n = values.len();
-    if n < 2 || values.iter().any(|v| !v.is_finite()) {
-        return None;
-    }
-    let m = mean(values);
-    let var = values.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1) as f64;
-    let half = t_quantile_975(n - 1) * (var / n as f64).sqrt();
-    Some(Interval { low: m - half, high: m + half })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn mean(v: &[f64]) -> f64 {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
 
     #[test]
     fn bootstrap_is_deterministic_and_brackets_the_mean() {
@@ -124,19 +76,5 @@ mod tests {
         let id = task_bootstrap(&d).unwrap();
         assert!((id.low - 0.2).abs() < 1e-12 && (id.high - 0.2).abs() < 1e-12, "{id:?}");
         assert!(id.excludes(0.0));
-    }
-
-    #[test]
-    fn t_interval_matches_a_hand_computation() {
-        // mean 0.7, s = 0.1, n = 3: 0.7 ± 4.303 · 0.1 / √3.
-        let i = t_interval(&[0.6, 0.7, 0.8]).unwrap();
-        let half = 4.303 * 0.1 / 3f64.sqrt();
-        assert!((i.low - (0.7 - half)).abs() < 1e-12 && (i.high - (0.7 + half)).abs() < 1e-12, "{i:?}");
-        assert_eq!(t_interval(&[0.5, 0.5]), Some(Interval { low: 0.5, high: 0.5 }));
-        assert_eq!(t_interval(&[0.5]), None);
-        // The expansion continues the table smoothly and tends to the normal quantile.
-        assert!((t_quantile_975(31) - 2.040).abs() < 2e-3, "{}", t_quantile_975(31));
-        assert!((t_quantile_975(120) - 1.980).abs() < 1e-3, "{}", t_quantile_975(120));
-        assert!((t_quantile_975(100_000) - 1.960).abs() < 1e-3);
     }
 }

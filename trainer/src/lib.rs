@@ -58,21 +58,18 @@
 
 #![deny(missing_docs)]
 
-pub mod aggregate;
+pub use bricklay_eval_report::{aggregate, html, plot, report};
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod eval;
 pub mod fk;
-pub mod html;
 mod integrity;
 pub mod interval;
 pub mod loss;
 pub mod maml;
 pub mod model;
-pub mod plot;
-pub mod report;
 pub mod rng;
 pub mod rollout;
 pub mod runtime;

@@ -40,6 +40,7 @@
 //! axes, modulo a half turn (a brick is symmetric under it).
 
 use anyhow::{bail, Context, Result};
+pub use bricklay_eval_report::report::RolloutResult;
 use bricklay_schema::kinematics::{tcp_pose, Joints};
 use bricklay_schema::meta::Tolerance;
 use bricklay_sim::closed_loop::{settle_on_design, Attempt, ClosedLoopWorld, Trace};
@@ -50,7 +51,6 @@ use bricklay_sim::shapes::Obb;
 use bricklay_sim::snapshot::SceneSnapshot;
 use bricklay_sim::wall::WallParams;
 use nalgebra::Isometry3;
-use serde::{Deserialize, Serialize};
 
 use crate::data::{
     frame_pixels, gripper_input, own_state_input, TaskData, TrainingData, CHANNELS, LOW_DIM, RECORDED_DIM,
@@ -88,42 +88,16 @@ impl Controller for ExpertReplay<'_> {
     }
 }
 
-/// One rollout.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RolloutResult {
-    /// The recorded trial rolled out (its `episode_index` in the dataset).
-    pub episode_index: u64,
-    /// Steps available: the trial's length − 1.
-    pub steps: usize,
-    /// The TCP's closest approach to the target while holding the brick (open
-    /// loop; in closed loop, of the rollout at the first setting), and its frame.
-    pub closest: Option<PoseError>,
-    /// The frame (step + 1) of `closest`.
-    pub closest_frame: Option<usize>,
-    /// Closed loop: the TCP's closest approach to the pick pose before the
-    /// grasp (of the rollout at the first setting) — how far a rollout that
-    /// never grasped stayed.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub closest_to_pick: Option<PoseError>,
-    /// The recorded expert's release: its last frame with the gripper closed
-    /// (the expert's TCP is at the target there).
-    pub expert_release_frame: Option<usize>,
-    /// One per tolerance setting, in the dataset's order.
-    pub settings: Vec<SettingResult>,
-}
-
-impl RolloutResult {
-    /// The result of a rollout of episode `e` that has not placed yet: `ending` at every setting.
-    pub(crate) fn unfinished(data: &TrainingData, e: usize, tolerances: &[Tolerance], ending: Ending) -> Self {
-        Self {
-            episode_index: data.episodes[e].episode_index,
-            steps: data.episodes[e].len - 1,
-            closest: None,
-            closest_frame: None,
-            closest_to_pick: None,
-            expert_release_frame: data.episodes[e].gripper_closed.iter().rposition(|&c| c),
-            settings: tolerances.iter().map(|t| SettingResult::unfinished(t, ending)).collect(),
-        }
+/// The result of a rollout of episode `e` that has not placed yet: `ending` at every setting.
+pub(crate) fn unfinished(data: &TrainingData, e: usize, tolerances: &[Tolerance], ending: Ending) -> RolloutResult {
+    RolloutResult {
+        episode_index: data.episodes[e].episode_index,
+        steps: data.episodes[e].len - 1,
+        closest: None,
+        closest_frame: None,
+        closest_to_pick: None,
+        expert_release_frame: data.episodes[e].gripper_closed.iter().rposition(|&c| c),
+        settings: tolerances.iter().map(|t| SettingResult::unfinished(t, ending)).collect(),
     }
 }
 
@@ -161,7 +135,7 @@ pub fn open_loop(
     let mut q: Vec<Joints> = episodes.iter().map(|&e| start_state(data, e)).collect();
     let targets: Vec<Isometry3<f64>> = episodes.iter().map(|&e| target_of(data, e)).collect();
     let mut out: Vec<RolloutResult> =
-        episodes.iter().map(|&e| RolloutResult::unfinished(data, e, tolerances, Ending::NoRelease)).collect();
+        episodes.iter().map(|&e| unfinished(data, e, tolerances, Ending::NoRelease)).collect();
     // The recorded grasp: from then on the gripper is closed until the rule opens it.
     let grasp: Vec<usize> = episodes
         .iter()
@@ -326,7 +300,7 @@ pub fn closed_loop(
                 scene: SceneSnapshot::new(&sim.layout, &bricks[..k]),
             });
         }
-        out.push(RolloutResult::unfinished(data, e, tolerances, Ending::NotGrasped));
+        out.push(unfinished(data, e, tolerances, Ending::NotGrasped));
     }
     let traces = simulate(ctrl, data, sim, runs)?;
     for (i, trace) in traces.iter().enumerate() {

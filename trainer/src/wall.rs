@@ -96,7 +96,7 @@ pub fn build_walls(
     let mut released: Vec<Vec<Option<(bool, f64)>>> = vec![vec![None; BRICKS]; n];
     let mut rollouts = Vec::with_capacity(BRICKS);
     for (k, &e) in trials.iter().enumerate() {
-        let mut result = RolloutResult::unfinished(data, e, tolerances, Ending::Skipped);
+        let mut result = crate::rollout::unfinished(data, e, tolerances, Ending::Skipped);
         let active: Vec<usize> = (0..n).filter(|&s| stopped[s].is_none()).collect();
         let mut runs = Vec::with_capacity(active.len());
         for &s in &active {

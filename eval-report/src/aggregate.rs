@@ -117,7 +117,7 @@ pub struct SeedAggregate {
     /// Tasks evaluated (the same in every report).
     pub tasks: usize,
     /// The protocol the checkpoints were trained under
-    /// ([`crate::config::TrainConfig::protocol`]).
+    /// (the trainer's `TrainConfig::protocol`).
     pub protocol: String,
     /// The content hash of the dataset evaluated on.
     pub dataset_content_hash: String,

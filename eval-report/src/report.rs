@@ -3,7 +3,7 @@
 //! in wall mode, its [`WallSummary`]), and `eval.md`, its markdown
 //! ([`markdown`]).
 //!
-//! The types are data only: [`crate::eval`] fills them, [`crate::wall`] adds the
+//! The types are data only: the trainer's evaluation fills them, its wall mode adds the
 //! walls, [`crate::plot`] draws them and [`crate::aggregate`] combines several;
 //! none of those is needed to read a report.
 
@@ -11,9 +11,43 @@ use bricklay_schema::meta::Tolerance;
 use bricklay_schema::Split;
 use serde::{Deserialize, Serialize};
 
-use crate::config::Mode;
+use bricklay_sim::closed_loop::{Ending, PoseError, SettingResult};
+
 use crate::interval::Interval;
-use crate::rollout::{Ending, PoseError, RolloutResult};
+
+/// The training algorithm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// MAML with behaviour cloning in the inner loop (the paper's method).
+    Maml,
+    /// Multi-task behaviour cloning: the same network and sampling, no inner loop.
+    MultitaskBc,
+}
+
+/// One rollout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RolloutResult {
+    /// The recorded trial rolled out (its `episode_index` in the dataset).
+    pub episode_index: u64,
+    /// Steps available: the trial's length − 1.
+    pub steps: usize,
+    /// The TCP's closest approach to the target while holding the brick (open
+    /// loop; in closed loop, of the rollout at the first setting), and its frame.
+    pub closest: Option<PoseError>,
+    /// The frame (step + 1) of `closest`.
+    pub closest_frame: Option<usize>,
+    /// Closed loop: the TCP's closest approach to the pick pose before the
+    /// grasp (of the rollout at the first setting) — how far a rollout that
+    /// never grasped stayed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closest_to_pick: Option<PoseError>,
+    /// The recorded expert's release: its last frame with the gripper closed
+    /// (the expert's TCP is at the target there).
+    pub expert_release_frame: Option<usize>,
+    /// One per tolerance setting, in the dataset's order.
+    pub settings: Vec<SettingResult>,
+}
 
 /// How the rollouts see the world.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -24,7 +58,7 @@ pub enum LoopMode {
     /// The simulator renders what the policy's motion produces, with collisions and physics.
     ClosedLoop,
     /// Closed loop, whole walls: each wall built from an empty scene, brick 0 to
-    /// 14, every brick kept where it settled ([`crate::wall`]).
+    /// 14, every brick kept where it settled (the trainer's `wall` module).
     Wall,
 }
 
@@ -96,7 +130,7 @@ pub struct SettingScore {
     pub yaw_deg: f64,
     /// Mean over tasks of the per-task success factor.
     pub mean_success: f64,
-    /// Its 95 % task-level bootstrap interval ([`crate::interval`]).
+    /// Its 95 % task-level bootstrap interval (the trainer's `interval::task_bootstrap`).
     #[serde(default)]
     pub interval_95: Option<Interval>,
     /// Errors of the placements that happened (TCP at release, or the settled brick).
@@ -124,7 +158,7 @@ pub struct TaskResult {
 /// One policy's results.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PolicyResult {
-    /// `maml`, `meta-init`, `multitask-bc`, `bc-finetuned` or `expert` ([`crate::eval`]).
+    /// `maml`, `meta-init`, `multitask-bc`, `bc-finetuned` or `expert` (the trainer's `eval`).
     pub name: String,
     /// What the policy is, in words.
     pub description: String,
@@ -137,7 +171,7 @@ pub struct PolicyResult {
     pub closest_to_pick: Option<ErrorSummary>,
     /// Per task, in the partition's order.
     pub tasks: Vec<TaskResult>,
-    /// Wall mode: the walls, per setting, and their aggregate ([`crate::wall`]).
+    /// Wall mode: the walls, per setting, and their aggregate (the trainer's `wall` module).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wall: Option<WallSummary>,
 }
@@ -175,7 +209,7 @@ pub struct CheckpointRef {
     pub inner_steps: usize,
     /// Inner-loop learning rate of the run's config.
     pub inner_lr: f64,
-    /// The protocol it was trained under ([`crate::config::TrainConfig::protocol`]).
+    /// The protocol it was trained under (the trainer's `TrainConfig::protocol`).
     #[serde(default)]
     pub protocol: String,
 }
@@ -364,7 +398,7 @@ pub fn markdown(r: &EvalReport) -> String {
                     .tasks
                     .iter()
                     .flat_map(|t| &t.rollouts)
-                    .filter(|o| o.settings.first().is_some_and(|x| x.ending == crate::rollout::Ending::NotGrasped))
+                    .filter(|o| o.settings.first().is_some_and(|x| x.ending == Ending::NotGrasped))
                     .filter_map(|o| o.closest_to_pick)
                     .map(|c| (c.position_mm > grasp.position_mm, c.yaw_deg > grasp.yaw_deg))
                     .collect();
@@ -537,7 +571,7 @@ pub struct WallSettingScore {
     /// Walls complete: all 15 bricks placed and the wall standing.
     pub walls_completed: usize,
     /// 95 % interval of the fraction of walls completed (a bootstrap over the
-    /// walls, as [`crate::interval::task_bootstrap`]: one wall per task).
+    /// walls, as the trainer's `interval::task_bootstrap`: one wall per task).
     #[serde(default)]
     pub walls_completed_interval_95: Option<Interval>,
     /// Walls standing: every brick in the world came to rest and none was
