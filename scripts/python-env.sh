@@ -190,6 +190,7 @@ install_package() {
     local root key pstamp
     root=$(cd "$here/.." && pwd)
     key=$(cd "$root" && find python/src python/bricklay python/Cargo.toml python/pyproject.toml \
+            python/lerobot-plugin/pyproject.toml python/lerobot-plugin/lerobot_env_bricklay \
             sim/src sim/Cargo.toml schema/src schema/Cargo.toml Cargo.toml Cargo.lock \
             -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -c1-16)
     pstamp="$venv/.bricklay-package"
@@ -203,7 +204,16 @@ install_package() {
     PATH="$venv/bin:$PATH" CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$cache/target}" "$venv/bin/python" -m pip install \
         --no-input --no-deps --no-build-isolation --no-index --force-reinstall "$root/python" >&2 ||
         die "pip install ./python failed"
-    "$venv/bin/python" -c "import bricklay, bricklay.env" >&2 || die "bricklay installed but does not import"
+    # The LeRobot plugin (pure Python, setuptools): `lerobot-eval --env.type=bricklay`.
+    # Built from a copy, so that setuptools' build/ and egg-info stay out of the checkout.
+    local plugin
+    plugin=$(mktemp -d)
+    cp -r "$root/python/lerobot-plugin/." "$plugin/"
+    "$venv/bin/python" -m pip install --no-input --no-deps --no-build-isolation --no-index --force-reinstall \
+        "$plugin" >&2 || { rm -rf "$plugin"; die "pip install ./python/lerobot-plugin failed"; }
+    rm -rf "$plugin"
+    "$venv/bin/python" -c "import bricklay, bricklay.env, lerobot_env_bricklay" >&2 ||
+        die "bricklay installed but does not import"
     echo "$key" >"$pstamp"
     log "bricklay package installed in $(( $(date +%s) - start )) s"
 }

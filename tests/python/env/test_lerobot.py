@@ -57,3 +57,27 @@ def test_a_lerobot_policy_runs_in_the_environment_through_lerobots_eval(root, tr
     assert overall["n_episodes"] == len(test_episodes) > 0
     assert 0.0 <= overall["pc_success"] <= 100.0
     assert overall["avg_sum_reward"] >= 0.0
+
+
+def test_lerobot_eval_runs_the_policy_with_env_type_bricklay(root, trained, tmp_path):
+    """LeRobot's own CLI: the installed plugin lerobot_env_bricklay registers
+    `--env.type=bricklay` (LeRobot imports `lerobot_env_*` distributions)."""
+    out = tmp_path / "eval"
+    cmd = [
+        str(Path(sys.executable).with_name("lerobot-eval")),
+        f"--policy.path={trained}",
+        "--policy.device=cpu",
+        "--env.type=bricklay",
+        f"--env.dataset={root}",
+        "--env.split=test",
+        "--eval.n_episodes=2",
+        "--eval.batch_size=1",
+        f"--output_dir={out}",
+    ]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy(), timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2, info["overall"]
+    assert 0.0 <= info["overall"]["pc_success"] <= 100.0
+    # It rendered the rollouts (BricklayEnv.render) into videos.
+    assert len(list(out.rglob("*.mp4"))) == 2
