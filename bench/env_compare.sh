@@ -3,8 +3,8 @@
 # same step on PyBullet 3.2.7 (bench/env_step.py: collision-checked edge,
 # 128 x 72 RGB-D render, TCP pose), one process on one core each (taskset -c 0),
 # alternating R times (default 3); medians and ours/peer. Then ours with 2
-# environments on 2 cores (2 threads: step releases the GIL; and Gymnasium's
-# AsyncVectorEnv, 2 processes) against 1: the scaling.
+# environments on 2 cores against 1: each stepped by its own thread (step
+# releases the GIL), and in Gymnasium's SyncVectorEnv and AsyncVectorEnv.
 #
 #   bench/env_compare.sh [--steps N] [--repeats R]
 #
@@ -48,9 +48,11 @@ p = med([x["steps_per_second"] for x in peer])
 one = med([x["steps_per_second"] for x in vec])
 thr = med([x["threads"]["steps_per_second"] for x in vec])
 asy = med([x["async"]["steps_per_second"] for x in vec])
+syn = med([x["sync"]["steps_per_second"] for x in vec])
 print(f"one core, 128 x 72: ours {o:.0f} steps/s, PyBullet {p:.0f} steps/s: ours/peer {o / p:.1f}x (medians of {len(ours)})")
-print(f"2 envs on 2 cores: threads {thr:.0f} steps/s ({thr / one:.2f}x of 1), AsyncVectorEnv {asy:.0f} steps/s ({asy / one:.2f}x)")
+print(f"2 envs on 2 cores: own threads {thr:.0f} steps/s ({thr / one:.2f}x of 1), "
+      f"SyncVectorEnv {syn:.0f} ({syn / one:.2f}x), AsyncVectorEnv {asy:.0f} ({asy / one:.2f}x)")
 print(json.dumps({"steps": steps, "repeats": len(ours), "ours_steps_per_s": o, "peer_steps_per_s": p, "ratio": o / p,
-                  "single_on_2_cores": one, "threads2_steps_per_s": thr, "async2_steps_per_s": asy,
+                  "single_on_2_cores": one, "threads2_steps_per_s": thr, "async2_steps_per_s": asy, "sync2_steps_per_s": syn, "sync_scaling": syn / one,
                   "threads_scaling": thr / one, "async_scaling": asy / one}))
 PY

@@ -13,8 +13,8 @@ Both sides take the same seeded random joint increments (uniform within ±0.3 of
 each joint's per-step speed limit) from the home configuration, and go back to
 it when an episode ends (ours: collision, release or the step limit; the peer
 has no episodes and just steps). ``--vector K`` (ours) also times K
-environments stepped by K threads (``step`` releases the GIL) and by
-Gymnasium's AsyncVectorEnv (K processes). Prints one JSON object.
+environments each stepped by its own thread (``step`` releases the GIL), and
+Gymnasium's SyncVectorEnv and AsyncVectorEnv of K. Prints one JSON object.
 """
 
 import argparse
@@ -74,6 +74,24 @@ def time_threads(dataset, steps, k):
         t0 = time.perf_counter()
         list(pool.map(run, envs))
         dt = time.perf_counter() - t0
+    return {"envs": k, "steps": k * steps, "seconds": dt, "steps_per_second": k * steps / dt}
+
+
+def time_sync(dataset, steps, k):
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
+
+    from bricklay import BricklayEnv
+
+    make = lambda: BricklayEnv(dataset, task=0, brick=3, max_episode_steps=100)  # noqa: E731
+    vec = gym.vector.SyncVectorEnv([make] * k, autoreset_mode=AutoresetMode.SAME_STEP)
+    vec.reset(seed=list(range(k)))
+    acts = actions(steps)
+    t0 = time.perf_counter()
+    for a in acts:
+        vec.step(np.repeat(a[None, :], k, axis=0).astype(np.float32))
+    dt = time.perf_counter() - t0
+    vec.close()
     return {"envs": k, "steps": k * steps, "seconds": dt, "steps_per_second": k * steps / dt}
 
 
@@ -140,6 +158,7 @@ def main():
         out = {"side": "ours", **time_ours(a.dataset, a.steps)}
         if a.vector:
             out["threads"] = time_threads(a.dataset, a.steps, a.vector)
+            out["sync"] = time_sync(a.dataset, a.steps, a.vector)
             out["async"] = time_async(a.dataset, a.steps, a.vector)
     print(json.dumps(out))
 

@@ -279,14 +279,13 @@ class BricklayEnv(gym.Env):
     def _observation(self, frame=None) -> dict[str, Any]:
         rgb, depth, vectors = frame if frame is not None else self.sim.observe()
         h, w = self.sim.height, self.sim.width
-        self._rgb = np.frombuffer(rgb, np.uint8).reshape(h, w, 3).copy()
-        codes = np.frombuffer(depth, np.uint8).reshape(h, w, 1)
-        depth3 = np.repeat(codes, 3, axis=2)
-        v = np.frombuffer(vectors, "<f4").astype(np.float32)
-        values: dict[str, np.ndarray] = {RGB: self._rgb, DEPTH: depth3}
+        # Fresh writable buffers from Rust each call: no copy needed.
+        self._rgb = np.frombuffer(rgb, np.uint8).reshape(h, w, 3)
+        v = np.frombuffer(vectors, "<f4")
+        values: dict[str, np.ndarray] = {RGB: self._rgb, DEPTH: np.frombuffer(depth, np.uint8).reshape(h, w, 3)}
         at = 0
         for name, n in VECTOR_FEATURES:
-            values[name] = v[at : at + n].copy()
+            values[name] = v[at : at + n]
             at += n
         if self.obs_type == "dataset":
             return values

@@ -38,7 +38,7 @@ use bricklay_sim::wall::{BrickPose, Param, WallParams, BRICKS};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use pyo3::exceptions::{PyIndexError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBytes, PyDict};
+use pyo3::types::{PyByteArray, PyDict};
 
 /// The attempt in progress.
 struct Current {
@@ -131,9 +131,9 @@ fn isometry_of(pose: &[f32; 7]) -> Isometry3<f64> {
     )
 }
 
-fn f32_bytes<'py>(py: Python<'py>, values: &[f32]) -> Bound<'py, PyBytes> {
+fn f32_bytes<'py>(py: Python<'py>, values: &[f32]) -> Bound<'py, PyByteArray> {
     let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-    PyBytes::new(py, &bytes)
+    PyByteArray::new(py, &bytes)
 }
 
 fn tolerance_tuple(t: &Tolerance) -> (String, f64, f64) {
@@ -426,9 +426,11 @@ impl Simulator {
     }
 
     /// What the camera and the robot's sensors see now: `(rgb, depth,
-    /// vectors)` — rgb `height × width × 3` bytes quantised as the dataset's
-    /// GIF, depth `height × width` 8-bit codes, and 29 little-endian float32
-    /// values: state (6), ee_pose (7), target_pose (7), wall_params (8), gripper (1).
+    /// vectors)` as `bytearray`s (writable, for `numpy.frombuffer` without a
+    /// copy) — rgb `height × width × 3` bytes quantised as the dataset's GIF,
+    /// depth `height × width × 3` (the 8-bit code in every channel, as the depth
+    /// video decodes), and 29 little-endian float32 values: state (6), ee_pose
+    /// (7), target_pose (7), wall_params (8), gripper (1).
     fn observe<'py>(&self, py: Python<'py>) -> PyResult<Observation<'py>> {
         let (w, state) = (&self.world, &self.state);
         let frame = py.detach(|| guarded(state, "observe", |state| observation(w, state)))?;
@@ -452,7 +454,7 @@ impl Simulator {
         &self,
         py: Python<'py>,
         action: Vec<f64>,
-    ) -> PyResult<(Option<Bound<'py, PyDict>>, Bound<'py, PyBytes>, Bound<'py, PyBytes>, Bound<'py, PyBytes>)> {
+    ) -> PyResult<(Option<Bound<'py, PyDict>>, Bound<'py, PyByteArray>, Bound<'py, PyByteArray>, Bound<'py, PyByteArray>)> {
         let (ended, clipped, frame) = self.advance(py, action, true)?;
         let ended = ended.map(|r| self.ending_dict(py, &r, clipped)).transpose()?;
         let (rgb, depth, vectors) = frame.expect("advance observes when asked").into_py(py);
@@ -548,15 +550,15 @@ impl Simulator {
     }
 }
 
-/// Rendered RGB (quantised), depth codes and the 29 float32 vector values.
+/// Rendered RGB (quantised), depth codes (in three channels) and the 29 float32 vector values.
 struct Frame(Vec<u8>, Vec<u8>, Vec<f32>);
 
 /// `Simulator.observe`'s return: rgb, depth and vectors as bytes.
-type Observation<'py> = (Bound<'py, PyBytes>, Bound<'py, PyBytes>, Bound<'py, PyBytes>);
+type Observation<'py> = (Bound<'py, PyByteArray>, Bound<'py, PyByteArray>, Bound<'py, PyByteArray>);
 
 impl Frame {
     fn into_py(self, py: Python<'_>) -> Observation<'_> {
-        (PyBytes::new(py, &self.0), PyBytes::new(py, &self.1), f32_bytes(py, &self.2))
+        (PyByteArray::new(py, &self.0), PyByteArray::new(py, &self.1), f32_bytes(py, &self.2))
     }
 }
 
@@ -574,7 +576,9 @@ fn observation(w: &ClosedLoopWorld, state: &mut State) -> PyResult<Frame> {
     v.extend(c.target);
     v.extend(c.params);
     v.push(if c.attempt.gripper_closed() { 1.0 } else { 0.0 });
-    Ok(Frame(rgb.clone(), depth.clone(), v))
+    // Depth as the dataset's video decodes it: the code in all three channels.
+    let depth3: Vec<u8> = depth.iter().flat_map(|&c| [c, c, c]).collect();
+    Ok(Frame(rgb.clone(), depth3, v))
 }
 
 /// One step of the attempt in progress by the (clipped) increment `a`; how it
