@@ -454,7 +454,8 @@ impl Simulator {
         &self,
         py: Python<'py>,
         action: Vec<f64>,
-    ) -> PyResult<(Option<Bound<'py, PyDict>>, Bound<'py, PyByteArray>, Bound<'py, PyByteArray>, Bound<'py, PyByteArray>)> {
+    ) -> PyResult<(Option<Bound<'py, PyDict>>, Bound<'py, PyByteArray>, Bound<'py, PyByteArray>, Bound<'py, PyByteArray>)>
+    {
         let (ended, clipped, frame) = self.advance(py, action, true)?;
         let ended = ended.map(|r| self.ending_dict(py, &r, clipped)).transpose()?;
         let (rgb, depth, vectors) = frame.expect("advance observes when asked").into_py(py);
