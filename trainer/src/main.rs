@@ -343,6 +343,10 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         (None, Some(meta)) => meta.config.clone(),
         _ => read_config(config.as_deref())?,
     };
+    // A value out of range names the file it came from (as `tune` does).
+    if let (Some(path), Err(e)) = (&config, cfg.validate()) {
+        anyhow::bail!("--config {}: {e}", path.display());
+    }
     let seed = seed.or(checkpoint.as_ref().map(|m| m.seed)).unwrap_or(0);
     if let Some(e) = epochs {
         cfg.epochs = e;

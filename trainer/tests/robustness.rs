@@ -394,3 +394,34 @@ fn eval_refuses_more_rollouts_than_a_task_has_trials_to_roll_out() {
     assert_eq!(report.rollouts, 3);
     assert!(report.policies.iter().all(|p| p.tasks.iter().all(|t| t.rollouts.len() == 3)));
 }
+
+/// `trainer train --config FILE` with a value out of range names the file,
+/// the field, the value and the allowed range, and trains nothing.
+#[test]
+fn the_cli_names_the_config_file_of_a_value_out_of_range() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("bad.toml");
+    let text = small(3).to_toml();
+    let bad: String = text
+        .lines()
+        .map(|l| if l.starts_with("inner_lr") { "inner_lr = 5.0".to_string() } else { l.to_string() })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(bad, text, "the config has an inner_lr line");
+    std::fs::write(&config, bad).unwrap();
+    let run = dir.path().join("run");
+    let out = Command::new(env!("CARGO_BIN_EXE_trainer"))
+        .args(["train", "--dataset"])
+        .arg(sample())
+        .arg("--out")
+        .arg(&run)
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains(&format!("--config {}", config.display())), "{stderr}");
+    assert!(stderr.contains("`inner_lr` = 5") && stderr.contains("out of range (allowed:"), "{stderr}");
+    assert!(!run.join("checkpoint-0001.json").exists());
+}
