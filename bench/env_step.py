@@ -77,31 +77,12 @@ def time_threads(dataset, steps, k):
     return {"envs": k, "steps": k * steps, "seconds": dt, "steps_per_second": k * steps / dt}
 
 
-def time_sync(dataset, steps, k):
-    import gymnasium as gym
-    from gymnasium.vector import AutoresetMode
-
+def time_vector(dataset, steps, k, cls, **kwargs):
+    """A Gymnasium vector env class ``cls`` of ``k`` environments."""
     from bricklay import BricklayEnv
 
     make = lambda: BricklayEnv(dataset, task=0, brick=3, max_episode_steps=100)  # noqa: E731
-    vec = gym.vector.SyncVectorEnv([make] * k, autoreset_mode=AutoresetMode.SAME_STEP)
-    vec.reset(seed=list(range(k)))
-    acts = actions(steps)
-    t0 = time.perf_counter()
-    for a in acts:
-        vec.step(np.repeat(a[None, :], k, axis=0).astype(np.float32))
-    dt = time.perf_counter() - t0
-    vec.close()
-    return {"envs": k, "steps": k * steps, "seconds": dt, "steps_per_second": k * steps / dt}
-
-
-def time_async(dataset, steps, k):
-    import gymnasium as gym
-
-    from bricklay import BricklayEnv
-
-    make = lambda: BricklayEnv(dataset, task=0, brick=3, max_episode_steps=100)  # noqa: E731
-    vec = gym.vector.AsyncVectorEnv([make] * k)
+    vec = cls([make] * k, **kwargs)
     vec.reset(seed=list(range(k)))
     acts = actions(steps)
     t0 = time.perf_counter()
@@ -158,8 +139,12 @@ def main():
         out = {"side": "ours", **time_ours(a.dataset, a.steps)}
         if a.vector:
             out["threads"] = time_threads(a.dataset, a.steps, a.vector)
-            out["sync"] = time_sync(a.dataset, a.steps, a.vector)
-            out["async"] = time_async(a.dataset, a.steps, a.vector)
+            import gymnasium as gym
+            from gymnasium.vector import AutoresetMode
+
+            sync = gym.vector.SyncVectorEnv
+            out["sync"] = time_vector(a.dataset, a.steps, a.vector, sync, autoreset_mode=AutoresetMode.SAME_STEP)
+            out["async"] = time_vector(a.dataset, a.steps, a.vector, gym.vector.AsyncVectorEnv)
     print(json.dumps(out))
 
 

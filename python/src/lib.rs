@@ -25,6 +25,7 @@ use bricklay_schema::kinematics::{tcp_pose, to_xyz_quat, Joints};
 use bricklay_schema::meta::{paper_tolerances, Tolerance};
 use bricklay_schema::reader::Dataset;
 use bricklay_schema::robot::RobotDescription;
+use bricklay_schema::tables::TaskRow;
 use bricklay_sim::assembly::WallAssembly;
 use bricklay_sim::closed_loop::{settle_on_design, Attempt, ClosedLoopWorld, Ending, Motion, SettingResult};
 use bricklay_sim::collision::CollisionWorld;
@@ -108,6 +109,14 @@ fn guarded<T>(state: &Mutex<State>, what: &str, f: impl FnOnce(&mut State) -> Py
     }
 }
 
+/// An `IndexError` unless `brick` is on the wall.
+fn check_brick(brick: usize) -> PyResult<()> {
+    if brick >= BRICKS {
+        return Err(PyIndexError::new_err(format!("brick {brick} is not on the wall (bricks 0..={})", BRICKS - 1)));
+    }
+    Ok(())
+}
+
 fn finite_vector<const N: usize>(name: &str, v: &[f64]) -> PyResult<[f64; N]> {
     if v.len() != N {
         return Err(PyValueError::new_err(format!("{name} has {} entries: it must have {N}", v.len())));
@@ -150,6 +159,17 @@ impl Simulator {
         self.dataset
             .as_ref()
             .ok_or_else(|| PyValueError::new_err("this world has no dataset (built from wall parameters alone)"))
+    }
+
+    /// Task `task` of the dataset, or an `IndexError` naming the tasks there are.
+    fn task_row(&self, task: usize) -> PyResult<&TaskRow> {
+        let ds = self.dataset()?;
+        ds.tasks.get(task).ok_or_else(|| {
+            PyIndexError::new_err(format!(
+                "task {task} is not in the dataset (it has tasks 0..={})",
+                ds.tasks.len().saturating_sub(1)
+            ))
+        })
     }
 
     fn tolerance(&self, name: &str) -> PyResult<Tolerance> {
@@ -273,26 +293,12 @@ impl Simulator {
 
     /// The partition of a task: "train", "val" or "test".
     fn task_split(&self, task: usize) -> PyResult<String> {
-        let ds = self.dataset()?;
-        let row = ds.tasks.get(task).ok_or_else(|| {
-            PyIndexError::new_err(format!(
-                "task {task} is not in the dataset (it has tasks 0..={})",
-                ds.tasks.len().saturating_sub(1)
-            ))
-        })?;
-        Ok(row.split.as_str().to_string())
+        Ok(self.task_row(task)?.split.as_str().to_string())
     }
 
     /// The 8 wall parameters of a task.
     fn task_params(&self, task: usize) -> PyResult<Vec<f64>> {
-        let ds = self.dataset()?;
-        let row = ds.tasks.get(task).ok_or_else(|| {
-            PyIndexError::new_err(format!(
-                "task {task} is not in the dataset (it has tasks 0..={})",
-                ds.tasks.len().saturating_sub(1)
-            ))
-        })?;
-        Ok(row.params.to_vec())
+        Ok(self.task_row(task)?.params.to_vec())
     }
 
     /// The recorded episodes as (episode_index, task_index, brick_index, length).
@@ -307,15 +313,8 @@ impl Simulator {
     /// None when the dataset has no such episode.
     fn recorded<'py>(&self, py: Python<'py>, task: usize, brick: usize) -> PyResult<Option<Bound<'py, PyDict>>> {
         let ds = self.dataset()?;
-        if task >= ds.tasks.len() {
-            return Err(PyIndexError::new_err(format!(
-                "task {task} is not in the dataset (it has tasks 0..={})",
-                ds.tasks.len().saturating_sub(1)
-            )));
-        }
-        if brick >= BRICKS {
-            return Err(PyIndexError::new_err(format!("brick {brick} is not on the wall (bricks 0..={})", BRICKS - 1)));
-        }
+        self.task_row(task)?;
+        check_brick(brick)?;
         let Some(row) = ds.episodes.iter().find(|e| e.task_index == task as u64 && e.brick_index as usize == brick)
         else {
             return Ok(None);
@@ -367,9 +366,7 @@ impl Simulator {
         let p: [f64; 8] = finite_vector("wall parameters", &params)?;
         let design_params =
             WallParams::try_from_array(p).map_err(|e| value_error(format!("wall parameters {params:?}: {e}")))?;
-        if brick >= BRICKS {
-            return Err(PyIndexError::new_err(format!("brick {brick} is not on the wall (bricks 0..={})", BRICKS - 1)));
-        }
+        check_brick(brick)?;
         let start: Joints = finite_vector("start", &start)?;
         let tolerance = self.tolerance(tolerance)?;
         let design: Vec<BrickPose> = design_params.bricks().to_vec();
