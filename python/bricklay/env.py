@@ -28,6 +28,11 @@ the setting's tolerance of its design pose), ``misplaced``, ``collision`` (an
 edge of the motion touched the scene), ``physics-failed`` — each ends the
 episode (``terminated``) — or, at the step limit (``truncated``),
 ``not-grasped`` / ``no-release``.
+
+``info`` keeps one type per key, so that vector environments can batch it: a
+value that does not exist (no closest approach yet, no error, settled pose or
+contact for a brick not released, no frame for an unfinished attempt) is left
+out rather than None.
 """
 
 from __future__ import annotations
@@ -68,6 +73,13 @@ LEROBOT_KEYS = {
     "observation.wall_params": ("wall_params",),
     "observation.gripper": ("gripper",),
 }
+
+
+def _present(values: dict[str, Any]) -> dict[str, Any]:
+    """``values`` without the entries that are None: an info key has one type
+    (so a vector environment can batch the infos of its sub-environments) and
+    is left out where it has no value."""
+    return {k: v for k, v in values.items() if v is not None}
 
 
 class BricklayEnv(gym.Env):
@@ -138,6 +150,7 @@ class BricklayEnv(gym.Env):
         self.obs_type = obs_type
         self.render_mode = render_mode
         self._fixed_params = None if wall_params is None else [float(x) for x in wall_params]
+        self._recorded_episodes: dict[tuple[int, int], dict | None] = {}
         self._limit = max_episode_steps
         self._episodes = [self._check_choice(int(t), int(b)) for t, b in (episodes or [])]
         self._next_episode = 0
@@ -182,7 +195,11 @@ class BricklayEnv(gym.Env):
     def _recorded(self, task: int, brick: int) -> dict | None:
         if self._fixed_params is not None or self.dataset is None:
             return None
-        return self.sim.recorded(task, brick)
+        # Read once per episode (it decodes the episode's frames): resets come often.
+        key = (task, brick)
+        if key not in self._recorded_episodes:
+            self._recorded_episodes[key] = self.sim.recorded(task, brick)
+        return self._recorded_episodes[key]
 
     def _episode_limit_bound(self) -> int:
         if self._limit is not None:
@@ -240,6 +257,12 @@ class BricklayEnv(gym.Env):
 
     # -------------------------------------------------------------------- step
     def step(self, action):
+        a, clipped = self._checked_action(action)
+        ended, *frame = self.sim.step_observe(a)
+        return self._after_step(ended, frame, clipped)
+
+    def _checked_action(self, action) -> tuple[list[float], bool]:
+        """``action`` as 6 finite floats, and whether it exceeds the speed limits."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
@@ -248,8 +271,11 @@ class BricklayEnv(gym.Env):
         bad = [i for i, x in enumerate(a) if not math.isfinite(x)]
         if bad:
             raise ValueError(f"action[{bad[0]}] = {a[bad[0]]}: every entry must be finite")
-        clipped = bool(np.any(np.abs(a) > self._max_increment))
-        ended, *frame = self.sim.step_observe(a.tolist())
+        return a.tolist(), bool(np.any(np.abs(a) > self._max_increment))
+
+    def _after_step(self, ended, frame, clipped: bool):
+        """The step's result once the simulator has stepped: ``ended`` as
+        ``Simulator.step`` returns it, ``frame`` the observation after it."""
         self._steps += 1
         self._brick_steps += 1
         limit_hit = ended is None and self._brick_steps >= self._brick_limit
@@ -305,20 +331,19 @@ class BricklayEnv(gym.Env):
             "brick": self.brick,
             "tolerance": self.tolerance,
             "steps": self._steps,
-            "closest_mm": closest,
-            "closest_to_pick_mm": closest_to_pick,
             "is_success": bool(ended is not None and ended["success"]),
         }
+        info |= _present({"closest_mm": closest, "closest_to_pick_mm": closest_to_pick})
         if ended is not None:
             info["ending"] = ended["ending"]
-            info["errors"] = {
-                "position_mm": ended["error_mm"],
-                "yaw_deg": ended["error_yaw_deg"],
-                "height_mm": ended["height_mm"],
-            }
-            info["frame"] = ended["frame"]
-            info["contact"] = ended["contact"]
-            info["settled_pose"] = ended["settled_pose"]
+            errors = _present(
+                {"position_mm": ended["error_mm"], "yaw_deg": ended["error_yaw_deg"], "height_mm": ended["height_mm"]}
+            )
+            if errors:
+                info["errors"] = errors
+            info |= _present(
+                {"frame": ended["frame"], "contact": ended["contact"], "settled_pose": ended["settled_pose"]}
+            )
         if self.whole_wall:
             bricks, stands = self.sim.wall_state()
             info["wall"] = {
