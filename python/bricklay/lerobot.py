@@ -2,8 +2,9 @@
 LeRobot policy on a dataset's walls with LeRobot's own evaluation code.
 
 ``make_env(n_envs, use_async_envs)`` returns LeRobot's ``{suite: {task_id:
-VectorEnv}}`` shape: one suite ``"bricklay"`` with one vector env whose
-sub-environments are :class:`bricklay.BricklayEnv` in ``obs_type="lerobot"``,
+VectorEnv}}`` shape: one suite ``"bricklay"`` with one vector env
+(:class:`bricklay.BricklayVectorEnv`, or Gymnasium's ``AsyncVectorEnv`` with
+``use_async_envs``) whose sub-environments are :class:`bricklay.BricklayEnv` in ``obs_type="lerobot"``,
 cycling over the recorded episodes of one split (``reset(seed=s)`` takes
 episode ``s mod n``; LeRobot's ``eval_policy`` seeds rollout ``i`` with
 ``start_seed + i``), each starting where the recorded episode starts and
@@ -34,7 +35,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from . import BricklayEnv, Simulator
+from . import BricklayEnv, BricklayVectorEnv, Simulator
 
 SUITE = "bricklay"
 
@@ -95,7 +96,8 @@ def make_env(
             [one] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP, context="forkserver"
         )
     else:
-        vec = gym.vector.SyncVectorEnv([one] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP)
+        # One call steps every sub-environment (in parallel): SyncVectorEnv's results, faster.
+        vec = BricklayVectorEnv(env_fns=[one] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP)
     return {SUITE: {0: vec}}
 
 

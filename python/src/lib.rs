@@ -10,7 +10,9 @@
 //! * Errors are Python exceptions naming the value and what is allowed
 //!   (`ValueError`, `IndexError`); a Rust panic is caught at the boundary and
 //!   becomes a `RuntimeError` (the attempt in progress is dropped).
-//! * `step` releases the GIL, so environments in threads step in parallel.
+//! * `step` releases the GIL, so environments in threads step in parallel;
+//!   [`step_many`] steps several simulators at once, in parallel (what
+//!   `bricklay.BricklayVectorEnv` calls).
 //! * Images and vectors come back as `bytes` (uint8 pixels, little-endian
 //!   float32 vectors) for `numpy.frombuffer`: no copy through Python lists.
 
@@ -18,7 +20,8 @@
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
-use std::sync::{Mutex, MutexGuard};
+use std::sync::mpsc::{channel, Sender};
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use bricklay_schema::camera::DepthQuantisation;
 use bricklay_schema::kinematics::{tcp_pose, to_xyz_quat, Joints};
@@ -78,11 +81,25 @@ struct State {
 /// A simulated world in which one attempt at a time is stepped.
 #[pyclass(module = "bricklay._bricklay", frozen)]
 struct Simulator {
-    world: ClosedLoopWorld,
+    /// The world and its attempt, shared with `step_many`'s worker threads.
+    stepper: Arc<Stepper>,
     fps: u32,
     home: Joints,
     dataset: Option<Dataset>,
+}
+
+/// What a step needs: the world and the attempt in progress.
+struct Stepper {
+    world: ClosedLoopWorld,
     state: Mutex<State>,
+}
+
+impl std::ops::Deref for Simulator {
+    type Target = Stepper;
+
+    fn deref(&self) -> &Stepper {
+        &self.stepper
+    }
 }
 
 fn value_error(e: impl std::fmt::Display) -> PyErr {
@@ -152,7 +169,7 @@ fn tolerance_tuple(t: &Tolerance) -> (String, f64, f64) {
 impl Simulator {
     fn with_world(world: ClosedLoopWorld, fps: u32, home: Joints, dataset: Option<Dataset>) -> Self {
         let state = State { renderer: world.renderer(), rgb: Vec::new(), depth: Vec::new(), current: None, wall: None };
-        Self { world, fps, home, dataset, state: Mutex::new(state) }
+        Self { stepper: Arc::new(Stepper { world, state: Mutex::new(state) }), fps, home, dataset }
     }
 
     fn dataset(&self) -> PyResult<&Dataset> {
@@ -430,7 +447,11 @@ impl Simulator {
     /// (7), target_pose (7), wall_params (8), gripper (1).
     fn observe<'py>(&self, py: Python<'py>) -> PyResult<Observation<'py>> {
         let (w, state) = (&self.world, &self.state);
-        let frame = py.detach(|| guarded(state, "observe", |state| observation(w, state)))?;
+        let frame = py.detach(|| {
+            let mut frame = Frame::for_world(w);
+            guarded(state, "observe", |state| observe_into(w, state, frame.out()))?;
+            PyResult::Ok(frame)
+        })?;
         Ok(frame.into_py(py))
     }
 
@@ -505,7 +526,31 @@ impl Simulator {
     }
 }
 
+impl Stepper {
+    /// One step by the checked increment `a` and, given `out`, the
+    /// observation after it written there; under the state's lock, a panic
+    /// caught. Needs no GIL.
+    fn step_into(&self, a: &Joints, out: Option<FrameOut<'_>>) -> PyResult<Option<SettingResult>> {
+        guarded(&self.state, "step", |state| {
+            let ended = step_attempt(&self.world, state, a)?;
+            if let Some(out) = out {
+                observe_into(&self.world, state, out)?;
+            }
+            Ok(ended)
+        })
+    }
+}
+
 impl Simulator {
+    /// `action` checked (6 finite entries) and clipped to ±`max_increment`:
+    /// the increment to take and whether it was clipped.
+    fn checked_action(&self, action: &[f64]) -> PyResult<(Joints, bool)> {
+        let a: Joints = finite_vector("action", action)?;
+        let limits = self.max_increment();
+        let clipped = a.iter().zip(&limits).any(|(x, l)| x.abs() > *l);
+        Ok((std::array::from_fn(|j| a[j].clamp(-limits[j], limits[j])), clipped))
+    }
+
     /// One step (module docs of `step`), and the observation after it when
     /// `observe`; the GIL is released throughout.
     fn advance(
@@ -514,18 +559,11 @@ impl Simulator {
         action: Vec<f64>,
         observe: bool,
     ) -> PyResult<(Option<SettingResult>, bool, Option<Frame>)> {
-        let a: Joints = finite_vector("action", &action)?;
-        let limits = self.max_increment();
-        let clipped = a.iter().zip(&limits).any(|(x, l)| x.abs() > *l);
-        let a: Joints = std::array::from_fn(|j| a[j].clamp(-limits[j], limits[j]));
-        let w = &self.world;
-        let state = &self.state;
+        let (a, clipped) = self.checked_action(&action)?;
         py.detach(|| {
-            guarded(state, "step", |state| {
-                let ended = step_attempt(w, state, &a)?;
-                let frame = if observe { Some(observation(w, state)?) } else { None };
-                Ok((ended, clipped, frame))
-            })
+            let mut frame = observe.then(|| Frame::for_world(&self.world));
+            let ended = self.step_into(&a, frame.as_mut().map(Frame::out))?;
+            Ok((ended, clipped, frame))
         })
     }
 
@@ -554,29 +592,55 @@ struct Frame(Vec<u8>, Vec<u8>, Vec<f32>);
 /// `Simulator.observe`'s return: rgb, depth and vectors as bytes.
 type Observation<'py> = (Bound<'py, PyByteArray>, Bound<'py, PyByteArray>, Bound<'py, PyByteArray>);
 
+/// Observation values of one frame: rgb and depth codes `height × width × 3`
+/// bytes each, then [`VECTOR_VALUES`] float32.
+const VECTOR_VALUES: usize = 29;
+
 impl Frame {
+    /// A zeroed frame of `w`'s image size.
+    fn for_world(w: &ClosedLoopWorld) -> Self {
+        let pixels = w.width * w.height * 3;
+        Frame(vec![0; pixels], vec![0; pixels], vec![0.0; VECTOR_VALUES])
+    }
+
+    fn out(&mut self) -> FrameOut<'_> {
+        FrameOut { rgb: &mut self.0, depth: &mut self.1, vectors: &mut self.2 }
+    }
+
     fn into_py(self, py: Python<'_>) -> Observation<'_> {
         (PyByteArray::new(py, &self.0), PyByteArray::new(py, &self.1), f32_bytes(py, &self.2))
     }
 }
 
-/// What the camera and sensors see of the attempt in progress.
-fn observation(w: &ClosedLoopWorld, state: &mut State) -> PyResult<Frame> {
+/// Where one observation is written: slices of a [`Frame`], or one
+/// environment's rows of a batch (`step_many`).
+struct FrameOut<'a> {
+    rgb: &'a mut [u8],
+    depth: &'a mut [u8],
+    vectors: &'a mut [f32],
+}
+
+/// What the camera and sensors see of the attempt in progress, written into `out`.
+fn observe_into(w: &ClosedLoopWorld, state: &mut State, out: FrameOut<'_>) -> PyResult<()> {
     let State { renderer, rgb, depth, current, .. } = state;
     let c = current.as_mut().ok_or_else(|| PyRuntimeError::new_err("no attempt in progress: call begin first"))?;
     w.observe(renderer, c.attempt.boxes(w), rgb, depth);
-    let q = *c.attempt.joints();
-    let mut v: Vec<f32> = q.iter().map(|&x| x as f32).collect();
-    match c.start_ee_pose.filter(|_| c.steps == 0) {
-        Some(recorded) => v.extend(recorded),
-        None => v.extend(pose_f32(&tcp_pose(&w.robot, &q))),
-    }
-    v.extend(c.target);
-    v.extend(c.params);
-    v.push(if c.attempt.gripper_closed() { 1.0 } else { 0.0 });
+    out.rgb.copy_from_slice(rgb);
     // Depth as the dataset's video decodes it: the code in all three channels.
-    let depth3: Vec<u8> = depth.iter().flat_map(|&c| [c, c, c]).collect();
-    Ok(Frame(rgb.clone(), depth3, v))
+    for (px, &code) in out.depth.chunks_exact_mut(3).zip(depth.iter()) {
+        px.fill(code);
+    }
+    let q = *c.attempt.joints();
+    let ee_pose = match c.start_ee_pose.filter(|_| c.steps == 0) {
+        Some(recorded) => recorded,
+        None => pose_f32(&tcp_pose(&w.robot, &q)),
+    };
+    let gripper = if c.attempt.gripper_closed() { 1.0 } else { 0.0 };
+    let values = q.iter().map(|&x| x as f32).chain(ee_pose).chain(c.target).chain(c.params).chain([gripper]);
+    for (slot, v) in out.vectors.iter_mut().zip(values) {
+        *slot = v;
+    }
+    Ok(())
 }
 
 /// One step of the attempt in progress by the (clipped) increment `a`; how it
@@ -617,10 +681,194 @@ fn step_attempt(w: &ClosedLoopWorld, state: &mut State, a: &Joints) -> PyResult<
     Ok(Some(result))
 }
 
+/// One simulator's step for a worker thread, and where to send its result.
+struct Job {
+    stepper: Arc<Stepper>,
+    action: Joints,
+    reply: Sender<PyResult<(Option<SettingResult>, Frame)>>,
+}
+
+/// Long-lived threads stepping all but the first simulator of a `step_many`
+/// call, one fewer than the cores (the calling thread steps one too). A step
+/// takes a fraction of a millisecond: starting threads per call, or a work-
+/// stealing pool whose idle workers sleep, costs a good part of that.
+struct Workers(Vec<Sender<Job>>);
+
+impl Workers {
+    /// Hands `job` to worker `k` (modulo their number).
+    fn send(&self, k: usize, job: Job) {
+        if let Err(std::sync::mpsc::SendError(job)) = self.0[k % self.0.len()].send(job) {
+            let _ = job.reply.send(Err(PyRuntimeError::new_err("bricklay: a stepping thread stopped")));
+        }
+    }
+}
+
+/// How long a waiting thread spins before it sleeps: a vector environment's
+/// steps come a fraction of a millisecond apart, and waking a sleeping
+/// thread costs tens of microseconds (more in virtual machines).
+const SPIN: std::time::Duration = std::time::Duration::from_micros(300);
+
+/// The next message: polled with `poll` for up to [`SPIN`], then waited for
+/// with `wait`; None once the other end is gone.
+fn spin_then_wait<T>(
+    poll: impl Fn() -> Result<T, std::sync::mpsc::TryRecvError>,
+    wait: impl FnOnce() -> Option<T>,
+) -> Option<T> {
+    let start = std::time::Instant::now();
+    while start.elapsed() < SPIN {
+        match poll() {
+            Ok(message) => return Some(message),
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => return None,
+            Err(std::sync::mpsc::TryRecvError::Empty) => std::hint::spin_loop(),
+        }
+    }
+    wait()
+}
+
+/// The worker threads of this process, started on first use — again in a
+/// forked child, which has none of its parent's threads.
+fn workers() -> Arc<Workers> {
+    static WORKERS: Mutex<Option<(u32, Arc<Workers>)>> = Mutex::new(None);
+    let mut started = WORKERS.lock().unwrap_or_else(|p| p.into_inner());
+    let pid = std::process::id();
+    match &*started {
+        Some((owner, workers)) if *owner == pid => Arc::clone(workers),
+        _ => {
+            let workers = Arc::new(start_workers());
+            *started = Some((pid, Arc::clone(&workers)));
+            workers
+        }
+    }
+}
+
+fn start_workers() -> Workers {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    Workers(
+        (0..cores.saturating_sub(1).max(1))
+            .map(|i| {
+                let (send, jobs) = channel::<Job>();
+                let spawned = std::thread::Builder::new().name(format!("bricklay-step-{i}")).spawn(move || {
+                    while let Some(job) = spin_then_wait(|| jobs.try_recv(), || jobs.recv().ok()) {
+                        let mut frame = Frame::for_world(&job.stepper.world);
+                        let ended = job.stepper.step_into(&job.action, Some(frame.out()));
+                        let _ = job.reply.send(ended.map(|e| (e, frame)));
+                    }
+                });
+                // Without the thread, jobs sent to it are answered with an error.
+                drop(spawned);
+                send
+            })
+            .collect(),
+    )
+}
+
+/// `step_many`'s return: per simulator its ending (as `Simulator.step`) or
+/// None, and whether its action was clipped; then rgb, depth and vectors of
+/// all of them, one after the other.
+type BatchStep<'py> = (
+    Vec<Option<Bound<'py, PyDict>>>,
+    Vec<bool>,
+    Bound<'py, PyByteArray>,
+    Bound<'py, PyByteArray>,
+    Bound<'py, PyByteArray>,
+);
+
+/// Steps several simulators at once, each by its own action, in parallel
+/// (the first on the calling thread, the others on long-lived worker
+/// threads, the GIL released), and observes each after its
+/// step: what a vector environment does with one call. `sims` must be
+/// distinct and of one image size; `actions[i]` is `sims[i]`'s increment
+/// (checked and clipped as in `Simulator.step`; an error names the
+/// sub-environment). Returns `(endings, clipped, rgb, depth, vectors)`:
+/// `endings[i]` as `Simulator.step` returns, `clipped[i]` whether
+/// `actions[i]` exceeded the speed limits, and the
+/// observations of every simulator in order, each as `Simulator.observe`'s
+/// (rgb `n × height × width × 3` bytes, depth the same, vectors `n × 29`
+/// float32). Each simulator's result is what `step_observe` would give: it
+/// does not depend on the others or on the thread count.
+#[pyfunction]
+fn step_many<'py>(py: Python<'py>, sims: Vec<Py<Simulator>>, actions: Vec<Vec<f64>>) -> PyResult<BatchStep<'py>> {
+    if sims.len() != actions.len() {
+        return Err(PyValueError::new_err(format!(
+            "{} simulators and {} actions: give one action per simulator",
+            sims.len(),
+            actions.len()
+        )));
+    }
+    let sims: Vec<&Simulator> = sims.iter().map(Py::get).collect();
+    for (i, s) in sims.iter().enumerate() {
+        if sims[..i].iter().any(|t| std::ptr::eq(*s, *t)) {
+            return Err(PyValueError::new_err(format!("simulator {i} is given twice: each steps once per call")));
+        }
+    }
+    let (width, height) = sims.first().map_or((0, 0), |s| (s.world.width, s.world.height));
+    if let Some(i) = sims.iter().position(|s| (s.world.width, s.world.height) != (width, height)) {
+        return Err(PyValueError::new_err(format!(
+            "simulator {i} renders {} × {} pixels, simulator 0 {width} × {height}: a batch has one image size",
+            sims[i].world.width, sims[i].world.height
+        )));
+    }
+    let checked = sims
+        .iter()
+        .zip(&actions)
+        .enumerate()
+        .map(|(i, (s, a))| {
+            s.checked_action(a).map_err(|e| PyValueError::new_err(format!("sub-environment {i}: {}", e.value(py))))
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    let pixels = width * height * 3;
+    let n = sims.len();
+    let (mut rgb, mut depth, mut vectors) =
+        (vec![0u8; n * pixels], vec![0u8; n * pixels], vec![0f32; n * VECTOR_VALUES]);
+    let endings: Vec<PyResult<Option<SettingResult>>> = py.detach(|| {
+        // The others go to the workers, then this thread steps the first.
+        let workers = if n > 1 { Some(workers()) } else { None };
+        let replies: Vec<_> = sims
+            .iter()
+            .zip(&checked)
+            .skip(1)
+            .enumerate()
+            .map(|(k, (s, (a, _)))| {
+                let (reply, answer) = channel();
+                if let Some(workers) = &workers {
+                    workers.send(k, Job { stepper: Arc::clone(&s.stepper), action: *a, reply });
+                }
+                answer
+            })
+            .collect();
+        let mut results = Vec::with_capacity(n);
+        let mut rows =
+            rgb.chunks_mut(pixels.max(1)).zip(depth.chunks_mut(pixels.max(1))).zip(vectors.chunks_mut(VECTOR_VALUES));
+        if let (Some(s), Some(((rgb, depth), vectors))) = (sims.first(), rows.next()) {
+            results.push(s.step_into(&checked[0].0, Some(FrameOut { rgb, depth, vectors })));
+        }
+        for (answer, ((rgb, depth), vectors)) in replies.into_iter().zip(rows) {
+            results.push(match spin_then_wait(|| answer.try_recv(), || answer.recv().ok()) {
+                Some(Ok((ended, frame))) => {
+                    rgb.copy_from_slice(&frame.0);
+                    depth.copy_from_slice(&frame.1);
+                    vectors.copy_from_slice(&frame.2);
+                    Ok(ended)
+                }
+                Some(Err(e)) => Err(e),
+                None => Err(PyRuntimeError::new_err("bricklay: a stepping thread stopped")),
+            });
+        }
+        results
+    });
+    let mut out = Vec::with_capacity(n);
+    for ((s, (_, clipped)), ended) in sims.iter().zip(&checked).zip(endings) {
+        out.push(ended?.map(|r| s.ending_dict(py, &r, *clipped)).transpose()?);
+    }
+    let clipped = checked.iter().map(|(_, c)| *c).collect();
+    Ok((out, clipped, PyByteArray::new(py, &rgb), PyByteArray::new(py, &depth), f32_bytes(py, &vectors)))
+}
+
 /// The extension module.
 #[pymodule]
 fn _bricklay(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Simulator>()?;
+    m.add_function(wrap_pyfunction!(step_many, m)?)?;
     m.add("BRICKS", BRICKS)?;
     m.add("SUPPORTED_SCHEMA_VERSIONS", bricklay_schema::meta::SUPPORTED_SCHEMA_VERSIONS.to_vec())?;
     Ok(())
