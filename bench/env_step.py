@@ -13,8 +13,10 @@ Both sides take the same seeded random joint increments (uniform within ±0.3 of
 each joint's per-step speed limit) from the home configuration, and go back to
 it when an episode ends (ours: collision, release or the step limit; the peer
 has no episodes and just steps). ``--vector K`` (ours) also times K
-environments each stepped by its own thread (``step`` releases the GIL), and
-Gymnasium's SyncVectorEnv and AsyncVectorEnv of K. Prints one JSON object.
+environments each stepped by its own thread (``step`` releases the GIL),
+Gymnasium's SyncVectorEnv and AsyncVectorEnv of K, and bricklay's
+BricklayVectorEnv of K (one call steps all K on a thread pool) and of 1.
+Prints one JSON object.
 """
 
 import argparse
@@ -82,7 +84,7 @@ def time_vector(dataset, steps, k, cls, **kwargs):
     from bricklay import BricklayEnv
 
     make = lambda: BricklayEnv(dataset, task=0, brick=3, max_episode_steps=100)  # noqa: E731
-    vec = cls([make] * k, **kwargs)
+    vec = cls(env_fns=[make] * k, **kwargs)
     vec.reset(seed=list(range(k)))
     acts = actions(steps)
     t0 = time.perf_counter()
@@ -145,6 +147,11 @@ def main():
             sync = gym.vector.SyncVectorEnv
             out["sync"] = time_vector(a.dataset, a.steps, a.vector, sync, autoreset_mode=AutoresetMode.SAME_STEP)
             out["async"] = time_vector(a.dataset, a.steps, a.vector, gym.vector.AsyncVectorEnv)
+            from bricklay import BricklayVectorEnv
+
+            batched = BricklayVectorEnv
+            out["batched"] = time_vector(a.dataset, a.steps, a.vector, batched, autoreset_mode=AutoresetMode.SAME_STEP)
+            out["batched1"] = time_vector(a.dataset, a.steps, 1, batched, autoreset_mode=AutoresetMode.SAME_STEP)
     print(json.dumps(out))
 
 
