@@ -465,15 +465,15 @@ fn lock_cache(path: &Path) -> Result<Option<File>> {
         .truncate(false)
         .open(&lock)
         .with_context(|| format!("opening {}", lock.display()))?;
-    // Called through the trait: `File` has inherent methods of the same names from Rust 1.89 on.
-    match fs4::FileExt::try_lock(&file) {
+    // std's advisory lock (flock / LockFileEx), as the generator's output-folder lock.
+    match file.try_lock() {
         Ok(()) => Ok(Some(file)),
-        Err(fs4::TryLockError::WouldBlock) => {
+        Err(std::fs::TryLockError::WouldBlock) => {
             eprintln!("waiting for another process to finish the frame cache {} ...", path.display());
-            fs4::FileExt::lock(&file).with_context(|| format!("locking {}", lock.display()))?;
+            file.lock().with_context(|| format!("locking {}", lock.display()))?;
             Ok(Some(file))
         }
-        Err(fs4::TryLockError::Error(e)) => {
+        Err(std::fs::TryLockError::Error(e)) => {
             eprintln!("warning: cannot lock {} ({e}); not waiting for other processes", lock.display());
             Ok(None)
         }
