@@ -5,7 +5,7 @@
 # alternating R times (default 3); medians and ours/peer. Then ours with 2
 # environments on 2 cores against 1: each stepped by its own thread (step
 # releases the GIL), in Gymnasium's SyncVectorEnv and AsyncVectorEnv, and in
-# bricklay's BricklayVectorEnv (one call steps both on a thread pool).
+# bricklay's BricklayVectorEnv (one call steps both in parallel).
 #
 #   bench/env_compare.sh [--steps N] [--repeats R]
 #

@@ -15,7 +15,7 @@ it when an episode ends (ours: collision, release or the step limit; the peer
 has no episodes and just steps). ``--vector K`` (ours) also times K
 environments each stepped by its own thread (``step`` releases the GIL),
 Gymnasium's SyncVectorEnv and AsyncVectorEnv of K, and bricklay's
-BricklayVectorEnv of K (one call steps all K on a thread pool) and of 1.
+BricklayVectorEnv of K (one call steps all K in parallel) and of 1.
 Prints one JSON object.
 """
 

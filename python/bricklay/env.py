@@ -75,6 +75,15 @@ LEROBOT_KEYS = {
 }
 
 
+def vector_features(v: np.ndarray):
+    """``(name, values)`` of each vector feature in ``v``, whose last axis holds
+    the 29 float32 values of ``Simulator.observe`` (views, not copies)."""
+    at = 0
+    for name, n in VECTOR_FEATURES:
+        yield name, v[..., at : at + n]
+        at += n
+
+
 def _present(values: dict[str, Any]) -> dict[str, Any]:
     """``values`` without the entries that are None: an info key has one type
     (so a vector environment can batch the infos of its sub-environments) and
@@ -309,10 +318,7 @@ class BricklayEnv(gym.Env):
         self._rgb = np.frombuffer(rgb, np.uint8).reshape(h, w, 3)
         v = np.frombuffer(vectors, "<f4")
         values: dict[str, np.ndarray] = {RGB: self._rgb, DEPTH: np.frombuffer(depth, np.uint8).reshape(h, w, 3)}
-        at = 0
-        for name, n in VECTOR_FEATURES:
-            values[name] = v[at : at + n]
-            at += n
+        values.update(vector_features(v))
         if self.obs_type == "dataset":
             return values
         out: dict[str, Any] = {"pixels": {}}

@@ -34,7 +34,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
 from ._bricklay import step_many
-from .env import DEPTH, LEROBOT_KEYS, RGB, VECTOR_FEATURES, BricklayEnv
+from .env import DEPTH, LEROBOT_KEYS, RGB, VECTOR_FEATURES, BricklayEnv, vector_features
 
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 #: Bytes of one observation's vector values (float32) in ``step_many``'s batch.
@@ -224,15 +224,11 @@ class BricklayVectorEnv(VectorEnv):
         for env, frame in zip(self.envs, values[RGB]):
             env._rgb = frame  # what render() shows
         v = np.frombuffer(vectors, "<f4").reshape(n, -1)
-        at = 0
-        for name, size in VECTOR_FEATURES:
-            values[name] = np.ascontiguousarray(v[:, at : at + size])
-            at += size
+        values.update((name, np.ascontiguousarray(x)) for name, x in vector_features(v))
         return {
             key: values[inner] if isinstance(inner, str) else {k: values[name] for k, name in inner}
             for key, inner in self._layout
         }
-
 
     # ---------------------------------------------------------- as SyncVectorEnv
     def render(self):
