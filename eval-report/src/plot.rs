@@ -131,7 +131,7 @@ pub fn success_figure(report: &EvalReport) -> Figure {
 /// The error histograms of a report: the closest approach's position and yaw
 /// error per policy, the tolerances marked.
 pub fn errors_figure(report: &EvalReport) -> Figure {
-    let errors = |f: fn(&bricklay_sim::closed_loop::PoseError) -> f64| -> Vec<Vec<f64>> {
+    let errors = |f: fn(&bricklay_schema::outcome::PoseError) -> f64| -> Vec<Vec<f64>> {
         report
             .policies
             .iter()

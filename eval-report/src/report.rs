@@ -12,7 +12,7 @@ use bricklay_schema::meta::Tolerance;
 use bricklay_schema::Split;
 use serde::{Deserialize, Serialize};
 
-use bricklay_sim::closed_loop::{Ending, PoseError, SettingResult};
+use bricklay_schema::outcome::{Ending, GraspRule, PoseError, SettingResult};
 
 use crate::interval::Interval;
 
@@ -250,9 +250,9 @@ pub struct EvalReport {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grasp_tolerance: Option<Tolerance>,
     /// Closed loop and wall: the grasp rule the rollouts ran under
-    /// ([`bricklay_sim::grasp`]), the same in every setting.
+    /// (the simulator's `grasp` module), the same in every setting.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub grasp_rule: Option<bricklay_sim::grasp::GraspRule>,
+    pub grasp_rule: Option<GraspRule>,
     /// How the intervals were computed.
     #[serde(default)]
     pub interval_method: String,

@@ -26,12 +26,13 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use bricklay_schema::camera::DepthQuantisation;
 use bricklay_schema::kinematics::{tcp_pose, to_xyz_quat, Joints};
 use bricklay_schema::meta::{default_tolerances, Tolerance};
+use bricklay_schema::outcome::{Ending, SettingResult};
 use bricklay_schema::paths;
 use bricklay_schema::reader::Dataset;
 use bricklay_schema::robot::RobotDescription;
 use bricklay_schema::tables::TaskRow;
 use bricklay_sim::assembly::WallAssembly;
-use bricklay_sim::closed_loop::{settle_on_design, Attempt, ClosedLoopWorld, Ending, Motion, SettingResult};
+use bricklay_sim::closed_loop::{score, settle_on_design, Attempt, ClosedLoopWorld, Motion};
 use bricklay_sim::collision::CollisionWorld;
 use bricklay_sim::links::gripper;
 use bricklay_sim::physics::SettleConfig;
@@ -732,12 +733,8 @@ fn step_attempt(w: &ClosedLoopWorld, state: &mut State, a: &Joints) -> PyResult<
         c.settled = Some(*pose);
     }
     let design = c.design[c.brick].isometry();
-    let result = SettingResult::of_motion(
-        c.attempt.tolerance(),
-        &motion,
-        settled.as_ref().map(|r| r.as_ref().map_err(Clone::clone)),
-        &design,
-    );
+    let result =
+        score(c.attempt.tolerance(), &motion, settled.as_ref().map(|r| r.as_ref().map_err(Clone::clone)), &design);
     c.ending = Some(result.clone());
     Ok(Some(result))
 }

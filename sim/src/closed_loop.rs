@@ -18,7 +18,7 @@
 //! ([`Motion::Released`], with where the brick was in the fingers). What becomes of the
 //! released brick is the caller's: settled on the design's bricks
 //! ([`settle_on_design`]) or in a wall being built
-//! ([`crate::assembly::WallAssembly`]); [`SettingResult::of_motion`] scores it.
+//! ([`crate::assembly::WallAssembly`]); [`score`] scores it.
 //!
 //! What the camera sees ([`ClosedLoopWorld::observe`]) is rendered from the
 //! attempt's own state and quantised exactly as the dataset's GIFs are, so a
@@ -31,13 +31,14 @@
 use bricklay_schema::camera::DepthQuantisation;
 use bricklay_schema::kinematics::{tcp_pose, Joints};
 use bricklay_schema::meta::{BricklayMeta, GripperDescription, Tolerance};
+use bricklay_schema::outcome::{Ending, GraspRule, PoseError, SettingResult};
 use bricklay_schema::robot::RobotDescription;
 use bricklay_schema::video::quantise_rgb;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use crate::collision::{CheckPhase, CollisionWorld};
-use crate::grasp::{GraspOffset, GraspOutcome, GraspRule, GraspRuleError};
+use crate::grasp::{self, GraspOffset, GraspOutcome, GraspRuleError};
 use crate::physics::{settle, SettleConfig, SettleOutcome};
 use crate::render::{Camera, Renderer};
 use crate::scene::SceneLayout;
@@ -70,41 +71,6 @@ impl RecordedWorld {
         let settle = serde_json::from_value(section("settle")?)
             .map_err(|e| format!("`config.settle` is not a settle config: {e}"))?;
         Ok(Self { scene, settle })
-    }
-}
-
-/// Position and yaw error of a pose against a target (module docs).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct PoseError {
-    /// Distance between the two origins (mm).
-    pub position_mm: f64,
-    /// Angle between the horizontal directions of the x axes, modulo a half turn (deg, 0–90).
-    pub yaw_deg: f64,
-    /// How far above the target (negative: below) the pose is, mm: tells a
-    /// policy that stops short in the descent from one that misses sideways.
-    #[serde(default)]
-    pub height_mm: f64,
-}
-
-impl PoseError {
-    /// Error of `pose` against `target` (see the module docs).
-    pub fn between(pose: &Isometry3<f64>, target: &Isometry3<f64>) -> Self {
-        let d = pose.translation.vector - target.translation.vector;
-        let yaw = |iso: &Isometry3<f64>| {
-            let x = iso.rotation * nalgebra::Vector3::x();
-            x.y.atan2(x.x)
-        };
-        let half = std::f64::consts::PI;
-        let mut e = (yaw(pose) - yaw(target)).rem_euclid(half);
-        if e > half / 2.0 {
-            e = half - e;
-        }
-        Self { position_mm: d.norm() * 1000.0, yaw_deg: e.to_degrees(), height_mm: d.z * 1000.0 }
-    }
-
-    /// Whether both errors are within `tol` (inclusive).
-    pub fn within(&self, tol: &Tolerance) -> bool {
-        self.position_mm <= tol.position_mm && self.yaw_deg <= tol.yaw_deg
     }
 }
 
@@ -188,7 +154,7 @@ impl ClosedLoopWorld {
         if tolerances.is_empty() {
             return Err(ClosedLoopError::NoTolerances);
         }
-        let grasp = GraspRule::for_gripper(&gripper, &robot)?;
+        let grasp = grasp::rule_for(&gripper, &robot)?;
         let (width, height) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
         Ok(Self { layout, robot, grasp, tolerances, settle, gripper, camera, depth, width, height })
     }
@@ -379,8 +345,8 @@ impl Attempt {
             if self.trace.closest_to_pick.is_none_or(|c| to_pick.position_mm < c.position_mm) {
                 self.trace.closest_to_pick = Some(to_pick);
             }
-            if world.grasp.closes(&tcp, &pick) {
-                match world.grasp.close(&tcp, &pick) {
+            if grasp::closes(&world.grasp, &tcp, &pick) {
+                match grasp::close(&world.grasp, &tcp, &pick) {
                     GraspOutcome::Held { grip, offset } => {
                         self.grip = grip;
                         self.brick = BrickState::Carried(tcp * grip);
@@ -422,115 +388,50 @@ pub fn settle_on_design(
     settle(placed, &brick_frame_at_tcp(held), &world.settle).map_err(|e| e.to_string())
 }
 
-/// How an attempt ended at one tolerance setting.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Ending {
-    /// Released and placed within tolerance.
-    Placed,
-    /// Released (closed loop), but the brick came to rest outside the tolerance.
-    Misplaced,
-    /// Never within tolerance of the target while holding the brick.
-    NoRelease,
-    /// The gripper never closed on the brick (closed loop).
-    NotGrasped,
-    /// The gripper closed, but the brick was not between its fingers (closed loop).
-    MissedGrasp,
-    /// Hit something (closed loop).
-    Collision,
-    /// The released brick could not be simulated (closed loop).
-    PhysicsFailed,
-    /// Not attempted: a wall build stopped after an earlier brick's fault
-    /// (wall mode with `stop_on_failure`).
-    Skipped,
-}
-
-impl Ending {
-    /// The name used in `eval.json` (kebab-case, e.g. `not-grasped`).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Ending::Placed => "placed",
-            Ending::Misplaced => "misplaced",
-            Ending::NoRelease => "no-release",
-            Ending::NotGrasped => "not-grasped",
-            Ending::MissedGrasp => "missed-grasp",
-            Ending::Collision => "collision",
-            Ending::PhysicsFailed => "physics-failed",
-            Ending::Skipped => "skipped",
+/// The result at `tol` of a motion that ended without a release, or of a
+/// release whose brick settled as `settled` (against `design`, the brick frame
+/// of the design's pose).
+pub fn score(
+    tol: &Tolerance,
+    motion: &Motion,
+    settled: Option<Result<&Isometry3<f64>, String>>,
+    design: &Isometry3<f64>,
+) -> SettingResult {
+    let mut out = SettingResult::unfinished(tol, Ending::NotGrasped);
+    match (motion, settled) {
+        (Motion::NotGrasped, _) => {}
+        (Motion::Missed { frame, why }, _) => {
+            out.ending = Ending::MissedGrasp;
+            out.frame = Some(*frame);
+            out.contact = Some(why.clone());
         }
-    }
-}
-
-/// One attempt at one tolerance setting.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SettingResult {
-    /// The setting's name.
-    pub tolerance: String,
-    /// Whether the brick was placed within the setting's tolerance.
-    pub success: bool,
-    /// How the attempt ended.
-    pub ending: Ending,
-    /// The frame at which the gripper opened (or the collision happened).
-    pub frame: Option<usize>,
-    /// The placement error: the TCP's at the release (open loop) or the settled
-    /// brick's (closed loop).
-    pub error: Option<PoseError>,
-    /// What was hit (closed loop).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub contact: Option<String>,
-}
-
-impl SettingResult {
-    /// An attempt at `tol` that has not placed: `ending`, nothing else known.
-    pub fn unfinished(tol: &Tolerance, ending: Ending) -> Self {
-        Self { tolerance: tol.name.clone(), success: false, ending, frame: None, error: None, contact: None }
-    }
-
-    /// The result at `tol` of a motion that ended without a release, or of a
-    /// release at `frame` whose brick settled as `settled` (against `design`,
-    /// the brick frame of the design's pose).
-    pub fn of_motion(
-        tol: &Tolerance,
-        motion: &Motion,
-        settled: Option<Result<&Isometry3<f64>, String>>,
-        design: &Isometry3<f64>,
-    ) -> Self {
-        let mut out = Self::unfinished(tol, Ending::NotGrasped);
-        match (motion, settled) {
-            (Motion::NotGrasped, _) => {}
-            (Motion::Missed { frame, why }, _) => {
-                out.ending = Ending::MissedGrasp;
-                out.frame = Some(*frame);
-                out.contact = Some(why.clone());
-            }
-            (Motion::NoRelease, _) => out.ending = Ending::NoRelease,
-            (Motion::Collision { frame, contact }, _) => {
-                out.ending = Ending::Collision;
-                out.frame = Some(*frame);
-                out.contact = Some(contact.clone());
-            }
-            (Motion::Released { frame, .. }, settled) => {
-                out.frame = Some(*frame);
-                match settled {
-                    Some(Ok(pose)) => {
-                        let placed = PoseError::between(pose, design);
-                        out.success = placed.within(tol);
-                        out.ending = if out.success { Ending::Placed } else { Ending::Misplaced };
-                        out.error = Some(placed);
-                    }
-                    Some(Err(e)) => {
-                        out.ending = Ending::PhysicsFailed;
-                        out.contact = Some(e);
-                    }
-                    None => {
-                        out.ending = Ending::PhysicsFailed;
-                        out.contact = Some("the released brick was not simulated".into());
-                    }
+        (Motion::NoRelease, _) => out.ending = Ending::NoRelease,
+        (Motion::Collision { frame, contact }, _) => {
+            out.ending = Ending::Collision;
+            out.frame = Some(*frame);
+            out.contact = Some(contact.clone());
+        }
+        (Motion::Released { frame, .. }, settled) => {
+            out.frame = Some(*frame);
+            match settled {
+                Some(Ok(pose)) => {
+                    let placed = PoseError::between(pose, design);
+                    out.success = placed.within(tol);
+                    out.ending = if out.success { Ending::Placed } else { Ending::Misplaced };
+                    out.error = Some(placed);
+                }
+                Some(Err(e)) => {
+                    out.ending = Ending::PhysicsFailed;
+                    out.contact = Some(e);
+                }
+                None => {
+                    out.ending = Ending::PhysicsFailed;
+                    out.contact = Some("the released brick was not simulated".into());
                 }
             }
         }
-        out
     }
+    out
 }
 
 #[cfg(test)]
@@ -652,7 +553,7 @@ mod tests {
         let Motion::Missed { frame, why } = &trace.motion else { panic!("{:?}", trace.motion) };
         assert!(why.contains("not between the open fingers"), "{why}");
         assert!(*frame < trial.frames.len() && settled.is_none());
-        let r = SettingResult::of_motion(&world.tolerances[0], &trace.motion, None, &Isometry3::identity());
+        let r = score(&world.tolerances[0], &trace.motion, None, &Isometry3::identity());
         assert_eq!((r.ending, r.success, r.ending.as_str()), (Ending::MissedGrasp, false, "missed-grasp"));
     }
 

@@ -7,8 +7,8 @@
 //! tolerance ball:
 //!
 //! * **When it closes.** The first step at which, not yet holding a brick, the
-//!   TCP is at most [`GraspRule::close_above_m`] (10 mm) above the pick height
-//!   and horizontally within [`GraspRule::reach_m`] (115 mm, half the brick's
+//!   TCP is at most `close_above_m` (10 mm) above the pick height
+//!   and horizontally within `reach_m` (115 mm, half the brick's
 //!   length: a finger is over the brick) of the pick point. The expert's
 //!   descent arrives at the pick height exactly, so its replay closes at its
 //!   recorded grasp frame; the frame before is 25 mm above (a 10 fps descent),
@@ -19,8 +19,8 @@
 //!   ψ the brick's yaw against the fingers), plus its offset along the closing
 //!   axis must fit in half the open width; the fingers' patch must lie on the
 //!   brick along its length; the fingers must cover at least
-//!   [`GraspRule::min_contact_m`] of its height; and the tool may be tilted
-//!   from the brick's vertical by at most [`GraspRule::max_tilt_deg`].
+//!   `min_contact_m` of its height; and the tool may be tilted
+//!   from the brick's vertical by at most `max_tilt_deg`.
 //!   Otherwise the fingers close on nothing or on the brick's top: a **miss**
 //!   ([`GraspOutcome::Missed`]), which ends the attempt.
 //! * **Where the brick sits.** Two parallel jaws closing on a brick centre it
@@ -45,6 +45,7 @@
 //! tilt) are likewise fixed from the geometry, not fitted to any walls.
 
 use bricklay_schema::meta::GripperDescription;
+use bricklay_schema::outcome::GraspRule;
 use bricklay_schema::robot::RobotDescription;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -54,28 +55,6 @@ use crate::wall::{BRICK_HEIGHT, BRICK_LENGTH};
 /// The fingers' travel either side of the brick when open (m).
 pub const OPEN_CLEARANCE_M: f64 = 0.020;
 
-/// The grasp rule (module docs) with the figures of one gripper.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct GraspRule {
-    /// The inner gap between the open fingers (m).
-    pub open_width_m: f64,
-    /// The gripper closes at most this far above the pick height (m).
-    pub close_above_m: f64,
-    /// ... and at most this far from the pick point horizontally (m).
-    pub reach_m: f64,
-    /// The least height of the brick's sides the fingers must cover (m).
-    pub min_contact_m: f64,
-    /// The largest tilt of the tool from the brick's vertical (deg).
-    pub max_tilt_deg: f64,
-    /// The finger's width along the brick's length (m).
-    pub finger_width_m: f64,
-    /// The fingers' span along the tool z axis, relative to the TCP (m; tool z
-    /// points down, so the first is above the TCP, negative).
-    pub finger_span_m: [f64; 2],
-    /// The brick's size across the fingers, along them and in height (m).
-    pub brick_m: [f64; 3],
-}
-
 /// Why a gripper description has no grasp rule.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GraspRuleError {
@@ -84,91 +63,89 @@ pub enum GraspRuleError {
     NoFinger,
 }
 
-impl GraspRule {
-    /// The rule for `gripper` on `robot` (whose TCP offset places the TCP):
-    /// the finger's width and span from its first `finger…` part, the open
-    /// width [`OPEN_CLEARANCE_M`] either side of the grip width.
-    pub fn for_gripper(gripper: &GripperDescription, robot: &RobotDescription) -> Result<Self, GraspRuleError> {
-        let finger = gripper.parts.iter().find(|p| p.name.starts_with("finger")).ok_or(GraspRuleError::NoFinger)?;
-        let tcp_depth = robot.tcp_offset.xyz[2];
-        let z = finger.pose.xyz[2] - tcp_depth;
-        let half = finger.size[2] / 2.0;
-        Ok(Self {
-            open_width_m: gripper.grip_width_m + 2.0 * OPEN_CLEARANCE_M,
-            close_above_m: 0.010,
-            reach_m: BRICK_LENGTH / 2.0,
-            min_contact_m: 0.030,
-            max_tilt_deg: 5.0,
-            finger_width_m: finger.size[1],
-            finger_span_m: [z - half, z + half],
-            brick_m: [gripper.grip_width_m, BRICK_LENGTH, BRICK_HEIGHT],
-        })
-    }
+/// The rule for `gripper` on `robot` (whose TCP offset places the TCP): the
+/// finger's width and span from its first `finger…` part, the open width
+/// [`OPEN_CLEARANCE_M`] either side of the grip width.
+pub fn rule_for(gripper: &GripperDescription, robot: &RobotDescription) -> Result<GraspRule, GraspRuleError> {
+    let finger = gripper.parts.iter().find(|p| p.name.starts_with("finger")).ok_or(GraspRuleError::NoFinger)?;
+    let tcp_depth = robot.tcp_offset.xyz[2];
+    let z = finger.pose.xyz[2] - tcp_depth;
+    let half = finger.size[2] / 2.0;
+    Ok(GraspRule {
+        open_width_m: gripper.grip_width_m + 2.0 * OPEN_CLEARANCE_M,
+        close_above_m: 0.010,
+        reach_m: BRICK_LENGTH / 2.0,
+        min_contact_m: 0.030,
+        max_tilt_deg: 5.0,
+        finger_width_m: finger.size[1],
+        finger_span_m: [z - half, z + half],
+        brick_m: [gripper.grip_width_m, BRICK_LENGTH, BRICK_HEIGHT],
+    })
+}
 
-    /// Whether the gripper closes with the TCP at `tcp`, the brick waiting at
-    /// `pick` (its TCP-convention pose: the TCP that holds it centred).
-    pub fn closes(&self, tcp: &Isometry3<f64>, pick: &Isometry3<f64>) -> bool {
-        let d = tcp.translation.vector - pick.translation.vector;
-        d.z <= self.close_above_m && d.xy().norm() <= self.reach_m
-    }
+/// Whether the gripper closes with the TCP at `tcp`, the brick waiting at
+/// `pick` (its TCP-convention pose: the TCP that holds it centred).
+pub fn closes(rule: &GraspRule, tcp: &Isometry3<f64>, pick: &Isometry3<f64>) -> bool {
+    let d = tcp.translation.vector - pick.translation.vector;
+    d.z <= rule.close_above_m && d.xy().norm() <= rule.reach_m
+}
 
-    /// What closing the fingers with the TCP at `tcp` does to the brick at
-    /// `pick` (module docs).
-    pub fn close(&self, tcp: &Isometry3<f64>, pick: &Isometry3<f64>) -> GraspOutcome {
-        let rel = tcp.inverse() * pick;
-        let [dx, dy, dz] = [rel.translation.x, rel.translation.y, rel.translation.z];
-        let x = rel.rotation * Vector3::x();
-        let mut yaw = x.y.atan2(x.x).rem_euclid(std::f64::consts::PI);
-        if yaw > std::f64::consts::FRAC_PI_2 {
-            yaw -= std::f64::consts::PI;
-        }
-        let tilt = (rel.rotation * Vector3::z()).z.clamp(-1.0, 1.0).acos().to_degrees();
-        let offset = GraspOffset {
-            along_mm: dy * 1e3,
-            height_mm: dz * 1e3,
-            across_mm: dx * 1e3,
-            yaw_deg: yaw.to_degrees(),
-            tilt_deg: tilt,
-        };
-        let [w, l, h] = self.brick_m;
-        let f = self.finger_width_m;
-        let half_extent = (w / 2.0) / yaw.cos() + (f / 2.0) * yaw.tan().abs();
-        let room = self.open_width_m / 2.0;
-        let [f0, f1] = self.finger_span_m;
-        let contact = f1.min(dz + h / 2.0) - f0.max(dz - h / 2.0);
-        let miss = if tilt > self.max_tilt_deg {
-            Some(format!("the tool is tilted {tilt:.1}° from the brick's vertical (at most {}°)", self.max_tilt_deg))
-        } else if yaw.abs() >= std::f64::consts::FRAC_PI_4 || dx.abs() + half_extent > room {
-            Some(format!(
-                "the brick is not between the open fingers: {:.1} mm across and {:.1}° of yaw need {:.1} mm of the {:.1} mm \
-                 either side",
-                dx * 1e3,
-                yaw.to_degrees(),
-                (dx.abs() + half_extent) * 1e3,
-                room * 1e3
-            ))
-        } else if dy.abs() > (l - f) / 2.0 {
-            Some(format!(
-                "the fingers are {:.1} mm along the brick from its centre, past its end (at most {:.1} mm)",
-                dy * 1e3,
-                (l - f) / 2.0 * 1e3
-            ))
-        } else if contact < self.min_contact_m {
-            Some(format!(
-                "the fingers cover {:.1} mm of the brick's height (at least {:.1} mm)",
-                contact.max(0.0) * 1e3,
-                self.min_contact_m * 1e3
-            ))
-        } else {
-            None
-        };
-        match miss {
-            Some(why) => GraspOutcome::Missed { offset, why },
-            None => GraspOutcome::Held {
-                grip: Isometry3::from_parts(Translation3::new(0.0, dy, dz), UnitQuaternion::identity()),
-                offset,
-            },
-        }
+/// What closing the fingers with the TCP at `tcp` does to the brick at
+/// `pick` (module docs).
+pub fn close(rule: &GraspRule, tcp: &Isometry3<f64>, pick: &Isometry3<f64>) -> GraspOutcome {
+    let rel = tcp.inverse() * pick;
+    let [dx, dy, dz] = [rel.translation.x, rel.translation.y, rel.translation.z];
+    let x = rel.rotation * Vector3::x();
+    let mut yaw = x.y.atan2(x.x).rem_euclid(std::f64::consts::PI);
+    if yaw > std::f64::consts::FRAC_PI_2 {
+        yaw -= std::f64::consts::PI;
+    }
+    let tilt = (rel.rotation * Vector3::z()).z.clamp(-1.0, 1.0).acos().to_degrees();
+    let offset = GraspOffset {
+        along_mm: dy * 1e3,
+        height_mm: dz * 1e3,
+        across_mm: dx * 1e3,
+        yaw_deg: yaw.to_degrees(),
+        tilt_deg: tilt,
+    };
+    let [w, l, h] = rule.brick_m;
+    let f = rule.finger_width_m;
+    let half_extent = (w / 2.0) / yaw.cos() + (f / 2.0) * yaw.tan().abs();
+    let room = rule.open_width_m / 2.0;
+    let [f0, f1] = rule.finger_span_m;
+    let contact = f1.min(dz + h / 2.0) - f0.max(dz - h / 2.0);
+    let miss = if tilt > rule.max_tilt_deg {
+        Some(format!("the tool is tilted {tilt:.1}° from the brick's vertical (at most {}°)", rule.max_tilt_deg))
+    } else if yaw.abs() >= std::f64::consts::FRAC_PI_4 || dx.abs() + half_extent > room {
+        Some(format!(
+            "the brick is not between the open fingers: {:.1} mm across and {:.1}° of yaw need {:.1} mm of the {:.1} mm \
+             either side",
+            dx * 1e3,
+            yaw.to_degrees(),
+            (dx.abs() + half_extent) * 1e3,
+            room * 1e3
+        ))
+    } else if dy.abs() > (l - f) / 2.0 {
+        Some(format!(
+            "the fingers are {:.1} mm along the brick from its centre, past its end (at most {:.1} mm)",
+            dy * 1e3,
+            (l - f) / 2.0 * 1e3
+        ))
+    } else if contact < rule.min_contact_m {
+        Some(format!(
+            "the fingers cover {:.1} mm of the brick's height (at least {:.1} mm)",
+            contact.max(0.0) * 1e3,
+            rule.min_contact_m * 1e3
+        ))
+    } else {
+        None
+    };
+    match miss {
+        Some(why) => GraspOutcome::Missed { offset, why },
+        None => GraspOutcome::Held {
+            grip: Isometry3::from_parts(Translation3::new(0.0, dy, dz), UnitQuaternion::identity()),
+            offset,
+        },
     }
 }
 
@@ -216,7 +193,7 @@ mod tests {
 
     fn rule() -> GraspRule {
         let robot = robot_with_gripper(RobotDescription::irb2600_12_185(), PoseXyzQuat::translation(0.0, 0.0, 0.0));
-        GraspRule::for_gripper(&gripper(), &robot).unwrap()
+        rule_for(&gripper(), &robot).unwrap()
     }
 
     fn tool_down(x: f64, y: f64, z: f64, yaw_deg: f64) -> Isometry3<f64> {
@@ -244,16 +221,16 @@ mod tests {
     fn closes_at_the_pick_height_not_a_frame_above() {
         let r = rule();
         let pick = tool_down(1.4, -0.3, 0.33, 90.0);
-        assert!(r.closes(&pick, &pick));
-        assert!(r.closes(&tool_down(1.4, -0.3, 0.339, 90.0), &pick));
-        assert!(!r.closes(&tool_down(1.4, -0.3, 0.355, 90.0), &pick), "25 mm above: the expert's frame before");
-        assert!(!r.closes(&tool_down(1.4 + 0.12, -0.3, 0.33, 90.0), &pick), "beside the brick");
+        assert!(closes(&r, &pick, &pick));
+        assert!(closes(&r, &tool_down(1.4, -0.3, 0.339, 90.0), &pick));
+        assert!(!closes(&r, &tool_down(1.4, -0.3, 0.355, 90.0), &pick), "25 mm above: the expert's frame before");
+        assert!(!closes(&r, &tool_down(1.4 + 0.12, -0.3, 0.33, 90.0), &pick), "beside the brick");
     }
 
     #[test]
     fn a_centred_grasp_holds_the_brick_exactly_at_the_tcp() {
         let pick = tool_down(1.4, -0.3, 0.33, 90.0);
-        match rule().close(&pick, &pick) {
+        match close(&rule(), &pick, &pick) {
             GraspOutcome::Held { grip, .. } => {
                 assert!(grip.translation.vector.norm() < 1e-12 && grip.rotation.angle() < 1e-12)
             }
@@ -271,7 +248,7 @@ mod tests {
                 Translation3::new(0.008, 0.020, -0.005),
                 UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 2f64.to_radians()),
             );
-        let GraspOutcome::Held { grip, offset } = rule().close(&tcp, &pick) else { panic!() };
+        let GraspOutcome::Held { grip, offset } = close(&rule(), &tcp, &pick) else { panic!() };
         let carried = tcp * grip;
         let d = tcp.inverse_transform_vector(&(carried.translation.vector - tcp.translation.vector));
         assert!(d.x.abs() < 1e-12, "centred across: {d:?}");
@@ -286,7 +263,8 @@ mod tests {
         let r = rule();
         let pick = tool_down(1.4, -0.3, 0.33, 90.0);
         let at = |x: f64, y: f64, z: f64, yaw: f64| {
-            r.close(
+            close(
+                &r,
                 &(pick
                     * Isometry3::from_parts(
                         Translation3::new(x, y, z),
@@ -309,6 +287,6 @@ mod tests {
             }
         }
         let tilted = pick * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 8f64.to_radians());
-        assert!(matches!(r.close(&tilted, &pick), GraspOutcome::Missed { why, .. } if why.contains("tilted")));
+        assert!(matches!(close(&r, &tilted, &pick), GraspOutcome::Missed { why, .. } if why.contains("tilted")));
     }
 }

@@ -24,7 +24,7 @@ use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::{meta_step, with_second_order_grads, Adam, Learner};
 use crate::model::Policy;
-use crate::rng::SplitMix64;
+use bricklay_schema::splitmix::SplitMix64;
 
 /// Frames per synthetic episode.
 pub const EPISODE_LEN: usize = 32;

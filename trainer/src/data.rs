@@ -28,8 +28,8 @@ use nalgebra::Isometry3;
 use rayon::prelude::*;
 
 use crate::config::{PolicyInputs, TrainConfig};
-use crate::rng::SplitMix64;
 use bricklay_schema::files::Temporary;
+use bricklay_schema::splitmix::SplitMix64;
 
 /// Width of the low-dimensional input, in this order: the recorded part —
 /// wall parameters (8) and target pose (9) — then the controller's own state —

@@ -32,19 +32,19 @@ use crate::checkpoint::{
 use crate::config::{Mode, PolicyInputs};
 use crate::data::{Pick, TaskData, TrainingData, CHANNELS, LOW_DIM};
 use crate::fk::TensorFk;
-use crate::interval::task_bootstrap;
 use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::model::Policy;
-use crate::rng::SplitMix64;
 use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, StepInputs};
 use crate::strip::FrameRecorder;
+use bricklay_eval_report::interval::task_bootstrap;
 use bricklay_schema::files::write_atomic;
+use bricklay_schema::splitmix::SplitMix64;
 use bricklay_sim::closed_loop::ClosedLoopWorld;
 
-pub use crate::report::{
-    markdown, pct_interval, points, points_interval, CheckpointRef, Distribution, ErrorSummary, EvalReport, LoopMode,
-    PairedDifference, PolicyResult, SettingScore, TaskResult, INTERVAL_METHOD,
+use bricklay_eval_report::report::{
+    markdown, CheckpointRef, Distribution, ErrorSummary, EvalReport, LoopMode, PairedDifference, PolicyResult,
+    SettingScore, TaskResult, INTERVAL_METHOD,
 };
 
 const TAG_EVAL: u64 = 0xE7A1;
@@ -476,7 +476,7 @@ fn run_rollouts(
     (shots, episodes): (&[usize], &[usize]),
     tolerances: &[Tolerance],
     opts: &EvalOptions,
-) -> Result<(Vec<RolloutResult>, Option<crate::wall::WallTask>)> {
+) -> Result<(Vec<RolloutResult>, Option<bricklay_eval_report::report::WallTask>)> {
     match (sim, opts.mode) {
         (Some(sim), LoopMode::Wall) => {
             let (rollouts, wall) =
@@ -490,7 +490,7 @@ fn run_rollouts(
 
 fn summarise(name: &str, description: &str, tolerances: &[Tolerance], tasks: Vec<TaskResult>) -> PolicyResult {
     let rollouts: Vec<&RolloutResult> = tasks.iter().flat_map(|t| t.rollouts.iter()).collect();
-    let errors = |v: Vec<crate::rollout::PoseError>| ErrorSummary {
+    let errors = |v: Vec<bricklay_schema::outcome::PoseError>| ErrorSummary {
         position_mm: Distribution::of(&v.iter().map(|e| e.position_mm).collect::<Vec<_>>()),
         yaw_deg: Distribution::of(&v.iter().map(|e| e.yaw_deg).collect::<Vec<_>>()),
     };
@@ -528,7 +528,8 @@ fn summarise(name: &str, description: &str, tolerances: &[Tolerance], tasks: Vec
         settings,
         closest_approach: errors(rollouts.iter().filter_map(|r| r.closest).collect()),
         closest_to_pick: {
-            let to_pick: Vec<crate::rollout::PoseError> = rollouts.iter().filter_map(|r| r.closest_to_pick).collect();
+            let to_pick: Vec<bricklay_schema::outcome::PoseError> =
+                rollouts.iter().filter_map(|r| r.closest_to_pick).collect();
             (!to_pick.is_empty()).then(|| errors(to_pick))
         },
         tasks,
@@ -539,6 +540,7 @@ fn summarise(name: &str, description: &str, tolerances: &[Tolerance], tasks: Vec
 fn write_outputs(out: &Path, report: &EvalReport) -> Result<()> {
     write_atomic(&out.join("eval.json"), (serde_json::to_string_pretty(report)? + "\n").as_bytes())?;
     write_atomic(&out.join("eval.md"), markdown(report).as_bytes())?;
-    crate::plot::eval_plots(out, report).with_context(|| format!("writing the plots in {}", out.display()))?;
+    bricklay_eval_report::plot::eval_plots(out, report)
+        .with_context(|| format!("writing the plots in {}", out.display()))?;
     Ok(())
 }

@@ -119,8 +119,8 @@ impl TensorFk {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::SplitMix64;
     use bricklay_schema::kinematics::tcp_pose;
+    use bricklay_schema::splitmix::SplitMix64;
     use candle_core::DType;
 
     fn robot() -> RobotDescription {

@@ -19,11 +19,10 @@
 //! * [`rollout`]: open-loop and closed-loop rollouts with the gripper
 //!   activation rule and the tolerance settings.
 //! * [`eval`]: adaptation on held-out tasks, the baselines, scores; writes
-//!   `eval.json`, `eval.md` and plots.
-//! * [`report`]: the evaluation report's types (`eval.json`) and markdown (`eval.md`).
+//!   `eval.json`, `eval.md` and plots (their types, intervals, figures and the
+//!   HTML page are `bricklay-eval-report`'s).
 //! * [`strip`]: frame strips of one closed-loop rollout per policy beside the
 //!   recorded trial (`frames-*.png`, `frames.md`).
-//! * [`html`]: a markdown report as one self-contained HTML page (`trainer html`).
 //! * [`wall`]: whole-wall assembly (`eval --mode wall`): each wall built brick
 //!   by brick in closed loop, settled bricks kept; per-wall and aggregate scores.
 //! * [`checkpoint`]: the checkpoint files (`.safetensors` + JSON sidecar):
@@ -58,7 +57,6 @@
 
 #![deny(missing_docs)]
 
-pub use bricklay_eval_report::{aggregate, html, plot, report};
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
@@ -66,11 +64,9 @@ pub mod data;
 pub mod eval;
 pub mod fk;
 mod integrity;
-pub mod interval;
 pub mod loss;
 pub mod maml;
 pub mod model;
-pub mod rng;
 pub mod rollout;
 pub mod runtime;
 pub mod stop;
@@ -84,6 +80,5 @@ pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
 pub use data::TrainingData;
 pub use eval::{evaluate, EvalOptions};
 pub use model::Policy;
-pub use report::{EvalReport, LoopMode};
 pub use train::{train, train_with_data, TrainOptions, TrainSummary};
 pub use tune::{tune, SearchSpace, TrialParams, TrialResult, TuneOptions, TuneSummary};

@@ -9,9 +9,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use bricklay_eval_report::report::LoopMode;
 use bricklay_schema::{Dataset, DesignClass, Split};
 use bricklay_trainer::config::PolicyInputs;
-use bricklay_trainer::{EvalOptions, LoopMode, SearchSpace, TrainConfig, TrainOptions, TuneOptions};
+use bricklay_trainer::{EvalOptions, SearchSpace, TrainConfig, TrainOptions, TuneOptions};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -246,8 +247,8 @@ fn parse_inputs(s: &str) -> Result<PolicyInputs, String> {
 }
 
 fn aggregate(reports: Vec<PathBuf>, out: PathBuf) -> anyhow::Result<()> {
-    let a = bricklay_trainer::aggregate::write_aggregate(&reports, &out)?;
-    print!("{}", bricklay_trainer::aggregate::markdown(&a));
+    let a = bricklay_eval_report::aggregate::write_aggregate(&reports, &out)?;
+    print!("{}", bricklay_eval_report::aggregate::markdown(&a));
     println!("\nreport {} and {}", out.join("aggregate.json").display(), out.join("aggregate.md").display());
     Ok(())
 }
@@ -256,10 +257,10 @@ fn plot(eval: Option<PathBuf>, run: Option<PathBuf>, out: PathBuf) -> anyhow::Re
     bricklay_schema::files::refuse_inside_dataset(&out, "the plots (--out)")?;
     std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot be created", out.display()))?;
     if let Some(path) = eval {
-        let text = bricklay_schema::bounded::read_regular_text(&path, bricklay_trainer::aggregate::MAX_EVAL_BYTES)?;
-        let report: bricklay_trainer::eval::EvalReport =
+        let text = bricklay_schema::bounded::read_regular_text(&path, bricklay_eval_report::aggregate::MAX_EVAL_BYTES)?;
+        let report: bricklay_eval_report::report::EvalReport =
             serde_json::from_str(&text).with_context(|| format!("{}: not an eval.json", path.display()))?;
-        bricklay_trainer::plot::eval_plots(&out, &report)?;
+        bricklay_eval_report::plot::eval_plots(&out, &report)?;
         println!("wrote {0}/eval-success.png, {0}/eval-errors.png (and .svg)", out.display());
     }
     if let Some(run) = run {
@@ -268,7 +269,7 @@ fn plot(eval: Option<PathBuf>, run: Option<PathBuf>, out: PathBuf) -> anyhow::Re
         let meta = bricklay_trainer::checkpoint::read_checkpoint_meta(&run, epoch)?;
         let col = |f: fn(&bricklay_trainer::EpochMetrics) -> f32| meta.metrics.iter().map(f).collect::<Vec<_>>();
         let png = out.join("loss.png");
-        bricklay_trainer::plot::loss_plot(
+        bricklay_eval_report::plot::loss_plot(
             &png,
             &col(|m| m.meta_loss),
             &col(|m| m.val_query_loss),
@@ -301,7 +302,7 @@ fn eval(opts: EvalOptions) -> anyhow::Result<()> {
     for p in &report.policies {
         print!("{:<14}", p.name);
         for s in &p.settings {
-            print!(" {:>22}", bricklay_trainer::eval::pct_interval(s.mean_success, &s.interval_95));
+            print!(" {:>22}", bricklay_eval_report::report::pct_interval(s.mean_success, &s.interval_95));
         }
         println!();
     }
@@ -477,7 +478,7 @@ fn stop_on_signals() {
 
 fn html(report: PathBuf, out: Option<PathBuf>, title: Option<String>) -> anyhow::Result<()> {
     let out = out.unwrap_or_else(|| report.with_extension("html"));
-    bricklay_trainer::html::write_page(&report, &out, title.as_deref())?;
+    bricklay_eval_report::html::write_page(&report, &out, title.as_deref())?;
     println!("wrote {}", out.display());
     Ok(())
 }

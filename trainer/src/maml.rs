@@ -23,7 +23,7 @@ use crate::config::{Mode, TrainConfig};
 use crate::data::{Batch, StateNoise, TaskData, TrainingData};
 use crate::loss::Loss;
 use crate::model::Policy;
-use crate::rng::SplitMix64;
+use bricklay_schema::splitmix::SplitMix64;
 
 /// Gradients of `loss` with respect to each of `params` (zeros where it does
 /// not depend on one).
@@ -305,8 +305,8 @@ mod tests {
     use crate::config::{Activation, PolicyConfig};
     use crate::data::{FeatureNorm, CHANNELS, LOW_DIM};
     use crate::fk::TensorFk;
-    use crate::rng::SplitMix64;
     use bricklay_schema::robot::RobotDescription;
+    use bricklay_schema::splitmix::SplitMix64;
     use candle_core::DType;
     use candle_core::Device;
 

@@ -26,8 +26,8 @@ use candle_core::{DType, Device, Result, Tensor, D};
 
 use crate::config::{Activation, PolicyConfig};
 use crate::data::{removed_inputs, CHANNELS, LOW_DIM};
-use crate::rng::SplitMix64;
 use bricklay_cpu_kernels::{self as kernels, slot, Act, TRUNK_PARAMS};
+use bricklay_schema::splitmix::SplitMix64;
 
 /// Output width: the six joint increments.
 pub const ACTION_DIM: usize = 6;
@@ -257,7 +257,7 @@ const FC2: usize = TRUNK_PARAMS + 2;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::SplitMix64;
+    use bricklay_schema::splitmix::SplitMix64;
     use candle_core::Var;
 
     fn random(shape: &[usize], rng: &mut SplitMix64) -> Tensor {

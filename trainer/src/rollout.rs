@@ -31,7 +31,7 @@
 //! * **Wall** ([`crate::wall`]): closed-loop rollouts of a task's trials of
 //!   bricks 0 to 14 in turn, in a world where the earlier bricks are where
 //!   they settled. Both modes run their rollouts through [`simulate`] and score
-//!   a release with [`SettingResult::of_motion`]; they differ only in the world
+//!   a release with [`score`](bricklay_sim::closed_loop::score); they differ only in the world
 //!   they build and in how they settle the released brick.
 //!
 //! Errors: the position error is the distance between TCP and target (open
@@ -43,8 +43,9 @@ use anyhow::{bail, Context, Result};
 pub use bricklay_eval_report::report::RolloutResult;
 use bricklay_schema::kinematics::{tcp_pose, Joints};
 use bricklay_schema::meta::Tolerance;
+use bricklay_schema::outcome::{Ending, PoseError, SettingResult};
+use bricklay_sim::closed_loop::Motion;
 use bricklay_sim::closed_loop::{settle_on_design, Attempt, ClosedLoopWorld, Trace};
-pub use bricklay_sim::closed_loop::{Ending, Motion, PoseError, SettingResult};
 use bricklay_sim::collision::CollisionWorld;
 use bricklay_sim::render::Renderer;
 use bricklay_sim::shapes::Obb;
@@ -316,7 +317,8 @@ pub fn closed_loop(
             _ => None,
         };
         let settled = settled.as_ref().map(|r| r.as_ref().map(|o| &o.final_pose).map_err(Clone::clone));
-        out[r].settings[s] = SettingResult::of_motion(&tolerances[s], &trace.motion, settled, &brick.isometry());
+        out[r].settings[s] =
+            bricklay_sim::closed_loop::score(&tolerances[s], &trace.motion, settled, &brick.isometry());
     }
     Ok(out)
 }

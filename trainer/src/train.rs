@@ -28,9 +28,9 @@ use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::{meta_step, with_second_order_grads, Adam, Learner, TaskLosses};
 use crate::model::Policy;
-use crate::rng::SplitMix64;
 use crate::stop::{Diverged, Interrupted};
 use bricklay_schema::files::write_atomic;
+use bricklay_schema::splitmix::SplitMix64;
 
 const TAG_EPOCH: u64 = 0xE90C;
 const TAG_VAL: u64 = 0x7A1;
@@ -549,7 +549,7 @@ fn run_epochs(
         last = Some(checkpoint::save(&opts.out, state.epoch, &policy, &state.vars, &state.adam, &meta)?);
         write_metrics(&opts.out, &state.metrics)?;
         let col = |f: fn(&EpochMetrics) -> f32| state.metrics.iter().map(f).collect::<Vec<f32>>();
-        crate::plot::loss_plot(
+        bricklay_eval_report::plot::loss_plot(
             &opts.out.join("loss.png"),
             &col(|m| m.meta_loss),
             &col(|m| m.val_query_loss),

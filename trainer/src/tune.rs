@@ -45,10 +45,10 @@ use crate::data::TrainingData;
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::Learner;
-use crate::rng::SplitMix64;
 use crate::stop::Diverged;
 use crate::train::{check_data, train_with_data, validation_loss, TrainOptions};
 use bricklay_schema::files::write_atomic;
+use bricklay_schema::splitmix::SplitMix64;
 
 const TAG_TUNE: u64 = 0x7E5EA;
 /// The most trials one search runs.

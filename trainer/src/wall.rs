@@ -37,15 +37,13 @@ use bricklay_sim::snapshot::brick_frame_at_tcp;
 use bricklay_sim::wall::{WallParams, BRICKS};
 
 use crate::data::{TaskData, TrainingData};
-use crate::report::Distribution;
+use bricklay_eval_report::report::Distribution;
 
-use crate::interval::task_bootstrap;
-pub use crate::report::{
-    wall_markdown as markdown, Fault, WallBrick, WallSetting, WallSettingScore, WallSummary, WallTask,
-};
-use crate::rollout::{
-    simulate, Controller, Ending, ExpertReplay, Motion, PoseError, RolloutResult, SettingResult, SimRollout,
-};
+use crate::rollout::{simulate, Controller, ExpertReplay, RolloutResult, SimRollout};
+use bricklay_eval_report::interval::task_bootstrap;
+use bricklay_eval_report::report::{Fault, WallBrick, WallSetting, WallSettingScore, WallSummary, WallTask};
+use bricklay_schema::outcome::{Ending, PoseError};
+use bricklay_sim::closed_loop::Motion;
 
 /// The task's trial of each brick 0..15 (indices into [`TrainingData::episodes`]).
 fn trials_by_brick(data: &TrainingData, task: &TaskData) -> Result<Vec<usize>> {
@@ -131,7 +129,7 @@ pub fn build_walls(
                 released[s][k] = Some((rest, outcome.placed_max_displacement * 1000.0));
             }
             let pose = settled.as_ref().map(|r| r.as_ref().map(|o| &o.final_pose).map_err(|e| e.to_string()));
-            let setting = SettingResult::of_motion(&tolerances[s], &trace.motion, pose, &design[k].isometry());
+            let setting = bricklay_sim::closed_loop::score(&tolerances[s], &trace.motion, pose, &design[k].isometry());
             let fine = setting.success && released[s][k].is_some_and(|(rest, _)| rest) && walls[s].stands();
             result.settings[s] = setting;
             if stop_on_failure && !fine {

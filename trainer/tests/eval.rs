@@ -7,11 +7,12 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
+use bricklay_eval_report::report::LoopMode;
 use bricklay_schema::kinematics::Joints;
 use bricklay_sim::closed_loop::ClosedLoopWorld;
 use bricklay_sim::snapshot::{BrickState, SceneSnapshot};
 use bricklay_sim::wall::WallParams;
-use bricklay_trainer::eval::{evaluate, EvalOptions, LoopMode};
+use bricklay_trainer::eval::{evaluate, EvalOptions};
 use bricklay_trainer::{train, TrainOptions, TrainingData};
 
 use common::{copy_dir, relist, sample, small};
@@ -109,7 +110,7 @@ fn open_loop_report_is_reproducible_and_complete() {
     {
         assert!(errors.iter().any(|t| t == want), "{want:?} not in {errors:?}");
     }
-    let again = bricklay_trainer::plot::success_figure(&report).render().unwrap();
+    let again = bricklay_eval_report::plot::success_figure(&report).render().unwrap();
     assert_eq!(again.png, std::fs::read(a.join("eval-success.png")).unwrap());
     // The seed chooses the shots; another seed may choose others but keeps them apart.
     let other =

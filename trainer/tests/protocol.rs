@@ -7,10 +7,11 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
+use bricklay_eval_report::aggregate::{aggregate, write_aggregate};
+use bricklay_eval_report::report::EvalReport;
 use bricklay_schema::{DesignClass, Split};
-use bricklay_trainer::aggregate::{aggregate, write_aggregate};
 use bricklay_trainer::config::{Mode, PolicyInputs};
-use bricklay_trainer::eval::{evaluate, EvalOptions, EvalReport};
+use bricklay_trainer::eval::{evaluate, EvalOptions};
 use bricklay_trainer::{train, TrainConfig, TrainOptions, TrainingData};
 
 use common::{sample, sample_eval, small};
@@ -175,7 +176,7 @@ fn reports_carry_intervals_and_paired_differences_and_aggregate_over_seeds() {
     refused(&|r| r.format_version = 99, "format");
     refused(&|r| r.seed += 1, "seed (the evaluation's)");
     refused(&|r| r.checkpoint.inner_lr *= 2.0, "inner_lr");
-    refused(&|r| r.mode = bricklay_trainer::LoopMode::ClosedLoop, "mode");
+    refused(&|r| r.mode = bricklay_eval_report::report::LoopMode::ClosedLoop, "mode");
     refused(&|r| r.policies[0].settings[0].mean_success = 5.0, "mean_success");
     refused(&|r| r.policies[0].settings[0].mean_success = -3.0, "mean_success");
     refused(
@@ -189,7 +190,10 @@ fn reports_carry_intervals_and_paired_differences_and_aggregate_over_seeds() {
     );
     refused(&|r| r.policies[0].tasks.clear(), "no task");
     refused(
-        &|r| r.policies[0].settings[0].interval_95 = Some(bricklay_trainer::interval::Interval { low: 0.9, high: 0.1 }),
+        &|r| {
+            r.policies[0].settings[0].interval_95 =
+                Some(bricklay_eval_report::interval::Interval { low: 0.9, high: 0.1 })
+        },
         "interval_95",
     );
 }

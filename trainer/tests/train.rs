@@ -248,8 +248,8 @@ fn own_state_inputs_agree_with_the_recorded_poses() {
 #[test]
 fn state_noise_moves_the_input_and_leads_the_label_back() {
     use bricklay_schema::kinematics::Joints;
+    use bricklay_schema::splitmix::SplitMix64;
     use bricklay_trainer::data::{own_state_input, StateNoise, LOW_DIM, RECORDED_DIM};
-    use bricklay_trainer::rng::SplitMix64;
     use candle_core::{DType, Device};
     let dir = tempfile::tempdir().unwrap();
     let data = TrainingData::load(&sample(), 4, Some(dir.path())).unwrap();

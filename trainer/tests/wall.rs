@@ -9,14 +9,17 @@ use std::path::{Path, PathBuf};
 
 use bricklay_dataset_gen::config::Preset;
 use bricklay_dataset_gen::generate::{run, RunOptions};
+use bricklay_eval_report::aggregate::aggregate;
+use bricklay_eval_report::interval::Interval;
+use bricklay_eval_report::report::Fault;
+use bricklay_eval_report::report::LoopMode;
 use bricklay_schema::kinematics::Joints;
+use bricklay_schema::outcome::Ending;
 use bricklay_schema::Split;
 use bricklay_sim::closed_loop::ClosedLoopWorld;
-use bricklay_trainer::aggregate::aggregate;
-use bricklay_trainer::eval::{evaluate, EvalOptions, LoopMode};
-use bricklay_trainer::interval::Interval;
-use bricklay_trainer::rollout::{closed_loop, Controller, Ending, ExpertReplay, StepInputs};
-use bricklay_trainer::wall::{build_walls, Fault};
+use bricklay_trainer::eval::{evaluate, EvalOptions};
+use bricklay_trainer::rollout::{closed_loop, Controller, ExpertReplay, StepInputs};
+use bricklay_trainer::wall::build_walls;
 use bricklay_trainer::{train, TrainOptions, TrainingData};
 
 use common::{sample, small};
@@ -137,7 +140,7 @@ fn expert_replay_completes_every_test_wall_of_the_tiny_preset() {
         json["policies"][0]["wall"]["walls"][0]["settings"][0]["bricks"][14]["final_error"]["position_mm"].is_number()
     );
     // The same numbers under two training seeds aggregate to each: every wall completed, no spread.
-    let mut twin: bricklay_trainer::EvalReport = serde_json::from_slice(&bytes(&b)).unwrap();
+    let mut twin: bricklay_eval_report::report::EvalReport = serde_json::from_slice(&bytes(&b)).unwrap();
     twin.checkpoint.seed += 1;
     std::fs::write(b.join("eval.json"), serde_json::to_string(&twin).unwrap()).unwrap();
     let agg = aggregate(&[a.join("eval.json"), b.join("eval.json")]).unwrap();

@@ -3,7 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use bricklay_trainer::eval::{EvalOptions, LoopMode};
+use bricklay_eval_report::report::LoopMode;
+use bricklay_trainer::eval::EvalOptions;
 use bricklay_trainer::{PolicyConfig, TrainConfig};
 
 /// The committed sample (5 tasks × 4 trajectories: three train, one validation, one test task).

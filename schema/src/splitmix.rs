@@ -1,7 +1,9 @@
-//! A small seeded random number generator (SplitMix64).
+//! A small seeded random number generator (SplitMix64): the trainer's and the
+//! evaluation's.
 //!
 //! candle's CPU RNG cannot be seeded, so initialisation and every sampling
-//! decision of the trainer draw from this generator. SplitMix64 is a fixed,
+//! decision of the trainer draw from this generator, and so do the bootstrap
+//! resamples of an evaluation's intervals. SplitMix64 is a fixed,
 //! portable function of its state: the same seed gives the same stream on every
 //! machine. Independent streams are derived from `(seed, tags…)` so that, e.g.,
 //! epoch 7's sampling does not depend on how many numbers epochs 0–6 drew (which
