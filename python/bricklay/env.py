@@ -45,19 +45,15 @@ import numpy as np
 from gymnasium import spaces
 
 from ._bricklay import BRICKS, Simulator
+from ._bricklay import VECTOR_FEATURES as _VECTOR_FEATURES
 
 #: Step limit of an attempt that has no recorded episode (the sample's episodes
 #: have 40–80 frames).
 DEFAULT_MAX_STEPS = 200
 
-#: The dataset's vector features in the order of ``Simulator.observe``'s vectors.
-VECTOR_FEATURES = (
-    ("observation.state", 6),
-    ("observation.ee_pose", 7),
-    ("observation.target_pose", 7),
-    ("observation.wall_params", 8),
-    ("observation.gripper", 1),
-)
+#: The dataset's vector features in the order of ``Simulator.observe``'s
+#: vectors, ``(name, width)`` each: the extension's own layout.
+VECTOR_FEATURES = tuple((name, width) for name, width in _VECTOR_FEATURES)
 #: The option LeRobot's rollout passes to every reset (ignored here).
 LEROBOT_NEW_ROLLOUT = "lerobot_new_rollout"
 RGB = "observation.images.rgb"
@@ -77,7 +73,7 @@ LEROBOT_KEYS = {
 
 def vector_features(v: np.ndarray):
     """``(name, values)`` of each vector feature in ``v``, whose last axis holds
-    the 29 float32 values of ``Simulator.observe`` (views, not copies)."""
+    the float32 values of ``Simulator.observe`` (views, not copies)."""
     at = 0
     for name, n in VECTOR_FEATURES:
         yield name, v[..., at : at + n]

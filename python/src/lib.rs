@@ -27,10 +27,10 @@ use bricklay_schema::camera::DepthQuantisation;
 use bricklay_schema::kinematics::{tcp_pose, to_xyz_quat, Joints};
 use bricklay_schema::meta::{default_tolerances, Tolerance};
 use bricklay_schema::outcome::{Ending, SettingResult};
-use bricklay_schema::paths;
 use bricklay_schema::reader::Dataset;
 use bricklay_schema::robot::RobotDescription;
 use bricklay_schema::tables::TaskRow;
+use bricklay_schema::{features, paths};
 use bricklay_sim::assembly::WallAssembly;
 use bricklay_sim::closed_loop::{score, settle_on_design, Attempt, ClosedLoopWorld, Motion};
 use bricklay_sim::collision::CollisionWorld;
@@ -654,9 +654,28 @@ struct Frame(Vec<u8>, Vec<u8>, Vec<f32>);
 /// `Simulator.observe`'s return: rgb, depth and vectors as bytes.
 type Observation<'py> = (Bound<'py, PyByteArray>, Bound<'py, PyByteArray>, Bound<'py, PyByteArray>);
 
+/// The vector part of an observation: the dataset's features in the order
+/// [`observe_into`] writes them, with their widths. Exported to Python as
+/// `VECTOR_FEATURES` (the environment splits the vectors by it).
+const VECTOR_FEATURES: [(&str, usize); 5] = [
+    (features::STATE, 6),
+    (features::EE_POSE, 7),
+    (features::TARGET_POSE, 7),
+    (features::WALL_PARAMS, 8),
+    (features::GRIPPER, 1),
+];
+
 /// Observation values of one frame: rgb and depth codes `height × width × 3`
-/// bytes each, then [`VECTOR_VALUES`] float32.
-const VECTOR_VALUES: usize = 29;
+/// bytes each, then [`VECTOR_VALUES`] float32 (the widths of [`VECTOR_FEATURES`]).
+const VECTOR_VALUES: usize = {
+    let mut n = 0;
+    let mut i = 0;
+    while i < VECTOR_FEATURES.len() {
+        n += VECTOR_FEATURES[i].1;
+        i += 1;
+    }
+    n
+};
 
 impl Frame {
     /// A zeroed frame of `w`'s image size.
@@ -698,6 +717,7 @@ fn observe_into(w: &ClosedLoopWorld, state: &mut State, out: FrameOut<'_>) -> Py
         None => pose_f32(&tcp_pose(&w.robot, &q)),
     };
     let gripper = if c.attempt.gripper_closed() { 1.0 } else { 0.0 };
+    // In the order of VECTOR_FEATURES.
     let values = q.iter().map(|&x| x as f32).chain(ee_pose).chain(c.target).chain(c.params).chain([gripper]);
     for (slot, v) in out.vectors.iter_mut().zip(values) {
         *slot = v;
@@ -928,6 +948,7 @@ fn _bricklay(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Simulator>()?;
     m.add_function(wrap_pyfunction!(step_many, m)?)?;
     m.add("BRICKS", BRICKS)?;
+    m.add("VECTOR_FEATURES", VECTOR_FEATURES.to_vec())?;
     m.add("SUPPORTED_SCHEMA_VERSIONS", bricklay_schema::meta::SUPPORTED_SCHEMA_VERSIONS.to_vec())?;
     Ok(())
 }

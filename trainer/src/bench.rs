@@ -19,8 +19,9 @@ use candle_core::{DType, Device, Var};
 use serde::Serialize;
 
 use crate::config::TrainConfig;
-use crate::data::{EpisodeData, FeatureNorm, Frames, Normaliser, TaskData, TrainingData, CHANNELS, LOW_DIM};
+use crate::data::{EpisodeData, Frames, TaskData, TrainingData, CHANNELS};
 use crate::fk::TensorFk;
+use crate::inputs::{FeatureNorm, Normaliser, LOW_DIM};
 use crate::loss::Loss;
 use crate::maml::{meta_step, with_second_order_grads, Adam, Learner};
 use crate::model::Policy;

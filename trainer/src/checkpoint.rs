@@ -20,7 +20,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{TaskSampling, TrainConfig};
-use crate::data::{input_scaling_name, INPUT_SCALING, LOW_DIM};
+use crate::inputs::{input_scaling_name, INPUT_SCALING, LOW_DIM};
 use crate::maml::Adam;
 use crate::model::Policy;
 use bricklay_schema::files::{write_atomic, Temporary};
@@ -87,7 +87,7 @@ pub struct CheckpointMeta {
     pub dataset_schema_version: u64,
     /// Width of the low-dimensional input the policy was trained on.
     pub low_dim: usize,
-    /// How those inputs were scaled ([`crate::data::INPUT_SCALING`]); 1 in
+    /// How those inputs were scaled ([`crate::inputs::INPUT_SCALING`]); 1 in
     /// checkpoints from before the field.
     #[serde(default = "scaling_before_the_field")]
     pub input_scaling: u32,

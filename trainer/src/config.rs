@@ -62,6 +62,10 @@ pub enum PolicyInputs {
 }
 
 impl PolicyInputs {
+    /// Every input protocol (which segments each removes: the table in
+    /// [`crate::inputs::SEGMENTS`]).
+    pub const ALL: [PolicyInputs; 3] = [PolicyInputs::All, PolicyInputs::NoDesignParams, PolicyInputs::NoDesign];
+
     /// The name used in configs, on the command line (`--policy-inputs`) and
     /// in protocols (`all`, `no-design-params`, `no-design`).
     pub fn as_str(self) -> &'static str {

@@ -18,8 +18,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
-use bricklay_schema::features::{ACTION, DEPTH, EE_POSE, RGB, STATE, TARGET_POSE, WALL_PARAMS};
-use bricklay_schema::kinematics::{pose_to_isometry, tcp_pose, Joints};
+use bricklay_schema::features::{DEPTH, RGB};
+use bricklay_schema::kinematics::{pose_to_isometry, Joints};
 use bricklay_schema::meta::BricklayMeta;
 use bricklay_schema::robot::{PoseXyzQuat, RobotDescription};
 use bricklay_schema::{paths, Dataset, DesignClass, Split};
@@ -27,189 +27,13 @@ use candle_core::{DType, Device, Tensor};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 
-use crate::config::{PolicyInputs, TrainConfig};
+use crate::config::TrainConfig;
+use crate::inputs::{self, stored_pose, FeatureNorm, Normaliser, RecordedFrame, State, LOW_DIM};
 use bricklay_schema::files::Temporary;
 use bricklay_schema::splitmix::SplitMix64;
 
-/// Width of the low-dimensional input, in this order: the recorded part —
-/// wall parameters (8) and target pose (9) — then the controller's own state —
-/// its TCP pose (9), the target seen from the TCP (9) and its joint state (6) —
-/// and the gripper (1).
-///
-/// Wall parameters, positions and joints are normalised with `meta/stats.json`;
-/// a pose is its normalised position and the first two columns of its rotation
-/// matrix (not the stored quaternion: tool-down orientations have w ≈ 0, where
-/// the stored quaternion's sign convention flips between frames). The target
-/// seen from the TCP is the target's position in the TCP frame in units of
-/// [`RELATIVE_UNIT_M`] and the first two columns of the rotation from TCP to
-/// target: what a controller needs to close the remaining gap, the same
-/// function of the gap wherever the wall is. The own state is computed from the
-/// joint state by forward kinematics ([`own_state_input`]), in training as in
-/// rollouts. The gripper is −1 open, +1 closed.
-pub const LOW_DIM: usize = RECORDED_DIM + OWN_STATE_DIM + 1;
-/// Width of a pose in the input: position (3) and two rotation-matrix columns (6).
-pub const POSE_DIM: usize = 9;
-/// Width of the recorded part of the input: wall parameters and target pose.
-pub const RECORDED_DIM: usize = 8 + POSE_DIM;
-/// Width of the controller's own state: TCP pose, target from the TCP, joints.
-pub const OWN_STATE_DIM: usize = POSE_DIM + POSE_DIM + 6;
-/// Where in the low-dimensional input the design reaches the policy: the wall
-/// parameters, the target pose, and the target seen from the TCP.
-pub const WALL_PARAMS_INPUT: std::ops::Range<usize> = 0..8;
-/// Where the (recorded) target pose is in the low-dimensional input.
-pub const TARGET_POSE_INPUT: std::ops::Range<usize> = 8..RECORDED_DIM;
-/// Where the target seen from the TCP is in the low-dimensional input (after
-/// the TCP pose, in the controller's own state).
-pub const TARGET_FROM_TCP_INPUT: std::ops::Range<usize> = RECORDED_DIM + POSE_DIM..RECORDED_DIM + 2 * POSE_DIM;
-
-/// The input positions `inputs` removes (held at 0), see [`PolicyInputs`].
-pub fn removed_inputs(inputs: PolicyInputs) -> Vec<std::ops::Range<usize>> {
-    match inputs {
-        PolicyInputs::All => vec![],
-        PolicyInputs::NoDesignParams => vec![WALL_PARAMS_INPUT, TARGET_FROM_TCP_INPUT],
-        PolicyInputs::NoDesign => vec![WALL_PARAMS_INPUT, TARGET_POSE_INPUT, TARGET_FROM_TCP_INPUT],
-    }
-}
-
-/// The length unit of the target position seen from the TCP.
-pub const RELATIVE_UNIT_M: f64 = 0.2;
-/// A joint's state input is scaled by at least this many radians. A joint the
-/// expert hardly moves (the IRB 2600's J4 when placing tool-down: std 0.0003
-/// rad over the paper preset) would otherwise turn a rollout's small drift of
-/// it into inputs tens of standard deviations out, which the policy never saw.
-pub const JOINT_INPUT_MIN_STD_RAD: f32 = 0.05;
-/// How the low-dimensional inputs are scaled, recorded in checkpoints: 1 —
-/// standardised by the dataset's `meta/stats.json`; 2 — the same with each
-/// joint's std at least [`JOINT_INPUT_MIN_STD_RAD`]. A policy sees other
-/// numbers under another scaling, so checkpoints of another one are refused.
-pub const INPUT_SCALING: u32 = 2;
-
-/// What [`INPUT_SCALING`] `v` means, for messages.
-pub fn input_scaling_name(v: u32) -> &'static str {
-    match v {
-        1 => "standardised by meta/stats.json",
-        2 => "standardised by meta/stats.json, joint std at least 0.05 rad",
-        _ => "unknown to this trainer",
-    }
-}
-
-/// The first two columns of a rotation matrix.
-fn rotation_columns(r: &nalgebra::Matrix3<f64>, out: &mut Vec<f32>) {
-    out.extend((0..2).flat_map(|c| (0..3).map(move |i| r[(i, c)] as f32)));
-}
-
-/// A pose as policy input: its normalised position and two rotation columns.
-pub fn isometry_input(norm: &FeatureNorm, pose: &Isometry3<f64>, out: &mut Vec<f32>) {
-    let p = pose.translation.vector;
-    out.extend((0..3).map(|i| (p[i] as f32 - norm.mean[i]) / norm.std[i]));
-    rotation_columns(pose.rotation.to_rotation_matrix().matrix(), out);
-}
-
-/// A stored pose (xyz, quaternion x, y, z, w) as policy input (see [`LOW_DIM`]);
-/// the same for a quaternion and its negative.
-pub fn pose_input(norm: &FeatureNorm, pose: &[f32], out: &mut Vec<f32>) {
-    isometry_input(norm, &stored_pose(pose), out);
-}
-
-/// A stored pose (xyz, quaternion x, y, z, w) as an isometry.
-pub fn stored_pose(pose: &[f32]) -> Isometry3<f64> {
-    let v = |i: usize| pose[i] as f64;
-    pose_to_isometry(&PoseXyzQuat { xyz: [v(0), v(1), v(2)], quat: [v(3), v(4), v(5), v(6)] })
-}
-
-/// The controller's own state at joint state `q` as policy input (see
-/// [`LOW_DIM`]): `OWN_STATE_DIM` values.
-pub fn own_state_input(
-    robot: &RobotDescription,
-    norm: &Normaliser,
-    q: &Joints,
-    target: &Isometry3<f64>,
-    out: &mut Vec<f32>,
-) {
-    let tcp = tcp_pose(robot, q);
-    isometry_input(&norm.ee_pose, &tcp, out);
-    let seen = tcp.inverse() * target;
-    out.extend(seen.translation.vector.iter().map(|&v| (v / RELATIVE_UNIT_M) as f32));
-    rotation_columns(seen.rotation.to_rotation_matrix().matrix(), out);
-    out.extend(q.iter().zip(norm.state.mean.iter().zip(&norm.state.std)).map(|(&v, (m, s))| (v as f32 - m) / s));
-}
-
-/// The gripper's input value.
-pub fn gripper_input(closed: bool) -> f32 {
-    if closed {
-        1.0
-    } else {
-        -1.0
-    }
-}
 /// Image channels: R, G, B, depth, each scaled to [0, 1].
 pub const CHANNELS: usize = 4;
-
-/// Mean and standard deviation of one feature (std ≈ 0 replaced by 1).
-#[derive(Debug, Clone, PartialEq)]
-pub struct FeatureNorm {
-    /// Per component, the dataset's mean (in the feature's unit: m, rad).
-    pub mean: Vec<f32>,
-    /// Per component, the dataset's standard deviation; 1 where that is at
-    /// most 1e-6 or not finite, so a constant component is centred but not scaled.
-    pub std: Vec<f32>,
-}
-
-impl FeatureNorm {
-    /// The mean and std of `feature` (`width` components) from the dataset's `meta/stats.json`.
-    fn from_stats(ds: &Dataset, feature: &str, width: usize) -> Result<Self> {
-        let stats = ds.feature_stats(feature)?;
-        if stats.mean.len() != width {
-            bail!("meta/stats.json: `{feature}` has {} components, expected {width}", stats.mean.len());
-        }
-        let mean = stats.mean.iter().map(|&x| x as f32).collect();
-        // A constant component (e.g. an inactive wall parameter) is centred but not scaled.
-        let std =
-            stats.std.iter().map(|&s| s as f32).map(|s| if s.is_finite() && s > 1e-6 { s } else { 1.0 }).collect();
-        Ok(Self { mean, std })
-    }
-
-    /// The same, with every std at least `min`.
-    fn with_min_std(mut self, min: f32) -> Self {
-        self.std.iter_mut().for_each(|s| *s = s.max(min));
-        self
-    }
-
-    fn apply(&self, values: &[f32], out: &mut Vec<f32>) {
-        out.extend(values.iter().zip(self.mean.iter().zip(&self.std)).map(|(v, (m, s))| (v - m) / s));
-    }
-}
-
-/// Normalisation of every low-dimensional feature the policy reads or predicts.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Normaliser {
-    /// `observation.wall_params` (8 components).
-    pub wall_params: FeatureNorm,
-    /// `observation.ee_pose` (7: xyz, quaternion); its position part scales
-    /// the TCP position input.
-    pub ee_pose: FeatureNorm,
-    /// `observation.target_pose` (7); its position part scales the target
-    /// position input.
-    pub target_pose: FeatureNorm,
-    /// `observation.state` (6 joint angles, rad), each std at least
-    /// [`JOINT_INPUT_MIN_STD_RAD`].
-    pub state: FeatureNorm,
-    /// `action` (6 joint increments, rad): the scale of the policy's output.
-    pub action: FeatureNorm,
-}
-
-impl Normaliser {
-    /// Read `meta/stats.json` of a dataset.
-    pub fn from_dataset(ds: &Dataset) -> Result<Self> {
-        Ok(Self {
-            wall_params: FeatureNorm::from_stats(ds, WALL_PARAMS, 8)?,
-            ee_pose: FeatureNorm::from_stats(ds, EE_POSE, 7)?,
-            target_pose: FeatureNorm::from_stats(ds, TARGET_POSE, 7)?,
-            state: FeatureNorm::from_stats(ds, STATE, 6)?.with_min_std(JOINT_INPUT_MIN_STD_RAD),
-            action: FeatureNorm::from_stats(ds, ACTION, 6)?,
-        })
-    }
-}
 
 /// One episode, ready for batching.
 #[derive(Debug, Clone)]
@@ -662,11 +486,11 @@ impl TrainingData {
             let mut low_dim = Vec::with_capacity(len * LOW_DIM);
             let mut action_norm = Vec::with_capacity(len * 6);
             for t in 0..len {
-                norm.wall_params.apply(&f.wall_params[t], &mut low_dim);
-                pose_input(&norm.target_pose, &f.target_pose[t], &mut low_dim);
                 let q: Joints = std::array::from_fn(|j| f.state[t][j] as f64);
-                own_state_input(robot, &norm, &q, &stored_pose(&f.target_pose[t]), &mut low_dim);
-                low_dim.push(gripper_input(f.gripper[t] > 0.5));
+                let target = stored_pose(&f.target_pose[t]);
+                let frame = RecordedFrame { wall_params: &f.wall_params[t], target_pose: &f.target_pose[t] };
+                let state = State::new(robot, &norm, &q, &target, f.gripper[t] > 0.5);
+                inputs::assemble(&norm, &frame, &state, &mut low_dim);
                 norm.action.apply(&f.action[t], &mut action_norm);
             }
             let pixels = if decode {
@@ -885,9 +709,9 @@ impl TrainingData {
                     // Start off the expert's path by `d`; the label leads back to its next state.
                     let moved: Joints = std::array::from_fn(|j| q_t[j] as f64 + d[j]);
                     let label: Vec<f32> = (0..6).map(|j| (a_t[j] as f64 - d[j]) as f32).collect();
-                    low.extend_from_slice(&row[..RECORDED_DIM]);
-                    own_state_input(&self.robot, &self.norm, &moved, &ep.target(), &mut low);
-                    low.push(row[LOW_DIM - 1]);
+                    let target = ep.target();
+                    let state = State::new(&self.robot, &self.norm, &moved, &target, ep.gripper_closed[t]);
+                    inputs::restate(row, &state, &mut low);
                     self.norm.action.apply(&label, &mut an);
                     q.extend(moved.iter().map(|&v| v as f32));
                     a.extend_from_slice(&label);
@@ -1009,21 +833,5 @@ mod tests {
         let data = TrainingData::load(&sample, 4, Some(dir.path())).unwrap();
         assert!(!data.from_cache && path.is_file());
         assert!(!Path::new(&stale).exists());
-    }
-
-    #[test]
-    fn pose_input_is_position_and_two_rotation_columns_whatever_the_quaternion_sign() {
-        let norm = FeatureNorm { mean: vec![1.0; 7], std: vec![2.0; 7] };
-        // Tool down at yaw 30°: Rz(30°)·Rx(180°), whose quaternion has w = 0.
-        let (c, s) = (15f32.to_radians().cos(), 15f32.to_radians().sin());
-        let mut a = Vec::new();
-        let mut b = Vec::new();
-        pose_input(&norm, &[3.0, 1.0, -1.0, c, s, 0.0, 1e-9], &mut a);
-        pose_input(&norm, &[3.0, 1.0, -1.0, -c, -s, 0.0, -1e-9], &mut b);
-        let yaw = 30f32.to_radians();
-        let expected = [1.0, 0.0, -1.0, yaw.cos(), yaw.sin(), 0.0, yaw.sin(), -yaw.cos(), 0.0];
-        for (i, ((x, y), e)) in a.iter().zip(&b).zip(expected).enumerate() {
-            assert!((x - e).abs() < 1e-6 && (y - e).abs() < 1e-6, "component {i}: {x}, {y}, expected {e}");
-        }
     }
 }

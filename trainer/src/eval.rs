@@ -30,8 +30,9 @@ use crate::checkpoint::{
     check_inputs, checkpoint_paths, last_checkpoint_epoch, load_policy_params, read_checkpoint_meta, CheckpointMeta,
 };
 use crate::config::{Mode, PolicyInputs};
-use crate::data::{Pick, TaskData, TrainingData, CHANNELS, LOW_DIM};
+use crate::data::{Pick, TaskData, TrainingData, CHANNELS};
 use crate::fk::TensorFk;
+use crate::inputs::LOW_DIM;
 use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::model::Policy;

@@ -3,8 +3,10 @@
 //! Reads a bricklay dataset (only through `bricklay-schema`) and meta-trains the
 //! paper's policy with MAML, behaviour cloning in the inner loop, in candle.
 //!
-//! * [`data`]: partitions from the tasks, normalisation from `meta/stats.json`,
-//!   RGB-D frames as 4-channel `[0, 1]` images at the model's input size, and a
+//! * [`inputs`]: the policy's low-dimensional input as one table of segments
+//!   (name, width, source, scaling, the protocols that remove it) and the
+//!   normalisation from `meta/stats.json`.
+//! * [`data`]: partitions from the tasks, the inputs of every frame, RGB-D frames as 4-channel `[0, 1]` images at the model's input size, and a
 //!   decoded-frame cache keyed by the dataset's content hash.
 //! * [`model`]: the policy — four conv layers, Squeeze-and-Excitation after the
 //!   first, spatial attention after the second, two fully connected layers; the
@@ -63,6 +65,7 @@ pub mod config;
 pub mod data;
 pub mod eval;
 pub mod fk;
+pub mod inputs;
 mod integrity;
 pub mod loss;
 pub mod maml;

@@ -13,8 +13,9 @@
 use candle_core::{Device, Result, Tensor};
 
 use crate::config::TrainConfig;
-use crate::data::{Batch, FeatureNorm};
+use crate::data::Batch;
 use crate::fk::TensorFk;
+use crate::inputs::FeatureNorm;
 
 /// The loss of one configuration and dataset.
 #[derive(Debug, Clone)]

@@ -240,10 +240,10 @@ fn parse_holdout(s: &str) -> Result<HoldoutArg, String> {
 }
 
 fn parse_inputs(s: &str) -> Result<PolicyInputs, String> {
-    [PolicyInputs::All, PolicyInputs::NoDesignParams, PolicyInputs::NoDesign]
-        .into_iter()
-        .find(|x| x.as_str() == s)
-        .ok_or_else(|| format!("`{s}` is not a policy input set (allowed: all, no-design-params, no-design)"))
+    PolicyInputs::ALL.into_iter().find(|x| x.as_str() == s).ok_or_else(|| {
+        let all: Vec<&str> = PolicyInputs::ALL.iter().map(|x| x.as_str()).collect();
+        format!("`{s}` is not a policy input set (allowed: {})", all.join(", "))
+    })
 }
 
 fn aggregate(reports: Vec<PathBuf>, out: PathBuf) -> anyhow::Result<()> {

@@ -303,8 +303,9 @@ pub fn meta_step(
 mod tests {
     use super::*;
     use crate::config::{Activation, PolicyConfig};
-    use crate::data::{FeatureNorm, CHANNELS, LOW_DIM};
+    use crate::data::CHANNELS;
     use crate::fk::TensorFk;
+    use crate::inputs::{FeatureNorm, LOW_DIM};
     use bricklay_schema::robot::RobotDescription;
     use bricklay_schema::splitmix::SplitMix64;
     use candle_core::DType;

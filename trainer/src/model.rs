@@ -25,7 +25,8 @@
 use candle_core::{DType, Device, Result, Tensor, D};
 
 use crate::config::{Activation, PolicyConfig};
-use crate::data::{removed_inputs, CHANNELS, LOW_DIM};
+use crate::data::CHANNELS;
+use crate::inputs::{self, LOW_DIM};
 use bricklay_cpu_kernels::{self as kernels, slot, Act, TRUNK_PARAMS};
 use bricklay_schema::splitmix::SplitMix64;
 
@@ -188,7 +189,7 @@ impl Policy {
     /// [`PolicyConfig::inputs`] removes are held at 0 (the same tensor when
     /// it removes none).
     fn seen_inputs(&self, low_dim: &Tensor) -> Result<Tensor> {
-        let removed = removed_inputs(self.config.inputs);
+        let removed = inputs::removed(self.config.inputs);
         if removed.is_empty() {
             return Ok(low_dim.clone());
         }
@@ -316,7 +317,8 @@ mod tests {
     #[test]
     fn removed_inputs_do_not_reach_the_output() {
         use crate::config::PolicyInputs;
-        use crate::data::{TARGET_FROM_TCP_INPUT, TARGET_POSE_INPUT, WALL_PARAMS_INPUT};
+        let r = |name| inputs::range(name).unwrap();
+        let (wall_params, target_pose, target_from_tcp) = (r("wall_params"), r("target_pose"), r("target_from_tcp"));
         let mut rng = SplitMix64::new(9);
         let images = (random(&[3, CHANNELS, 14, 27], &mut rng) + 1.0).unwrap();
         let low = random(&[3, LOW_DIM], &mut rng);
@@ -330,8 +332,8 @@ mod tests {
             Tensor::new(v, &Device::Cpu).unwrap()
         };
         for (inputs, removed, kept) in [
-            (PolicyInputs::NoDesignParams, vec![WALL_PARAMS_INPUT, TARGET_FROM_TCP_INPUT], TARGET_POSE_INPUT),
-            (PolicyInputs::NoDesign, vec![WALL_PARAMS_INPUT, TARGET_POSE_INPUT, TARGET_FROM_TCP_INPUT], 35..41),
+            (PolicyInputs::NoDesignParams, vec![wall_params.clone(), target_from_tcp.clone()], target_pose.clone()),
+            (PolicyInputs::NoDesign, vec![wall_params, target_pose, target_from_tcp], r("joints")),
         ] {
             let config =
                 PolicyConfig { channels: [4, 6, 5, 3], hidden: 9, se_reduction: 2, inputs, ..Default::default() };

@@ -53,9 +53,8 @@ use bricklay_sim::snapshot::SceneSnapshot;
 use bricklay_sim::wall::WallParams;
 use nalgebra::Isometry3;
 
-use crate::data::{
-    frame_pixels, gripper_input, own_state_input, TaskData, TrainingData, CHANNELS, LOW_DIM, RECORDED_DIM,
-};
+use crate::data::{frame_pixels, TaskData, TrainingData, CHANNELS};
+use crate::inputs::{self, State, LOW_DIM};
 
 /// What a controller sees at one step of a batch of rollouts.
 pub struct StepInputs<'a> {
@@ -107,10 +106,13 @@ pub(crate) fn unfinished(data: &TrainingData, e: usize, tolerances: &[Tolerance]
 pub fn low_dim_input(data: &TrainingData, e: usize, t: usize, q: &Joints, gripper_closed: bool, out: &mut Vec<f32>) {
     let ep = &data.episodes[e];
     let t = t.min(ep.len - 1);
-    // Recorded: wall parameters and target pose; the rollout's own: TCP pose, target from it, joints, gripper.
-    out.extend_from_slice(&ep.low_dim[t * LOW_DIM..t * LOW_DIM + RECORDED_DIM]);
-    own_state_input(&data.robot, &data.norm, q, &ep.target(), out);
-    out.push(gripper_input(gripper_closed));
+    // The recorded segments of the episode's frame; the state ones of the rollout's own state.
+    let target = ep.target();
+    inputs::restate(
+        &ep.low_dim[t * LOW_DIM..(t + 1) * LOW_DIM],
+        &State::new(&data.robot, &data.norm, q, &target, gripper_closed),
+        out,
+    );
 }
 
 fn start_state(data: &TrainingData, e: usize) -> Joints {

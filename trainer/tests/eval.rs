@@ -214,7 +214,7 @@ fn checkpoints_that_do_not_fit_the_dataset_are_refused() {
 
     // A checkpoint from before input_scaling was recorded (its inputs scaled
     // without the joint floor): refused, naming both scalings.
-    let field = format!("\"input_scaling\": {},\n", bricklay_trainer::data::INPUT_SCALING);
+    let field = format!("\"input_scaling\": {},\n", bricklay_trainer::inputs::INPUT_SCALING);
     assert!(original.contains(&format!("  {field}")), "{original}");
     std::fs::write(&sidecar, original.replace(&format!("  {field}"), "")).unwrap();
     let e = format!("{:#}", evaluate(&opts(&run, &out, LoopMode::OpenLoop, &cache)).unwrap_err());
@@ -268,7 +268,7 @@ struct LateExpert<'a> {
 
 impl bricklay_trainer::rollout::Controller for LateExpert<'_> {
     fn increments(&mut self, inputs: &bricklay_trainer::rollout::StepInputs) -> anyhow::Result<Vec<Joints>> {
-        let dim = bricklay_trainer::data::LOW_DIM;
+        let dim = bricklay_trainer::inputs::LOW_DIM;
         Ok(inputs
             .rows
             .iter()

@@ -127,18 +127,18 @@ fn resuming_a_checkpoint_with_other_inputs_is_refused() {
     train(&opts(&run, small(1), dir.path())).unwrap();
     let sidecar = run.join("checkpoint-0001.json");
     let text = std::fs::read_to_string(&sidecar).unwrap();
-    let field = format!("\"low_dim\": {}", bricklay_trainer::data::LOW_DIM);
+    let field = format!("\"low_dim\": {}", bricklay_trainer::inputs::LOW_DIM);
     assert!(text.contains(&field), "{text}");
     std::fs::write(&sidecar, text.replace(&field, "\"low_dim\": 33")).unwrap();
     let mut o = opts(&run, small(2), dir.path());
     o.resume = true;
     let e = format!("{:#}", train(&o).unwrap_err());
     assert!(
-        e.contains("33") && e.contains(&bricklay_trainer::data::LOW_DIM.to_string()) && e.contains("checkpoint 1"),
+        e.contains("33") && e.contains(&bricklay_trainer::inputs::LOW_DIM.to_string()) && e.contains("checkpoint 1"),
         "{e}"
     );
     // Inputs scaled another way (input_scaling 1: before the joint floor).
-    let scaling = format!("\"input_scaling\": {}", bricklay_trainer::data::INPUT_SCALING);
+    let scaling = format!("\"input_scaling\": {}", bricklay_trainer::inputs::INPUT_SCALING);
     assert!(text.contains(&scaling), "{text}");
     std::fs::write(&sidecar, text.replace(&scaling, "\"input_scaling\": 1")).unwrap();
     let e = format!("{:#}", train(&o).unwrap_err());
@@ -214,28 +214,28 @@ fn multitask_bc_baseline_trains() {
 /// at the expert's release the target seen from the TCP is (almost) zero.
 #[test]
 fn own_state_inputs_agree_with_the_recorded_poses() {
-    use bricklay_trainer::data::{pose_input, POSE_DIM, RECORDED_DIM, RELATIVE_UNIT_M};
+    use bricklay_trainer::inputs::{pose_input, range, LOW_DIM as dim, RELATIVE_UNIT_M};
     let dir = tempfile::tempdir().unwrap();
     let data = TrainingData::load(&sample(), 4, Some(dir.path())).unwrap();
     let ds = bricklay_schema::Dataset::open(sample()).unwrap();
-    let dim = bricklay_trainer::data::LOW_DIM;
+    let (tcp, seen_at) = (range("tcp_pose").unwrap(), range("target_from_tcp").unwrap().start);
     for ep in &data.episodes {
         let rows = ds.read_frames(ep.episode_index).unwrap().frames;
         for t in 0..ep.len {
             let mut recorded = Vec::new();
             pose_input(&data.norm.ee_pose, &rows.ee_pose[t], &mut recorded);
-            let own = &ep.low_dim[t * dim + RECORDED_DIM..t * dim + RECORDED_DIM + POSE_DIM];
+            let own = &ep.low_dim[t * dim + tcp.start..t * dim + tcp.end];
             for (i, (a, b)) in own.iter().zip(&recorded).enumerate() {
                 assert!((a - b).abs() < 1e-3, "episode {} frame {t} pose input {i}: {a} vs {b}", ep.episode_index);
             }
         }
         // The last frame with the gripper closed is the release, at the target.
         let release = ep.gripper_closed.iter().rposition(|&c| c).expect("the expert grasps");
-        let seen = &ep.low_dim[release * dim + RECORDED_DIM + POSE_DIM..][..3];
+        let seen = &ep.low_dim[release * dim + seen_at..][..3];
         let gap_mm = seen.iter().map(|v| (v * RELATIVE_UNIT_M as f32).powi(2)).sum::<f32>().sqrt() * 1000.0;
         assert!(gap_mm < 2.0, "episode {}: the release is {gap_mm} mm from the target", ep.episode_index);
         // Twenty frames before, it is not.
-        let early = &ep.low_dim[release.saturating_sub(20) * dim + RECORDED_DIM + POSE_DIM..][..3];
+        let early = &ep.low_dim[release.saturating_sub(20) * dim + seen_at..][..3];
         let early_mm = early.iter().map(|v| (v * RELATIVE_UNIT_M as f32).powi(2)).sum::<f32>().sqrt() * 1000.0;
         assert!(early_mm > 50.0, "episode {}: {early_mm} mm twenty frames before the release", ep.episode_index);
     }
@@ -249,7 +249,9 @@ fn own_state_inputs_agree_with_the_recorded_poses() {
 fn state_noise_moves_the_input_and_leads_the_label_back() {
     use bricklay_schema::kinematics::Joints;
     use bricklay_schema::splitmix::SplitMix64;
-    use bricklay_trainer::data::{own_state_input, StateNoise, LOW_DIM, RECORDED_DIM};
+    use bricklay_trainer::data::StateNoise;
+    use bricklay_trainer::inputs::{range, restate, State, LOW_DIM};
+    let recorded = range("target_pose").unwrap().end;
     use candle_core::{DType, Device};
     let dir = tempfile::tempdir().unwrap();
     let data = TrainingData::load(&sample(), 4, Some(dir.path())).unwrap();
@@ -274,14 +276,16 @@ fn state_noise_moves_the_input_and_leads_the_label_back() {
             deltas.push(d as f64);
             assert!((q1[i][j] + a1[i][j] - q0[i][j] - a0[i][j]).abs() < 1e-5, "row {i} joint {j}");
         }
-        assert_eq!(low1[i][..RECORDED_DIM], low0[i][..RECORDED_DIM], "row {i}: the recorded part is kept");
+        assert_eq!(low1[i][..recorded], low0[i][..recorded], "row {i}: the recorded part is kept");
         assert_eq!(low1[i][LOW_DIM - 1], low0[i][LOW_DIM - 1], "row {i}: the gripper is kept");
         let moved: Joints = std::array::from_fn(|j| q1[i][j] as f64);
+        let (target, closed) = (data.episodes[e].target(), low0[i][LOW_DIM - 1] > 0.0);
         let mut own = Vec::new();
-        own_state_input(&data.robot, &data.norm, &moved, &data.episodes[e].target(), &mut own);
-        for (k, (a, b)) in own.iter().zip(&low1[i][RECORDED_DIM..LOW_DIM - 1]).enumerate() {
+        restate(&low0[i], &State::new(&data.robot, &data.norm, &moved, &target, closed), &mut own);
+        for (k, (a, b)) in own.iter().zip(&low1[i]).enumerate().skip(recorded) {
             assert!((a - b).abs() < 1e-4, "row {i} own-state input {k}: {a} vs {b}");
         }
+        assert_ne!(low1[i][range("joints").unwrap()], low0[i][range("joints").unwrap()], "row {i}: the joints moved");
     }
     // Joint j's δ has spread min(0.03, the spread of the expert's increments of j).
     let n = picks.len() as f64;
