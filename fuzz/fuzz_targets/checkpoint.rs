@@ -3,15 +3,15 @@
 //! or an error, never a panic.
 //!
 //! The first input byte chooses what the rest is: 0, the sidecar's text
-//! (`read_checkpoint_meta`); otherwise the tensors file, beside a sidecar that
+//! (`RunDir::open`); otherwise the tensors file, beside a sidecar that
 //! records its SHA-256, so the bytes reach the safetensors parser and the name,
-//! shape and finiteness checks of `load_policy_params`. The policy is the small
+//! shape and finiteness checks of `Checkpoint::load`. The policy is the small
 //! one of scripts/fuzz.sh's seed run (channels 2, hidden 4, SE reduction 2, 16 × 9 images).
 #![no_main]
 use bricklay_schema::checksums::sha256_bytes;
 use bricklay_trainer::config::{PolicyConfig, TrainConfig};
 use bricklay_trainer::model::Policy;
-use bricklay_trainer::train::{checkpoint_paths, load_policy_params, read_checkpoint_meta, CheckpointMeta};
+use bricklay_trainer::run::{AdamState, CheckpointMeta, RunDir};
 use candle_core::Device;
 use libfuzzer_sys::fuzz_target;
 
@@ -23,10 +23,11 @@ fuzz_target!(|data: &[u8]| {
     let Some((&kind, body)) = data.split_first() else { return };
     let tmp = std::env::var_os("BRICKLAY_FUZZ_TMP").map(std::path::PathBuf::from).unwrap_or_else(std::env::temp_dir);
     let dir = tempfile::tempdir_in(tmp).unwrap();
-    let (tensors, sidecar) = checkpoint_paths(dir.path(), 1);
+    let run = RunDir::new(dir.path());
+    let (tensors, sidecar) = run.files(1);
     if kind == 0 {
         std::fs::write(&sidecar, body).unwrap();
-        let _ = read_checkpoint_meta(dir.path(), 1);
+        let _ = run.open(1);
         return;
     }
     let policy = Policy::new(&policy_config(), 16, 9).unwrap();
@@ -46,14 +47,16 @@ fuzz_target!(|data: &[u8]| {
         image_width: 16,
         image_height: 9,
         parameters: policy.num_parameters(),
-        optimiser: serde_json::json!({}),
+        meta_batch_used: None,
+        optimiser: AdamState { kind: "adam".into(), lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, step: 0 },
         metrics: Vec::new(),
         tensors: "checkpoint-0001.safetensors".into(),
         tensors_sha256: Some(sha256_bytes(body)),
     };
     std::fs::write(&sidecar, serde_json::to_string(&meta).unwrap()).unwrap();
     std::fs::write(&tensors, body).unwrap();
-    if let Ok((p, m, v)) = load_policy_params(dir.path(), 1, &policy, &Device::Cpu) {
-        assert_eq!((p.len(), m.len(), v.len()), (policy.params.len(), policy.params.len(), policy.params.len()));
+    if let Ok(p) = run.open(1).and_then(|c| c.load(&policy, &Device::Cpu)) {
+        let n = policy.params.len();
+        assert_eq!((p.policy.len(), p.adam_m.len(), p.adam_v.len()), (n, n, n));
     }
 });

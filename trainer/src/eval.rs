@@ -26,9 +26,6 @@ use bricklay_schema::{DesignClass, Split};
 use candle_core::{DType, Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::checkpoint::{
-    check_inputs, checkpoint_paths, last_checkpoint_epoch, load_policy_params, read_checkpoint_meta, CheckpointMeta,
-};
 use crate::config::{Mode, PolicyInputs};
 use crate::data::{Pick, TaskData, TrainingData, CHANNELS};
 use crate::fk::TensorFk;
@@ -37,6 +34,7 @@ use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::model::Policy;
 use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, StepInputs};
+use crate::run::{Checkpoint, CheckpointMeta, RunDir};
 use crate::strip::FrameRecorder;
 use bricklay_eval_report::interval::task_bootstrap;
 use bricklay_schema::files::write_atomic;
@@ -117,19 +115,9 @@ struct Loaded {
     params: Vec<Tensor>,
 }
 
-fn load(
-    run: &Path,
-    epoch: Option<usize>,
-    data: &TrainingData,
-    device: &Device,
-    warnings: &mut Vec<String>,
-) -> Result<Loaded> {
-    let epoch = match epoch {
-        Some(e) => e,
-        None => last_checkpoint_epoch(run).with_context(|| format!("--run {}: no checkpoint in it", run.display()))?,
-    };
-    let meta = read_checkpoint_meta(run, epoch)?;
-    let sidecar = checkpoint_paths(run, epoch).1;
+fn load(checkpoint: Checkpoint, data: &TrainingData, device: &Device, warnings: &mut Vec<String>) -> Result<Loaded> {
+    let sidecar = &checkpoint.sidecar;
+    let meta = &checkpoint.meta;
     if meta.dataset_schema_version != data.schema_version {
         bail!(
             "{}: the checkpoint was trained on schema_version {} data; the dataset has schema_version {} (allowed: {})",
@@ -139,7 +127,7 @@ fn load(
             meta.dataset_schema_version
         );
     }
-    check_inputs(&meta, &sidecar, Some((data.width, data.height)))?;
+    checkpoint.check_inputs(Some((data.width, data.height)))?;
     if meta.dataset_content_hash != data.content_hash {
         let w = format!(
             "warning: {} was trained on a dataset with content hash {}; this dataset's is {}",
@@ -152,7 +140,7 @@ fn load(
     }
     let policy = Policy::new(&meta.config.policy, data.width, data.height)
         .map_err(|e| anyhow::anyhow!("{}: {e}", sidecar.display()))?;
-    let (params, _, _) = load_policy_params(run, epoch, &policy, device)?;
+    let params = checkpoint.load(&policy, device)?.policy;
     // Gradients are only tracked for variables: without this the inner loop would see
     // zero gradients and "adapt" to the same parameters.
     let params = params
@@ -161,7 +149,7 @@ fn load(
         .collect::<candle_core::Result<Vec<_>>>()?;
     let loss = Loss::new(&meta.config, TensorFk::new(&data.robot), &data.norm.action);
     let learner = Learner::new(policy, loss, &meta.config);
-    Ok(Loaded { meta, learner, params })
+    Ok(Loaded { meta: checkpoint.meta, learner, params })
 }
 
 fn checkpoint_ref(m: &CheckpointMeta) -> CheckpointRef {
@@ -216,16 +204,20 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     if opts.shots == 0 || opts.rollouts == 0 {
         bail!("--shots {} --rollouts {}: both must be at least 1", opts.shots, opts.rollouts);
     }
-    let epoch_of = |run: &Path| -> Result<usize> {
-        match opts.epoch.filter(|_| run == opts.run) {
-            Some(e) => crate::checkpoint::existing_epoch(run, e),
-            None => last_checkpoint_epoch(run).with_context(|| format!("{}: no checkpoint in it", run.display())),
+    // --epoch chooses the main run's checkpoint; a baseline's is its last (unless it is the main run).
+    let main_run = RunDir::new(&opts.run);
+    let main_checkpoint = main_run.open(main_run.choose(opts.epoch)?)?;
+    let main_meta = main_checkpoint.meta.clone();
+    check_protocol(opts, &main_checkpoint)?;
+    let baseline_checkpoint = match &opts.baseline {
+        Some(run) => {
+            let epoch = opts.epoch.filter(|_| *run == opts.run);
+            let run = RunDir::new(run);
+            Some(run.open(run.choose(epoch)?)?)
         }
+        None => None,
     };
-    let main_meta = read_checkpoint_meta(&opts.run, epoch_of(&opts.run)?)?;
-    check_protocol(opts, &main_meta)?;
-    if let Some(run) = &opts.baseline {
-        let b = read_checkpoint_meta(run, epoch_of(run)?)?;
+    if let (Some(run), Some(b)) = (&opts.baseline, baseline_checkpoint.as_ref().map(|c| &c.meta)) {
         if b.config.protocol() != main_meta.config.protocol() {
             bail!(
                 "--baseline {}: trained under {}, but --run {} under {}: a comparison needs one protocol",
@@ -269,16 +261,16 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     };
     let device = Device::Cpu;
     let mut warnings = Vec::new();
-    let main = load(&opts.run, Some(main_meta.epoch), &data, &device, &mut warnings)?;
-    let baseline = match &opts.baseline {
-        Some(run) => {
-            let b = load(run, Some(epoch_of(run)?), &data, &device, &mut warnings)?;
+    let main = load(main_checkpoint, &data, &device, &mut warnings)?;
+    let baseline = match (&opts.baseline, baseline_checkpoint) {
+        (Some(run), Some(checkpoint)) => {
+            let b = load(checkpoint, &data, &device, &mut warnings)?;
             if b.meta.config.mode != Mode::MultitaskBc {
                 bail!("--baseline {}: its mode is {:?}, expected multitask-bc", run.display(), b.meta.config.mode);
             }
             Some(b)
         }
-        None => None,
+        _ => None,
     };
     let out = opts.out.clone().unwrap_or_else(|| opts.run.clone());
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
@@ -418,8 +410,8 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
 }
 
 /// Refuse a checkpoint trained under another protocol than the caller expects.
-fn check_protocol(opts: &EvalOptions, meta: &CheckpointMeta) -> Result<()> {
-    let sidecar = checkpoint_paths(&opts.run, meta.epoch).1;
+fn check_protocol(opts: &EvalOptions, checkpoint: &Checkpoint) -> Result<()> {
+    let (sidecar, meta) = (&checkpoint.sidecar, &checkpoint.meta);
     let name = |c: Option<DesignClass>| c.map_or("none", |c| c.as_str());
     if let Some(want) = opts.expect_holdout {
         if want != meta.config.holdout_class {

@@ -27,9 +27,9 @@
 //!   recorded trial (`frames-*.png`, `frames.md`).
 //! * [`wall`]: whole-wall assembly (`eval --mode wall`): each wall built brick
 //!   by brick in closed loop, settled bricks kept; per-wall and aggregate scores.
-//! * [`checkpoint`]: the checkpoint files (`.safetensors` + JSON sidecar):
-//!   save, find, read, load, and the one compatibility check of resume, eval
-//!   and tune.
+//! * [`run`]: a run folder ([`RunDir`]) and its checkpoints (`.safetensors` +
+//!   JSON sidecar): save, find, open once, load, and the one compatibility
+//!   check of resume, eval and tune.
 //! * [`train()`]: the run — metrics CSV, loss plot, a checkpoint per epoch,
 //!   resume; [`train_with_data`] trains from a dataset
 //!   already in memory.
@@ -60,7 +60,6 @@
 #![deny(missing_docs)]
 
 pub mod bench;
-pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod eval;
@@ -71,6 +70,7 @@ pub mod loss;
 pub mod maml;
 pub mod model;
 pub mod rollout;
+pub mod run;
 pub mod runtime;
 pub mod stop;
 pub mod strip;
@@ -78,10 +78,10 @@ pub mod train;
 pub mod tune;
 pub mod wall;
 
-pub use checkpoint::{CheckpointMeta, EpochMetrics};
 pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
 pub use data::TrainingData;
 pub use eval::{evaluate, EvalOptions};
 pub use model::Policy;
+pub use run::{CheckpointMeta, EpochMetrics, RunDir};
 pub use train::{train, train_with_data, TrainOptions, TrainSummary};
 pub use tune::{tune, SearchSpace, TrialParams, TrialResult, TuneOptions, TuneSummary};

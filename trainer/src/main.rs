@@ -12,7 +12,7 @@ use anyhow::Context;
 use bricklay_eval_report::report::LoopMode;
 use bricklay_schema::{Dataset, DesignClass, Split};
 use bricklay_trainer::config::PolicyInputs;
-use bricklay_trainer::{EvalOptions, SearchSpace, TrainConfig, TrainOptions, TuneOptions};
+use bricklay_trainer::{EvalOptions, RunDir, SearchSpace, TrainConfig, TrainOptions, TuneOptions};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -264,9 +264,8 @@ fn plot(eval: Option<PathBuf>, run: Option<PathBuf>, out: PathBuf) -> anyhow::Re
         println!("wrote {0}/eval-success.png, {0}/eval-errors.png (and .svg)", out.display());
     }
     if let Some(run) = run {
-        let epoch = bricklay_trainer::checkpoint::last_checkpoint_epoch(&run)
-            .with_context(|| format!("{}: no checkpoint in the run folder", run.display()))?;
-        let meta = bricklay_trainer::checkpoint::read_checkpoint_meta(&run, epoch)?;
+        let run = RunDir::new(run);
+        let meta = run.open(run.choose(None)?)?.meta;
         let col = |f: fn(&bricklay_trainer::EpochMetrics) -> f32| meta.metrics.iter().map(f).collect::<Vec<_>>();
         let png = out.join("loss.png");
         bricklay_eval_report::plot::loss_plot(
@@ -344,8 +343,9 @@ fn default_cache_dir(run: &std::path::Path) -> PathBuf {
 fn train(args: TrainArgs) -> anyhow::Result<()> {
     let TrainArgs { dataset, out, config, epochs, seed, resume, cache_dir, cuda } = args;
     // With --resume, what is not given is the checkpoint's (the library refuses a difference).
-    let checkpoint = match bricklay_trainer::checkpoint::last_checkpoint_epoch(&out).filter(|_| resume) {
-        Some(epoch) => Some(bricklay_trainer::checkpoint::read_checkpoint_meta(&out, epoch)?),
+    let run = RunDir::new(&out);
+    let checkpoint = match run.latest().filter(|_| resume) {
+        Some(epoch) => Some(run.open(epoch)?.meta),
         None => None,
     };
     let mut cfg = match (&config, &checkpoint) {

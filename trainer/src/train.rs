@@ -18,16 +18,13 @@ use bricklay_schema::{DesignClass, Split};
 use candle_core::{DType, Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::checkpoint::{
-    self, checkpoint_paths, first_non_finite, last_checkpoint_epoch, load_policy_params, read_checkpoint_meta,
-    CheckpointMeta, EpochMetrics,
-};
 use crate::config::{ConfigError, Mode, TaskSampling, TrainConfig};
 use crate::data::{TaskData, TrainingData};
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::{meta_step, with_second_order_grads, Adam, Learner, TaskLosses};
 use crate::model::Policy;
+use crate::run::{first_non_finite, AdamState, Checkpoint, CheckpointMeta, EpochMetrics, RunDir};
 use crate::stop::{Diverged, Interrupted};
 use bricklay_schema::files::write_atomic;
 use bricklay_schema::splitmix::SplitMix64;
@@ -222,23 +219,23 @@ fn mean(v: &[f32]) -> f32 {
 /// The config, seed and checkpoint a run starts from: `opts.config` and
 /// `opts.seed`, which with `resume` must be the last checkpoint's (`epochs`
 /// aside, see [`check_resume`]). The config is validated.
-fn resolve(opts: &TrainOptions) -> Result<(TrainConfig, u64, Option<CheckpointMeta>)> {
+fn resolve(opts: &TrainOptions) -> Result<(TrainConfig, u64, Option<Checkpoint>)> {
     let mut cfg = opts.config.clone();
     let mut seed = opts.seed;
+    let run = RunDir::new(&opts.out);
     let resume_from = if opts.resume {
-        let epoch = last_checkpoint_epoch(&opts.out)
-            .with_context(|| format!("--resume: no checkpoint in {}", opts.out.display()))?;
-        let meta = read_checkpoint_meta(&opts.out, epoch)?;
-        let sidecar = checkpoint_paths(&opts.out, epoch).1;
-        checkpoint::check_inputs(&meta, &sidecar, None).context("--resume")?;
-        check_resume(&opts.config, opts.seed, &meta, &opts.out)?;
+        let epoch = run.latest().with_context(|| format!("--resume: no checkpoint in {}", opts.out.display()))?;
+        let checkpoint = run.open(epoch)?;
+        checkpoint.check_inputs(None).context("--resume")?;
+        let meta = &checkpoint.meta;
+        check_resume(&opts.config, opts.seed, meta, &opts.out)?;
         let epochs = cfg.epochs;
         cfg = meta.config.clone();
         cfg.epochs = epochs;
         seed = meta.seed;
-        Some(meta)
+        Some(checkpoint)
     } else {
-        if last_checkpoint_epoch(&opts.out).is_some() {
+        if run.latest().is_some() {
             bail!(
                 "{} already holds checkpoints: pass --resume to continue, or choose another --out",
                 opts.out.display()
@@ -345,12 +342,12 @@ fn train_loaded(
     opts: &TrainOptions,
     cfg: TrainConfig,
     seed: u64,
-    resume_from: Option<CheckpointMeta>,
+    resume_from: Option<Checkpoint>,
     data: &TrainingData,
 ) -> Result<TrainSummary> {
     let mut warnings = Vec::new();
     let policy = check_data(data, &cfg)?;
-    if let Some(meta) = &resume_from {
+    if let Some(Checkpoint { meta, .. }) = &resume_from {
         if meta.dataset_content_hash != data.content_hash {
             let w = format!(
                 "warning: the dataset's content hash {} differs from the checkpoint's {} (resuming anyway)",
@@ -410,9 +407,10 @@ fn run_epochs(
     seed: u64,
     data: &TrainingData,
     policy: Policy,
-    resume_from: Option<&CheckpointMeta>,
+    resume_from: Option<&Checkpoint>,
     warnings: Vec<String>,
 ) -> Result<TrainSummary> {
+    let run = RunDir::new(&opts.out);
     let device = if opts.cuda { Device::new_cuda(0).context("--cuda")? } else { Device::Cpu };
     let dtype = DType::F32;
     let loss = Loss::new(cfg, TensorFk::new(&data.robot), &data.norm.action);
@@ -427,13 +425,14 @@ fn run_epochs(
             let adam = Adam::new(cfg.outer_lr, &vars)?;
             State { vars, adam, metrics: Vec::new(), epoch: 0 }
         }
-        Some(meta) => {
-            let (p, m, v) = load_policy_params(&opts.out, meta.epoch, &policy, &device)?;
-            let vars = p.iter().map(Var::from_tensor).collect::<candle_core::Result<Vec<_>>>()?;
+        Some(checkpoint) => {
+            let meta = &checkpoint.meta;
+            let loaded = checkpoint.load(&policy, &device)?;
+            let vars = loaded.policy.iter().map(Var::from_tensor).collect::<candle_core::Result<Vec<_>>>()?;
             let mut adam = Adam::new(cfg.outer_lr, &vars)?;
-            adam.m = m;
-            adam.v = v;
-            adam.step = meta.optimiser.get("step").and_then(|s| s.as_u64()).unwrap_or(0);
+            adam.m = loaded.adam_m;
+            adam.v = loaded.adam_v;
+            adam.step = meta.optimiser.step;
             let times = read_metric_times(&opts.out);
             let metrics = meta
                 .metrics
@@ -482,7 +481,7 @@ fn run_epochs(
             meta_losses.push(mean(&losses.iter().map(|l| l.meta).collect::<Vec<_>>()));
             step_losses.extend(losses);
             bar.inc(1);
-            let last_kept = (state.epoch > 0).then(|| checkpoint_paths(&opts.out, state.epoch).1);
+            let last_kept = (state.epoch > 0).then(|| run.files(state.epoch).1);
             let loss = meta_losses[meta_losses.len() - 1];
             if !loss.is_finite() {
                 bar.finish_and_clear();
@@ -498,7 +497,7 @@ fn run_epochs(
         // Validation: adapt on each validation task's support set, score its query set.
         let params: Vec<Tensor> = state.vars.iter().map(|v| v.as_tensor().clone()).collect();
         let val_query_loss = validation_loss(data, cfg, seed, &learner, &learner.loss, &params, &device)?;
-        let last_kept = (state.epoch > 0).then(|| checkpoint_paths(&opts.out, state.epoch).1);
+        let last_kept = (state.epoch > 0).then(|| run.files(state.epoch).1);
         let mut what = (!val_query_loss.is_finite()).then(|| format!("the validation loss is {val_query_loss}"));
         for (p, (name, _)) in params.iter().zip(&policy.params) {
             if let (None, Some(v)) = (&what, first_non_finite(p)?) {
@@ -538,15 +537,13 @@ fn run_epochs(
             image_height: data.height,
             parameters: policy.num_parameters(),
             meta_batch_used: Some(meta_batch_used),
-            optimiser: serde_json::json!({
-                "kind": "adam", "lr": state.adam.lr, "beta1": state.adam.beta1, "beta2": state.adam.beta2,
-                "eps": state.adam.eps, "step": state.adam.step,
-            }),
+            optimiser: AdamState::of(&state.adam),
             metrics: state.metrics.clone(),
-            tensors: checkpoint_paths(&opts.out, epoch).0.file_name().unwrap().to_string_lossy().into_owned(),
+            // Both set by `save`.
+            tensors: String::new(),
             tensors_sha256: None,
         };
-        last = Some(checkpoint::save(&opts.out, state.epoch, &policy, &state.vars, &state.adam, &meta)?);
+        last = Some(run.save(state.epoch, &policy, &state.vars, &state.adam, &meta)?);
         write_metrics(&opts.out, &state.metrics)?;
         let col = |f: fn(&EpochMetrics) -> f32| state.metrics.iter().map(f).collect::<Vec<f32>>();
         bricklay_eval_report::plot::loss_plot(

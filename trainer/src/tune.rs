@@ -39,12 +39,12 @@ use candle_core::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::checkpoint::{last_checkpoint_epoch, load_policy_params};
 use crate::config::{ConfigError, Mode, TrainConfig};
 use crate::data::TrainingData;
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::Learner;
+use crate::run::RunDir;
 use crate::stop::Diverged;
 use crate::train::{check_data, train_with_data, validation_loss, TrainOptions};
 use bricklay_schema::files::write_atomic;
@@ -517,7 +517,7 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
                     out: dir.clone(),
                     config: cfg.clone(),
                     seed: opts.seed,
-                    resume: opts.resume && last_checkpoint_epoch(&dir).is_some(),
+                    resume: opts.resume && RunDir::new(&dir).latest().is_some(),
                     cache_dir: None,
                     progress: false,
                     cuda: opts.cuda,
@@ -582,8 +582,8 @@ fn score_trial(
     dir: &Path,
     device: &Device,
 ) -> Result<f32> {
-    let epoch = last_checkpoint_epoch(dir).with_context(|| format!("no checkpoint in {}", dir.display()))?;
-    let (params, _, _) = load_policy_params(dir, epoch, policy, device)?;
+    let run = RunDir::new(dir);
+    let params = run.open(run.choose(None)?)?.load(policy, device)?.policy;
     let fk = || TensorFk::new(&data.robot);
     let mut learner = Learner::new(policy.clone(), Loss::new(cfg, fk(), &data.norm.action), cfg);
     // Scoring takes no meta-gradient: first-order adaptation gives the same adapted values.

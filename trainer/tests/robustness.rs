@@ -366,7 +366,7 @@ fn a_terminated_training_stops_cleanly_and_resumes() {
     assert_eq!(out.status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("interrupted during epoch") && stderr.contains("--resume"), "{stderr}");
     assert!(files_ending(&run, ".partial").is_empty() && files_ending(&cache, ".tmp").is_empty());
-    let last = bricklay_trainer::checkpoint::last_checkpoint_epoch(&run).unwrap();
+    let last = bricklay_trainer::RunDir::new(&run).latest().unwrap();
     assert!(last >= 2 && last < 100_000);
     let mut more = opts(&run, small(last + 1), &cache);
     more.resume = true;
