@@ -13,6 +13,12 @@
 //! * `expert` — the recorded expert increments replayed, the upper bound (in
 //!   open loop it succeeds by construction; in closed loop it checks the world).
 //!
+//! The roster of policies and where each one's controller comes from is
+//! [`roster`]'s; the loop modes (open loop, closed loop, whole walls) are one
+//! interface in [`modes`]. This module opens the checkpoints, chooses the
+//! tasks and trials, runs every policy of the roster through the mode, and
+//! writes the report.
+//!
 //! The choice of support and rollout trials of a task comes from
 //! `(seed, task index)`; nothing else is random, so the same run, dataset and
 //! seed (and thread count) give an identical `eval.json`.
@@ -20,20 +26,21 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use bricklay_schema::kinematics::Joints;
 use bricklay_schema::meta::Tolerance;
 use bricklay_schema::{DesignClass, Split};
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::config::{Mode, PolicyInputs};
-use crate::data::{Pick, TaskData, TrainingData, CHANNELS};
+
+mod modes;
+mod roster;
+use crate::data::{TaskData, TrainingData};
 use crate::fk::TensorFk;
-use crate::inputs::LOW_DIM;
 use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::model::Policy;
-use crate::rollout::{closed_loop, open_loop, Controller, ExpertReplay, RolloutResult, StepInputs};
+use crate::rollout::RolloutResult;
 use crate::run::{Checkpoint, CheckpointMeta, RunDir};
 use crate::strip::FrameRecorder;
 use bricklay_eval_report::interval::task_bootstrap;
@@ -86,26 +93,6 @@ pub struct EvalOptions {
     /// Evaluate the expert's replay only (a check of the world; the run's
     /// checkpoint still sets the image size).
     pub expert_only: bool,
-}
-
-/// A policy at fixed parameters as a [`Controller`].
-struct PolicyController<'a> {
-    policy: &'a Policy,
-    loss: &'a Loss,
-    params: Vec<Tensor>,
-    device: &'a Device,
-}
-
-impl Controller for PolicyController<'_> {
-    fn increments(&mut self, inputs: &StepInputs) -> Result<Vec<Joints>> {
-        let n = inputs.rows.len();
-        let (h, w) = (self.policy.height, self.policy.width);
-        let images = Tensor::from_slice(inputs.images, (n, CHANNELS, h, w), &Device::Cpu)?.to_device(self.device)?;
-        let low = Tensor::from_slice(inputs.low_dim, (n, LOW_DIM), &Device::Cpu)?.to_device(self.device)?;
-        let pred = self.policy.forward(&self.params, &images, &low)?;
-        let a: Vec<Vec<f32>> = self.loss.increments(&pred)?.to_device(&Device::Cpu)?.to_vec2()?;
-        Ok(a.into_iter().map(|r| std::array::from_fn(|j| r[j] as f64)).collect())
-    }
 }
 
 /// A loaded checkpoint.
@@ -199,66 +186,24 @@ fn choose_trials(task: &TaskData, shots: usize, rollouts: usize, seed: u64) -> (
 /// and return the report.
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     crate::runtime::prepare();
-    let out = opts.out.as_ref().unwrap_or(&opts.run);
-    bricklay_schema::files::refuse_inside_dataset(out, "the evaluation (--out)")?;
+    let out = opts.out.clone().unwrap_or_else(|| opts.run.clone());
+    bricklay_schema::files::refuse_inside_dataset(&out, "the evaluation (--out)")?;
     if opts.shots == 0 || opts.rollouts == 0 {
         bail!("--shots {} --rollouts {}: both must be at least 1", opts.shots, opts.rollouts);
     }
-    // --epoch chooses the main run's checkpoint; a baseline's is its last (unless it is the main run).
-    let main_run = RunDir::new(&opts.run);
-    let main_checkpoint = main_run.open(main_run.choose(opts.epoch)?)?;
+    let (main_checkpoint, baseline_checkpoint) = open_checkpoints(opts)?;
     let main_meta = main_checkpoint.meta.clone();
-    check_protocol(opts, &main_checkpoint)?;
-    let baseline_checkpoint = match &opts.baseline {
-        Some(run) => {
-            let epoch = opts.epoch.filter(|_| *run == opts.run);
-            let run = RunDir::new(run);
-            Some(run.open(run.choose(epoch)?)?)
-        }
-        None => None,
-    };
-    if let (Some(run), Some(b)) = (&opts.baseline, baseline_checkpoint.as_ref().map(|c| &c.meta)) {
-        if b.config.protocol() != main_meta.config.protocol() {
-            bail!(
-                "--baseline {}: trained under {}, but --run {} under {}: a comparison needs one protocol",
-                run.display(),
-                b.config.protocol(),
-                opts.run.display(),
-                main_meta.config.protocol()
-            );
-        }
-    }
     let data = TrainingData::load(&opts.dataset, main_meta.config.image_downscale, opts.cache_dir.as_deref())?;
-    let holdout = main_meta.config.holdout_class;
-    let tasks = data.partition(opts.split, holdout);
-    if tasks.is_empty() {
-        bail!(
-            "dataset {}: the {} partition has no tasks under the run's protocol ({})",
-            opts.dataset.display(),
-            opts.split,
-            main_meta.config.protocol()
-        );
-    }
-    for t in &tasks {
-        if t.episodes.len() <= opts.shots {
-            bail!(
-                "--shots {}: {} task {} has {} trials; it needs at least one more than the shots to roll out",
-                opts.shots,
-                opts.split,
-                t.task_index,
-                t.episodes.len()
-            );
-        }
-        check_rollouts(t, opts)?;
-    }
+    let tasks = evaluated_tasks(opts, &data, &main_meta)?;
     let tolerances = data.dataset_meta()?.tolerances.clone();
     if tolerances.is_empty() {
         bail!("meta/bricklay.json lists no tolerance settings");
     }
-    let sim = match opts.mode {
-        LoopMode::ClosedLoop | LoopMode::Wall => Some(ClosedLoopWorld::from_meta(data.dataset_meta()?)?),
-        LoopMode::OpenLoop => None,
+    let sim = match modes::needs_world(opts.mode) {
+        true => Some(ClosedLoopWorld::from_meta(data.dataset_meta()?)?),
+        false => None,
     };
+    let mode = modes::for_mode(opts.mode, &data, sim.as_ref(), opts.stop_on_failure)?;
     let device = Device::Cpu;
     let mut warnings = Vec::new();
     let main = load(main_checkpoint, &data, &device, &mut warnings)?;
@@ -272,114 +217,14 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         }
         _ => None,
     };
-    let out = opts.out.clone().unwrap_or_else(|| opts.run.clone());
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-
-    // (name, description, parameters source, adapt?)
-    let mut policies: Vec<(&str, String, Option<&Loaded>, bool)> = vec![
-        ("maml", format!("the run's initialisation adapted on {} shots", opts.shots), Some(&main), true),
-        ("meta-init", "the run's initialisation without adaptation".into(), Some(&main), false),
-    ];
-    if main.meta.config.mode == Mode::MultitaskBc {
-        policies[0].0 = "bc-finetuned";
-        policies[1].0 = "multitask-bc";
-    }
-    if let Some(b) = &baseline {
-        policies.push(("multitask-bc", "multi-task behaviour cloning, no adaptation".into(), Some(b), false));
-        policies.push((
-            "bc-finetuned",
-            format!("multi-task behaviour cloning fine-tuned on the {} shots with the run's inner loop", opts.shots),
-            Some(b),
-            true,
-        ));
-    }
-    policies.push(("expert", "the recorded expert increments replayed".into(), None, false));
-    if opts.expert_only {
-        policies.retain(|p| p.2.is_none());
-    }
-
-    let bar =
-        if opts.progress { ProgressBar::new((policies.len() * tasks.len()) as u64) } else { ProgressBar::hidden() };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} task rollouts {msg}")
-            .expect("a valid template")
-            .progress_chars("=> "),
-    );
+    let policies = roster::roster(&main, baseline.as_ref(), opts.shots, opts.expert_only);
     // Closed loop: the frames of the first task's first rollout at the first setting, per policy.
-    let strip_episode = (opts.mode == LoopMode::ClosedLoop)
-        .then(|| choose_trials(&tasks[0], opts.shots, opts.rollouts, opts.seed).1[0]);
-    let run_all = || -> Result<(Vec<PolicyResult>, Vec<(String, Vec<(usize, Vec<u8>)>)>)> {
-        let mut results = Vec::new();
-        let mut strips = Vec::new();
-        for (name, description, source, adapt) in &policies {
-            bar.set_message(name.to_string());
-            let mut task_results = Vec::new();
-            let mut walls = Vec::new();
-            for (task_number, task) in tasks.iter().enumerate() {
-                let (support, roll) = choose_trials(task, opts.shots, opts.rollouts, opts.seed);
-                let (mut expert, mut policy);
-                let ctrl: &mut dyn Controller = match source {
-                    None => {
-                        expert = ExpertReplay(&data);
-                        &mut expert
-                    }
-                    Some(src) => {
-                        let params = if *adapt {
-                            let picks: Vec<Pick> =
-                                support.iter().flat_map(|&e| (0..data.episodes[e].len).map(move |t| (e, t))).collect();
-                            let batch = data.batch(&picks, DType::F32, &device)?;
-                            // The main run's inner loop (also for fine-tuning the baseline).
-                            let mut learner = src.learner.clone();
-                            learner.inner_steps = main.learner.inner_steps;
-                            learner.inner_lr = main.learner.inner_lr;
-                            learner.first_order = true;
-                            learner.adapt(&src.params, &batch)?.0.into_iter().map(|t| t.detach()).collect()
-                        } else {
-                            src.params.iter().map(|t| t.detach()).collect()
-                        };
-                        policy = PolicyController {
-                            policy: &src.learner.policy,
-                            loss: &src.learner.loss,
-                            params,
-                            device: &device,
-                        };
-                        &mut policy
-                    }
-                };
-                let (rollouts, wall) = if strip_episode.is_some() && task_number == 0 {
-                    // Rollout 0 of closed_loop is the first episode at the first setting.
-                    let mut recorder = FrameRecorder::new(ctrl, 0);
-                    let out =
-                        run_rollouts(&mut recorder, &data, sim.as_ref(), task, (&support, &roll), &tolerances, opts)?;
-                    strips.push((name.to_string(), recorder.frames));
-                    out
-                } else {
-                    run_rollouts(ctrl, &data, sim.as_ref(), task, (&support, &roll), &tolerances, opts)?
-                };
-                walls.extend(wall);
-                let success = (0..tolerances.len())
-                    .map(|s| rollouts.iter().filter(|r| r.settings[s].success).count() as f64 / rollouts.len() as f64)
-                    .collect();
-                task_results.push(TaskResult {
-                    task_index: task.task_index,
-                    design_class: task.design_class.as_str().to_string(),
-                    support_episodes: support.iter().map(|&e| data.episodes[e].episode_index).collect(),
-                    success,
-                    rollouts,
-                });
-                bar.inc(1);
-            }
-            let mut result = summarise(name, description, &tolerances, task_results);
-            if opts.mode == LoopMode::Wall {
-                result.wall = Some(crate::wall::summarise(&tolerances, walls, opts.stop_on_failure));
-            }
-            results.push(result);
-        }
-        Ok((results, strips))
-    };
-    // Adaptation needs the adapted values only, so it is first order whatever the run trained with.
-    let (results, strips) = run_all()?;
-    bar.finish_and_clear();
+    let strip_episode =
+        mode.records_strips().then(|| choose_trials(&tasks[0], opts.shots, opts.rollouts, opts.seed).1[0]);
+    let run =
+        Evaluation { opts, data: &data, mode: mode.as_ref(), tasks: &tasks, tolerances: &tolerances, device: &device };
+    let (results, strips) = run.all(&policies, strip_episode.is_some())?;
     if let Some(e) = strip_episode {
         crate::strip::write_strips(&out, &data, e, &tolerances[0].name, &strips)
             .with_context(|| format!("writing the frame strips in {}", out.display()))?;
@@ -390,8 +235,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         mode: opts.mode,
         split: opts.split,
         shots: opts.shots,
-        // Wall mode rolls out every brick of each wall, whatever --rollouts says.
-        rollouts: if opts.mode == LoopMode::Wall { bricklay_sim::wall::BRICKS } else { opts.rollouts },
+        rollouts: mode.rollouts_per_task(opts.rollouts),
         seed: opts.seed,
         dataset_content_hash: data.content_hash.clone(),
         dataset_version: data.dataset_version.clone(),
@@ -407,6 +251,140 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     };
     write_outputs(&out, &report)?;
     Ok(report)
+}
+
+/// The main run's checkpoint (`--epoch`, else its last), checked against the
+/// protocol the caller expects, and the baseline's (its last, unless it is the
+/// main run), which must share the main run's protocol.
+fn open_checkpoints(opts: &EvalOptions) -> Result<(Checkpoint, Option<Checkpoint>)> {
+    let main_run = RunDir::new(&opts.run);
+    let main = main_run.open(main_run.choose(opts.epoch)?)?;
+    check_protocol(opts, &main)?;
+    let Some(run) = &opts.baseline else { return Ok((main, None)) };
+    let epoch = opts.epoch.filter(|_| *run == opts.run);
+    let baseline_run = RunDir::new(run);
+    let b = baseline_run.open(baseline_run.choose(epoch)?)?;
+    if b.meta.config.protocol() != main.meta.config.protocol() {
+        bail!(
+            "--baseline {}: trained under {}, but --run {} under {}: a comparison needs one protocol",
+            run.display(),
+            b.meta.config.protocol(),
+            opts.run.display(),
+            main.meta.config.protocol()
+        );
+    }
+    Ok((main, Some(b)))
+}
+
+/// The tasks of the evaluated partition under the run's protocol, each with
+/// enough trials for the shots and the rollouts asked for.
+fn evaluated_tasks<'a>(opts: &EvalOptions, data: &'a TrainingData, meta: &CheckpointMeta) -> Result<Vec<&'a TaskData>> {
+    let holdout = meta.config.holdout_class;
+    let tasks = data.partition(opts.split, holdout);
+    if tasks.is_empty() {
+        bail!(
+            "dataset {}: the {} partition has no tasks under the run's protocol ({})",
+            opts.dataset.display(),
+            opts.split,
+            meta.config.protocol()
+        );
+    }
+    for t in &tasks {
+        if t.episodes.len() <= opts.shots {
+            bail!(
+                "--shots {}: {} task {} has {} trials; it needs at least one more than the shots to roll out",
+                opts.shots,
+                opts.split,
+                t.task_index,
+                t.episodes.len()
+            );
+        }
+        check_rollouts(t, opts)?;
+    }
+    Ok(tasks)
+}
+
+/// Frames of one rollout per policy, for the strips: `(policy, frames)`.
+type Strips = Vec<(String, Vec<(usize, Vec<u8>)>)>;
+
+/// One evaluation's fixed parts: what every policy of the roster is rolled out on.
+struct Evaluation<'a> {
+    opts: &'a EvalOptions,
+    data: &'a TrainingData,
+    mode: &'a dyn modes::RolloutMode,
+    tasks: &'a [&'a TaskData],
+    tolerances: &'a [Tolerance],
+    device: &'a Device,
+}
+
+impl Evaluation<'_> {
+    /// Every policy's results, with a progress bar; `strips`: the frames of
+    /// the first task's first rollout too.
+    fn all(&self, policies: &[roster::Entry<'_>], strips: bool) -> Result<(Vec<PolicyResult>, Strips)> {
+        let bar = if self.opts.progress {
+            ProgressBar::new((policies.len() * self.tasks.len()) as u64)
+        } else {
+            ProgressBar::hidden()
+        };
+        bar.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} task rollouts {msg}")
+                .expect("a valid template")
+                .progress_chars("=> "),
+        );
+        let mut results = Vec::new();
+        let mut frames = Vec::new();
+        for entry in policies {
+            bar.set_message(entry.name);
+            let (result, strip) = self.policy(entry, strips, &bar)?;
+            results.push(result);
+            frames.extend(strip.map(|f| (entry.name.to_string(), f)));
+        }
+        bar.finish_and_clear();
+        Ok((results, frames))
+    }
+
+    /// One policy's results over every task (and, with `strip`, the frames of
+    /// its first task's first rollout).
+    fn policy(
+        &self,
+        entry: &roster::Entry<'_>,
+        strip: bool,
+        bar: &ProgressBar,
+    ) -> Result<(PolicyResult, Option<Vec<(usize, Vec<u8>)>>)> {
+        let (opts, data) = (self.opts, self.data);
+        let mut task_results = Vec::new();
+        let mut walls = Vec::new();
+        let mut frames = None;
+        for (task_number, task) in self.tasks.iter().enumerate() {
+            let (support, roll) = choose_trials(task, opts.shots, opts.rollouts, opts.seed);
+            let mut ctrl = entry.source.controller(data, &support, self.device)?;
+            let trials = modes::Trials { shots: &support, rollouts: &roll };
+            let (rollouts, wall) = if strip && task_number == 0 {
+                // Rollout 0 of closed_loop is the first episode at the first setting.
+                let mut recorder = FrameRecorder::new(ctrl.as_mut(), 0);
+                let out = self.mode.roll_out(&mut recorder, task, trials, self.tolerances)?;
+                frames = Some(recorder.frames);
+                out
+            } else {
+                self.mode.roll_out(ctrl.as_mut(), task, trials, self.tolerances)?
+            };
+            walls.extend(wall);
+            let success = (0..self.tolerances.len())
+                .map(|s| rollouts.iter().filter(|r| r.settings[s].success).count() as f64 / rollouts.len() as f64)
+                .collect();
+            task_results.push(TaskResult {
+                task_index: task.task_index,
+                design_class: task.design_class.as_str().to_string(),
+                support_episodes: support.iter().map(|&e| data.episodes[e].episode_index).collect(),
+                success,
+                rollouts,
+            });
+            bar.inc(1);
+        }
+        let mut result = summarise(entry.name, &entry.description, self.tolerances, task_results);
+        result.wall = self.mode.wall_summary(self.tolerances, walls);
+        Ok((result, frames))
+    }
 }
 
 /// Refuse a checkpoint trained under another protocol than the caller expects.
@@ -458,27 +436,6 @@ fn paired_differences(results: &[PolicyResult], tolerances: &[Tolerance]) -> Vec
         }
     }
     out
-}
-
-/// The rollouts of a task (wall mode: one per brick) and, in wall mode, its walls.
-fn run_rollouts(
-    ctrl: &mut dyn Controller,
-    data: &TrainingData,
-    sim: Option<&ClosedLoopWorld>,
-    task: &TaskData,
-    (shots, episodes): (&[usize], &[usize]),
-    tolerances: &[Tolerance],
-    opts: &EvalOptions,
-) -> Result<(Vec<RolloutResult>, Option<bricklay_eval_report::report::WallTask>)> {
-    match (sim, opts.mode) {
-        (Some(sim), LoopMode::Wall) => {
-            let (rollouts, wall) =
-                crate::wall::build_walls(ctrl, data, sim, task, tolerances, shots, opts.stop_on_failure)?;
-            Ok((rollouts, Some(wall)))
-        }
-        (Some(sim), _) => Ok((closed_loop(ctrl, data, sim, task, episodes, tolerances)?, None)),
-        (None, _) => Ok((open_loop(ctrl, data, episodes, tolerances)?, None)),
-    }
 }
 
 fn summarise(name: &str, description: &str, tolerances: &[Tolerance], tasks: Vec<TaskResult>) -> PolicyResult {
