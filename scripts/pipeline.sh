@@ -37,12 +37,13 @@ mkdir -p "$work"
 gen() { "$BIN/dataset-gen" "$@"; }
 trainer() { "$BIN/trainer" "$@"; }
 
-times="$work/.times"
+# Each step's wall time, `step<TAB>seconds` per line (the report's table).
+times="$work/step-times.tsv"
 : >"$times"
 now() { date +%s%N; }
 record() { # record NAME START_NS: append the step's wall time since START_NS
-    local ds=$((($(now) - $2) / 100000000))
-    printf '| %s | %d.%d s |\n' "$1" $((ds / 10)) $((ds % 10)) >>"$times"
+    local ms=$((($(now) - $2) / 1000000))
+    printf '%s\t%d.%03d\n' "$1" $((ms / 1000)) $((ms % 1000)) >>"$times"
 }
 step() { # step NAME COMMAND...: run and record the wall time
     local name=$1 start
@@ -61,9 +62,9 @@ elif [[ $preset == quick ]]; then
 else
     trainer config >"$base_config"
 fi
-# The baseline: the same config with the mode replaced (or added when the file has none).
+# The baseline: the same config with the mode replaced.
 bc_config="$work/baseline-config.toml"
-{ echo 'mode = "multitask-bc"'; grep -v '^mode = ' "$base_config" || true; } >"$bc_config"
+trainer config --from "$base_config" --mode multitask-bc >"$bc_config"
 epoch_args=()
 [[ -n ${BRICKLAY_EPOCHS:-} ]] && epoch_args=(--epochs "$BRICKLAY_EPOCHS")
 # The two trainings run side by side, each on half the cores (the results do not
@@ -101,61 +102,5 @@ step "evaluate open-loop" trainer eval --run "$work/train" --baseline "$work/bas
 step "evaluate closed-loop" trainer eval --run "$work/train" --baseline "$work/baseline" \
     --dataset "$work/dataset" --mode closed-loop --rollouts "$rollouts" --seed "$seed" --out "$work/train/closed-loop"
 
-epochs=$(tail -1 "$work/train/metrics.csv" | cut -d, -f1)
-{
-    echo "# bricklay pipeline report (preset $preset, seed $seed)"
-    echo
-    echo "MAML (5-shot, behaviour cloning in the inner loop) and the multi-task BC baseline, each trained"
-    echo "$epochs epochs on the train walls of the \`$preset\` preset, then evaluated on its held-out test walls:"
-    echo "$rollouts rollouts per wall after adapting on 5 shots, open loop (recorded images) and closed loop"
-    echo "(the simulator renders, collision-checks and settles what the policy does). Training config"
-    echo "(\`train-config.toml\`; every other key is Table 1's default, the baseline adds \`mode = \"multitask-bc\"\`):"
-    echo
-    echo '```toml'
-    grep -v '^#' "$base_config" | sed '/^$/d'
-    echo '```'
-    echo
-    echo "On $cores cores:"
-    echo
-    echo "| step | wall time |"
-    echo "|---|---|"
-    cat "$times"
-    echo
-    echo "## Dataset"
-    echo
-    echo '```'
-    cat "$work/dataset-stats.txt"
-    echo '```'
-    echo
-    echo "![design space](dataset-figures/design-space.png)"
-    echo
-    echo "![episode lengths](dataset-figures/episode-lengths.png)"
-    echo
-    echo "## Training"
-    echo
-    echo "Last epoch of \`train/metrics.csv\` (MAML) and \`baseline/metrics.csv\` (BC):"
-    echo
-    echo '```'
-    head -1 "$work/train/metrics.csv"
-    tail -1 "$work/train/metrics.csv"
-    tail -1 "$work/baseline/metrics.csv"
-    echo '```'
-    echo
-    echo "![MAML losses](train/loss.png)"
-    echo
-    echo "![BC losses](baseline/loss.png)"
-    echo
-    # The evaluations, headings one level down and their figures shown.
-    for e in train train/closed-loop; do
-        sed -e 's/^#/##/' -e '/^Plots: /d' -e '/^Frames: /d' "$work/$e/eval.md"
-        echo
-        echo "![success per test wall]($e/eval-success.png)"
-        echo
-        echo "![closest-approach errors]($e/eval-errors.png)"
-        echo
-    done
-    sed -e 's/^#/##/' -e "s|](frames-|](train/closed-loop/frames-|" "$work/train/closed-loop/frames.md"
-} >"$work/report.md"
-rm -f "$times"
-trainer html "$work/report.md" >/dev/null
+trainer report "$work" >/dev/null
 echo "pipeline: done — $work/report.md, $work/report.html (dataset card $work/dataset/README.md)"

@@ -5,9 +5,10 @@
 # the sample's config generated with the lossless 16-bit depth images; the
 # Gymnasium environment of python/ (tests/python/env, on the sample); then
 # sharded generation through a real one-node Slurm (scripts/test-slurm.sh); and
-# the main job's report.html in headless Chromium (scripts/test-report.sh); and
-# the tiny preset's dataset, checkpoint and evaluations against committed hashes
-# (scripts/check-golden.sh: what a refactoring must not change).
+# the main job's report.html in headless Chromium (scripts/test-report.sh). The
+# tiny preset's dataset, checkpoint and evaluations against committed hashes
+# (what a refactoring must not change) are the Rust end-to-end test's
+# (tests/end_to_end.rs; scripts/check-golden.sh runs it alone).
 # The Python environment is set up on first use and cached (scripts/python-env.sh).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -36,9 +37,6 @@ BRICKLAY_DATASET=datasets/sample "$PY" -m pytest -q -p no:cacheprovider tests/py
 
 echo "== Sharded generation on a real Slurm (scripts/test-slurm.sh)" >&2
 BRICKLAY_BIN=$BIN scripts/test-slurm.sh || status=$?
-
-echo "== Outputs against the committed hashes (scripts/check-golden.sh)" >&2
-BRICKLAY_BIN=$BIN scripts/check-golden.sh || status=$?
 
 echo "== The main job's report.html in headless Chromium (scripts/test-report.sh)" >&2
 scripts/test-report.sh || status=$?

@@ -19,11 +19,14 @@
 //! * [`markdown`] — text from data escaped for markdown, in one place.
 //! * [`html`] — a markdown report as one page with its figures inlined; raw
 //!   HTML shown as text, a policy that forbids scripts and remote loads.
+//! * [`pipeline`] — the main job's report (`report.md` and `report.html`) from
+//!   a pipeline work folder.
 #![deny(missing_docs)]
 
 pub mod aggregate;
 pub mod html;
 pub mod interval;
 pub mod markdown;
+pub mod pipeline;
 pub mod plot;
 pub mod report;

@@ -26,6 +26,16 @@ pub enum Mode {
     MultitaskBc,
 }
 
+impl Mode {
+    /// The name used in configs, sidecars and on the command line (`maml`, `multitask-bc`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Maml => "maml",
+            Mode::MultitaskBc => "multitask-bc",
+        }
+    }
+}
+
 /// One rollout.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RolloutResult {

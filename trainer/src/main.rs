@@ -81,8 +81,24 @@ enum Command {
     /// OUT/trial-NNN, scores it on the validation partition, writes OUT/results.csv
     /// (best first) and OUT/best.toml (a config for `train --config`).
     Tune(TuneArgs),
-    /// Print the default config as TOML.
-    Config,
+    /// Print a config as TOML: the default one (Table 1's), or --from a file's,
+    /// with --mode set if given (e.g. the multi-task BC baseline of a config).
+    Config {
+        /// A trainer TOML config to start from.
+        #[arg(long)]
+        from: Option<PathBuf>,
+        /// Set the training algorithm (maml or multitask-bc).
+        #[arg(long, value_parser = parse_mode)]
+        mode: Option<bricklay_trainer::Mode>,
+    },
+    /// Write the main job's report of a pipeline work folder (scripts/pipeline.sh
+    /// WORK): WORK/report.md and the same as one page, WORK/report.html — what
+    /// was trained, each step's wall time, the dataset, the losses, both
+    /// evaluations with their figures and the frame strips.
+    Report {
+        /// The pipeline's work folder.
+        work: PathBuf,
+    },
     /// Seconds per meta-step of a config on synthetic data of its shapes, through
     /// the training code path (bench/trainer_compare.sh compares with PyTorch).
     Bench(bricklay_trainer::bench::BenchArgs),
@@ -377,6 +393,33 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn parse_mode(s: &str) -> Result<bricklay_trainer::Mode, String> {
+    use bricklay_trainer::Mode;
+    [Mode::Maml, Mode::MultitaskBc]
+        .into_iter()
+        .find(|m| m.as_str() == s)
+        .ok_or_else(|| format!("`{s}` is not a training mode (allowed: maml, multitask-bc)"))
+}
+
+fn config(from: Option<PathBuf>, mode: Option<bricklay_trainer::Mode>) -> anyhow::Result<()> {
+    let mut cfg = read_config(from.as_deref())?;
+    if let Some(m) = mode {
+        cfg.mode = m;
+    }
+    if let (Some(path), Err(e)) = (&from, cfg.validate()) {
+        anyhow::bail!("--from {}: {e}", path.display());
+    }
+    print!("{}", cfg.to_toml());
+    Ok(())
+}
+
+fn report(work: PathBuf) -> anyhow::Result<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let (md, html) = bricklay_eval_report::pipeline::write(&work, cores)?;
+    println!("wrote {} and {}", md.display(), html.display());
+    Ok(())
+}
+
 fn read_config(path: Option<&std::path::Path>) -> anyhow::Result<TrainConfig> {
     match path {
         Some(path) => {
@@ -573,10 +616,8 @@ fn main() -> ExitCode {
         }
         Command::Tune(args) => tune(args),
         Command::Bench(args) => bricklay_trainer::bench::main(args),
-        Command::Config => {
-            print!("{}", TrainConfig::default().to_toml());
-            Ok(())
-        }
+        Command::Config { from, mode } => config(from, mode),
+        Command::Report { work } => report(work),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,251 @@
+//! The workspace end to end, on the tiny preset (10 walls × 15 trials, one test
+//! wall): generate → validate → train → evaluate open loop, closed loop and
+//! whole walls → report, each stage's output checked, in the work folder
+//! layout of `scripts/pipeline.sh`; and the outputs a refactoring must not
+//! change, against the hashes committed in `tests/golden/tiny-seed0.sha256`.
+//!
+//! The golden outputs are the tiny preset generated at seed 0, trained for 2
+//! epochs (Table 1's config, seed 0, on one thread and on two: the checkpoints
+//! must be identical) and evaluated open- and closed-loop (seed 0, the
+//! command line's defaults: 5 shots, 5 rollouts, the test partition): the
+//! dataset's `SHA256SUMS` (which covers every file), the checkpoint's tensors,
+//! its sidecar without the thread count and wall-clock times, and both
+//! `eval.json`. After a change that is meant to change results, write the
+//! hashes of this build with `BRICKLAY_UPDATE_GOLDEN=1` (and say so in the
+//! commit). The bytes are those of the CPU the file names: candle's and gemm's
+//! kernels pick their instructions at run time, and a CPU with other vector
+//! units may round differently (README, "Reproducibility").
+
+use std::path::{Path, PathBuf};
+
+use bricklay_dataset_gen::config::Preset;
+use bricklay_dataset_gen::generate::{run, RunOptions};
+use bricklay_eval_report::report::{EvalReport, LoopMode};
+use bricklay_schema::{Dataset, Split};
+use bricklay_trainer::eval::EvalOptions;
+use bricklay_trainer::{evaluate, train, RunDir, TrainConfig, TrainOptions};
+
+const GOLDEN: &str = "tests/golden/tiny-seed0.sha256";
+
+fn golden_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(GOLDEN)
+}
+
+/// Stage 1: the tiny preset at seed 0.
+fn generate(dir: &Path) -> PathBuf {
+    let out = dir.join("dataset");
+    let opts = RunOptions {
+        out: out.clone(),
+        jobs: 2,
+        shard: None,
+        resume: false,
+        force: false,
+        progress: false,
+        report: dir.join("dataset.run.json"),
+        stop: None,
+    };
+    let mut config = Preset::Tiny.config();
+    config.seed = 0;
+    let report = run(&config, &opts).expect("generate the tiny preset");
+    let ds = Dataset::open(&out).unwrap();
+    assert_eq!((ds.tasks.len(), ds.info.total_episodes), (10, 150), "10 walls × 15 trials");
+    assert_eq!(ds.tasks_in(Split::Test).count(), 1);
+    assert!(ds.episodes.iter().all(|e| e.length > 10), "every trial has a trajectory");
+    assert_eq!((report.episodes, report.failures), (150, 0), "the run report counts what was written");
+    out
+}
+
+/// Stage 3: Table 1's config for 2 epochs at seed 0 on `threads` threads.
+fn train_on(dataset: &Path, out: &Path, cache: &Path, threads: usize) {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let summary = pool
+        .install(|| {
+            train(&TrainOptions {
+                dataset: dataset.to_path_buf(),
+                out: out.to_path_buf(),
+                config: TrainConfig { epochs: 2, ..TrainConfig::default() },
+                seed: 0,
+                resume: false,
+                cache_dir: Some(cache.to_path_buf()),
+                progress: false,
+                cuda: false,
+            })
+        })
+        .expect("train");
+    assert_eq!(summary.metrics.len(), 2);
+    for m in &summary.metrics {
+        for (name, v) in [("meta", m.meta_loss), ("support", m.support_loss), ("query", m.query_loss)] {
+            assert!(v.is_finite() && v > 0.0, "epoch {}: {name} loss {v}", m.epoch);
+        }
+        assert!(m.val_query_loss.is_finite(), "epoch {}: validation loss {}", m.epoch, m.val_query_loss);
+    }
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 3, "a header and one row per epoch:\n{metrics}");
+    assert!(out.join("loss.png").is_file());
+}
+
+/// Stage 4: evaluation of `run` in `mode` (the command line's defaults, seed 0).
+fn eval(run: &Path, dataset: &Path, out: &Path, cache: &Path, mode: LoopMode) -> EvalReport {
+    let report = evaluate(&EvalOptions {
+        run: run.to_path_buf(),
+        dataset: dataset.to_path_buf(),
+        split: Split::Test,
+        mode,
+        shots: 5,
+        rollouts: 5,
+        seed: 0,
+        baseline: None,
+        epoch: None,
+        out: Some(out.to_path_buf()),
+        cache_dir: Some(cache.to_path_buf()),
+        progress: false,
+        expect_holdout: None,
+        expect_inputs: None,
+        stop_on_failure: false,
+        expert_only: false,
+    })
+    .unwrap_or_else(|e| panic!("evaluate {}: {e:#}", mode.as_str()));
+    let names: Vec<&str> = report.policies.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["maml", "meta-init", "expert"], "{}", mode.as_str());
+    let per_task = if mode == LoopMode::Wall { bricklay_sim::wall::BRICKS } else { 5 };
+    for p in &report.policies {
+        assert_eq!(p.tasks.len(), 1, "{}: the one test wall", p.name);
+        assert_eq!(p.tasks[0].rollouts.len(), per_task, "{} {}", mode.as_str(), p.name);
+        for s in &p.settings {
+            let counted: usize = s.endings.iter().map(|(_, n)| n).sum();
+            assert_eq!(counted, per_task, "{} {}: every rollout ends once", p.name, s.tolerance);
+            assert!((0.0..=1.0).contains(&s.mean_success));
+        }
+    }
+    // The expert's replay places every brick: in open loop by construction, in
+    // closed loop and wall mode if the world is the one it was recorded in.
+    let expert = &report.policies[2];
+    for s in &expert.settings {
+        assert_eq!(s.mean_success, 1.0, "{}: the expert at {}: {:?}", mode.as_str(), s.tolerance, s.endings);
+    }
+    let json: EvalReport = serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+    let success = |r: &EvalReport| -> Vec<(String, f64)> {
+        r.policies.iter().flat_map(|p| p.settings.iter().map(|s| (p.name.clone(), s.mean_success))).collect()
+    };
+    assert_eq!(success(&json), success(&report), "eval.json holds the report returned");
+    let md = std::fs::read_to_string(out.join("eval.md")).unwrap();
+    assert!(names.iter().all(|n| md.contains(&format!("| {n} "))), "eval.md has a row per policy:\n{md}");
+    assert!(out.join("eval-success.png").is_file() && out.join("eval-errors.png").is_file());
+    report
+}
+
+/// `sha256sum`'s line for `text` under `name`.
+fn hash_line(name: &str, bytes: &[u8]) -> String {
+    format!("{}  {name}", bricklay_schema::checksums::sha256_bytes(bytes))
+}
+
+#[test]
+fn generate_validate_train_evaluate_report_and_the_golden_hashes() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let dataset = generate(dir.path());
+
+    // Stage 2: the dataset validates.
+    let validated = bricklay_schema::validate(&dataset);
+    assert!(validated.is_valid(), "{:?}", validated.problems);
+
+    // The pipeline's layout: the run in train/, its evaluations in it and below.
+    let runs = [dir.path().join("train"), dir.path().join("train-2-threads")];
+    for (run, threads) in runs.iter().zip([1, 2]) {
+        train_on(&dataset, run, &cache, threads);
+    }
+    let (tensors, sidecar) = RunDir::new(&runs[0]).files(2);
+    let tensor_bytes = std::fs::read(&tensors).unwrap();
+    assert_eq!(tensor_bytes, std::fs::read(RunDir::new(&runs[1]).files(2).0).unwrap(), "1 and 2 threads");
+    let checkpoint = RunDir::new(&runs[0]).open(2).unwrap();
+    // The dataset's content hash is the SHA-256 of its SHA256SUMS.
+    let content_hash = bricklay_schema::checksums::sha256_file(&dataset.join("SHA256SUMS")).unwrap();
+    assert_eq!(checkpoint.meta.dataset_content_hash, content_hash, "the checkpoint names its dataset");
+    assert_eq!((checkpoint.meta.epoch, checkpoint.meta.seed), (2, 0));
+
+    let open = eval(&runs[0], &dataset, &runs[0], &cache, LoopMode::OpenLoop);
+    let closed = eval(&runs[0], &dataset, &runs[0].join("closed-loop"), &cache, LoopMode::ClosedLoop);
+    assert!(closed.grasp_rule.is_some(), "closed loop records its grasp rule");
+    assert!(open.grasp_rule.is_none());
+    assert!(runs[0].join("closed-loop/frames.md").is_file(), "closed loop draws its frame strips");
+    let wall = eval(&runs[0], &dataset, &runs[0].join("wall"), &cache, LoopMode::Wall);
+    for p in &wall.policies {
+        let summary = p.wall.as_ref().unwrap_or_else(|| panic!("{}: no wall summary", p.name));
+        for s in &summary.settings {
+            assert_eq!((s.walls, s.bricks), (1, bricklay_sim::wall::BRICKS), "{} {}", p.name, s.tolerance);
+            if p.name == "expert" {
+                assert_eq!(s.walls_completed, 1, "the expert's replay builds the wall at {}", s.tolerance);
+            }
+        }
+    }
+
+    // Stage 5: the main job's report, markdown and one page.
+    std::fs::write(dir.path().join("train-config.toml"), TrainConfig { epochs: 2, ..TrainConfig::default() }.to_toml())
+        .unwrap();
+    std::fs::write(dir.path().join("step-times.tsv"), "generate (preset tiny)\t1.25\n").unwrap();
+    let (md, page) = bricklay_eval_report::pipeline::write(dir.path(), 2).expect("the report");
+    let md = std::fs::read_to_string(md).unwrap();
+    for part in [
+        "# bricklay pipeline report (dataset bricklay-tiny, seed 0)",
+        "2 epochs",
+        "| generate (preset tiny) | 1.2 s |",
+        "## Training",
+        "![MAML losses](train/loss.png)",
+        "## Evaluation",
+        "![success per test wall](train/closed-loop/eval-success.png)",
+        "](train/closed-loop/frames-",
+    ] {
+        assert!(md.contains(part), "report.md lacks `{part}`:\n{md}");
+    }
+    let html = std::fs::read_to_string(&page).unwrap();
+    assert!(html.contains("meta-init") && html.matches("data:image/png;base64,").count() >= 5, "figures inlined");
+    assert!(!html.contains("<script"), "the page runs no script");
+
+    // The golden outputs.
+    let sidecar_text = std::fs::read_to_string(&sidecar).unwrap();
+    let sidecar_kept: String = sidecar_text
+        .lines()
+        .filter(|l| !l.contains("\"threads\"") && !l.contains("\"seconds"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let read = |rel: &str| std::fs::read(dir.path().join(rel)).unwrap();
+    let hashes = [
+        hash_line("dataset/SHA256SUMS", &read("dataset/SHA256SUMS")),
+        // (The names are those of the script this test replaced.)
+        hash_line("run-1/checkpoint-0002.safetensors", &tensor_bytes),
+        hash_line("sidecar.json", sidecar_kept.as_bytes()),
+        hash_line("open-loop/eval.json", &read("train/eval.json")),
+        hash_line("closed-loop/eval.json", &read("train/closed-loop/eval.json")),
+    ];
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| {
+            c.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    if std::env::var_os("BRICKLAY_UPDATE_GOLDEN").is_some() {
+        let text = format!(
+            "# BRICKLAY_UPDATE_GOLDEN=1 cargo test --release --test end_to_end, on: {cpu}\n{}\n",
+            hashes.join("\n")
+        );
+        std::fs::write(golden_path(), text).unwrap();
+        eprintln!("wrote {GOLDEN}");
+        return;
+    }
+    let committed = std::fs::read_to_string(golden_path()).expect("the committed golden hashes");
+    let made_on = committed.lines().next().and_then(|l| l.split("on: ").nth(1)).unwrap_or("?").to_string();
+    let expected: Vec<&str> = committed.lines().filter(|l| !l.starts_with('#')).collect();
+    let differ: Vec<String> = expected
+        .iter()
+        .zip(&hashes)
+        .filter(|(a, b)| **a != b.as_str())
+        .map(|(a, b)| format!("  committed {a}\n  now       {b}"))
+        .collect();
+    assert!(
+        differ.is_empty() && expected.len() == hashes.len(),
+        "outputs differ from {GOLDEN} (made on: {made_on}; this CPU: {cpu}):\n{}",
+        differ.join("\n")
+    );
+}
