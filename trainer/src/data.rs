@@ -431,153 +431,13 @@ impl TrainingData {
     /// video whose frames the cache holds — is first checked against
     /// `SHA256SUMS` (the crate's private `integrity` module).
     pub fn load(dir: &Path, downscale: usize, cache_dir: Option<&Path>) -> Result<Self> {
-        if !dir.is_dir() {
-            bail!("--dataset {}: no such dataset folder", dir.display());
-        }
-        if let Some(cache) = cache_dir {
-            bricklay_schema::files::refuse_inside_dataset(cache, "the frame cache (--cache-dir)")?;
-        }
-        let listed = crate::integrity::Listed::read(dir)?;
-        let meta_files = [paths::BRICKLAY, paths::INFO, paths::TASKS, paths::EPISODES, paths::STATS];
-        listed.verify(dir, &meta_files.map(String::from))?;
-        let ds = Dataset::open(dir).with_context(|| format!("opening dataset {}", dir.display()))?;
-        listed.verify(dir, &files_read(&ds))?;
-        let content_hash = listed.content_hash().to_string();
+        let (ds, content_hash) = open_checked(dir, cache_dir)?;
         let norm = Normaliser::from_dataset(&ds)?;
-        let cam = &ds.meta.camera;
-        let (full_w, full_h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
-        let (width, height) = (full_w / downscale.max(1), full_h / downscale.max(1));
-        if width == 0 || height == 0 {
-            bail!(
-                "`image_downscale` = {downscale} is out of range for {full_w}×{full_h} images (allowed: 1 ..= {})",
-                full_w.min(full_h)
-            );
-        }
+        let size = ImageSize::of(&ds, downscale)?;
         let lens: Vec<(u64, usize)> = ds.episodes.iter().map(|e| (e.episode_index, e.length as usize)).collect();
-        let cache_file = cache_dir.map(|d| cache_path(d, &content_hash, width, height));
-        if let Some(p) = &cache_file {
-            bricklay_schema::files::refuse_non_regular(p)?;
-        }
-        // Held until the cache file is found or written (see `lock_path`).
-        let mut lock = match &cache_file {
-            Some(p) => lock_cache(p)?,
-            None => None,
-        };
-        let cached = cache_file.as_deref().and_then(|p| read_cache(p, &content_hash, width, height, &lens));
-        if cached.is_some() {
-            // A finished cache file is never written again (a new one replaces it by a rename).
-            lock = None;
-        } else if let (Some(p), Some(_)) = (&cache_file, &lock) {
-            remove_stale_temporaries(p);
-        }
-        let from_cache = cached.is_some();
-        let mut cached = cached.map(|v| v.into_iter());
-        let mut writer = match (&cache_file, from_cache) {
-            (Some(path), false) => Some(CacheWriter::create(path, &content_hash, width, height, lens.len())?),
-            _ => None,
-        };
-        let decode = cached.is_none();
-        // One episode: its rows and (unless cached) its decoded frames.
-        let robot = &ds.meta.robot;
-        let load_one = |row: &bricklay_schema::EpisodeRow| -> Result<(EpisodeData, Option<Vec<u8>>)> {
-            let rows = ds.read_frames(row.episode_index)?;
-            let f = &rows.frames;
-            let len = f.len();
-            let mut low_dim = Vec::with_capacity(len * LOW_DIM);
-            let mut action_norm = Vec::with_capacity(len * 6);
-            for t in 0..len {
-                let q: Joints = std::array::from_fn(|j| f.state[t][j] as f64);
-                let target = stored_pose(&f.target_pose[t]);
-                let frame = RecordedFrame { wall_params: &f.wall_params[t], target_pose: &f.target_pose[t] };
-                let state = State::new(robot, &norm, &q, &target, f.gripper[t] > 0.5);
-                inputs::assemble(&norm, &frame, &state, &mut low_dim);
-                norm.action.apply(&f.action[t], &mut action_norm);
-            }
-            let pixels = if decode {
-                let rgb = ds.read_video(row.episode_index, RGB)?;
-                let depth = ds.read_video(row.episode_index, DEPTH)?;
-                if rgb.frames.len() != len || depth.frames.len() != len {
-                    bail!(
-                        "episode {}: {len} frames but {} RGB and {} depth video frames",
-                        row.episode_index,
-                        rgb.frames.len(),
-                        depth.frames.len()
-                    );
-                }
-                if rgb.width as usize != full_w || rgb.height as usize != full_h {
-                    bail!(
-                        "episode {}: video is {}×{}, camera says {full_w}×{full_h}",
-                        row.episode_index,
-                        rgb.width,
-                        rgb.height
-                    );
-                }
-                let mut px = Vec::with_capacity(len * CHANNELS * width * height);
-                for t in 0..len {
-                    frame_pixels(&rgb.frames[t], &depth.frames[t], full_w, downscale, &mut px);
-                }
-                Some(px)
-            } else {
-                None
-            };
-            let episode = EpisodeData {
-                episode_index: row.episode_index,
-                task_index: row.task_index,
-                len,
-                low_dim,
-                q: f.state.iter().flatten().copied().collect(),
-                action: f.action.iter().flatten().copied().collect(),
-                action_norm,
-                pixels: Frames::Memory(Vec::new()),
-                brick_index: row.brick_index,
-                target_pose: std::array::from_fn(|i| f.target_pose.first().map_or(f64::NAN, |p| p[i] as f64)),
-                gripper_closed: f.gripper.iter().map(|&g| g > 0.5).collect(),
-            };
-            Ok((episode, pixels))
-        };
-        // In parallel, a few episodes at a time (in order, so the cache is the same).
-        let mut episodes = Vec::with_capacity(ds.episodes.len());
-        // Decoding the paper preset takes minutes; the bar hides itself when stderr is not a terminal.
-        let bar = indicatif::ProgressBar::new(ds.episodes.len() as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(if from_cache {
-                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes read (frames from the cache)"
-            } else {
-                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes decoded, ETA {eta}"
-            })
-            .expect("a valid template")
-            .progress_chars("=> "),
-        );
-        for chunk in ds.episodes.chunks(4 * rayon::current_num_threads()) {
-            if crate::stop::requested() {
-                // The cache writer's temporary file goes with it.
-                bar.finish_and_clear();
-                return Err(crate::stop::Interrupted { epoch: 0, last_checkpoint: None }.into());
-            }
-            bar.inc(chunk.len() as u64);
-            let loaded: Vec<Result<(EpisodeData, Option<Vec<u8>>)>> = chunk.par_iter().map(load_one).collect();
-            for one in loaded {
-                let (mut episode, pixels) = one?;
-                episode.pixels = match (pixels, writer.as_mut(), cached.as_mut()) {
-                    (_, _, Some(it)) => it.next().expect("the cache holds every episode"),
-                    (Some(px), Some(w), _) => {
-                        // Replaced by the finished file's frames below.
-                        w.episode(episode.episode_index, episode.len, &px)?;
-                        Frames::Memory(Vec::new())
-                    }
-                    (Some(px), None, _) => Frames::Memory(px),
-                    (None, _, None) => unreachable!("frames are decoded unless cached"),
-                };
-                episodes.push(episode);
-            }
-        }
-        bar.finish_and_clear();
-        if let Some(w) = writer {
-            for (e, frames) in episodes.iter_mut().zip(w.finish()?) {
-                e.pixels = frames;
-            }
-        }
-        drop(lock);
+        let mut cache = FrameCache::open(cache_dir, &content_hash, &size, &lens)?;
+        let decoder = EpisodeDecoder { ds: &ds, norm: &norm, size, decode: cache.cached.is_none() };
+        let episodes = decoder.all(&mut cache)?;
         let tasks = ds
             .tasks
             .iter()
@@ -597,16 +457,16 @@ impl TrainingData {
         Ok(Self {
             episodes,
             tasks,
-            width,
-            height,
-            downscale: downscale.max(1),
+            width: size.width,
+            height: size.height,
+            downscale: size.downscale,
             norm,
             robot: ds.meta.robot.clone(),
             schema_version: ds.meta.schema_version,
             meta: Some(ds.meta.clone()),
             content_hash,
             dataset_version: ds.meta.dataset_version.clone(),
-            from_cache,
+            from_cache: cache.from_cache,
         })
     }
 
@@ -778,6 +638,200 @@ impl EpisodeData {
     pub fn target(&self) -> Isometry3<f64> {
         let p = self.target_pose;
         pose_to_isometry(&PoseXyzQuat { xyz: [p[0], p[1], p[2]], quat: [p[3], p[4], p[5], p[6]] })
+    }
+}
+
+/// The dataset in `dir`, opened after its meta files — and then every file the
+/// trainer reads — were checked against its `SHA256SUMS`, and its content hash.
+fn open_checked(dir: &Path, cache_dir: Option<&Path>) -> Result<(Dataset, String)> {
+    if !dir.is_dir() {
+        bail!("--dataset {}: no such dataset folder", dir.display());
+    }
+    if let Some(cache) = cache_dir {
+        bricklay_schema::files::refuse_inside_dataset(cache, "the frame cache (--cache-dir)")?;
+    }
+    let listed = crate::integrity::Listed::read(dir)?;
+    let meta_files = [paths::BRICKLAY, paths::INFO, paths::TASKS, paths::EPISODES, paths::STATS];
+    listed.verify(dir, &meta_files.map(String::from))?;
+    let ds = Dataset::open(dir).with_context(|| format!("opening dataset {}", dir.display()))?;
+    listed.verify(dir, &files_read(&ds))?;
+    Ok((ds, listed.content_hash().to_string()))
+}
+
+/// The camera's image size and the model's, `downscale` times smaller.
+#[derive(Debug, Clone, Copy)]
+struct ImageSize {
+    full_w: usize,
+    full_h: usize,
+    width: usize,
+    height: usize,
+    downscale: usize,
+}
+
+impl ImageSize {
+    fn of(ds: &Dataset, downscale: usize) -> Result<Self> {
+        let cam = &ds.meta.camera;
+        let (full_w, full_h) = (cam.intrinsics.width as usize, cam.intrinsics.height as usize);
+        let (width, height) = (full_w / downscale.max(1), full_h / downscale.max(1));
+        if width == 0 || height == 0 {
+            bail!(
+                "`image_downscale` = {downscale} is out of range for {full_w}×{full_h} images (allowed: 1 ..= {})",
+                full_w.min(full_h)
+            );
+        }
+        Ok(Self { full_w, full_h, width, height, downscale: downscale.max(1) })
+    }
+}
+
+/// Where decoded frames come from and go: the cache file's frames if it holds
+/// them, else a writer filling it (none without a cache folder); the lock is
+/// held until the file is found or written (see `lock_path`).
+struct FrameCache {
+    cached: Option<std::vec::IntoIter<Frames>>,
+    writer: Option<CacheWriter>,
+    lock: Option<File>,
+    from_cache: bool,
+}
+
+impl FrameCache {
+    fn open(cache_dir: Option<&Path>, content_hash: &str, size: &ImageSize, lens: &[(u64, usize)]) -> Result<Self> {
+        let (width, height) = (size.width, size.height);
+        let cache_file = cache_dir.map(|d| cache_path(d, content_hash, width, height));
+        if let Some(p) = &cache_file {
+            bricklay_schema::files::refuse_non_regular(p)?;
+        }
+        let mut lock = match &cache_file {
+            Some(p) => lock_cache(p)?,
+            None => None,
+        };
+        let cached = cache_file.as_deref().and_then(|p| read_cache(p, content_hash, width, height, lens));
+        if cached.is_some() {
+            // A finished cache file is never written again (a new one replaces it by a rename).
+            lock = None;
+        } else if let (Some(p), Some(_)) = (&cache_file, &lock) {
+            remove_stale_temporaries(p);
+        }
+        let from_cache = cached.is_some();
+        let writer = match (&cache_file, from_cache) {
+            (Some(path), false) => Some(CacheWriter::create(path, content_hash, width, height, lens.len())?),
+            _ => None,
+        };
+        Ok(Self { cached: cached.map(|v| v.into_iter()), writer, lock, from_cache })
+    }
+}
+
+/// Decodes a dataset's episodes: their inputs and actions normalised and
+/// (`decode`: unless the cache holds them) their frames.
+struct EpisodeDecoder<'a> {
+    ds: &'a Dataset,
+    norm: &'a Normaliser,
+    size: ImageSize,
+    decode: bool,
+}
+
+impl EpisodeDecoder<'_> {
+    /// Every episode, in parallel a few at a time (in order, so the cache is
+    /// the same), its frames from or into `cache`.
+    fn all(&self, cache: &mut FrameCache) -> Result<Vec<EpisodeData>> {
+        let ds = self.ds;
+        let mut episodes = Vec::with_capacity(ds.episodes.len());
+        // Decoding the paper preset takes minutes; the bar hides itself when stderr is not a terminal.
+        let bar = indicatif::ProgressBar::new(ds.episodes.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(if cache.from_cache {
+                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes read (frames from the cache)"
+            } else {
+                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes decoded, ETA {eta}"
+            })
+            .expect("a valid template")
+            .progress_chars("=> "),
+        );
+        for chunk in ds.episodes.chunks(4 * rayon::current_num_threads()) {
+            if crate::stop::requested() {
+                // The cache writer's temporary file goes with it.
+                bar.finish_and_clear();
+                return Err(crate::stop::Interrupted { epoch: 0, last_checkpoint: None }.into());
+            }
+            bar.inc(chunk.len() as u64);
+            let loaded: Vec<Result<(EpisodeData, Option<Vec<u8>>)>> = chunk.par_iter().map(|r| self.one(r)).collect();
+            for one in loaded {
+                let (mut episode, pixels) = one?;
+                episode.pixels = match (pixels, cache.writer.as_mut(), cache.cached.as_mut()) {
+                    (_, _, Some(it)) => it.next().expect("the cache holds every episode"),
+                    (Some(px), Some(w), _) => {
+                        // Replaced by the finished file's frames below.
+                        w.episode(episode.episode_index, episode.len, &px)?;
+                        Frames::Memory(Vec::new())
+                    }
+                    (Some(px), None, _) => Frames::Memory(px),
+                    (None, _, None) => unreachable!("frames are decoded unless cached"),
+                };
+                episodes.push(episode);
+            }
+        }
+        bar.finish_and_clear();
+        if let Some(w) = cache.writer.take() {
+            for (e, frames) in episodes.iter_mut().zip(w.finish()?) {
+                e.pixels = frames;
+            }
+        }
+        cache.lock = None;
+        Ok(episodes)
+    }
+
+    /// One episode: its rows and (unless cached) its decoded frames.
+    fn one(&self, row: &bricklay_schema::EpisodeRow) -> Result<(EpisodeData, Option<Vec<u8>>)> {
+        let (ds, norm) = (self.ds, self.norm);
+        let rows = ds.read_frames(row.episode_index)?;
+        let f = &rows.frames;
+        let len = f.len();
+        let mut low_dim = Vec::with_capacity(len * LOW_DIM);
+        let mut action_norm = Vec::with_capacity(len * 6);
+        for t in 0..len {
+            let q: Joints = std::array::from_fn(|j| f.state[t][j] as f64);
+            let target = stored_pose(&f.target_pose[t]);
+            let frame = RecordedFrame { wall_params: &f.wall_params[t], target_pose: &f.target_pose[t] };
+            let state = State::new(&ds.meta.robot, norm, &q, &target, f.gripper[t] > 0.5);
+            inputs::assemble(norm, &frame, &state, &mut low_dim);
+            norm.action.apply(&f.action[t], &mut action_norm);
+        }
+        let pixels = if self.decode { Some(self.pixels(row.episode_index, len)?) } else { None };
+        let episode = EpisodeData {
+            episode_index: row.episode_index,
+            task_index: row.task_index,
+            len,
+            low_dim,
+            q: f.state.iter().flatten().copied().collect(),
+            action: f.action.iter().flatten().copied().collect(),
+            action_norm,
+            pixels: Frames::Memory(Vec::new()),
+            brick_index: row.brick_index,
+            target_pose: std::array::from_fn(|i| f.target_pose.first().map_or(f64::NAN, |p| p[i] as f64)),
+            gripper_closed: f.gripper.iter().map(|&g| g > 0.5).collect(),
+        };
+        Ok((episode, pixels))
+    }
+
+    /// The decoded RGB-D frames of episode `episode` (`len` frames) at the model's size.
+    fn pixels(&self, episode: u64, len: usize) -> Result<Vec<u8>> {
+        let ImageSize { full_w, full_h, width, height, downscale } = self.size;
+        let rgb = self.ds.read_video(episode, RGB)?;
+        let depth = self.ds.read_video(episode, DEPTH)?;
+        if rgb.frames.len() != len || depth.frames.len() != len {
+            bail!(
+                "episode {episode}: {len} frames but {} RGB and {} depth video frames",
+                rgb.frames.len(),
+                depth.frames.len()
+            );
+        }
+        if rgb.width as usize != full_w || rgb.height as usize != full_h {
+            bail!("episode {episode}: video is {}×{}, camera says {full_w}×{full_h}", rgb.width, rgb.height);
+        }
+        let mut px = Vec::with_capacity(len * CHANNELS * width * height);
+        for t in 0..len {
+            frame_pixels(&rgb.frames[t], &depth.frames[t], full_w, downscale, &mut px);
+        }
+        Ok(px)
     }
 }
 

@@ -410,55 +410,37 @@ fn run_epochs(
     resume_from: Option<&Checkpoint>,
     warnings: Vec<String>,
 ) -> Result<TrainSummary> {
-    let run = RunDir::new(&opts.out);
     let device = if opts.cuda { Device::new_cuda(0).context("--cuda")? } else { Device::Cpu };
-    let dtype = DType::F32;
     let loss = Loss::new(cfg, TensorFk::new(&data.robot), &data.norm.action);
     let learner = Learner::new(policy.clone(), loss, cfg);
-    let mut state = match resume_from {
-        None => {
-            let vars = policy
-                .init(seed, dtype, &device)?
-                .iter()
-                .map(Var::from_tensor)
-                .collect::<candle_core::Result<Vec<_>>>()?;
-            let adam = Adam::new(cfg.outer_lr, &vars)?;
-            State { vars, adam, metrics: Vec::new(), epoch: 0 }
-        }
-        Some(checkpoint) => {
-            let meta = &checkpoint.meta;
-            let loaded = checkpoint.load(&policy, &device)?;
-            let vars = loaded.policy.iter().map(Var::from_tensor).collect::<candle_core::Result<Vec<_>>>()?;
-            let mut adam = Adam::new(cfg.outer_lr, &vars)?;
-            adam.m = loaded.adam_m;
-            adam.v = loaded.adam_v;
-            adam.step = meta.optimiser.step;
-            let times = read_metric_times(&opts.out);
-            let metrics = meta
-                .metrics
-                .iter()
-                .map(|m| EpochMetrics { seconds_per_step: times.get(&m.epoch).copied().unwrap_or(f64::NAN), ..*m })
-                .collect();
-            State { vars, adam, metrics, epoch: meta.epoch }
-        }
-    };
+    let mut state = State::start(&policy, cfg, seed, &device, resume_from, &opts.out)?;
     let train_tasks = data.partition(Split::Train, cfg.holdout_class);
-    let steps_per_epoch = train_tasks.len().div_ceil(cfg.meta_batch);
     // The meta-batches that really run: a meta_batch above the train tasks takes them all.
     let meta_batch_used = cfg.meta_batch.min(train_tasks.len());
-    if meta_batch_used < cfg.meta_batch {
-        if opts.progress {
-            eprintln!(
-                "warning: `meta_batch` = {} exceeds the {} train tasks of this dataset: every meta-step uses all \
-                 {meta_batch_used} (recorded as `meta_batch_used` in each checkpoint)",
-                cfg.meta_batch,
-                train_tasks.len(),
-            );
-        }
+    if meta_batch_used < cfg.meta_batch && opts.progress {
+        eprintln!(
+            "warning: `meta_batch` = {} exceeds the {} train tasks of this dataset: every meta-step uses all \
+             {meta_batch_used} (recorded as `meta_batch_used` in each checkpoint)",
+            cfg.meta_batch,
+            train_tasks.len(),
+        );
     }
+    let run = Epochs {
+        opts,
+        cfg,
+        seed,
+        data,
+        policy: &policy,
+        learner: &learner,
+        device: &device,
+        dir: RunDir::new(&opts.out),
+        steps_per_epoch: train_tasks.len().div_ceil(cfg.meta_batch),
+        train_tasks,
+        meta_batch_used,
+    };
     let remaining = cfg.epochs.saturating_sub(state.epoch);
     let bar =
-        if opts.progress { ProgressBar::new((remaining * steps_per_epoch) as u64) } else { ProgressBar::hidden() };
+        if opts.progress { ProgressBar::new((remaining * run.steps_per_epoch) as u64) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} meta-steps {msg}")
             .expect("a valid template")
@@ -466,49 +448,117 @@ fn run_epochs(
     );
     let mut last = None;
     while state.epoch < cfg.epochs {
+        let row = run.epoch(&mut state, &bar).inspect_err(|_| bar.finish_and_clear())?;
+        state.metrics.push(row);
+        state.epoch = row.epoch;
+        bar.set_message(format!("epoch {}: meta {:.4} val {:.4}", row.epoch, row.meta_loss, row.val_query_loss));
+        last = Some(run.save(&state)?);
+    }
+    bar.finish_and_clear();
+    if opts.progress {
+        let _ = std::io::stderr().flush();
+    }
+    Ok(TrainSummary { metrics: state.metrics, last_checkpoint: last, warnings, frames_from_cache: data.from_cache })
+}
+
+impl State {
+    /// A fresh run's state (the policy initialised from `seed`), or the state
+    /// of the checkpoint resumed from (its epoch times from `out/metrics.csv`).
+    fn start(
+        policy: &Policy,
+        cfg: &TrainConfig,
+        seed: u64,
+        device: &Device,
+        resume_from: Option<&Checkpoint>,
+        out: &Path,
+    ) -> Result<Self> {
+        let Some(checkpoint) = resume_from else {
+            let vars = policy
+                .init(seed, DType::F32, device)?
+                .iter()
+                .map(Var::from_tensor)
+                .collect::<candle_core::Result<Vec<_>>>()?;
+            let adam = Adam::new(cfg.outer_lr, &vars)?;
+            return Ok(State { vars, adam, metrics: Vec::new(), epoch: 0 });
+        };
+        let meta = &checkpoint.meta;
+        let loaded = checkpoint.load(policy, device)?;
+        let vars = loaded.policy.iter().map(Var::from_tensor).collect::<candle_core::Result<Vec<_>>>()?;
+        let mut adam = Adam::new(cfg.outer_lr, &vars)?;
+        adam.m = loaded.adam_m;
+        adam.v = loaded.adam_v;
+        adam.step = meta.optimiser.step;
+        let times = read_metric_times(out);
+        let metrics = meta
+            .metrics
+            .iter()
+            .map(|m| EpochMetrics { seconds_per_step: times.get(&m.epoch).copied().unwrap_or(f64::NAN), ..*m })
+            .collect();
+        Ok(State { vars, adam, metrics, epoch: meta.epoch })
+    }
+}
+
+/// What every epoch of a run shares.
+struct Epochs<'a> {
+    opts: &'a TrainOptions,
+    cfg: &'a TrainConfig,
+    seed: u64,
+    data: &'a TrainingData,
+    policy: &'a Policy,
+    learner: &'a Learner,
+    device: &'a Device,
+    dir: RunDir,
+    train_tasks: Vec<&'a TaskData>,
+    steps_per_epoch: usize,
+    meta_batch_used: usize,
+}
+
+impl Epochs<'_> {
+    /// The next epoch's meta-steps and validation; its metrics row. A loss or
+    /// weight that is not finite ends the run ([`Diverged`]), so does a stop
+    /// request ([`Interrupted`]), naming the last checkpoint kept.
+    fn epoch(&self, state: &mut State, bar: &ProgressBar) -> Result<EpochMetrics> {
+        let (cfg, data) = (self.cfg, self.data);
         let epoch = state.epoch + 1;
-        let mut rng = SplitMix64::derive(seed, &[TAG_EPOCH, epoch as u64]);
-        let order = epoch_order(&train_tasks, cfg.task_sampling, cfg.meta_batch, &mut rng);
+        let mut rng = SplitMix64::derive(self.seed, &[TAG_EPOCH, epoch as u64]);
+        let order = epoch_order(&self.train_tasks, cfg.task_sampling, cfg.meta_batch, &mut rng);
         let mut step_losses: Vec<TaskLosses> = Vec::new();
         let mut meta_losses = Vec::new();
         let mut grad_norms = Vec::new();
         let started = Instant::now();
+        let last_kept = (state.epoch > 0).then(|| self.dir.files(state.epoch).1);
         for chunk in order.chunks(cfg.meta_batch) {
-            let tasks: Vec<&TaskData> = chunk.iter().map(|&k| train_tasks[k]).collect();
+            let tasks: Vec<&TaskData> = chunk.iter().map(|&k| self.train_tasks[k]).collect();
             let (losses, norm) =
-                meta_step(&learner, cfg, data, &tasks, &mut state.vars, &mut state.adam, &mut rng, &device)?;
+                meta_step(self.learner, cfg, data, &tasks, &mut state.vars, &mut state.adam, &mut rng, self.device)?;
             grad_norms.push(norm as f32);
             meta_losses.push(mean(&losses.iter().map(|l| l.meta).collect::<Vec<_>>()));
             step_losses.extend(losses);
             bar.inc(1);
-            let last_kept = (state.epoch > 0).then(|| run.files(state.epoch).1);
             let loss = meta_losses[meta_losses.len() - 1];
             if !loss.is_finite() {
-                bar.finish_and_clear();
                 let what = format!("the meta loss of meta-step {} is {loss}", meta_losses.len());
                 return Err(Diverged { epoch, what, last_checkpoint: last_kept }.into());
             }
             if crate::stop::requested() {
-                bar.finish_and_clear();
                 return Err(Interrupted { epoch, last_checkpoint: last_kept }.into());
             }
         }
-        let seconds_per_step = started.elapsed().as_secs_f64() / steps_per_epoch as f64;
+        let seconds_per_step = started.elapsed().as_secs_f64() / self.steps_per_epoch as f64;
         // Validation: adapt on each validation task's support set, score its query set.
         let params: Vec<Tensor> = state.vars.iter().map(|v| v.as_tensor().clone()).collect();
-        let val_query_loss = validation_loss(data, cfg, seed, &learner, &learner.loss, &params, &device)?;
-        let last_kept = (state.epoch > 0).then(|| run.files(state.epoch).1);
+        let val_query_loss =
+            validation_loss(data, cfg, self.seed, self.learner, &self.learner.loss, &params, self.device)?;
         let mut what = (!val_query_loss.is_finite()).then(|| format!("the validation loss is {val_query_loss}"));
-        for (p, (name, _)) in params.iter().zip(&policy.params) {
+        for (p, (name, _)) in params.iter().zip(&self.policy.params) {
             if let (None, Some(v)) = (&what, first_non_finite(p)?) {
                 what = Some(format!("weight `{name}` is {v}"));
             }
         }
         if let Some(what) = what {
-            bar.finish_and_clear();
             return Err(Diverged { epoch, what, last_checkpoint: last_kept }.into());
         }
-        let row = EpochMetrics {
+        Ok(EpochMetrics {
             epoch,
             meta_loss: mean(&meta_losses),
             support_loss: mean(&step_losses.iter().map(|l| l.support).collect::<Vec<_>>()),
@@ -516,18 +566,20 @@ fn run_epochs(
             val_query_loss,
             meta_grad_norm: mean(&grad_norms),
             seconds_per_step,
-        };
-        state.metrics.push(row);
-        state.epoch = epoch;
-        bar.set_message(format!("epoch {epoch}: meta {:.4} val {:.4}", row.meta_loss, row.val_query_loss));
-        let meta = CheckpointMeta {
+        })
+    }
+
+    /// The sidecar of the checkpoint of `state`.
+    fn sidecar(&self, state: &State) -> CheckpointMeta {
+        let data = self.data;
+        CheckpointMeta {
             format: "bricklay-trainer checkpoint".into(),
             format_version: 1,
             trainer_version: env!("CARGO_PKG_VERSION").into(),
-            epoch,
-            seed,
+            epoch: state.epoch,
+            seed: self.seed,
             threads: candle_core::utils::get_num_threads(),
-            config: cfg.clone(),
+            config: self.cfg.clone(),
             dataset_content_hash: data.content_hash.clone(),
             dataset_version: data.dataset_version.clone(),
             dataset_schema_version: data.schema_version,
@@ -535,31 +587,32 @@ fn run_epochs(
             input_scaling: crate::inputs::INPUT_SCALING,
             image_width: data.width,
             image_height: data.height,
-            parameters: policy.num_parameters(),
-            meta_batch_used: Some(meta_batch_used),
+            parameters: self.policy.num_parameters(),
+            meta_batch_used: Some(self.meta_batch_used),
             optimiser: AdamState::of(&state.adam),
             metrics: state.metrics.clone(),
             // Both set by `save`.
             tensors: String::new(),
             tensors_sha256: None,
-        };
-        last = Some(run.save(state.epoch, &policy, &state.vars, &state.adam, &meta)?);
-        write_metrics(&opts.out, &state.metrics)?;
+        }
+    }
+
+    /// Write the checkpoint of `state`, `metrics.csv` and `loss.png`; the sidecar's path.
+    fn save(&self, state: &State) -> Result<PathBuf> {
+        let out = &self.opts.out;
+        let sidecar = self.dir.save(state.epoch, self.policy, &state.vars, &state.adam, &self.sidecar(state))?;
+        write_metrics(out, &state.metrics)?;
         let col = |f: fn(&EpochMetrics) -> f32| state.metrics.iter().map(f).collect::<Vec<f32>>();
         bricklay_eval_report::plot::loss_plot(
-            &opts.out.join("loss.png"),
+            &out.join("loss.png"),
             &col(|m| m.meta_loss),
             &col(|m| m.val_query_loss),
             &col(|m| m.support_loss),
             &col(|m| m.query_loss),
         )
-        .with_context(|| format!("writing {}", opts.out.join("loss.png").display()))?;
+        .with_context(|| format!("writing {}", out.join("loss.png").display()))?;
+        Ok(sidecar)
     }
-    bar.finish_and_clear();
-    if opts.progress {
-        let _ = std::io::stderr().flush();
-    }
-    Ok(TrainSummary { metrics: state.metrics, last_checkpoint: last, warnings, frames_from_cache: data.from_cache })
 }
 
 #[cfg(test)]
