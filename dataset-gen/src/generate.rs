@@ -14,7 +14,7 @@ use bricklay_schema::meta::{
     BrickDescription, BricklayMeta, FeasibilityReport, Generator, ShardInfo, TightDesign, TrialFailure, SCHEMA_VERSION,
 };
 use bricklay_schema::{bounded, paths};
-use bricklay_schema::{DatasetSpec, DatasetWriter, DesignClass, EpisodeInput, TaskRow};
+use bricklay_schema::{DatasetSpec, DatasetWriter, DesignClass, EpisodeInput, TaskRow, WriteSummary};
 use bricklay_sim::lhs::sample_balanced;
 use bricklay_sim::render::Renderer;
 use bricklay_sim::wall::REQUIRED_CLEARANCE;
@@ -411,6 +411,69 @@ pub fn refuse_inside_another_dataset(out: &Path) -> Result<()> {
 
 /// Generate (a shard of) the dataset of `config` into `opts.out`.
 pub fn run(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
+    check_options(config, opts)?;
+    let identity = identity(config, opts.shard);
+    let lock = match prepare_out(&opts.out, opts.resume, opts.force, &identity)? {
+        Prepared::Fresh(lock) | Prepared::Resume(lock) => lock,
+        Prepared::Complete => return complete_report(config, opts),
+    };
+    let start = Instant::now();
+    let tasks = plan(config);
+    let range = opts.shard.map(|s| s.range(tasks.len())).unwrap_or(0..tasks.len());
+    let mine: Vec<&PlannedTask> = tasks[range].iter().collect();
+    let mut spec = spec(config, &tasks);
+    spec.meta.shard = opts.shard.filter(|s| s.count > 1).map(|s| s.info());
+    // A folder with a lock but no journal was stopped before its first episode.
+    let (mut writer, notes) = if opts.resume {
+        DatasetWriter::resume(&opts.out, spec)?
+    } else {
+        (DatasetWriter::create(&opts.out, spec)?, vec![])
+    };
+    let journal = Journal::read(&writer, notes)?;
+    let resumed_episodes = writer.episodes_written();
+    let failures = match record(config, opts, &mine, &journal, &mut writer) {
+        Ok(failures) => failures,
+        Err(e) => {
+            drop(writer);
+            drop(lock); // released, left in place: it records the run for --resume
+            return Err(e);
+        }
+    };
+    let report = feasibility(config, &mine, failures, writer.episodes_written());
+    let run = Summary { config, opts, tasks: mine.len() as u64, resumed_episodes, start };
+    let with_episodes: BTreeSet<u64> = writer.episodes().iter().map(|e| e.task_index).collect();
+    let empty_tasks: Vec<(u64, String)> = mine
+        .iter()
+        .filter(|t| !with_episodes.contains(&t.task_index))
+        .map(|t| {
+            let why = report.failed_trials.iter().find(|f| f.task_index == t.task_index);
+            (t.task_index, why.map(|f| f.reason.clone()).unwrap_or_else(|| "no trial recorded".into()))
+        })
+        .collect();
+    if !empty_tasks.is_empty() {
+        let frames = writer.episodes().iter().map(|e| e.length).sum();
+        let partial = WriteSummary { episodes: writer.episodes_written(), frames, files: 0, bytes: 0 };
+        write_report(&opts.report, &run.report(&report, &partial, false))?;
+        return Err(EmptyTasks {
+            out: opts.out.clone(),
+            tasks: empty_tasks,
+            of: mine.len(),
+            report: opts.report.clone(),
+        }
+        .into());
+    }
+    writer.meta_mut().feasibility = report.clone();
+    let summary = writer.finish()?;
+    lock.release()?;
+    let out = run.report(&report, &summary, true);
+    write_report(&opts.report, &out)?;
+    Ok(out)
+}
+
+/// Refuse options that cannot run: an invalid config, an output inside another
+/// dataset, a worker count out of range, more shards than tasks, a report that
+/// cannot be written.
+fn check_options(config: &GenerationConfig, opts: &RunOptions) -> Result<()> {
     config.validate()?;
     refuse_inside_another_dataset(&opts.out)?;
     if opts.jobs == 0 {
@@ -437,48 +500,56 @@ pub fn run(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
             );
         }
     }
-    check_writable(&opts.report)?;
-    let identity = identity(config, opts.shard);
-    let lock = match prepare_out(&opts.out, opts.resume, opts.force, &identity)? {
-        Prepared::Fresh(lock) | Prepared::Resume(lock) => lock,
-        Prepared::Complete => return complete_report(config, opts),
-    };
-    let start = Instant::now();
-    let tasks = plan(config);
-    let range = opts.shard.map(|s| s.range(tasks.len())).unwrap_or(0..tasks.len());
-    let mine: Vec<&PlannedTask> = tasks[range].iter().collect();
-    let mut spec = spec(config, &tasks);
-    spec.meta.shard = opts.shard.filter(|s| s.count > 1).map(|s| s.info());
-    // A folder with a lock but no journal was stopped before its first episode.
-    let (mut writer, notes) = if opts.resume {
-        DatasetWriter::resume(&opts.out, spec)?
-    } else {
-        (DatasetWriter::create(&opts.out, spec)?, vec![])
-    };
-    let resumed_episodes = writer.episodes_written();
-    let mut done: BTreeSet<u64> = BTreeSet::new();
-    let mut failures: Vec<TrialFailure> = Vec::new();
-    for n in notes {
-        let note: TaskDone =
-            serde_json::from_value(n).context("the dataset's journal has a note this version does not know")?;
-        done.insert(note.task_done);
-        failures.extend(note.failures);
-    }
-    // Episodes of a task that was interrupted part-way are kept; its other
-    // trials are recorded again.
-    let mut partial: BTreeMap<u64, BTreeSet<u32>> = BTreeMap::new();
-    for e in writer.episodes() {
-        if !done.contains(&e.task_index) {
-            partial.entry(e.task_index).or_default().insert(e.brick_index);
-        }
-    }
-    let todo: Vec<&PlannedTask> = mine.iter().copied().filter(|t| !done.contains(&t.task_index)).collect();
+    check_writable(&opts.report)
+}
 
+/// What a resumed folder's journal says: the tasks finished, their failed
+/// trials, and the trials of unfinished tasks already written (kept; the
+/// task's other trials are recorded again).
+struct Journal {
+    done: BTreeSet<u64>,
+    failures: Vec<TrialFailure>,
+    partial: BTreeMap<u64, BTreeSet<u32>>,
+}
+
+impl Journal {
+    fn read(writer: &DatasetWriter, notes: Vec<serde_json::Value>) -> Result<Self> {
+        let mut done: BTreeSet<u64> = BTreeSet::new();
+        let mut failures: Vec<TrialFailure> = Vec::new();
+        for n in notes {
+            let note: TaskDone =
+                serde_json::from_value(n).context("the dataset's journal has a note this version does not know")?;
+            done.insert(note.task_done);
+            failures.extend(note.failures);
+        }
+        let mut partial: BTreeMap<u64, BTreeSet<u32>> = BTreeMap::new();
+        for e in writer.episodes() {
+            if !done.contains(&e.task_index) {
+                partial.entry(e.task_index).or_default().insert(e.brick_index);
+            }
+        }
+        Ok(Self { done, failures, partial })
+    }
+}
+
+/// Record the tasks of `mine` the journal has not finished, in parallel a
+/// window at a time, and write them in order; every failed trial so far.
+/// A stop request ends it with [`Interrupted`] once the tasks recorded are written.
+fn record(
+    config: &GenerationConfig,
+    opts: &RunOptions,
+    mine: &[&PlannedTask],
+    journal: &Journal,
+    writer: &mut DatasetWriter,
+) -> Result<Vec<TrialFailure>> {
+    let mut failures = journal.failures.clone();
+    let todo: Vec<&PlannedTask> = mine.iter().copied().filter(|t| !journal.done.contains(&t.task_index)).collect();
     let recorder = Recorder::new(config);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(opts.jobs).build().context("starting worker threads")?;
     let bar = progress_bar((mine.len() * config.trials_per_task) as u64, opts.progress);
     bar.set_position(
-        (done.len() * config.trials_per_task) as u64 + partial.values().map(|s| s.len() as u64).sum::<u64>(),
+        (journal.done.len() * config.trials_per_task) as u64
+            + journal.partial.values().map(|s| s.len() as u64).sum::<u64>(),
     );
     let window = (opts.jobs * 4).max(1);
     let empty = BTreeSet::new();
@@ -488,7 +559,7 @@ pub fn run(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
             chunk
                 .par_iter()
                 .map(|t| {
-                    let skip = partial.get(&t.task_index).unwrap_or(&empty);
+                    let skip = journal.partial.get(&t.task_index).unwrap_or(&empty);
                     record_task(&recorder, t, config.trials_per_task, skip, stop)
                 })
                 .collect()
@@ -511,95 +582,60 @@ pub fn run(config: &GenerationConfig, opts: &RunOptions) -> Result<RunReport> {
         bar.set_message(format!("{} failed", failures.len()));
         if interrupted || stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
             bar.finish_and_clear();
-            let episodes = writer.episodes_written();
-            drop(writer);
-            drop(lock); // released, left in place: it records the run for --resume
             return Err(Interrupted {
                 out: opts.out.clone(),
-                episodes,
+                episodes: writer.episodes_written(),
                 total: (mine.len() * config.trials_per_task) as u64,
             }
             .into());
         }
     }
     bar.finish_and_clear();
-    let written = writer.episodes_written();
-    let report = feasibility(config, &mine, failures, written);
-    let mut by_reason = BTreeMap::new();
-    for f in &report.failed_trials {
-        let kind = f.reason.split(':').next().unwrap_or("other").to_string();
-        *by_reason.entry(kind).or_insert(0) += 1;
-    }
-    let failures = report.failed_trials.len() as u64;
-    let tight = report.tight_designs.len() as u64;
-    let with_episodes: BTreeSet<u64> = writer.episodes().iter().map(|e| e.task_index).collect();
-    let empty_tasks: Vec<(u64, String)> = mine
-        .iter()
-        .filter(|t| !with_episodes.contains(&t.task_index))
-        .map(|t| {
-            let why = report.failed_trials.iter().find(|f| f.task_index == t.task_index);
-            (t.task_index, why.map(|f| f.reason.clone()).unwrap_or_else(|| "no trial recorded".into()))
-        })
-        .collect();
-    if !empty_tasks.is_empty() {
-        let run = RunReport {
-            dataset: opts.out.display().to_string(),
-            generator: generator(),
-            seed: config.seed,
-            shard: opts.shard.map(|s| format!("{}/{}", s.index, s.count)),
-            jobs: opts.jobs,
-            resumed_episodes,
-            tasks: mine.len() as u64,
-            episodes: written,
-            frames: writer.episodes().iter().map(|e| e.length).sum(),
-            failures,
-            failures_by_reason: by_reason,
-            tight_designs: tight,
-            files: 0,
-            bytes: 0,
-            seconds: start.elapsed().as_secs_f64(),
-            episodes_per_second: 0.0,
-            frames_per_second: 0.0,
-            megabytes_per_second: 0.0,
-            failed_trials: report.failed_trials.clone(),
-        };
-        write_report(&opts.report, &run)?;
-        return Err(EmptyTasks {
-            out: opts.out.clone(),
-            tasks: empty_tasks,
-            of: mine.len(),
-            report: opts.report.clone(),
+    Ok(failures)
+}
+
+/// What a run's report says besides what was written.
+struct Summary<'a> {
+    config: &'a GenerationConfig,
+    opts: &'a RunOptions,
+    tasks: u64,
+    resumed_episodes: u64,
+    start: Instant,
+}
+
+impl Summary<'_> {
+    /// The run report of `written` (`rates`: with the throughput figures, for a
+    /// finished dataset).
+    fn report(&self, feasibility: &FeasibilityReport, written: &WriteSummary, rates: bool) -> RunReport {
+        let mut by_reason = BTreeMap::new();
+        for f in &feasibility.failed_trials {
+            let kind = f.reason.split(':').next().unwrap_or("other").to_string();
+            *by_reason.entry(kind).or_insert(0) += 1;
         }
-        .into());
+        let seconds = self.start.elapsed().as_secs_f64();
+        let per_second = |n: f64| if rates { n / seconds } else { 0.0 };
+        RunReport {
+            dataset: self.opts.out.display().to_string(),
+            generator: generator(),
+            seed: self.config.seed,
+            shard: self.opts.shard.map(|s| format!("{}/{}", s.index, s.count)),
+            jobs: self.opts.jobs,
+            resumed_episodes: self.resumed_episodes,
+            tasks: self.tasks,
+            episodes: written.episodes,
+            frames: written.frames,
+            failures: feasibility.failed_trials.len() as u64,
+            failures_by_reason: by_reason,
+            tight_designs: feasibility.tight_designs.len() as u64,
+            files: written.files,
+            bytes: written.bytes,
+            seconds,
+            episodes_per_second: per_second(written.episodes as f64),
+            frames_per_second: per_second(written.frames as f64),
+            megabytes_per_second: per_second(written.bytes as f64 / 1e6),
+            failed_trials: feasibility.failed_trials.clone(),
+        }
     }
-    let failed_trials = report.failed_trials.clone();
-    writer.meta_mut().feasibility = report;
-    let summary = writer.finish()?;
-    lock.release()?;
-    let seconds = start.elapsed().as_secs_f64();
-    let run = RunReport {
-        dataset: opts.out.display().to_string(),
-        generator: generator(),
-        seed: config.seed,
-        shard: opts.shard.map(|s| format!("{}/{}", s.index, s.count)),
-        jobs: opts.jobs,
-        resumed_episodes,
-        tasks: mine.len() as u64,
-        episodes: summary.episodes,
-        frames: summary.frames,
-        failures,
-        failures_by_reason: by_reason,
-        tight_designs: tight,
-        files: summary.files,
-        bytes: summary.bytes,
-        seconds,
-        episodes_per_second: summary.episodes as f64 / seconds,
-        frames_per_second: summary.frames as f64 / seconds,
-        megabytes_per_second: summary.bytes as f64 / 1e6 / seconds,
-        failed_trials,
-    };
-    write_report(&opts.report, &run)?;
-    Ok(run)
 }
 
 /// The report of a `--resume` that found the dataset already complete.

@@ -18,53 +18,57 @@ struct Cli {
     command: Command,
 }
 
+/// `dataset-gen generate`.
+#[derive(clap::Args)]
+struct GenerateArgs {
+    /// A named preset (default: tiny).
+    #[arg(long, value_enum, conflicts_with = "config")]
+    preset: Option<Preset>,
+    /// A TOML config (see --print-config for every key).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long, required_unless_present = "print_config")]
+    out: Option<PathBuf>,
+    /// Random seed (overrides the config's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Worker threads (default: all cores). The output does not depend on it.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Generate only shard k of n (e.g. 0/4); join shards with `merge`.
+    /// `auto`: the shard of the Slurm job array task (SLURM_ARRAY_TASK_ID,
+    /// _MIN, _COUNT) or Kubernetes Indexed Job (JOB_COMPLETION_INDEX, with
+    /// --shard-count) this runs in.
+    #[arg(long)]
+    shard: Option<ShardChoice>,
+    /// With --shard auto: the number of shards (a Kubernetes Indexed Job's
+    /// completions; under Slurm it must equal the array's task count).
+    #[arg(long, requires = "shard")]
+    shard_count: Option<usize>,
+    /// Also store every frame's depth losslessly: a 16-bit PNG in millimetres
+    /// (`observation.images.depth_mm`, config `image.depth_png16`).
+    #[arg(long)]
+    depth_png16: bool,
+    /// Continue an interrupted run in --out.
+    #[arg(long)]
+    resume: bool,
+    /// Replace a non-empty --out.
+    #[arg(long)]
+    force: bool,
+    /// Print the effective config as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+    /// Where to write the run report (default: beside --out, <name>.run.json).
+    #[arg(long)]
+    report: Option<PathBuf>,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Generate a dataset: sample wall designs, plan and record the expert trials,
     /// render RGB-D frames, write the LeRobot v3.0 layout.
-    Generate {
-        /// A named preset (default: tiny).
-        #[arg(long, value_enum, conflicts_with = "config")]
-        preset: Option<Preset>,
-        /// A TOML config (see --print-config for every key).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Output folder.
-        #[arg(long, required_unless_present = "print_config")]
-        out: Option<PathBuf>,
-        /// Random seed (overrides the config's).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Worker threads (default: all cores). The output does not depend on it.
-        #[arg(long)]
-        jobs: Option<usize>,
-        /// Generate only shard k of n (e.g. 0/4); join shards with `merge`.
-        /// `auto`: the shard of the Slurm job array task (SLURM_ARRAY_TASK_ID,
-        /// _MIN, _COUNT) or Kubernetes Indexed Job (JOB_COMPLETION_INDEX, with
-        /// --shard-count) this runs in.
-        #[arg(long)]
-        shard: Option<ShardChoice>,
-        /// With --shard auto: the number of shards (a Kubernetes Indexed Job's
-        /// completions; under Slurm it must equal the array's task count).
-        #[arg(long, requires = "shard")]
-        shard_count: Option<usize>,
-        /// Also store every frame's depth losslessly: a 16-bit PNG in millimetres
-        /// (`observation.images.depth_mm`, config `image.depth_png16`).
-        #[arg(long)]
-        depth_png16: bool,
-        /// Continue an interrupted run in --out.
-        #[arg(long)]
-        resume: bool,
-        /// Replace a non-empty --out.
-        #[arg(long)]
-        force: bool,
-        /// Print the effective config as TOML and exit.
-        #[arg(long)]
-        print_config: bool,
-        /// Where to write the run report (default: beside --out, <name>.run.json).
-        #[arg(long)]
-        report: Option<PathBuf>,
-    },
+    Generate(GenerateArgs),
     /// Pictures of one design: the finished wall from the camera and from above
     /// (PNG) and one trial as an animated GIF.
     Preview {
@@ -243,88 +247,115 @@ fn tempfile_dir() -> anyhow::Result<PathBuf> {
     Ok(dir)
 }
 
+/// `dataset-gen generate`: the config from the preset or file, the shard from
+/// the scheduler, the run, and its one-line summary.
+fn generate_command(args: GenerateArgs) -> anyhow::Result<ExitCode> {
+    let GenerateArgs {
+        preset,
+        config,
+        out,
+        seed,
+        jobs,
+        shard,
+        shard_count,
+        depth_png16,
+        resume,
+        force,
+        print_config,
+        report,
+    } = args;
+    if shard_count.is_some() && !matches!(shard, Some(ShardChoice::Auto)) {
+        bail!("--shard-count is for --shard auto (an explicit --shard k/n gives its count n)");
+    }
+    let shard = shard.map(|choice| scheduler::resolve(choice, shard_count, |k| std::env::var(k).ok())).transpose()?;
+    let mut config = load_config(preset, config.as_deref(), seed)?;
+    config.image.depth_png16 |= depth_png16;
+    if print_config {
+        print!("{}", config.to_toml());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let out = out.expect("clap requires --out");
+    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let report = report.unwrap_or_else(|| generate::default_report_path(&out));
+    // --out first (generate::run checks it too), so that its message comes before the report's.
+    generate::refuse_inside_another_dataset(&out)?;
+    generate::refuse_inside_another_dataset(&report)?;
+    let within = |p: &std::path::Path| {
+        let abs = |p: &std::path::Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+        abs(p).starts_with(abs(&out))
+    };
+    if within(&report) {
+        anyhow::bail!(
+            "--report {}: lies in --out {}; the run report goes beside the dataset, not in it",
+            report.display(),
+            out.display()
+        );
+    }
+    bricklay_schema::files::refuse_non_regular(&report)?;
+    let opts = RunOptions {
+        out,
+        jobs,
+        shard,
+        resume,
+        force,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        report: report.clone(),
+        stop: stop_flag(),
+    };
+    let r = match generate::run(&config, &opts) {
+        Ok(r) => r,
+        Err(e) => {
+            if let Some(i) = e.downcast_ref::<generate::Interrupted>() {
+                eprintln!("{i}");
+                eprintln!("continue with: {}", resume_command());
+                return Ok(ExitCode::from(130));
+            }
+            return Err(e);
+        }
+    };
+    println!(
+        "{}: {} episodes, {} frames, {} failed trials{}, {} tight designs, {:.1} MB in {:.1} s ({:.1} episodes/s, {:.0} frames/s); report: {}",
+        r.dataset,
+        r.episodes,
+        r.frames,
+        r.failures,
+        if r.failures_by_reason.is_empty() { String::new() } else { format!(" {:?}", r.failures_by_reason) },
+        r.tight_designs,
+        r.bytes as f64 / 1e6,
+        r.seconds,
+        r.episodes_per_second,
+        r.frames_per_second,
+        report.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `dataset-gen validate`: every problem named, one line of counts when valid.
+fn validate_command(dir: &std::path::Path) -> anyhow::Result<ExitCode> {
+    let report = bricklay_schema::validate(&dir);
+    for p in &report.problems {
+        let file = if p.file == "." { dir.to_path_buf() } else { dir.join(&p.file) };
+        eprintln!("problem: {}: {}", file.display(), p.reason);
+    }
+    if report.is_valid() {
+        println!(
+            "{}: valid ({} episodes, {} frames; {} files checked against SHA256SUMS, {} videos decoded)",
+            dir.display(),
+            report.episodes,
+            report.frames,
+            report.files_checked,
+            report.videos_decoded
+        );
+        Ok(ExitCode::SUCCESS)
+    } else {
+        eprintln!("{}: {} problem(s) found", dir.display(), report.problems.len());
+        Ok(ExitCode::FAILURE)
+    }
+}
+
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Generate {
-            preset,
-            config,
-            out,
-            seed,
-            jobs,
-            shard,
-            shard_count,
-            depth_png16,
-            resume,
-            force,
-            print_config,
-            report,
-        } => {
-            if shard_count.is_some() && !matches!(shard, Some(ShardChoice::Auto)) {
-                bail!("--shard-count is for --shard auto (an explicit --shard k/n gives its count n)");
-            }
-            let shard =
-                shard.map(|choice| scheduler::resolve(choice, shard_count, |k| std::env::var(k).ok())).transpose()?;
-            let mut config = load_config(preset, config.as_deref(), seed)?;
-            config.image.depth_png16 |= depth_png16;
-            if print_config {
-                print!("{}", config.to_toml());
-                return Ok(ExitCode::SUCCESS);
-            }
-            let out = out.expect("clap requires --out");
-            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-            let report = report.unwrap_or_else(|| generate::default_report_path(&out));
-            // --out first (generate::run checks it too), so that its message comes before the report's.
-            generate::refuse_inside_another_dataset(&out)?;
-            generate::refuse_inside_another_dataset(&report)?;
-            let within = |p: &std::path::Path| {
-                let abs = |p: &std::path::Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
-                abs(p).starts_with(abs(&out))
-            };
-            if within(&report) {
-                anyhow::bail!(
-                    "--report {}: lies in --out {}; the run report goes beside the dataset, not in it",
-                    report.display(),
-                    out.display()
-                );
-            }
-            bricklay_schema::files::refuse_non_regular(&report)?;
-            let opts = RunOptions {
-                out,
-                jobs,
-                shard,
-                resume,
-                force,
-                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
-                report: report.clone(),
-                stop: stop_flag(),
-            };
-            let r = match generate::run(&config, &opts) {
-                Ok(r) => r,
-                Err(e) => {
-                    if let Some(i) = e.downcast_ref::<generate::Interrupted>() {
-                        eprintln!("{i}");
-                        eprintln!("continue with: {}", resume_command());
-                        return Ok(ExitCode::from(130));
-                    }
-                    return Err(e);
-                }
-            };
-            println!(
-                "{}: {} episodes, {} frames, {} failed trials{}, {} tight designs, {:.1} MB in {:.1} s ({:.1} episodes/s, {:.0} frames/s); report: {}",
-                r.dataset,
-                r.episodes,
-                r.frames,
-                r.failures,
-                if r.failures_by_reason.is_empty() { String::new() } else { format!(" {:?}", r.failures_by_reason) },
-                r.tight_designs,
-                r.bytes as f64 / 1e6,
-                r.seconds,
-                r.episodes_per_second,
-                r.frames_per_second,
-                report.display()
-            );
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Generate(args) => generate_command(args),
         Command::Preview { preset, config, seed, task, trial, out } => {
             let config = load_config(preset, config.as_deref(), seed)?;
             for f in bricklay_dataset_gen::preview::preview(&config, task, trial, &out)? {
@@ -382,27 +413,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
-        Command::Validate { dir } => {
-            let report = bricklay_schema::validate(&dir);
-            for p in &report.problems {
-                let file = if p.file == "." { dir.clone() } else { dir.join(&p.file) };
-                eprintln!("problem: {}: {}", file.display(), p.reason);
-            }
-            if report.is_valid() {
-                println!(
-                    "{}: valid ({} episodes, {} frames; {} files checked against SHA256SUMS, {} videos decoded)",
-                    dir.display(),
-                    report.episodes,
-                    report.frames,
-                    report.files_checked,
-                    report.videos_decoded
-                );
-                Ok(ExitCode::SUCCESS)
-            } else {
-                eprintln!("{}: {} problem(s) found", dir.display(), report.problems.len());
-                Ok(ExitCode::FAILURE)
-            }
-        }
+        Command::Validate { dir } => validate_command(&dir),
         Command::Synthetic { out, tasks, trials, frames, data_file_bytes, depth_png16 } => {
             for (name, v) in [
                 ("--tasks", tasks),

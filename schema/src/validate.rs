@@ -12,6 +12,7 @@
 use std::collections::{BTreeSet, HashMap};
 use std::path::Path;
 
+use arrow::record_batch::RecordBatch;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
 use crate::bounded;
@@ -19,7 +20,7 @@ use crate::checksums;
 use crate::depth_image::{decode_png16, DepthHistogram};
 use crate::error::SchemaError;
 use crate::features::{self, VideoShape, VIDEO_KEYS};
-use crate::frames::{frames_from_batch, images_from_batch, numeric_rows, timestamp};
+use crate::frames::{frames_from_batch, images_from_batch, numeric_rows, timestamp, FrameRows};
 use crate::meta::{BricklayMeta, Info, CODEBASE_VERSION};
 use crate::paths;
 use crate::reader::{check_schema_version, parse_json};
@@ -408,166 +409,23 @@ fn check_frames(
     shape: VideoShape,
     depth_png16: bool,
 ) -> (Option<NumericStats>, Option<DepthHistogram>) {
-    let fps = shape.fps;
     let by_index: HashMap<u64, &EpisodeRow> = episodes.iter().map(|e| (e.episode_index, e)).collect();
-    let mut next_index: i64 = 0;
+    let mut rows_seen = RowSequence { next_index: 0, complete: true };
     let mut aggs: Option<NumericStats> = None;
-    let mut complete = true;
     let mut depth_mm = depth_png16.then(DepthHistogram::default);
     let mut depth_complete = true;
     for &id in data_files {
         let rel = paths::data_file(id);
         let path = c.root.join(&rel);
-        let file = match bounded::open_regular(&path) {
-            Ok(f) => f,
-            Err(e) => {
-                c.error(&rel, e);
-                complete = false;
-                continue;
-            }
-        };
-        let builder = match ParquetRecordBatchReaderBuilder::try_new(file) {
-            Ok(b) => b,
-            Err(e) => {
-                c.problem(&rel, format!("is not a readable parquet file: {e}"));
-                complete = false;
-                continue;
-            }
-        };
-        let frame_schema = features::frame_schema(&features::frame_features(shape, depth_png16));
-        let got: Vec<_> = builder.schema().fields().iter().map(|f| (f.name().clone(), f.data_type().clone())).collect();
-        let want: Vec<_> = frame_schema.fields().iter().map(|f| (f.name().clone(), f.data_type().clone())).collect();
-        if got != want {
-            c.problem(&rel, "columns or dtypes differ from the frame features in info.json");
-            complete = false;
-            continue;
-        }
-        // The rows the footer claims decide allocations: read them only if they
-        // are the rows the episodes table gives this file (each episode at most
-        // MAX_EPISODE_FRAMES). A grouping other than one row group per episode
-        // is a problem, but the rows are still checked.
-        let groups = builder.metadata().num_row_groups();
-        let eps_here: Vec<&EpisodeRow> = episodes.iter().filter(|e| e.data_file == id).collect();
-        let expected: u64 = eps_here.iter().map(|e| e.length.min(bounded::MAX_EPISODE_FRAMES + 1)).sum();
-        let claimed = builder
-            .metadata()
-            .row_groups()
-            .iter()
-            .try_fold(0u64, |n, rg| u64::try_from(rg.num_rows()).ok().and_then(|r| n.checked_add(r)));
-        if claimed != Some(expected) || eps_here.iter().any(|e| e.length > bounded::MAX_EPISODE_FRAMES) {
-            let claimed = claimed.map(|n| n.to_string()).unwrap_or_else(|| "an invalid number of".into());
-            c.problem(
-                &rel,
-                format!(
-                    "row groups claim {claimed} rows, the episodes table {expected} for this file (at most {} per \
-                     episode); its rows were not read",
-                    bounded::MAX_EPISODE_FRAMES
-                ),
-            );
-            complete = false;
-            continue;
-        }
-        if groups != eps_here.len() {
-            c.problem(
-                &rel,
-                format!("has {groups} row groups for {} episodes (one row group per episode)", eps_here.len()),
-            );
-        } else if let Some((g, (rg, e))) = builder
-            .metadata()
-            .row_groups()
-            .iter()
-            .zip(&eps_here)
-            .enumerate()
-            .find(|(_, (rg, e))| rg.num_rows() as u64 != e.length)
-        {
-            c.problem(
-                &rel,
-                format!("row group {g} has {} rows, episode {} has {}", rg.num_rows(), e.episode_index, e.length),
-            );
-        }
-        let reader = match builder.build() {
-            Ok(r) => r,
-            Err(e) => {
-                c.problem(&rel, format!("cannot be read: {e}"));
-                complete = false;
-                continue;
-            }
-        };
-        let mut batches = Vec::new();
-        for b in reader {
-            match b {
-                Ok(b) => batches.push(b),
-                Err(e) => {
-                    c.problem(&rel, format!("cannot be read: {e}"));
-                    complete = false;
-                    break;
-                }
-            }
-        }
-        let Ok(batch) = arrow::compute::concat_batches(&frame_schema, &batches) else {
-            continue;
-        };
-        let rows = match frames_from_batch(&batch, &path) {
-            Ok(r) => r,
-            Err(e) => {
-                c.error(&rel, e);
-                complete = false;
-                continue;
-            }
-        };
+        let file = FrameFile { rel: &rel, path: &path, id, shape, depth_png16 };
+        let Some((batch, rows)) = file.read(c, episodes, &mut rows_seen.complete) else { continue };
         if let Some(hist) = &mut depth_mm {
             depth_complete &= check_depth_images(c, &rel, &path, &batch, &rows.frame_index, shape, hist);
         }
-        // Row-level checks.
-        let mut bad_ts = None;
-        for i in 0..rows.index.len() {
-            if rows.index[i] != next_index && complete {
-                c.problem(
-                    &rel,
-                    format!("row {i}: index {} breaks the global sequence (expected {next_index})", rows.index[i]),
-                );
-                complete = false;
-            }
-            next_index = rows.index[i] + 1;
-            let fi = rows.frame_index[i];
-            if fi < 0 || rows.timestamp[i].to_bits() != timestamp(fi as u64, fps).to_bits() {
-                bad_ts.get_or_insert((i, rows.timestamp[i], fi));
-            }
-            match by_index.get(&(rows.episode_index[i] as u64)) {
-                Some(e)
-                    if e.data_file == id
-                        && rows.index[i] as u64 == e.dataset_from_index + fi as u64
-                        && (fi as u64) < e.length
-                        && rows.task_index[i] as u64 == e.task_index => {}
-                _ => {
-                    c.problem(
-                        &rel,
-                        format!("row {i}: episode_index/frame_index/task_index disagree with the episodes table"),
-                    );
-                    complete = false;
-                }
-            }
-        }
-        if let Some((i, ts, fi)) = bad_ts {
-            c.problem(&rel, format!("row {i}: timestamp {ts} is not frame_index / fps = {fi} / {fps}"));
-        }
-        // Statistics per episode, in episode order.
-        let numeric = numeric_rows(&rows);
-        let aggs =
-            aggs.get_or_insert_with(|| numeric.iter().map(|(n, v)| (*n, StatsAggregator::new(v[0].len()))).collect());
-        let mut start = 0;
-        while start < rows.episode_index.len() {
-            let ep = rows.episode_index[start];
-            let end = (start..rows.episode_index.len())
-                .find(|&j| rows.episode_index[j] != ep)
-                .unwrap_or(rows.episode_index.len());
-            for ((_, values), (_, agg)) in numeric.iter().zip(aggs.iter_mut()) {
-                let refs: Vec<&[f64]> = values[start..end].iter().map(|r| r.as_slice()).collect();
-                agg.add(&FeatureStats::of_rows(&refs));
-            }
-            start = end;
-        }
+        rows_seen.check(c, &file, &rows, &by_index);
+        add_episode_stats(&mut aggs, &rows);
     }
+    let RowSequence { next_index, complete } = rows_seen;
     if complete && next_index as u64 != episodes.iter().map(|e| e.length).sum::<u64>() {
         c.problem(paths::INFO, format!("the data files hold {next_index} frames, the episodes table more"));
     }
@@ -575,6 +433,199 @@ fn check_frames(
         (aggs, depth_mm.filter(|_| depth_complete))
     } else {
         (None, None)
+    }
+}
+
+/// One frame file to check.
+struct FrameFile<'a> {
+    rel: &'a str,
+    path: &'a Path,
+    id: paths::FileId,
+    shape: VideoShape,
+    depth_png16: bool,
+}
+
+impl FrameFile<'_> {
+    /// Its rows, if it can be read as the frame features with the row groups
+    /// the episodes table gives it; otherwise the problem is reported and
+    /// (where its rows are unknown) `complete` cleared.
+    fn read(&self, c: &mut Checker, episodes: &[EpisodeRow], complete: &mut bool) -> Option<(RecordBatch, FrameRows)> {
+        let rel = self.rel;
+        let file = match bounded::open_regular(self.path) {
+            Ok(f) => f,
+            Err(e) => {
+                c.error(rel, e);
+                *complete = false;
+                return None;
+            }
+        };
+        let builder = match ParquetRecordBatchReaderBuilder::try_new(file) {
+            Ok(b) => b,
+            Err(e) => {
+                c.problem(rel, format!("is not a readable parquet file: {e}"));
+                *complete = false;
+                return None;
+            }
+        };
+        let frame_schema = features::frame_schema(&features::frame_features(self.shape, self.depth_png16));
+        let got: Vec<_> = builder.schema().fields().iter().map(|f| (f.name().clone(), f.data_type().clone())).collect();
+        let want: Vec<_> = frame_schema.fields().iter().map(|f| (f.name().clone(), f.data_type().clone())).collect();
+        if got != want {
+            c.problem(rel, "columns or dtypes differ from the frame features in info.json");
+            *complete = false;
+            return None;
+        }
+        if !self.row_groups_agree(c, builder.metadata(), episodes) {
+            *complete = false;
+            return None;
+        }
+        let reader = match builder.build() {
+            Ok(r) => r,
+            Err(e) => {
+                c.problem(rel, format!("cannot be read: {e}"));
+                *complete = false;
+                return None;
+            }
+        };
+        let mut batches = Vec::new();
+        for b in reader {
+            match b {
+                Ok(b) => batches.push(b),
+                Err(e) => {
+                    c.problem(rel, format!("cannot be read: {e}"));
+                    *complete = false;
+                    break;
+                }
+            }
+        }
+        let batch = arrow::compute::concat_batches(&frame_schema, &batches).ok()?;
+        match frames_from_batch(&batch, self.path) {
+            Ok(rows) => Some((batch, rows)),
+            Err(e) => {
+                c.error(rel, e);
+                *complete = false;
+                None
+            }
+        }
+    }
+
+    /// The rows the footer claims decide allocations: they are read only if
+    /// they are the rows the episodes table gives this file (each episode at
+    /// most MAX_EPISODE_FRAMES); false otherwise. A grouping other than one row
+    /// group per episode is a problem, but the rows are still checked.
+    fn row_groups_agree(
+        &self,
+        c: &mut Checker,
+        metadata: &parquet::file::metadata::ParquetMetaData,
+        episodes: &[EpisodeRow],
+    ) -> bool {
+        let rel = self.rel;
+        let groups = metadata.num_row_groups();
+        let eps_here: Vec<&EpisodeRow> = episodes.iter().filter(|e| e.data_file == self.id).collect();
+        let expected: u64 = eps_here.iter().map(|e| e.length.min(bounded::MAX_EPISODE_FRAMES + 1)).sum();
+        let claimed = metadata
+            .row_groups()
+            .iter()
+            .try_fold(0u64, |n, rg| u64::try_from(rg.num_rows()).ok().and_then(|r| n.checked_add(r)));
+        if claimed != Some(expected) || eps_here.iter().any(|e| e.length > bounded::MAX_EPISODE_FRAMES) {
+            let claimed = claimed.map(|n| n.to_string()).unwrap_or_else(|| "an invalid number of".into());
+            c.problem(
+                rel,
+                format!(
+                    "row groups claim {claimed} rows, the episodes table {expected} for this file (at most {} per \
+                     episode); its rows were not read",
+                    bounded::MAX_EPISODE_FRAMES
+                ),
+            );
+            return false;
+        }
+        if groups != eps_here.len() {
+            c.problem(
+                rel,
+                format!("has {groups} row groups for {} episodes (one row group per episode)", eps_here.len()),
+            );
+        } else if let Some((g, (rg, e))) = metadata
+            .row_groups()
+            .iter()
+            .zip(&eps_here)
+            .enumerate()
+            .find(|(_, (rg, e))| rg.num_rows() as u64 != e.length)
+        {
+            c.problem(
+                rel,
+                format!("row group {g} has {} rows, episode {} has {}", rg.num_rows(), e.episode_index, e.length),
+            );
+        }
+        true
+    }
+}
+
+/// The global `index` sequence across the frame files, and whether every row
+/// so far was read and agreed with the episodes table.
+struct RowSequence {
+    next_index: i64,
+    complete: bool,
+}
+
+impl RowSequence {
+    /// Row-level checks of one file's rows: the global index sequence, the
+    /// timestamps, and each row against its episode.
+    fn check(&mut self, c: &mut Checker, file: &FrameFile<'_>, rows: &FrameRows, by_index: &HashMap<u64, &EpisodeRow>) {
+        let (rel, fps) = (file.rel, file.shape.fps);
+        let mut bad_ts = None;
+        for i in 0..rows.index.len() {
+            if rows.index[i] != self.next_index && self.complete {
+                c.problem(
+                    rel,
+                    format!(
+                        "row {i}: index {} breaks the global sequence (expected {})",
+                        rows.index[i], self.next_index
+                    ),
+                );
+                self.complete = false;
+            }
+            self.next_index = rows.index[i] + 1;
+            let fi = rows.frame_index[i];
+            if fi < 0 || rows.timestamp[i].to_bits() != timestamp(fi as u64, fps).to_bits() {
+                bad_ts.get_or_insert((i, rows.timestamp[i], fi));
+            }
+            match by_index.get(&(rows.episode_index[i] as u64)) {
+                Some(e)
+                    if e.data_file == file.id
+                        && rows.index[i] as u64 == e.dataset_from_index + fi as u64
+                        && (fi as u64) < e.length
+                        && rows.task_index[i] as u64 == e.task_index => {}
+                _ => {
+                    c.problem(
+                        rel,
+                        format!("row {i}: episode_index/frame_index/task_index disagree with the episodes table"),
+                    );
+                    self.complete = false;
+                }
+            }
+        }
+        if let Some((i, ts, fi)) = bad_ts {
+            c.problem(rel, format!("row {i}: timestamp {ts} is not frame_index / fps = {fi} / {fps}"));
+        }
+    }
+}
+
+/// Add one file's numeric columns to the statistics, per episode, in episode order.
+fn add_episode_stats(aggs: &mut Option<NumericStats>, rows: &FrameRows) {
+    let numeric = numeric_rows(rows);
+    let aggs =
+        aggs.get_or_insert_with(|| numeric.iter().map(|(n, v)| (*n, StatsAggregator::new(v[0].len()))).collect());
+    let mut start = 0;
+    while start < rows.episode_index.len() {
+        let ep = rows.episode_index[start];
+        let end = (start..rows.episode_index.len())
+            .find(|&j| rows.episode_index[j] != ep)
+            .unwrap_or(rows.episode_index.len());
+        for ((_, values), (_, agg)) in numeric.iter().zip(aggs.iter_mut()) {
+            let refs: Vec<&[f64]> = values[start..end].iter().map(|r| r.as_slice()).collect();
+            agg.add(&FeatureStats::of_rows(&refs));
+        }
+        start = end;
     }
 }
 
