@@ -200,6 +200,7 @@ fn generate_validate_train_evaluate_report_and_the_golden_hashes() {
     let html = std::fs::read_to_string(&page).unwrap();
     assert!(html.contains("meta-init") && html.matches("data:image/png;base64,").count() >= 5, "figures inlined");
     assert!(!html.contains("<script"), "the page runs no script");
+    report_refuses_what_it_should(dir.path());
 
     // The golden outputs.
     let sidecar_text = std::fs::read_to_string(&sidecar).unwrap();
@@ -248,4 +249,39 @@ fn generate_validate_train_evaluate_report_and_the_golden_hashes() {
         "outputs differ from {GOLDEN} (made on: {made_on}; this CPU: {cpu}):\n{}",
         differ.join("\n")
     );
+}
+
+/// The report of a work folder whose files were tampered with: text shown
+/// verbatim cannot close its code block, a file read through a link out of the
+/// folder or a malformed step time is refused by name, and a failed report
+/// leaves the previous report.md and report.html as they were.
+fn report_refuses_what_it_should(work: &Path) {
+    let write = |rel: &str, text: &str| std::fs::write(work.join(rel), text).unwrap();
+    let report = || bricklay_eval_report::pipeline::write(work, 2);
+    write("dataset-stats.txt", "stats\n```\n# INJECTED\n[phish](https://evil.example)\n");
+    let (_, page) = report().expect("the report");
+    let html = std::fs::read_to_string(page).unwrap();
+    assert!(!html.contains("<h1>INJECTED") && !html.contains("href=\"https://evil.example"), "fenced text stays text");
+    assert!(html.contains("## Training") || html.contains(">Training</h2>"), "the page goes on after the block");
+    let before = (std::fs::read(work.join("report.md")).unwrap(), std::fs::read(work.join("report.html")).unwrap());
+    let refused = |what: &str, expect: &str| {
+        let e = format!("{:#}", report().expect_err(what));
+        assert!(e.contains(expect), "{what}: {e}");
+        let after = (std::fs::read(work.join("report.md")).unwrap(), std::fs::read(work.join("report.html")).unwrap());
+        assert!(after == before, "{what}: the previous report is left as it was");
+    };
+    write("step-times.tsv", "generate\tNaN\n");
+    refused("a step time that is not a number", "step-times.tsv line 1");
+    write("step-times.tsv", "generate\t1.0\n");
+    let outside = work.parent().unwrap().join("outside-the-work-folder.md");
+    std::fs::write(&outside, "# secret\n").unwrap();
+    let stats = work.join("dataset-stats.txt");
+    std::fs::remove_file(&stats).unwrap();
+    std::os::unix::fs::symlink(&outside, &stats).unwrap();
+    refused("a link out of the folder", "resolves outside the work folder");
+    std::fs::remove_file(&stats).unwrap();
+    let loss = work.join("train/loss.png");
+    std::fs::rename(&loss, work.join("loss.png.away")).unwrap();
+    refused("a missing figure", "loss.png");
+    std::fs::rename(work.join("loss.png.away"), &loss).unwrap();
 }

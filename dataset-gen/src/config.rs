@@ -218,6 +218,16 @@ impl GenerationConfig {
     }
 
     fn validate_fields(&self) -> Result<(), ConfigError> {
+        self.validate_sizes()?;
+        self.validate_partition()?;
+        self.validate_tolerances()?;
+        self.validate_scene()?;
+        self.validate_trial()?;
+        self.validate_reach()
+    }
+
+    /// Finite numbers; counts, frame rate, image size, robot, version and file sizes in range.
+    fn validate_sizes(&self) -> Result<(), ConfigError> {
         // NaN and ±∞ would be written as `null` into meta/bricklay.json.
         let value = serde_json::to_value(self).expect("configs serialise");
         if let Some(field) = non_finite(&value, "") {
@@ -250,6 +260,11 @@ impl GenerationConfig {
         if self.chunks_size == 0 {
             return Err(bad("chunks_size", self.chunks_size, "at least 1"));
         }
+        Ok(())
+    }
+
+    /// Fractions in range, and at least one train task.
+    fn validate_partition(&self) -> Result<(), ConfigError> {
         let p = &self.partition;
         if !(0.0..1.0).contains(&p.test_fraction) {
             return Err(bad("partition.test_fraction", p.test_fraction, "[0, 1)"));
@@ -276,6 +291,11 @@ impl GenerationConfig {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// 1 to 16 settings with unique names and positive tolerances.
+    fn validate_tolerances(&self) -> Result<(), ConfigError> {
         if self.tolerances.is_empty() || self.tolerances.len() > 16 {
             return Err(bad(
                 "tolerances",
@@ -299,6 +319,11 @@ impl GenerationConfig {
                 return Err(bad(&format!("tolerances[{i}].yaw_deg"), t.yaw_deg, "(0, 180] degrees"));
             }
         }
+        Ok(())
+    }
+
+    /// The depth range, the feeder's yaw, coordinates within ±20 m and a camera that looks somewhere.
+    fn validate_scene(&self) -> Result<(), ConfigError> {
         let s = &self.scene;
         if !(s.depth_near_m > 0.0 && s.depth_far_m > s.depth_near_m && s.depth_far_m <= 100.0) {
             return Err(bad(
@@ -339,6 +364,11 @@ impl GenerationConfig {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// The trial's frame rate, the simulator's own checks and the planner's limits.
+    fn validate_trial(&self) -> Result<(), ConfigError> {
         if self.trial.fps != self.fps as f64 {
             return Err(bad("trial.fps", self.trial.fps, format!("{} (the same as fps)", self.fps)));
         }
@@ -359,7 +389,12 @@ impl GenerationConfig {
                 return Err(bad(field, v, format!("at most {max}")));
             }
         }
-        // The feeder must be reachable with the tool down, or no trial can start.
+        Ok(())
+    }
+
+    /// The feeder must be reachable with the tool down, or no trial can start.
+    fn validate_reach(&self) -> Result<(), ConfigError> {
+        let s = &self.scene;
         let robot = self.robot().expect("checked above");
         let ik = bricklay_sim::ik::IkSolver::new(&robot);
         if ik.solve_within_limits(&s.pick_pose()).is_err() {

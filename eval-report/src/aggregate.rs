@@ -280,7 +280,39 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
             );
         }
     }
-    let policies = first
+    let policies = aggregate_policies(&reports);
+    let paired = aggregate_paired(&reports, paths)?;
+    let walls = aggregate_walls(&reports, paths)?;
+    Ok(SeedAggregate {
+        format: "bricklay-trainer seed aggregate".into(),
+        format_version: 1,
+        mode: first.mode,
+        split: first.split.to_string(),
+        shots: first.shots,
+        rollouts: first.rollouts,
+        tasks: first.policies.first().map_or(0, |p| p.tasks.len()),
+        protocol: first.checkpoint.protocol.clone(),
+        dataset_content_hash: first.dataset_content_hash.clone(),
+        interval_method: SEED_INTERVAL_METHOD.into(),
+        runs: reports
+            .iter()
+            .zip(paths)
+            .map(|(r, p)| AggregateRun {
+                report: p.display().to_string(),
+                seed: r.checkpoint.seed,
+                epoch: r.checkpoint.epoch,
+            })
+            .collect(),
+        policies,
+        paired,
+        walls,
+    })
+}
+
+/// Each policy's success per setting over the seeds.
+fn aggregate_policies(reports: &[EvalReport]) -> Vec<AggregatePolicy> {
+    let first = &reports[0];
+    first
         .policies
         .iter()
         .enumerate()
@@ -299,8 +331,13 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
                 })
                 .collect(),
         })
-        .collect();
-    let paired = first
+        .collect()
+}
+
+/// Each paired difference over the seeds; every report must have it.
+fn aggregate_paired(reports: &[EvalReport], paths: &[PathBuf]) -> Result<Vec<AggregatePaired>> {
+    let first = &reports[0];
+    first
         .paired
         .iter()
         .map(|d| {
@@ -330,7 +367,13 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
                 difference: OverSeeds::of(per_seed, (-1.0, 1.0)),
             })
         })
-        .collect::<Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>>>()
+}
+
+/// Whole-wall results over the seeds: walls completed and bricks placed, per
+/// policy and setting; every report must have them.
+fn aggregate_walls(reports: &[EvalReport], paths: &[PathBuf]) -> Result<Vec<AggregateWalls>> {
+    let first = &reports[0];
     let mut walls = Vec::new();
     for (i, p) in first.policies.iter().enumerate() {
         let Some(w) = &p.wall else { continue };
@@ -355,30 +398,7 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
             });
         }
     }
-    Ok(SeedAggregate {
-        format: "bricklay-trainer seed aggregate".into(),
-        format_version: 1,
-        mode: first.mode,
-        split: first.split.to_string(),
-        shots: first.shots,
-        rollouts: first.rollouts,
-        tasks: first.policies.first().map_or(0, |p| p.tasks.len()),
-        protocol: first.checkpoint.protocol.clone(),
-        dataset_content_hash: first.dataset_content_hash.clone(),
-        interval_method: SEED_INTERVAL_METHOD.into(),
-        runs: reports
-            .iter()
-            .zip(paths)
-            .map(|(r, p)| AggregateRun {
-                report: p.display().to_string(),
-                seed: r.checkpoint.seed,
-                epoch: r.checkpoint.epoch,
-            })
-            .collect(),
-        policies,
-        paired,
-        walls,
-    })
+    Ok(walls)
 }
 
 /// `aggregate.md`.

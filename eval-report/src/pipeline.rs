@@ -17,8 +17,13 @@
 //! | `dataset-stats.txt`, `dataset-figures/` | `dataset-gen stats` and its figures | if there |
 //!
 //! Text from these files goes into the markdown as the files hold it (the
-//! evaluations' markdown escapes its own text from data); the page renders
-//! raw HTML as text whatever the markdown holds.
+//! evaluations' markdown escapes its own text from data) or, where it is shown
+//! verbatim (the config, the statistics, the metrics rows), in a code block
+//! whose fence is longer than any run of backticks in it; names and step
+//! labels are escaped; the page renders raw HTML as text whatever the markdown
+//! holds. Every file read must lie in the work folder once links are resolved
+//! (as the page's images must), and nothing is written until both the markdown
+//! and the page are made.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -31,13 +36,30 @@ use crate::report::EvalReport;
 /// The largest text file the report reads.
 const MAX_TEXT_BYTES: u64 = 16 << 20;
 
-/// A text file of the work folder, if it is there.
+/// A text file of the work folder, if it is there; one that resolves outside
+/// the folder (through a link) is refused.
 fn optional(work: &Path, rel: &str) -> Result<Option<String>> {
     let path = work.join(rel);
-    if !path.exists() {
+    if std::fs::symlink_metadata(&path).is_err() {
         return Ok(None);
     }
+    let (inside, folder) = (path.canonicalize(), work.canonicalize());
+    match (inside, folder) {
+        (Ok(p), Ok(w)) if p.starts_with(&w) => {}
+        _ => bail!(
+            "{}: resolves outside the work folder {} (a report reads only its own files)",
+            path.display(),
+            work.display()
+        ),
+    }
     Ok(Some(bounded::read_regular_text(&path, MAX_TEXT_BYTES)?))
+}
+
+/// `text` as a fenced code block (language `lang`) that nothing in it can close.
+fn fenced(lang: &str, text: &str) -> String {
+    let longest = text.split(|c| c != '`').map(str::len).max().unwrap_or(0);
+    let fence = "`".repeat(longest.max(2) + 1);
+    format!("{fence}{lang}\n{}\n{fence}\n", text.trim_end_matches('\n'))
 }
 
 /// A text file the report needs.
@@ -55,42 +77,33 @@ fn last_line(text: &str) -> &str {
 /// The report's markdown for the work folder `work` (module docs), on a
 /// machine with `cores` cores.
 pub fn markdown(work: &Path, cores: usize) -> Result<String> {
-    let meta: serde_json::Value = serde_json::from_str(&needed(work, "dataset/meta/bricklay.json")?)
-        .with_context(|| format!("{}: not JSON", work.join("dataset/meta/bricklay.json").display()))?;
-    let name = meta.pointer("/config/name").and_then(|v| v.as_str()).unwrap_or("?");
-    let seed = meta.get("seed").and_then(|v| v.as_u64()).map_or("?".into(), |s| s.to_string());
+    let (name, seed) = dataset_facts(work)?;
     let config = needed(work, "train-config.toml")?;
     let metrics = needed(work, "train/metrics.csv")?;
-    let epochs = last_line(&metrics).split(',').next().unwrap_or("?").to_string();
+    let epochs = last_epoch(work, "train/metrics.csv", &metrics)?;
     let open: EvalReport = serde_json::from_str(&needed(work, "train/eval.json")?)
         .with_context(|| format!("{}: not an eval.json", work.join("train/eval.json").display()))?;
     let mut s = String::new();
     let escape = crate::markdown::text;
-    writeln!(s, "# bricklay pipeline report (dataset {}, seed {seed})\n", escape(name))?;
+    writeln!(s, "# bricklay pipeline report (dataset {}, seed {seed})\n", escape(&name))?;
     writeln!(
         s,
         "MAML ({}-shot, behaviour cloning in the inner loop) and the multi-task BC baseline, each trained\n\
-         {epochs} epochs on the train walls of `{}`, then evaluated on its held-out test walls:\n\
+         {epochs} epochs on the train walls of {}, then evaluated on its held-out test walls:\n\
          {} rollouts per wall after adapting on {} shots, open loop (recorded images) and closed loop\n\
          (the simulator renders, collision-checks and settles what the policy does). Training config\n\
          (`train-config.toml`; every other key is Table 1's default, the baseline adds `mode = \"multitask-bc\"`):\n",
         open.shots,
-        escape(name),
+        escape(&name),
         open.rollouts,
         open.shots
     )?;
     let kept: Vec<&str> = config.lines().filter(|l| !l.starts_with('#') && !l.is_empty()).collect();
-    writeln!(s, "```toml\n{}\n```\n", kept.join("\n"))?;
+    writeln!(s, "{}", fenced("toml", &kept.join("\n")))?;
     if let Some(times) = optional(work, "step-times.tsv")? {
         writeln!(s, "On {cores} cores:\n\n| step | wall time |\n|---|---|")?;
-        for line in times.lines().filter(|l| !l.trim().is_empty()) {
-            let (step, seconds) = line.split_once('\t').with_context(|| {
-                format!("{}: `{line}` is not `step<TAB>seconds`", work.join("step-times.tsv").display())
-            })?;
-            let seconds: f64 = seconds.trim().parse().with_context(|| {
-                format!("{}: `{seconds}` is not a number of seconds", work.join("step-times.tsv").display())
-            })?;
-            writeln!(s, "| {} | {seconds:.1} s |", escape(step))?;
+        for (step, seconds) in step_times(work, &times)? {
+            writeln!(s, "| {} | {seconds:.1} s |", escape(&step))?;
         }
         s.push('\n');
     }
@@ -117,11 +130,58 @@ pub fn markdown(work: &Path, cores: usize) -> Result<String> {
     Ok(s)
 }
 
+/// The dataset's name and seed, from `dataset/meta/bricklay.json`.
+fn dataset_facts(work: &Path) -> Result<(String, u64)> {
+    let path = work.join("dataset/meta/bricklay.json");
+    let meta: serde_json::Value = serde_json::from_str(&needed(work, "dataset/meta/bricklay.json")?)
+        .with_context(|| format!("{}: not JSON", path.display()))?;
+    let name = meta.pointer("/config/name").and_then(|v| v.as_str());
+    let seed = meta.get("seed").and_then(|v| v.as_u64());
+    match (name, seed) {
+        (Some(name), Some(seed)) => Ok((name.to_string(), seed)),
+        (None, _) => bail!("{}: `config.name` is not a string (the dataset's name)", path.display()),
+        (_, None) => bail!("{}: `seed` is not a whole number ≥ 0", path.display()),
+    }
+}
+
+/// The epoch of the last row of a `metrics.csv` (`rel` in `work`).
+fn last_epoch(work: &Path, rel: &str, metrics: &str) -> Result<u64> {
+    let rows = metrics.lines().skip(1).filter(|l| !l.trim().is_empty()).count();
+    let field = last_line(metrics).split(',').next().unwrap_or("");
+    match field.trim().parse::<u64>() {
+        Ok(epoch) if rows > 0 => Ok(epoch),
+        _ => bail!(
+            "{}: its last row does not start with an epoch number (found `{field}`; {rows} rows after the header)",
+            work.join(rel).display()
+        ),
+    }
+}
+
+/// The lines of `step-times.tsv`: a step's name and its seconds (finite, ≥ 0).
+fn step_times(work: &Path, times: &str) -> Result<Vec<(String, f64)>> {
+    let path = work.join("step-times.tsv");
+    let mut out = Vec::new();
+    for (i, line) in times.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let at = || format!("{} line {}", path.display(), i + 1);
+        let (step, seconds) =
+            line.split_once('\t').with_context(|| format!("{}: `{line}` is not `step<TAB>seconds`", at()))?;
+        let seconds: f64 =
+            seconds.trim().parse().ok().filter(|s: &f64| s.is_finite() && *s >= 0.0).with_context(|| {
+                format!("{}: `{}` is not a number of seconds (allowed: finite, at least 0)", at(), seconds.trim())
+            })?;
+        if step.trim().is_empty() {
+            bail!("{}: the step has no name", at());
+        }
+        out.push((step.trim().to_string(), seconds));
+    }
+    Ok(out)
+}
+
 /// `## Dataset`: the statistics and figures, where the folder has them.
 fn dataset_section(work: &Path, s: &mut String) -> Result<()> {
     writeln!(s, "## Dataset\n")?;
     if let Some(stats) = optional(work, "dataset-stats.txt")? {
-        writeln!(s, "```\n{}\n```\n", stats.trim_end())?;
+        writeln!(s, "{}", fenced("", &stats))?;
     }
     for (alt, rel) in [
         ("design space", "dataset-figures/design-space.png"),
@@ -142,11 +202,11 @@ fn training_section(work: &Path, metrics: &str, s: &mut String) -> Result<()> {
         Some(_) => writeln!(s, "Last epoch of `train/metrics.csv` (MAML) and `baseline/metrics.csv` (BC):\n")?,
         None => writeln!(s, "Last epoch of `train/metrics.csv` (MAML):\n")?,
     }
-    writeln!(s, "```\n{}\n{}", metrics.lines().next().unwrap_or(""), last_line(metrics))?;
+    let mut rows = vec![metrics.lines().next().unwrap_or(""), last_line(metrics)];
     if let Some(b) = &baseline {
-        writeln!(s, "{}", last_line(b))?;
+        rows.push(last_line(b));
     }
-    writeln!(s, "```\n\n![MAML losses](train/loss.png)\n")?;
+    writeln!(s, "{}\n![MAML losses](train/loss.png)\n", fenced("", &rows.join("\n")))?;
     if baseline.is_some() {
         writeln!(s, "![BC losses](baseline/loss.png)\n")?;
     }
@@ -160,8 +220,15 @@ pub fn write(work: &Path, cores: usize) -> Result<(PathBuf, PathBuf)> {
     }
     let md = work.join("report.md");
     let html = work.join("report.html");
-    bricklay_schema::files::refuse_non_regular(&md)?;
-    bricklay_schema::files::write_atomic(&md, markdown(work, cores)?.as_bytes())?;
-    crate::html::write_page(&md, &html, None)?;
+    for out in [&md, &html] {
+        bricklay_schema::files::refuse_non_regular(out)?;
+    }
+    // Both made before either is written: a failure leaves the old pair as it was.
+    let text = markdown(work, cores)?;
+    let (name, seed) = dataset_facts(work)?;
+    let page = crate::html::render(&text, work, &format!("bricklay pipeline report (dataset {name}, seed {seed})"))
+        .with_context(|| format!("{} (the report of {})", md.display(), work.display()))?;
+    bricklay_schema::files::write_atomic(&md, text.as_bytes())?;
+    bricklay_schema::files::write_atomic(&html, page.as_bytes())?;
     Ok((md, html))
 }

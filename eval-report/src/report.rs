@@ -317,6 +317,21 @@ fn dist(d: &Option<Distribution>) -> String {
 
 /// `eval.md`: the tables of a report.
 pub fn markdown(r: &EvalReport) -> String {
+    let head: Vec<String> =
+        r.tolerances.iter().map(|t| format!("{} ({} mm / {}°)", text(&t.name), t.position_mm, t.yaw_deg)).collect();
+    let mut s = success_section(r, &head);
+    s += &paired_section(r, &head);
+    s += &errors_section(r);
+    s += &grasp_section(r);
+    s += &endings_section(r);
+    s += &per_task_section(r);
+    s += &wall_markdown(r);
+    s += &footer(r);
+    s
+}
+
+/// The heading, the run's facts and the success table.
+fn success_section(r: &EvalReport, head: &[String]) -> String {
     let mut s = format!(
         "# Evaluation: {} on the {} partition\n\n\
          Checkpoint epoch {} ({:?}, seed {}; {}), {} shots, {} rollouts per task, seed {}; dataset {} (content hash {}).\n\n",
@@ -332,8 +347,6 @@ pub fn markdown(r: &EvalReport) -> String {
         text(&r.dataset_version),
         text(&r.dataset_content_hash.chars().take(16).collect::<String>())
     );
-    let head: Vec<String> =
-        r.tolerances.iter().map(|t| format!("{} ({} mm / {}°)", text(&t.name), t.position_mm, t.yaw_deg)).collect();
     let tasks = r.policies.first().map_or(0, |p| p.tasks.len());
     s += &format!(
         "## Success (mean over {tasks} tasks of the fraction of rollouts placed, [95 % interval])\n\n\
@@ -345,6 +358,12 @@ pub fn markdown(r: &EvalReport) -> String {
         let v: Vec<String> = p.settings.iter().map(|x| pct_interval(x.mean_success, &x.interval_95)).collect();
         s += &format!("| {} | {} |\n", text(&p.name), v.join(" | "));
     }
+    s
+}
+
+/// The paired differences, if the report has any.
+fn paired_section(r: &EvalReport, head: &[String]) -> String {
+    let mut s = String::new();
     if !r.paired.is_empty() {
         s += "\n## Paired differences (points, same tasks, shots and rollouts, [95 % interval])\n\n";
         s += &format!("| difference | {} |\n|---|{}\n", head.join(" | "), "---|".repeat(head.len()));
@@ -368,6 +387,12 @@ pub fn markdown(r: &EvalReport) -> String {
             s += &format!("| {} − {} | {} |\n", text(a), text(b), v.join(" | "));
         }
     }
+    s
+}
+
+/// The closest-approach and placement errors.
+fn errors_section(r: &EvalReport) -> String {
+    let mut s = String::new();
     s += "\n## Errors (median / 90th percentile)\n\n";
     s += "Closest approach: the TCP's smallest distance to the target while holding the brick, and its yaw \
           error there. Placement: at the release (open loop: the TCP; closed loop: the brick at rest), \
@@ -385,6 +410,12 @@ pub fn markdown(r: &EvalReport) -> String {
             last.map_or("–".into(), |x| dist(&x.placement_errors.yaw_deg)),
         );
     }
+    s
+}
+
+/// Closed loop: the closest approach to the pick pose before the grasp.
+fn grasp_section(r: &EvalReport) -> String {
+    let mut s = String::new();
     if r.policies.iter().any(|p| p.closest_to_pick.is_some()) {
         s += &match (&r.grasp_rule, &r.grasp_tolerance) {
             (Some(g), _) => format!(
@@ -439,6 +470,12 @@ pub fn markdown(r: &EvalReport) -> String {
             }
         }
     }
+    s
+}
+
+/// How the rollouts ended, per policy and setting.
+fn endings_section(r: &EvalReport) -> String {
+    let mut s = String::new();
     s += "\n## How rollouts ended\n\nLater than the expert: placements at a frame after the recorded expert's \
           release frame.\n\n| policy | setting | endings | later than the expert |\n|---|---|---|---|\n";
     for p in &r.policies {
@@ -456,6 +493,12 @@ pub fn markdown(r: &EvalReport) -> String {
             s += &format!("| {} | {} | {} | {late} |\n", text(&p.name), text(&x.tolerance), e.join(", "));
         }
     }
+    s
+}
+
+/// The first policy's success per task.
+fn per_task_section(r: &EvalReport) -> String {
+    let mut s = String::new();
     if let Some(p) = r.policies.first() {
         s += &format!(
             "\n## Per task ({})\n\n| task | class | {} |\n|---|---|{}\n",
@@ -468,7 +511,12 @@ pub fn markdown(r: &EvalReport) -> String {
             s += &format!("| {} | {} | {} |\n", t.task_index, text(&t.design_class), v.join(" | "));
         }
     }
-    s += &wall_markdown(r);
+    s
+}
+
+/// What the figures and frames beside the report show, and the warnings.
+fn footer(r: &EvalReport) -> String {
+    let mut s = String::new();
     s += "\nPlots: `eval-success.png` (per test task, one panel per setting: each rollout's success as a marker \
           and the task's success rate as a curve, one colour per policy) and `eval-errors.png` (histograms of the closest-approach \
           position and yaw errors, tolerances as vertical lines).\n";

@@ -22,14 +22,22 @@ pub struct Temporary {
 }
 
 impl Temporary {
-    /// A temporary file at `path` itself (a name of the caller's choosing).
+    /// A temporary file at `path` itself (a name of the caller's choosing,
+    /// which the caller may have created already).
     pub fn new(path: PathBuf) -> Self {
         Self { path, committed: false }
     }
 
-    /// The temporary file of `target`: [`temporary`]`(target)`.
+    /// The temporary file of `target`: [`temporary`]`(target)`. Whatever is
+    /// there already — a file left by a killed writer, or a link or FIFO put
+    /// there — is removed first (a link itself, not what it points at), so
+    /// that the write creates a new file of its own.
     pub fn beside(target: &Path) -> Self {
-        Self::new(temporary(target))
+        let path = temporary(target);
+        if std::fs::symlink_metadata(&path).is_ok_and(|m| !m.is_dir()) {
+            let _ = std::fs::remove_file(&path);
+        }
+        Self::new(path)
     }
 
     /// Where to write.
@@ -57,8 +65,16 @@ impl Drop for Temporary {
 /// renamed. On failure neither name holds a partial file (an earlier file at
 /// `path` is left as it was); the error names the file that failed.
 pub fn write_atomic(path: &Path, bytes: impl AsRef<[u8]>) -> Result<()> {
+    use std::io::Write as _;
     let tmp = Temporary::beside(path);
-    std::fs::write(tmp.path(), bytes).map_err(|e| SchemaError::io(tmp.path(), e))?;
+    // A new file only: never through a link or into another file's inode.
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(tmp.path())
+        .map_err(|e| SchemaError::io(tmp.path(), e))?;
+    file.write_all(bytes.as_ref()).map_err(|e| SchemaError::io(tmp.path(), e))?;
+    drop(file);
     tmp.commit(path)
 }
 
@@ -180,5 +196,30 @@ mod tests {
         let written = tmp.path().to_path_buf();
         drop(tmp);
         assert!(!written.exists());
+    }
+
+    /// A temporary name already taken — a link to a file elsewhere, a hard
+    /// link, a FIFO — is not written through: the file elsewhere keeps its
+    /// bytes and the target becomes a regular file of its own.
+    #[cfg(unix)]
+    #[test]
+    fn a_taken_temporary_name_is_not_written_through() {
+        let dir = tempfile::tempdir().unwrap();
+        let outside = dir.path().join("outside.txt");
+        for (i, make) in ["symlink", "hardlink", "fifo"].iter().enumerate() {
+            std::fs::write(&outside, b"keep").unwrap();
+            let target = dir.path().join(format!("report-{i}.md"));
+            let tmp = temporary(&target);
+            match *make {
+                "symlink" => std::os::unix::fs::symlink(&outside, &tmp).unwrap(),
+                "hardlink" => std::fs::hard_link(&outside, &tmp).unwrap(),
+                _ => assert!(std::process::Command::new("mkfifo").arg(&tmp).status().unwrap().success()),
+            }
+            write_atomic(&target, b"new").unwrap();
+            assert_eq!(std::fs::read(&outside).unwrap(), b"keep", "{make}: the file elsewhere is untouched");
+            let meta = std::fs::symlink_metadata(&target).unwrap();
+            assert!(meta.file_type().is_file(), "{make}: the target is a regular file");
+            assert_eq!(std::fs::read(&target).unwrap(), b"new");
+        }
     }
 }

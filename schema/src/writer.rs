@@ -523,53 +523,8 @@ impl DatasetWriter {
     pub fn add_episode(&mut self, ep: EpisodeInput) -> Result<u64> {
         let episode_index = self.episodes.len() as u64;
         let what = format!("episode {episode_index}");
-        let task = self
-            .spec
-            .tasks
-            .get(ep.task_index as usize)
-            .ok_or_else(|| {
-                SchemaError::input(&what, format!("task_index {} is not a task of this dataset", ep.task_index))
-            })?
-            .clone();
-        if let Some(last) = self.episodes.last() {
-            if ep.task_index < last.task_index {
-                return Err(SchemaError::input(
-                    &what,
-                    format!("task {} comes after task {}", ep.task_index, last.task_index),
-                ));
-            }
-        }
-        ep.frames.check_lengths().map_err(|e| SchemaError::input(&what, e))?;
+        let task = self.check_episode(&ep, &what)?;
         let n = ep.frames.len() as u64;
-        for (key, video) in [(features::RGB, &ep.rgb), (features::DEPTH, &ep.depth)] {
-            if video.frames as u64 != n {
-                return Err(SchemaError::input(&what, format!("{key} has {} frames, the episode {n}", video.frames)));
-            }
-        }
-        let key = features::DEPTH_MM;
-        match (&ep.depth_mm, self.spec.depth_png16) {
-            (None, false) => {}
-            (Some(_), false) => {
-                return Err(SchemaError::input(&what, format!("has {key}, which the dataset spec does not declare")))
-            }
-            (None, true) => return Err(SchemaError::input(&what, format!("lacks {key}, which the dataset declares"))),
-            (Some(d), true) => {
-                let k = &self.spec.meta.camera.intrinsics;
-                if d.frames() as u64 != n || (d.width, d.height) != (k.width, k.height) {
-                    return Err(SchemaError::input(
-                        &what,
-                        format!(
-                            "{key} has {} frames of {}x{}, the episode {n} frames of {}x{}",
-                            d.frames(),
-                            d.width,
-                            d.height,
-                            k.width,
-                            k.height
-                        ),
-                    ));
-                }
-            }
-        }
         let ix = FrameIndexing {
             episode_index,
             first_index: self.next_index,
@@ -633,6 +588,60 @@ impl DatasetWriter {
         }
         self.next_index += n;
         Ok(episode_index)
+    }
+
+    /// The task of episode `ep` (`what` names it), which must follow the
+    /// episodes written, hold as many video frames as rows, and carry the
+    /// lossless depth images exactly when the spec declares them.
+    fn check_episode(&self, ep: &EpisodeInput, what: &str) -> Result<TaskRow> {
+        let task = self
+            .spec
+            .tasks
+            .get(ep.task_index as usize)
+            .ok_or_else(|| {
+                SchemaError::input(what, format!("task_index {} is not a task of this dataset", ep.task_index))
+            })?
+            .clone();
+        if let Some(last) = self.episodes.last() {
+            if ep.task_index < last.task_index {
+                return Err(SchemaError::input(
+                    what,
+                    format!("task {} comes after task {}", ep.task_index, last.task_index),
+                ));
+            }
+        }
+        ep.frames.check_lengths().map_err(|e| SchemaError::input(what, e))?;
+        let n = ep.frames.len() as u64;
+        for (key, video) in [(features::RGB, &ep.rgb), (features::DEPTH, &ep.depth)] {
+            if video.frames as u64 != n {
+                return Err(SchemaError::input(what, format!("{key} has {} frames, the episode {n}", video.frames)));
+            }
+        }
+        let key = features::DEPTH_MM;
+        match (&ep.depth_mm, self.spec.depth_png16) {
+            (None, false) => {}
+            (Some(_), false) => {
+                return Err(SchemaError::input(what, format!("has {key}, which the dataset spec does not declare")))
+            }
+            (None, true) => return Err(SchemaError::input(what, format!("lacks {key}, which the dataset declares"))),
+            (Some(d), true) => {
+                let k = &self.spec.meta.camera.intrinsics;
+                if d.frames() as u64 != n || (d.width, d.height) != (k.width, k.height) {
+                    return Err(SchemaError::input(
+                        what,
+                        format!(
+                            "{key} has {} frames of {}x{}, the episode {n} frames of {}x{}",
+                            d.frames(),
+                            d.width,
+                            d.height,
+                            k.width,
+                            k.height
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(task)
     }
 
     fn splits(&self) -> std::collections::BTreeMap<String, String> {

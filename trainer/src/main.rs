@@ -402,14 +402,18 @@ fn parse_mode(s: &str) -> Result<bricklay_trainer::Mode, String> {
 }
 
 fn config(from: Option<PathBuf>, mode: Option<bricklay_trainer::Mode>) -> anyhow::Result<()> {
-    let mut cfg = read_config(from.as_deref())?;
+    let mut cfg = read_config_flag(from.as_deref(), "--from")?;
     if let Some(m) = mode {
         cfg.mode = m;
     }
     if let (Some(path), Err(e)) = (&from, cfg.validate()) {
         anyhow::bail!("--from {}: {e}", path.display());
     }
-    print!("{}", cfg.to_toml());
+    // Not print!: a full or closed stdout is an error to report, not a panic.
+    let mut out = std::io::stdout().lock();
+    std::io::Write::write_all(&mut out, cfg.to_toml().as_bytes())
+        .and_then(|()| std::io::Write::flush(&mut out))
+        .context("writing the config to standard output")?;
     Ok(())
 }
 
@@ -421,10 +425,15 @@ fn report(work: PathBuf) -> anyhow::Result<()> {
 }
 
 fn read_config(path: Option<&std::path::Path>) -> anyhow::Result<TrainConfig> {
+    read_config_flag(path, "--config")
+}
+
+/// The config in `path` (given as `flag`), or the default one.
+fn read_config_flag(path: Option<&std::path::Path>, flag: &str) -> anyhow::Result<TrainConfig> {
     match path {
         Some(path) => {
-            let text = read_small_text(path, "--config")?;
-            TrainConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("--config {}: {e}", path.display()))
+            let text = read_small_text(path, flag)?;
+            TrainConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{flag} {}: {e}", path.display()))
         }
         None => Ok(TrainConfig::default()),
     }

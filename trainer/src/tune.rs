@@ -428,35 +428,9 @@ fn read_result(dir: &Path) -> Option<TrialResult> {
 
 /// Run a search. Every check of the inputs happens before the first trial.
 pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
-    bricklay_schema::files::refuse_inside_dataset(&opts.out, "the tune folder (--out)")?;
-    if opts.trials == 0 || opts.trials > MAX_TRIALS {
-        return Err(ConfigError::new("--trials", opts.trials, format!("1 ..= {MAX_TRIALS}")).into());
-    }
-    opts.space.validate()?;
-    opts.base.validate()?;
-    if opts.base.mode != Mode::Maml {
-        return Err(ConfigError::new("mode", "\"multitask-bc\"", "\"maml\" (the searched values are MAML's)").into());
-    }
-    let sampled = opts.space.sample(opts.trials, opts.seed);
-    let configs: Vec<TrainConfig> = sampled.iter().map(|p| p.apply(&opts.base)).collect();
-    for (k, c) in configs.iter().enumerate() {
-        c.validate().with_context(|| format!("trial {k}"))?;
-    }
+    let (sampled, configs) = check_options(opts)?;
     let manifest_path = opts.out.join("tune.json");
-    let previous = if opts.resume {
-        let text = bricklay_schema::bounded::read_regular_text(&manifest_path, crate::config::MAX_CONFIG_BYTES)
-            .with_context(|| {
-                format!("--resume: no search in {} (reading {})", opts.out.display(), manifest_path.display())
-            })?;
-        let m: Manifest =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", manifest_path.display()))?;
-        Some(m)
-    } else {
-        if std::fs::read_dir(&opts.out).map(|mut d| d.next().is_some()).unwrap_or(false) {
-            bail!("{} is not empty: pass --resume to continue a search, or choose another --out", opts.out.display());
-        }
-        None
-    };
+    let previous = previous_search(opts, &manifest_path)?;
     let mut manifest = Manifest {
         format: "bricklay-trainer tune".into(),
         trainer_version: env!("CARGO_PKG_VERSION").into(),
@@ -498,6 +472,7 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
             .progress_chars("=> "),
     );
     bar.tick();
+    let trials = Trials { opts, data: &data, policy: &policy, device: &device, bar: &bar };
     let mut results: Vec<TrialResult> = Vec::new();
     let mut reused = 0;
     for (k, (params, cfg)) in sampled.iter().zip(&configs).enumerate() {
@@ -508,45 +483,7 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
                 reused += 1;
                 r
             }
-            None => {
-                let started = Instant::now();
-                std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-                write_atomic(&dir.join("config.toml"), cfg.to_toml())?;
-                let train_opts = TrainOptions {
-                    dataset: opts.dataset.clone(),
-                    out: dir.clone(),
-                    config: cfg.clone(),
-                    seed: opts.seed,
-                    resume: opts.resume && RunDir::new(&dir).latest().is_some(),
-                    cache_dir: None,
-                    progress: false,
-                    cuda: opts.cuda,
-                };
-                let (score, val_query_loss) = match train_with_data(&train_opts, &data) {
-                    Ok(summary) => (
-                        score_trial(&data, cfg, opts.seed, &policy, &dir, &device)
-                            .with_context(|| format!("scoring trial {k}"))?,
-                        summary.metrics.last().map_or(f32::NAN, |m| m.val_query_loss),
-                    ),
-                    // A diverged trial stopped at its last good checkpoint; it scores NaN and ranks last.
-                    Err(e) if e.downcast_ref::<Diverged>().is_some() => {
-                        let w = format!("warning: trial {k}: {e}");
-                        bar.suspend(|| eprintln!("{w}"));
-                        warnings.push(w);
-                        (f32::NAN, f32::NAN)
-                    }
-                    Err(e) => return Err(e.context(format!("trial {k}"))),
-                };
-                let r = TrialResult {
-                    trial: k,
-                    params: *params,
-                    score,
-                    val_query_loss,
-                    seconds: started.elapsed().as_secs_f64(),
-                };
-                write_atomic(&dir.join("result.json"), &(serde_json::to_string_pretty(&r)? + "\n"))?;
-                r
-            }
+            None => trials.run(k, params, cfg, &dir, &mut warnings)?,
         };
         results.push(result);
         let mut ranked = results.clone();
@@ -571,6 +508,99 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
     );
     write_atomic(&opts.out.join("best.toml"), &(header + &best_config.to_toml()))?;
     Ok(TuneSummary { ranked: results, best_config, reused, warnings })
+}
+
+/// Refuse a search that cannot run; the trials' sampled values and configs.
+fn check_options(opts: &TuneOptions) -> Result<(Vec<TrialParams>, Vec<TrainConfig>)> {
+    bricklay_schema::files::refuse_inside_dataset(&opts.out, "the tune folder (--out)")?;
+    if opts.trials == 0 || opts.trials > MAX_TRIALS {
+        return Err(ConfigError::new("--trials", opts.trials, format!("1 ..= {MAX_TRIALS}")).into());
+    }
+    opts.space.validate()?;
+    opts.base.validate()?;
+    if opts.base.mode != Mode::Maml {
+        return Err(ConfigError::new("mode", "\"multitask-bc\"", "\"maml\" (the searched values are MAML's)").into());
+    }
+    let sampled = opts.space.sample(opts.trials, opts.seed);
+    let configs: Vec<TrainConfig> = sampled.iter().map(|p| p.apply(&opts.base)).collect();
+    for (k, c) in configs.iter().enumerate() {
+        c.validate().with_context(|| format!("trial {k}"))?;
+    }
+    Ok((sampled, configs))
+}
+
+/// With `--resume`, the manifest of the search being continued; without it,
+/// `--out` must be empty.
+fn previous_search(opts: &TuneOptions, manifest_path: &Path) -> Result<Option<Manifest>> {
+    if opts.resume {
+        let text = bricklay_schema::bounded::read_regular_text(manifest_path, crate::config::MAX_CONFIG_BYTES)
+            .with_context(|| {
+                format!("--resume: no search in {} (reading {})", opts.out.display(), manifest_path.display())
+            })?;
+        let m: Manifest =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", manifest_path.display()))?;
+        return Ok(Some(m));
+    }
+    if std::fs::read_dir(&opts.out).map(|mut d| d.next().is_some()).unwrap_or(false) {
+        bail!("{} is not empty: pass --resume to continue a search, or choose another --out", opts.out.display());
+    }
+    Ok(None)
+}
+
+/// What every trial of a search shares.
+struct Trials<'a> {
+    opts: &'a TuneOptions,
+    data: &'a TrainingData,
+    policy: &'a crate::model::Policy,
+    device: &'a Device,
+    bar: &'a ProgressBar,
+}
+
+impl Trials<'_> {
+    /// Train and score trial `k` (`params`, config `cfg`) in `dir`. A trial
+    /// that diverged scores NaN (with a warning) and ranks last.
+    fn run(
+        &self,
+        k: usize,
+        params: &TrialParams,
+        cfg: &TrainConfig,
+        dir: &Path,
+        warnings: &mut Vec<String>,
+    ) -> Result<TrialResult> {
+        let (opts, data) = (self.opts, self.data);
+        let started = Instant::now();
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        write_atomic(&dir.join("config.toml"), cfg.to_toml())?;
+        let train_opts = TrainOptions {
+            dataset: opts.dataset.clone(),
+            out: dir.to_path_buf(),
+            config: cfg.clone(),
+            seed: opts.seed,
+            resume: opts.resume && RunDir::new(dir).latest().is_some(),
+            cache_dir: None,
+            progress: false,
+            cuda: opts.cuda,
+        };
+        let (score, val_query_loss) = match train_with_data(&train_opts, data) {
+            Ok(summary) => (
+                score_trial(data, cfg, opts.seed, self.policy, dir, self.device)
+                    .with_context(|| format!("scoring trial {k}"))?,
+                summary.metrics.last().map_or(f32::NAN, |m| m.val_query_loss),
+            ),
+            // A diverged trial stopped at its last good checkpoint; it scores NaN and ranks last.
+            Err(e) if e.downcast_ref::<Diverged>().is_some() => {
+                let w = format!("warning: trial {k}: {e}");
+                self.bar.suspend(|| eprintln!("{w}"));
+                warnings.push(w);
+                (f32::NAN, f32::NAN)
+            }
+            Err(e) => return Err(e.context(format!("trial {k}"))),
+        };
+        let r =
+            TrialResult { trial: k, params: *params, score, val_query_loss, seconds: started.elapsed().as_secs_f64() };
+        write_atomic(&dir.join("result.json"), &(serde_json::to_string_pretty(&r)? + "\n"))?;
+        Ok(r)
+    }
 }
 
 /// The score of a trained trial: its last checkpoint under the fixed objective.

@@ -34,7 +34,7 @@ use anyhow::{bail, Result};
 use bricklay_schema::meta::Tolerance;
 use bricklay_sim::assembly::WallAssembly;
 use bricklay_sim::snapshot::brick_frame_at_tcp;
-use bricklay_sim::wall::{WallParams, BRICKS};
+use bricklay_sim::wall::{BrickPose, WallParams, BRICKS};
 
 use crate::data::{TaskData, TrainingData};
 use bricklay_eval_report::report::Distribution;
@@ -139,45 +139,30 @@ pub fn build_walls(
         rollouts.push(result);
     }
 
-    let mut settings = Vec::with_capacity(n);
-    for (s, tol) in tolerances.iter().enumerate() {
-        let wall = &walls[s];
-        let thresholds = &wall.settle_config().stability;
-        let mut bricks = Vec::with_capacity(BRICKS);
-        for (k, &e) in trials.iter().enumerate() {
-            let r = &rollouts[k].settings[s];
-            let here = wall.brick(k);
-            let final_error = here.map(|b| PoseError::between(&b.pose, &design[k].isometry()));
-            let moved = here.map(|b| b.moved());
-            let (came_to_rest, pushed_mm) = released[s][k].map_or((None, None), |(rest, p)| (Some(rest), Some(p)));
-            let fault = match r.ending {
-                Ending::NotGrasped => Some(Fault::NotGrasped),
-                Ending::MissedGrasp => Some(Fault::MissedGrasp),
-                Ending::Collision => Some(Fault::Collision),
-                Ending::NoRelease => Some(Fault::NoRelease),
-                Ending::PhysicsFailed => Some(Fault::PhysicsFailed),
-                Ending::Skipped => Some(Fault::Skipped),
-                Ending::Misplaced => Some(Fault::Misplaced),
-                Ending::Placed if came_to_rest != Some(true) => Some(Fault::Fell),
-                Ending::Placed if moved.is_some_and(|m| m.exceeds(thresholds)) => Some(Fault::Moved),
-                Ending::Placed if !final_error.is_some_and(|f| f.within(tol)) => Some(Fault::OutOfTolerance),
-                Ending::Placed => None,
-            };
-            bricks.push(WallBrick {
-                brick_index: k,
-                by_replay: shots.contains(&e),
-                episode_index: data.episodes[e].episode_index,
-                ending: r.ending,
-                frame: r.frame,
-                contact: r.contact.clone(),
-                came_to_rest,
-                pushed_mm,
-                final_error,
-                moved_mm: moved.map(|m| m.displacement * 1000.0),
-                moved_yaw_deg: moved.map(|m| m.yaw_deg),
-                fault,
-            });
-        }
+    let built = Built { data, trials: &trials, design: &design, shots, rollouts: &rollouts, released: &released };
+    let settings: Vec<WallSetting> =
+        tolerances.iter().enumerate().map(|(s, tol)| built.setting(s, tol, &walls[s], stopped[s])).collect();
+    let wall = WallTask { task_index: task.task_index, design_class: task.design_class.as_str().to_string(), settings };
+    Ok((rollouts, wall))
+}
+
+/// What the builds of one task's walls left, for their summaries.
+struct Built<'a> {
+    data: &'a TrainingData,
+    trials: &'a [usize],
+    design: &'a [BrickPose],
+    shots: &'a [usize],
+    rollouts: &'a [RolloutResult],
+    /// Per setting, per brick: what its release did (came to rest, pushed mm).
+    released: &'a [Vec<Option<(bool, f64)>>],
+}
+
+impl Built<'_> {
+    /// The wall of setting `s` (`tol`), built as `wall` and stopped after
+    /// brick `stopped` if it was: each brick's fate and the wall's counts.
+    fn setting(&self, s: usize, tol: &Tolerance, wall: &WallAssembly, stopped: Option<usize>) -> WallSetting {
+        let bricks: Vec<WallBrick> =
+            self.trials.iter().enumerate().map(|(k, &e)| self.brick(s, tol, wall, k, e)).collect();
         let placed_here = |b: &&WallBrick| b.final_error.is_some_and(|f| f.within(tol));
         let placed = bricks.iter().filter(placed_here).count();
         let policy_placed = bricks.iter().filter(|b| !b.by_replay).filter(placed_here).count();
@@ -189,7 +174,7 @@ pub fn build_walls(
                 .filter_map(|b| b.final_error.as_ref().map(f))
                 .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
         };
-        settings.push(WallSetting {
+        WallSetting {
             tolerance: tol.name.clone(),
             placed,
             policy_placed,
@@ -198,12 +183,47 @@ pub fn build_walls(
             stands,
             worst_position_mm: worst(|e| e.position_mm),
             worst_yaw_deg: worst(|e| e.yaw_deg),
-            stopped_after: stopped[s].filter(|&k| k + 1 < BRICKS),
+            stopped_after: stopped.filter(|&k| k + 1 < BRICKS),
             bricks,
-        });
+        }
     }
-    let wall = WallTask { task_index: task.task_index, design_class: task.design_class.as_str().to_string(), settings };
-    Ok((rollouts, wall))
+
+    /// Brick `k` (laid by episode `e`) of setting `s`'s wall: where it ended
+    /// and its fault (the first that applies).
+    fn brick(&self, s: usize, tol: &Tolerance, wall: &WallAssembly, k: usize, e: usize) -> WallBrick {
+        let r = &self.rollouts[k].settings[s];
+        let here = wall.brick(k);
+        let final_error = here.map(|b| PoseError::between(&b.pose, &self.design[k].isometry()));
+        let moved = here.map(|b| b.moved());
+        let (came_to_rest, pushed_mm) = self.released[s][k].map_or((None, None), |(rest, p)| (Some(rest), Some(p)));
+        let fault = match r.ending {
+            Ending::NotGrasped => Some(Fault::NotGrasped),
+            Ending::MissedGrasp => Some(Fault::MissedGrasp),
+            Ending::Collision => Some(Fault::Collision),
+            Ending::NoRelease => Some(Fault::NoRelease),
+            Ending::PhysicsFailed => Some(Fault::PhysicsFailed),
+            Ending::Skipped => Some(Fault::Skipped),
+            Ending::Misplaced => Some(Fault::Misplaced),
+            Ending::Placed if came_to_rest != Some(true) => Some(Fault::Fell),
+            Ending::Placed if moved.is_some_and(|m| m.exceeds(&wall.settle_config().stability)) => Some(Fault::Moved),
+            Ending::Placed if !final_error.is_some_and(|f| f.within(tol)) => Some(Fault::OutOfTolerance),
+            Ending::Placed => None,
+        };
+        WallBrick {
+            brick_index: k,
+            by_replay: self.shots.contains(&e),
+            episode_index: self.data.episodes[e].episode_index,
+            ending: r.ending,
+            frame: r.frame,
+            contact: r.contact.clone(),
+            came_to_rest,
+            pushed_mm,
+            final_error,
+            moved_mm: moved.map(|m| m.displacement * 1000.0),
+            moved_yaw_deg: moved.map(|m| m.yaw_deg),
+            fault,
+        }
+    }
 }
 
 /// A policy's walls, aggregated per setting.

@@ -15,7 +15,7 @@ for s in ${SEEDS:-0 1 2}; do
     mkdir -p "$w"
     [ -d "$w/dataset" ] || "$BIN/dataset-gen" generate --preset quick --seed "$s" --out "$w/dataset" >&2
     cp configs/quick-train.toml "$w/train-config.toml"
-    { echo 'mode = "multitask-bc"'; grep -v '^mode = ' configs/quick-train.toml || true; } >"$w/baseline-config.toml"
+    "$BIN/trainer" config --from configs/quick-train.toml --mode multitask-bc >"$w/baseline-config.toml"
     [ -f "$w/baseline/checkpoint-0150.json" ] || RAYON_NUM_THREADS=1 "$BIN/trainer" train --dataset "$w/dataset" \
         --out "$w/baseline" --config "$w/baseline-config.toml" --seed "$s" >"$w/baseline.log" 2>&1 &
     [ -f "$w/train/checkpoint-0150.json" ] || RAYON_NUM_THREADS=1 "$BIN/trainer" train --dataset "$w/dataset" \
