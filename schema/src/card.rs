@@ -17,6 +17,14 @@ pub fn render(
     features: &[Feature],
     tasks: &[TaskRow],
 ) -> String {
+    let mut s = summary(name, license, info, meta, tasks);
+    s += &features_section(meta, features);
+    s += &loading_section(name);
+    s
+}
+
+/// The front matter, what the dataset holds and its design classes per split.
+fn summary(name: &str, license: &str, info: &Info, meta: &BricklayMeta, tasks: &[TaskRow]) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "---");
     let _ = writeln!(s, "license: {license}");
@@ -61,6 +69,12 @@ pub fn render(
             count(Split::Test)
         );
     }
+    s
+}
+
+/// The features, the depth encoding and the tolerance settings.
+fn features_section(meta: &BricklayMeta, features: &[Feature]) -> String {
+    let mut s = String::new();
     let _ = writeln!(s, "\n## Features\n\n| feature | dtype | shape | entries |\n|---|---|---|---|");
     for f in features {
         let entries = match f.dtype {
@@ -98,6 +112,12 @@ pub fn render(
     for t in &meta.tolerances {
         let _ = writeln!(s, "| {} | {} | {} |", t.name, t.position_mm, t.yaw_deg);
     }
+    s
+}
+
+/// How to load it with LeRobot, pyarrow and polars.
+fn loading_section(name: &str) -> String {
+    let mut s = String::new();
     let _ = writeln!(s, "\n## Loading\n\nLeRobot (0.6):\n\n```python");
     let _ = writeln!(s, "from lerobot.datasets.lerobot_dataset import LeRobotDataset");
     let _ = writeln!(s, "ds = LeRobotDataset(\"local/{name}\", root=\"path/to/this/folder\")");

@@ -150,24 +150,7 @@ pub fn validate(root: &Path) -> Report {
         Ok(_) => {}
     }
 
-    // Meta files.
-    let meta: Option<BricklayMeta> = c.json(paths::BRICKLAY).and_then(|v| {
-        let path = root.join(paths::BRICKLAY);
-        match check_schema_version(&path, &v).and_then(|_| parse_json(&path, v)) {
-            Ok(m) => Some(m),
-            Err(e) => {
-                c.error(paths::BRICKLAY, e);
-                None
-            }
-        }
-    });
-    let info: Option<Info> = c.json(paths::INFO).and_then(|v| match parse_json::<Info>(&root.join(paths::INFO), v) {
-        Ok(i) => Some(i),
-        Err(e) => {
-            c.error(paths::INFO, e);
-            None
-        }
-    });
+    let (meta, info) = read_meta(&mut c);
     let tasks = read_tasks(&mut c);
     let episodes = read_table(&mut c, paths::EPISODES, bounded::MAX_EPISODES, episodes_from_batch);
 
@@ -185,48 +168,86 @@ pub fn validate(root: &Path) -> Report {
     check_episodes(&mut c, &tasks, &episodes, info.fps);
     check_tasks_have_episodes(&mut c, &meta, &tasks, &episodes);
 
-    // Expected files.
+    let data_files: BTreeSet<paths::FileId> = episodes.iter().map(|e| e.data_file).collect();
+    let expected = expected_files(&episodes, &data_files);
+
+    let (stats, depth_mm) = check_frames(&mut c, &episodes, &data_files, shape, depth_png16);
+    let histograms = check_videos(&mut c, &episodes, shape);
+    check_stats(&mut c, stats, histograms, depth_mm);
+    check_sums(&mut c, &expected, true);
+    c.report.problems.sort();
+    c.report.problems.dedup();
+    c.report
+}
+
+/// `meta/bricklay.json` (its schema version checked) and `meta/info.json`,
+/// each `None` (with a problem) where it cannot be read.
+fn read_meta(c: &mut Checker) -> (Option<BricklayMeta>, Option<Info>) {
+    let root = c.root;
+    let meta: Option<BricklayMeta> = c.json(paths::BRICKLAY).and_then(|v| {
+        let path = root.join(paths::BRICKLAY);
+        match check_schema_version(&path, &v).and_then(|_| parse_json(&path, v)) {
+            Ok(m) => Some(m),
+            Err(e) => {
+                c.error(paths::BRICKLAY, e);
+                None
+            }
+        }
+    });
+    let info: Option<Info> = c.json(paths::INFO).and_then(|v| match parse_json::<Info>(&root.join(paths::INFO), v) {
+        Ok(i) => Some(i),
+        Err(e) => {
+            c.error(paths::INFO, e);
+            None
+        }
+    });
+    (meta, info)
+}
+
+/// The files a dataset of `episodes` holds: the meta files, the card, its data files and videos.
+fn expected_files(episodes: &[EpisodeRow], data_files: &BTreeSet<paths::FileId>) -> BTreeSet<String> {
     let mut expected: BTreeSet<String> =
         [paths::INFO, paths::STATS, paths::TASKS, paths::EPISODES, paths::BRICKLAY, paths::CARD]
             .iter()
             .map(|s| s.to_string())
             .collect();
-    let data_files: BTreeSet<paths::FileId> = episodes.iter().map(|e| e.data_file).collect();
     expected.extend(data_files.iter().map(|&id| paths::data_file(id)));
-    for e in &episodes {
+    for e in episodes {
         for key in VIDEO_KEYS {
             expected.insert(paths::video_file(key, e.video_file));
         }
     }
+    expected
+}
 
-    let (stats, depth_mm) = check_frames(&mut c, &episodes, &data_files, shape, depth_png16);
-    let histograms = check_videos(&mut c, &episodes, shape);
-    if let Some(stats_json) = c.json(paths::STATS) {
-        let compare = |c: &mut Checker, name: &str, s: &FeatureStats, image: bool| match stats_json.get(name) {
-            None => c.problem(paths::STATS, format!("feature `{name}` has no statistics")),
-            Some(g) => {
-                if let Err(e) = compare_stats(s, g, image) {
-                    c.problem(paths::STATS, format!("`{name}`: {e}"));
-                }
-            }
-        };
-        if let Some(stats) = stats {
-            for (name, agg) in &stats {
-                compare(&mut c, name, &agg.finish(), false);
+/// `meta/stats.json` against the statistics recomputed from the frames and videos.
+fn check_stats(
+    c: &mut Checker,
+    stats: Option<NumericStats>,
+    histograms: Option<[ImageHistogram; 2]>,
+    depth_mm: Option<DepthHistogram>,
+) {
+    let Some(stats_json) = c.json(paths::STATS) else { return };
+    let compare = |c: &mut Checker, name: &str, s: &FeatureStats, image: bool| match stats_json.get(name) {
+        None => c.problem(paths::STATS, format!("feature `{name}` has no statistics")),
+        Some(g) => {
+            if let Err(e) = compare_stats(s, g, image) {
+                c.problem(paths::STATS, format!("`{name}`: {e}"));
             }
         }
-        if let Some([rgb, depth]) = histograms {
-            compare(&mut c, features::RGB, &rgb.stats(), true);
-            compare(&mut c, features::DEPTH, &depth.stats(), true);
-        }
-        if let Some(h) = depth_mm {
-            compare(&mut c, features::DEPTH_MM, &h.stats(), true);
+    };
+    if let Some(stats) = stats {
+        for (name, agg) in &stats {
+            compare(c, name, &agg.finish(), false);
         }
     }
-    check_sums(&mut c, &expected, true);
-    c.report.problems.sort();
-    c.report.problems.dedup();
-    c.report
+    if let Some([rgb, depth]) = histograms {
+        compare(c, features::RGB, &rgb.stats(), true);
+        compare(c, features::DEPTH, &depth.stats(), true);
+    }
+    if let Some(h) = depth_mm {
+        compare(c, features::DEPTH_MM, &h.stats(), true);
+    }
 }
 
 fn read_table<T>(
