@@ -197,6 +197,35 @@ enum JournalEntry {
     Note(serde_json::Value),
 }
 
+/// An episode of the journal, replayed on resume.
+struct Replayed {
+    row: EpisodeRow,
+    rgb: Vec<(u8, u8, u64)>,
+    depth: Vec<(u8, u8, u64)>,
+    videos: Vec<(String, String, u64)>,
+    closes_data_file: bool,
+}
+
+/// The journal's entries up to its first torn or unreadable line; the file is
+/// cut there (the rest is dropped).
+fn valid_journal(journal_path: &Path, text: &[u8]) -> Result<Vec<JournalEntry>> {
+    let mut entries = Vec::new();
+    let mut valid = 0usize;
+    for line in text.split_inclusive(|&b| b == b'\n') {
+        if !line.ends_with(b"\n") {
+            break;
+        }
+        match serde_json::from_slice::<JournalEntry>(line) {
+            Ok(e) => entries.push(e),
+            Err(_) => break,
+        }
+        valid += line.len();
+    }
+    let f = std::fs::OpenOptions::new().write(true).open(journal_path).map_err(|e| SchemaError::io(journal_path, e))?;
+    f.set_len(valid as u64).map_err(|e| SchemaError::io(journal_path, e))?;
+    Ok(entries)
+}
+
 fn remove_partial_files(dir: &Path) -> Result<()> {
     let entries = match std::fs::read_dir(dir) {
         Ok(e) => e,
@@ -267,25 +296,7 @@ impl DatasetWriter {
             }
             Err(e) => return Err(e),
         };
-        // Entries up to the first torn or unreadable line; the rest is dropped.
-        let mut entries = Vec::new();
-        let mut valid = 0usize;
-        for line in text.split_inclusive(|&b| b == b'\n') {
-            if !line.ends_with(b"\n") {
-                break;
-            }
-            match serde_json::from_slice::<JournalEntry>(line) {
-                Ok(e) => entries.push(e),
-                Err(_) => break,
-            }
-            valid += line.len();
-        }
-        let f = std::fs::OpenOptions::new()
-            .write(true)
-            .open(&journal_path)
-            .map_err(|e| SchemaError::io(&journal_path, e))?;
-        f.set_len(valid as u64).map_err(|e| SchemaError::io(&journal_path, e))?;
-        drop(f);
+        let entries = valid_journal(&journal_path, &text)?;
         remove_partial_files(&root)?;
 
         let mut w = Self::open(root, spec, false)?;
@@ -306,67 +317,78 @@ impl DatasetWriter {
                     w.data_files_written += 1;
                 }
                 JournalEntry::Episode { row, rgb, depth, videos, closes_data_file } => {
-                    let what = || format!("{}: episode {}", paths::JOURNAL, row.episode_index);
-                    if row.episode_index != w.episodes.len() as u64 {
-                        return Err(SchemaError::input(what(), "journal episodes are out of order"));
-                    }
-                    for (rel, hash, bytes) in videos {
-                        let path = w.root.join(&rel);
-                        let len = std::fs::metadata(&path).map_err(|e| SchemaError::io(&path, e))?.len();
-                        if len != bytes {
-                            return Err(SchemaError::invalid(
-                                &path,
-                                "size",
-                                format!("{len} bytes, the journal says {bytes}"),
-                            ));
-                        }
-                        w.hashes.push((rel, hash));
-                        w.bytes += bytes;
-                    }
-                    let batch = if closed.contains(&row.data_file) {
-                        let rg = row_groups.entry(row.data_file).or_insert(0);
-                        let b =
-                            footers.read_row_group(&w.root.join(paths::data_file(row.data_file)), *rg, row.length)?;
-                        *rg += 1;
-                        w.check_columns(&b, &what())?;
-                        b
-                    } else {
-                        let b = read_all_limited(&w.root.join(paths::staging_file(row.episode_index)), row.length)?;
-                        w.check_columns(&b, &what())?;
-                        let open = w.data_file()?;
-                        open.writer.write(&b).map_err(|e| SchemaError::parquet(&open.path, e))?;
-                        open.writer.flush().map_err(|e| SchemaError::parquet(&open.path, e))?;
-                        w.staged.push(row.episode_index);
-                        b
-                    };
-                    let data_path = w.root.join(paths::data_file(row.data_file));
-                    let rows = frames_from_batch(&batch, &data_path)?;
-                    let bad = || SchemaError::input(what(), "bad image histogram");
-                    let rgb = ImageHistogram::from_sparse(&rgb).ok_or_else(bad)?;
-                    let depth = ImageHistogram::from_sparse(&depth).ok_or_else(bad)?;
-                    // The depth images' statistics are recounted from the stored PNGs.
-                    let depth_mm = match w.spec.depth_png16 {
-                        false => None,
-                        true => {
-                            let pngs = images_from_batch(&batch, features::DEPTH_MM, &data_path)?;
-                            let k = &w.spec.meta.camera.intrinsics;
-                            let images = DepthImages::from_pngs(k.width, k.height, pngs)
-                                .map_err(|e| SchemaError::invalid(&data_path, features::DEPTH_MM, e))?;
-                            Some(images.histogram)
-                        }
-                    };
-                    w.account(&rows, &rgb, &depth, depth_mm.as_ref());
-                    w.next_index += row.length;
-                    let data_file = row.data_file;
-                    w.episodes.push(row);
-                    if closes_data_file && !closed.contains(&data_file) {
-                        w.close_data_file()?;
-                    }
+                    let replayed = Replayed { row, rgb, depth, videos, closes_data_file };
+                    w.replay_episode(replayed, &closed, &mut row_groups, &footers)?;
                 }
             }
         }
         w.remove_closed_staging()?;
         Ok((w, notes))
+    }
+
+    /// Take up an episode the journal recorded again (resume): its videos'
+    /// sizes checked and listed, its frames read back from its closed data
+    /// file or rewritten from its staging file, its statistics counted.
+    fn replay_episode(
+        &mut self,
+        ep: Replayed,
+        closed: &std::collections::HashSet<FileId>,
+        row_groups: &mut HashMap<FileId, usize>,
+        footers: &Footers,
+    ) -> Result<()> {
+        let Replayed { row, rgb, depth, videos, closes_data_file } = ep;
+        let what = || format!("{}: episode {}", paths::JOURNAL, row.episode_index);
+        if row.episode_index != self.episodes.len() as u64 {
+            return Err(SchemaError::input(what(), "journal episodes are out of order"));
+        }
+        for (rel, hash, bytes) in videos {
+            let path = self.root.join(&rel);
+            let len = std::fs::metadata(&path).map_err(|e| SchemaError::io(&path, e))?.len();
+            if len != bytes {
+                return Err(SchemaError::invalid(&path, "size", format!("{len} bytes, the journal says {bytes}")));
+            }
+            self.hashes.push((rel, hash));
+            self.bytes += bytes;
+        }
+        let batch = if closed.contains(&row.data_file) {
+            let rg = row_groups.entry(row.data_file).or_insert(0);
+            let b = footers.read_row_group(&self.root.join(paths::data_file(row.data_file)), *rg, row.length)?;
+            *rg += 1;
+            self.check_columns(&b, &what())?;
+            b
+        } else {
+            let b = read_all_limited(&self.root.join(paths::staging_file(row.episode_index)), row.length)?;
+            self.check_columns(&b, &what())?;
+            let open = self.data_file()?;
+            open.writer.write(&b).map_err(|e| SchemaError::parquet(&open.path, e))?;
+            open.writer.flush().map_err(|e| SchemaError::parquet(&open.path, e))?;
+            self.staged.push(row.episode_index);
+            b
+        };
+        let data_path = self.root.join(paths::data_file(row.data_file));
+        let rows = frames_from_batch(&batch, &data_path)?;
+        let bad = || SchemaError::input(what(), "bad image histogram");
+        let rgb = ImageHistogram::from_sparse(&rgb).ok_or_else(bad)?;
+        let depth = ImageHistogram::from_sparse(&depth).ok_or_else(bad)?;
+        // The depth images' statistics are recounted from the stored PNGs.
+        let depth_mm = match self.spec.depth_png16 {
+            false => None,
+            true => {
+                let pngs = images_from_batch(&batch, features::DEPTH_MM, &data_path)?;
+                let k = &self.spec.meta.camera.intrinsics;
+                let images = DepthImages::from_pngs(k.width, k.height, pngs)
+                    .map_err(|e| SchemaError::invalid(&data_path, features::DEPTH_MM, e))?;
+                Some(images.histogram)
+            }
+        };
+        self.account(&rows, &rgb, &depth, depth_mm.as_ref());
+        self.next_index += row.length;
+        let data_file = row.data_file;
+        self.episodes.push(row);
+        if closes_data_file && !closed.contains(&data_file) {
+            self.close_data_file()?;
+        }
+        Ok(())
     }
 
     /// Refuse to continue a dataset whose frames have other columns than this spec
