@@ -341,32 +341,7 @@ pub fn run_trial(
     // Place: choose the target solution, then plan to its pre-place pose.
     let placement = ctx.choose_placement(&brick, &q_lift)?;
     ctx.world.set_carrying(true);
-    let mut last = None;
-    let mut found = None;
-    for attempt in 0..config.max_attempts {
-        let mut stream = rng::plan_stream(seed, task_index, k as u64, attempt);
-        match planner::plan(
-            ctx.world,
-            CheckPhase::Transit,
-            &q_lift,
-            &placement.descent[0],
-            &config.planner,
-            &mut stream,
-        ) {
-            Ok(plan) => {
-                found = Some((plan, attempt + 1));
-                break;
-            }
-            Err(e @ (PlanError::StartInCollision { .. } | PlanError::GoalInCollision { .. })) => {
-                last = Some(e);
-                break;
-            }
-            Err(e) => last = Some(e),
-        }
-    }
-    let Some((plan, attempts)) = found else {
-        return Err(TrialError::Planning { brick: k, attempts: config.max_attempts, last: last.unwrap() });
-    };
+    let (plan, attempts) = ctx.plan_transfer(&q_lift, &placement.descent[0], (seed, task_index, k))?;
 
     // Frames.
     let target = placement.target;
@@ -433,6 +408,31 @@ struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
+    /// The carried brick's transfer from `from` to `to`, planned with up to
+    /// `max_attempts` streams of `(seed, task, brick)`; the plan and the
+    /// attempts it took. A start or goal in collision is not tried again.
+    fn plan_transfer(
+        &mut self,
+        from: &Joints,
+        to: &Joints,
+        (seed, task_index, k): (u64, u64, usize),
+    ) -> Result<(planner::Plan, u32), TrialError> {
+        let config = self.config;
+        let mut last = None;
+        for attempt in 0..config.max_attempts {
+            let mut stream = rng::plan_stream(seed, task_index, k as u64, attempt);
+            match planner::plan(self.world, CheckPhase::Transit, from, to, &config.planner, &mut stream) {
+                Ok(plan) => return Ok((plan, attempt + 1)),
+                Err(e @ (PlanError::StartInCollision { .. } | PlanError::GoalInCollision { .. })) => {
+                    last = Some(e);
+                    break;
+                }
+                Err(e) => last = Some(e),
+            }
+        }
+        Err(TrialError::Planning { brick: k, attempts: config.max_attempts, last: last.expect("at least one attempt") })
+    }
+
     /// The IK chain along the straight line `from → to` starting at `q0` (which
     /// puts the TCP at `from`), each piece collision-checked under `phase`.
     fn line(
