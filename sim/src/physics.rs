@@ -358,30 +358,7 @@ pub fn settle<P: PlacedBox>(
         boxes.iter().map(|b| convert::penetration(&brick, b)).fold(floor_penetration(&brick).max(0.0), f64::max);
 
     let mut world = World::new(release, &boxes, config);
-    let window = ((config.rest_window / config.dt).ceil() as usize).max(1);
-    let max_steps = ((config.max_time / config.dt).ceil() as usize).max(1);
-    let mut previous = world.poses();
-    let mut quiet = 0;
-    let mut steps = 0;
-    let mut at_rest = false;
-    while steps < max_steps {
-        world.step();
-        steps += 1;
-        let now = world.poses();
-        if now.iter().any(|p| !p.translation.vector.iter().all(|v| v.is_finite())) {
-            return Err(PhysicsError::Diverged { steps });
-        }
-        let max_step = config.rest_speed * config.dt;
-        let still =
-            world.half.iter().zip(now.iter().zip(&previous)).all(|(half, (a, b))| corner_shift(a, b, half) <= max_step);
-        quiet = if still { quiet + 1 } else { 0 };
-        previous = now;
-        if quiet >= window {
-            at_rest = true;
-            break;
-        }
-    }
-
+    let (steps, at_rest) = run_until_rest(&mut world, config)?;
     let poses = world.poses();
     let final_pose = poses[0];
     let placed_max_displacement = boxes
@@ -426,6 +403,34 @@ pub fn settle<P: PlacedBox>(
         sim_time: steps as f64 * config.dt,
         stable,
     })
+}
+
+/// Step `world` until every body has moved at most `rest_speed · dt` per step
+/// for `rest_window`, or for `max_time`; the steps taken and whether it came to
+/// rest.
+fn run_until_rest(world: &mut World, config: &SettleConfig) -> Result<(usize, bool), PhysicsError> {
+    let window = ((config.rest_window / config.dt).ceil() as usize).max(1);
+    let max_steps = ((config.max_time / config.dt).ceil() as usize).max(1);
+    let mut previous = world.poses();
+    let mut quiet = 0;
+    let mut steps = 0;
+    while steps < max_steps {
+        world.step();
+        steps += 1;
+        let now = world.poses();
+        if now.iter().any(|p| !p.translation.vector.iter().all(|v| v.is_finite())) {
+            return Err(PhysicsError::Diverged { steps });
+        }
+        let max_step = config.rest_speed * config.dt;
+        let still =
+            world.half.iter().zip(now.iter().zip(&previous)).all(|(half, (a, b))| corner_shift(a, b, half) <= max_step);
+        quiet = if still { quiet + 1 } else { 0 };
+        previous = now;
+        if quiet >= window {
+            return Ok((steps, true));
+        }
+    }
+    Ok((steps, false))
 }
 
 fn check_pose(pose: &Isometry3<f64>) -> Result<(), &'static str> {
