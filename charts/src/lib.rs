@@ -339,7 +339,8 @@ fn rgb(c: [u8; 3]) -> RGBColor {
 
 const MARK: RGBColor = RGBColor(214, 39, 40);
 
-fn draw_panel<DB: DrawingBackend>(panel: &Panel, area: &DrawingArea<DB, Shift>) -> Result<(), ChartError> {
+/// The x and y ranges a panel is drawn over (in plot coordinates: log10 on a log axis).
+fn panel_ranges(panel: &Panel) -> ((f64, f64), (f64, f64)) {
     let xs = panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
     let xs = xs.chain(panel.v_marks.iter().map(|m| m.0));
     let mut x_range = plot_range(&panel.x, xs);
@@ -355,6 +356,15 @@ fn draw_panel<DB: DrawingBackend>(panel: &Panel, area: &DrawingArea<DB, Shift>) 
     if panel.series.iter().any(|s| s.style == Style::Steps) && panel.y.range.is_none() && !panel.y.log {
         y_range.0 = 0.0;
     }
+    (x_range, y_range)
+}
+
+/// A panel's chart: two linear axes over plot coordinates.
+type PanelChart<'a, DB> =
+    ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
+
+fn draw_panel<DB: DrawingBackend>(panel: &Panel, area: &DrawingArea<DB, Shift>) -> Result<(), ChartError> {
+    let (x_range, y_range) = panel_ranges(panel);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, ("sans-serif", 15).into_font().color(&BLACK))
         .margin(8)
@@ -421,6 +431,30 @@ fn draw_panel<DB: DrawingBackend>(panel: &Panel, area: &DrawingArea<DB, Shift>) 
             drawn.label(&s.label).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
         }
     }
+    legend |= draw_marks(panel, &mut chart, x_range, y_range)?;
+    if legend {
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 11).into_font().color(&BLACK))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(draw_error)?;
+    }
+    Ok(())
+}
+
+/// A panel's vertical and horizontal marks (dashed lines with their labels,
+/// or legend entries); whether any went into the legend.
+fn draw_marks<DB: DrawingBackend>(
+    panel: &Panel,
+    chart: &mut PanelChart<'_, DB>,
+    x_range: (f64, f64),
+    y_range: (f64, f64),
+) -> Result<bool, ChartError> {
+    let (x_log, y_log) = (panel.x.log, panel.y.log);
+    let mut legend = false;
     let mark_font = ("sans-serif", 11).into_font().color(&MARK);
     // Labels of vertical marks one line apart (neighbouring marks do not
     // overwrite each other), to the left of the line in the right half.
@@ -463,17 +497,7 @@ fn draw_panel<DB: DrawingBackend>(panel: &Panel, area: &DrawingArea<DB, Shift>) 
             .draw_series(std::iter::once(Text::new(label.clone(), (left, y), mark_font.clone())))
             .map_err(draw_error)?;
     }
-    if legend {
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 11).into_font().color(&BLACK))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(draw_error)?;
-    }
-    Ok(())
+    Ok(legend)
 }
 
 /// The contents of every `<text>` element of an SVG, in order, trimmed, with
