@@ -424,12 +424,23 @@ pub fn markdown(a: &SeedAggregate) -> String {
     let tolerances: Vec<&str> =
         a.policies.first().map(|p| p.settings.iter().map(|x| x.tolerance.as_str()).collect()).unwrap_or_default();
     let names: Vec<String> = tolerances.iter().map(|t| text(t)).collect();
-    let per_seed = |v: &[f64], points: bool| {
-        v.iter()
-            .map(|&x| if points { crate::report::points(x) } else { format!("{:.1}", 100.0 * x) })
-            .collect::<Vec<_>>()
-            .join(" / ")
-    };
+    s += &success_table(a, &names);
+    s += &paired_table(a, &tolerances, &names);
+    s += &walls_table(a);
+    s
+}
+
+/// Per-seed values, `/`-separated: success in percent, or differences in points.
+fn per_seed(v: &[f64], points: bool) -> String {
+    v.iter()
+        .map(|&x| if points { crate::report::points(x) } else { format!("{:.1}", 100.0 * x) })
+        .collect::<Vec<_>>()
+        .join(" / ")
+}
+
+/// `## Success`: each policy at each setting.
+fn success_table(a: &SeedAggregate, names: &[String]) -> String {
+    let mut s = String::new();
     s += &format!("## Success\n\n| policy | {} |\n|---|{}\n", names.join(" | "), "---|".repeat(names.len()));
     for p in &a.policies {
         let v: Vec<String> = p
@@ -445,6 +456,12 @@ pub fn markdown(a: &SeedAggregate) -> String {
             .collect();
         s += &format!("| {} | {} |\n", text(&p.name), v.join(" | "));
     }
+    s
+}
+
+/// `## Paired differences`, if any.
+fn paired_table(a: &SeedAggregate, tolerances: &[&str], names: &[String]) -> String {
+    let mut s = String::new();
     if !a.paired.is_empty() {
         s += &format!(
             "\n## Paired differences (points)\n\n| difference | {} |\n|---|{}\n",
@@ -476,6 +493,12 @@ pub fn markdown(a: &SeedAggregate) -> String {
             s += &format!("| {} − {} | {} |\n", text(x), text(y), v.join(" | "));
         }
     }
+    s
+}
+
+/// `## Whole walls`, if any.
+fn walls_table(a: &SeedAggregate) -> String {
+    let mut s = String::new();
     if !a.walls.is_empty() {
         s += "\n## Whole walls\n\n| policy | setting | walls completed | bricks placed |\n|---|---|---|---|\n";
         for w in &a.walls {
