@@ -6,6 +6,7 @@
 use std::time::Instant;
 
 use anyhow::Result;
+use bricklay_schema::kinematics::Joints;
 use bricklay_schema::depth_image::{depth_to_mm, encode_png16};
 use bricklay_sim::ik::IkSolver;
 use bricklay_sim::links::robot_boxes;
@@ -17,7 +18,7 @@ use bricklay_sim::trial::{home_configuration, run_trial};
 
 use crate::config::{GenerationConfig, Preset};
 use crate::generate::{plan, run, RunOptions};
-use crate::record::Recorder;
+use crate::record::{PlannedTask, Recorder};
 
 /// The median of `repeats` timings of `f`, each divided by `per` (seconds).
 fn median_of(repeats: usize, per: usize, mut f: impl FnMut()) -> f64 {
@@ -84,7 +85,19 @@ pub fn bench(
     });
     out.push(m("IK (nearest solution)", ik_time * 1e6, "µs/call"));
 
-    // Trial planning without rendering: 60 trials over 20 designs.
+    out.extend(bench_trials(&config, &recorder, &tasks));
+    out.extend(bench_rendering(&recorder, &tasks, &home));
+    out.extend(bench_generation(&config, generation_tasks, jobs, scratch)?);
+    if let Some(rss) = peak_rss_bytes() {
+        out.push(m("peak RSS of the benchmark process", rss as f64 / 1e6, "MB"));
+    }
+    Ok(out)
+}
+
+/// Trial planning without rendering, 60 trials over 20 designs, and the
+/// settling of each released brick: medians.
+fn bench_trials(config: &GenerationConfig, recorder: &Recorder, tasks: &[PlannedTask]) -> Vec<Measurement> {
+    let mut out = Vec::new();
     let mut trial_times = Vec::new();
     for (i, t) in tasks.iter().take(20).enumerate() {
         for k in [i % 5, 5 + i % 5, 10 + i % 5] {
@@ -125,11 +138,18 @@ pub fn bench(
         "ms/trial",
     ));
 
+    out
+}
+
+/// RGB-D rendering of a 15-brick wall with the robot at `home`, and its
+/// lossless depth PNG, one core.
+fn bench_rendering(recorder: &Recorder, tasks: &[PlannedTask], home: &Joints) -> Vec<Measurement> {
+    let mut out = Vec::new();
     // Rendering: 15 bricks, robot, gripper, floor, feeder at 128 × 72, one core.
     let wall = tasks[0].wall.bricks();
     let mut scene = recorder.layout.static_boxes().to_vec();
     scene.extend(wall.iter().map(|b| brick_box(b, Material::PlacedBrick)));
-    scene.extend(robot_boxes(&recorder.robot, &recorder.gripper, &home));
+    scene.extend(robot_boxes(&recorder.robot, &recorder.gripper, home));
     let (w, h) = (recorder.camera.intrinsics.width, recorder.camera.intrinsics.height);
     let mut r = Renderer::new(w, h);
     let render = median_of(31, 200, || {
@@ -148,9 +168,20 @@ pub fn bench(
     });
     out.push(m(&format!("16-bit depth PNG encoding {w}×{h}, one core"), 1.0 / png, "frames/s"));
 
+    out
+}
+
+/// End to end: a fixed workload (`tasks` × 15 trials) through the whole generator, under `scratch`.
+fn bench_generation(
+    config: &GenerationConfig,
+    tasks: usize,
+    jobs: usize,
+    scratch: &std::path::Path,
+) -> Result<Vec<Measurement>> {
+    let mut out = Vec::new();
     // End to end: a fixed workload through the whole generator.
     let mut workload: GenerationConfig = config.clone();
-    workload.tasks = generation_tasks;
+    workload.tasks = tasks;
     let dir = scratch.join("bench-dataset");
     let report = run(
         &workload,
@@ -174,9 +205,6 @@ pub fn bench(
     out.push(m("generation output", report.megabytes_per_second, "MB/s"));
     out.push(m("bytes per episode", report.bytes as f64 / report.episodes.max(1) as f64, "bytes"));
     out.push(m("paper preset (6,000 episodes) at this rate", 6000.0 / report.episodes_per_second, "s"));
-    if let Some(rss) = peak_rss_bytes() {
-        out.push(m("peak RSS of the benchmark process", rss as f64 / 1e6, "MB"));
-    }
     std::fs::remove_dir_all(&dir).ok();
     Ok(out)
 }
