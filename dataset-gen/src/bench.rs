@@ -6,8 +6,8 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use bricklay_schema::kinematics::Joints;
 use bricklay_schema::depth_image::{depth_to_mm, encode_png16};
+use bricklay_schema::kinematics::Joints;
 use bricklay_sim::ik::IkSolver;
 use bricklay_sim::links::robot_boxes;
 use bricklay_sim::physics::settle;

@@ -414,24 +414,8 @@ impl Simulator {
         wall: bool,
         start_ee_pose: Option<Vec<f64>>,
     ) -> PyResult<()> {
-        let start_ee_pose = match start_ee_pose {
-            Some(p) => Some(finite_vector::<7>("start_ee_pose", &p)?.map(|x| x as f32)),
-            None => None,
-        };
-        let target_checked = match target {
-            Some(t) => Some(finite_vector::<7>("target", &t)?.map(|x| x as f32)),
-            None => None,
-        };
-        for (name, pose) in [("start_ee_pose", start_ee_pose.as_ref()), ("target", target_checked.as_ref())] {
-            if let Some(q) = pose.map(|p| &p[3..]) {
-                let norm = q.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
-                if !(0.99..=1.01).contains(&norm) {
-                    return Err(value_error(format!(
-                        "{name}: the quaternion {q:?} has norm {norm} (allowed: a unit quaternion, norm 1 ± 0.01)"
-                    )));
-                }
-            }
-        }
+        let start_ee_pose = checked_pose("start_ee_pose", start_ee_pose)?;
+        let target_checked = checked_pose("target", target)?;
         let p: [f64; 8] = finite_vector("wall parameters", &params)?;
         let design_params =
             WallParams::try_from_array(p).map_err(|e| value_error(format!("wall parameters {params:?}: {e}")))?;
@@ -456,28 +440,7 @@ impl Simulator {
         let w = &self.world;
         guarded(&self.state, "begin", |state| {
             let (collision, scene): (CollisionWorld, SceneSnapshot) = if wall {
-                if brick == 0 {
-                    state.wall = Some(WallAssembly::new(&design, &w.settle));
-                }
-                let assembly = state.wall.as_ref().ok_or_else(|| {
-                    PyValueError::new_err(format!(
-                        "brick {brick}: whole-wall mode starts at brick 0 (no wall is being built)"
-                    ))
-                })?;
-                if assembly.design() != design.as_slice() {
-                    return Err(PyValueError::new_err(
-                        "whole-wall mode: the wall parameters differ from the wall being built",
-                    ));
-                }
-                let next = state.current.as_ref().map_or(0, |c| c.brick + 1);
-                if brick != 0 && brick != next {
-                    return Err(PyValueError::new_err(format!(
-                        "whole-wall mode: brick {brick} is not the next brick ({next})"
-                    )));
-                }
-                let collision =
-                    assembly.collision_world(&w.layout, &w.robot, &w.gripper, brick).map_err(value_error)?;
-                (collision, assembly.snapshot(&w.layout))
+                wall_world(w, state, &design, brick)?
             } else {
                 state.wall = None;
                 (
@@ -646,6 +609,47 @@ impl Simulator {
         d.set_item("clipped", clipped)?;
         Ok(d)
     }
+}
+
+/// A pose given from Python (x, y, z, qx, qy, qz, qw) as float32, if given:
+/// finite, with a unit quaternion (norm 1 ± 0.01).
+fn checked_pose(name: &str, pose: Option<Vec<f64>>) -> PyResult<Option<[f32; 7]>> {
+    let Some(p) = pose else { return Ok(None) };
+    let p = finite_vector::<7>(name, &p)?.map(|x| x as f32);
+    let q = &p[3..];
+    let norm = q.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+    if !(0.99..=1.01).contains(&norm) {
+        return Err(value_error(format!(
+            "{name}: the quaternion {q:?} has norm {norm} (allowed: a unit quaternion, norm 1 ± 0.01)"
+        )));
+    }
+    Ok(Some(p))
+}
+
+/// Whole-wall mode: the collision world and scene of brick `brick` of the
+/// wall being built (brick 0 starts a new one from `design`); refused unless
+/// `brick` is the next brick of that wall.
+fn wall_world(
+    w: &ClosedLoopWorld,
+    state: &mut State,
+    design: &[BrickPose],
+    brick: usize,
+) -> PyResult<(CollisionWorld, SceneSnapshot)> {
+    if brick == 0 {
+        state.wall = Some(WallAssembly::new(design, &w.settle));
+    }
+    let assembly = state.wall.as_ref().ok_or_else(|| {
+        PyValueError::new_err(format!("brick {brick}: whole-wall mode starts at brick 0 (no wall is being built)"))
+    })?;
+    if assembly.design() != design {
+        return Err(PyValueError::new_err("whole-wall mode: the wall parameters differ from the wall being built"));
+    }
+    let next = state.current.as_ref().map_or(0, |c| c.brick + 1);
+    if brick != 0 && brick != next {
+        return Err(PyValueError::new_err(format!("whole-wall mode: brick {brick} is not the next brick ({next})")));
+    }
+    let collision = assembly.collision_world(&w.layout, &w.robot, &w.gripper, brick).map_err(value_error)?;
+    Ok((collision, assembly.snapshot(&w.layout)))
 }
 
 /// Rendered RGB (quantised), depth codes (in three channels) and the 29 float32 vector values.
