@@ -84,9 +84,9 @@ fn train_on(dataset: &Path, out: &Path, cache: &Path, threads: usize) {
     assert!(out.join("loss.png").is_file());
 }
 
-/// Stage 4: evaluation of `run` in `mode` (the command line's defaults, seed 0).
-fn eval(run: &Path, dataset: &Path, out: &Path, cache: &Path, mode: LoopMode) -> EvalReport {
-    let report = evaluate(&EvalOptions {
+/// The command line's evaluation defaults (seed 0, the test partition).
+fn eval_options(run: &Path, dataset: &Path, out: &Path, cache: &Path, mode: LoopMode) -> EvalOptions {
+    EvalOptions {
         run: run.to_path_buf(),
         dataset: dataset.to_path_buf(),
         split: Split::Test,
@@ -103,8 +103,14 @@ fn eval(run: &Path, dataset: &Path, out: &Path, cache: &Path, mode: LoopMode) ->
         expect_inputs: None,
         stop_on_failure: false,
         expert_only: false,
-    })
-    .unwrap_or_else(|e| panic!("evaluate {}: {e:#}", mode.as_str()));
+        record_states: None,
+    }
+}
+
+/// Stage 4: evaluation of `run` in `mode` (the command line's defaults, seed 0).
+fn eval(run: &Path, dataset: &Path, out: &Path, cache: &Path, mode: LoopMode) -> EvalReport {
+    let report = evaluate(&eval_options(run, dataset, out, cache, mode))
+        .unwrap_or_else(|e| panic!("evaluate {}: {e:#}", mode.as_str()));
     let names: Vec<&str> = report.policies.iter().map(|p| p.name.as_str()).collect();
     assert_eq!(names, ["maml", "meta-init", "expert"], "{}", mode.as_str());
     let per_task = if mode == LoopMode::Wall { bricklay_sim::wall::BRICKS } else { 5 };
@@ -179,6 +185,8 @@ fn generate_validate_train_evaluate_report_and_the_golden_hashes() {
         }
     }
 
+    dagger_round(dir.path(), &dataset, &runs[0], &cache);
+
     // Stage 5: the main job's report, markdown and one page.
     std::fs::write(dir.path().join("train-config.toml"), TrainConfig { epochs: 2, ..TrainConfig::default() }.to_toml())
         .unwrap();
@@ -249,6 +257,79 @@ fn generate_validate_train_evaluate_report_and_the_golden_hashes() {
         "outputs differ from {GOLDEN} (made on: {made_on}; this CPU: {cpu}):\n{}",
         differ.join("\n")
     );
+}
+
+/// Stage 4b, one DAgger round: the run's visited states on the training walls
+/// (closed loop, 2 rollouts a wall), relabelled by the planner into a child
+/// dataset — twice, on 2 threads and on 1, byte-identical — which validates,
+/// names its parent, checkpoint and round, and trains.
+fn dagger_round(dir: &Path, dataset: &Path, run: &Path, cache: &Path) {
+    let states = dir.join("visited.parquet");
+    let opts = EvalOptions {
+        split: Split::Train,
+        rollouts: 2,
+        record_states: Some(states.clone()),
+        ..eval_options(run, dataset, &dir.join("train-walls"), cache, LoopMode::ClosedLoop)
+    };
+    evaluate(&opts).expect("closed loop on the training walls, recording the states");
+    let (header, visited) = bricklay_schema::visited::read(&states).unwrap();
+    let parent = Dataset::open(dataset).unwrap();
+    assert_eq!(header.dataset_content_hash, parent.content_hash().unwrap());
+    let tensors = RunDir::new(run).files(2).0;
+    assert_eq!(header.checkpoint_sha256, bricklay_schema::checksums::sha256_file(&tensors).unwrap());
+    assert_eq!((header.policy.as_str(), header.split.as_str()), ("maml", "train"));
+    let rollouts: Vec<_> = bricklay_schema::visited::rollouts(&visited).collect();
+    let train_tasks = parent.tasks_in(Split::Train).count();
+    assert_eq!(rollouts.len(), 2 * train_tasks, "two rollouts a training wall");
+    for r in &rollouts {
+        let recorded = parent.read_frames(r[0].episode_index).unwrap().frames;
+        assert_eq!(r[0].joints, recorded.state[0], "a rollout starts at its trial's recorded start");
+        assert_eq!(parent.tasks[r[0].task_index as usize].split, Split::Train);
+        assert!(r.iter().enumerate().all(|(t, s)| s.frame_index == t as u64));
+    }
+    // The test partition and other modes are refused before anything runs.
+    for (split, mode, says) in
+        [(Split::Test, LoopMode::ClosedLoop, "stay unseen"), (Split::Train, LoopMode::OpenLoop, "closed-loop")]
+    {
+        let refused = EvalOptions { split, mode, ..opts.clone() };
+        let e = evaluate(&refused).unwrap_err().to_string();
+        assert!(e.contains(says), "{e}");
+    }
+
+    let relabel = |out: &Path, jobs: usize| {
+        bricklay_dataset_gen::relabel::relabel(&bricklay_dataset_gen::relabel::RelabelOptions {
+            states: states.clone(),
+            dataset: dataset.to_path_buf(),
+            out: out.to_path_buf(),
+            jobs,
+            progress: false,
+        })
+        .expect("relabel")
+    };
+    let (child, again) = (dir.join("dataset-1"), dir.join("dataset-1-again"));
+    let summary = relabel(&child, 2);
+    relabel(&again, 1);
+    let sums = |d: &Path| std::fs::read_to_string(d.join("SHA256SUMS")).unwrap();
+    assert_eq!(sums(&child), sums(&again), "a round is byte-identical on 1 and 2 threads");
+    let validated = bricklay_schema::validate(&child);
+    assert!(validated.is_valid(), "{:?}", validated.problems);
+    let ds = Dataset::open(&child).unwrap();
+    let round = &ds.meta.relabelled[0];
+    assert_eq!((ds.meta.relabelled.len(), round.round), (1, 1));
+    assert_eq!(round.checkpoint_sha256, header.checkpoint_sha256);
+    assert_eq!(round.states, visited.len() as u64);
+    assert_eq!(summary.states, visited.len() as u64);
+    assert_eq!(summary.unrecoverable, round.unrecoverable.len());
+    assert_eq!(ds.episodes.len(), parent.episodes.len() + round.episodes.len());
+    let labelled: u64 = round.episodes.iter().map(|&e| ds.episode(e).unwrap().length).sum();
+    assert_eq!(labelled, summary.labelled, "every labelled state is a frame of the round's episodes");
+    assert!(labelled <= visited.len() as u64 && labelled > 0);
+    for &e in &round.episodes {
+        let row = ds.episode(e).unwrap();
+        assert_eq!(ds.tasks[row.task_index as usize].split, Split::Train, "relabelled episodes are training data");
+    }
+    // The child trains like any dataset.
+    train_on(&child, &dir.join("train-round-1"), &dir.join("cache-1"), 1);
 }
 
 /// The report of a work folder whose files were tampered with: text shown

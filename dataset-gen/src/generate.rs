@@ -71,6 +71,7 @@ pub fn spec(config: &GenerationConfig, tasks: &[PlannedTask]) -> DatasetSpec {
         partition: config.partition,
         feasibility: FeasibilityReport::default(),
         shard: None,
+        relabelled: Vec::new(),
     };
     DatasetSpec {
         name: config.name.clone(),
@@ -347,7 +348,7 @@ fn check_writable(path: &Path) -> Result<()> {
     Ok(())
 }
 
-fn progress_bar(total: u64, shown: bool) -> indicatif::ProgressBar {
+pub(crate) fn progress_bar(total: u64, shown: bool) -> indicatif::ProgressBar {
     if !shown {
         return indicatif::ProgressBar::hidden();
     }

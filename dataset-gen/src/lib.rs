@@ -16,6 +16,7 @@ pub mod merge;
 pub mod preview;
 pub mod query;
 pub mod record;
+pub mod relabel;
 pub mod scheduler;
 pub mod summary;
 /// The synthetic sample writer (it lives in `bricklay-schema`).

@@ -140,6 +140,24 @@ enum Command {
         #[arg(required = true)]
         shards: Vec<PathBuf>,
     },
+    /// One DAgger round: label the states a policy visited in closed loop
+    /// (`trainer eval --record-states`) with the expert's corrective increments
+    /// and write a child dataset: the parent's episodes plus the relabelled ones.
+    Relabel {
+        /// The visited-states file (parquet).
+        #[arg(long)]
+        states: PathBuf,
+        /// The dataset the states were visited in (the parent).
+        #[arg(long)]
+        dataset: PathBuf,
+        /// The child dataset's folder; must not exist or be empty. Written
+        /// beside it under a temporary name and renamed when complete.
+        #[arg(long)]
+        out: PathBuf,
+        /// Worker threads (default: all cores). The output does not depend on it.
+        #[arg(long)]
+        jobs: Option<usize>,
+    },
     /// Check a dataset folder against the bricklay/LeRobot v3.0 contract.
     Validate {
         /// The dataset folder.
@@ -410,6 +428,30 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 s.episodes,
                 s.frames,
                 s.files
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Relabel { states, dataset, out, jobs } => {
+            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let opts = bricklay_dataset_gen::relabel::RelabelOptions {
+                states,
+                dataset,
+                out: out.clone(),
+                jobs,
+                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            };
+            let s = bricklay_dataset_gen::relabel::relabel(&opts)?;
+            println!(
+                "{}: round {}: {} rollouts, {} of {} states labelled, {} unrecoverable; {} episodes, {} frames, {} files",
+                out.display(),
+                s.round,
+                s.rollouts,
+                s.labelled,
+                s.states,
+                s.unrecoverable,
+                s.written.episodes,
+                s.written.frames,
+                s.written.files
             );
             Ok(ExitCode::SUCCESS)
         }

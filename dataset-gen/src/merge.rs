@@ -93,7 +93,7 @@ fn check_complete(datasets: &[Dataset], shards: &[PathBuf]) -> Result<()> {
 /// Refuse a shard that does not validate ([`bricklay_schema::validate`]: every
 /// file against `SHA256SUMS`, stray and missing files, statistics, videos),
 /// naming its first problems.
-fn verify_shard(shard: &Path) -> Result<()> {
+pub(crate) fn verify_shard(shard: &Path) -> Result<()> {
     let report = bricklay_schema::validate(shard);
     if report.is_valid() {
         return Ok(());
@@ -116,10 +116,7 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<WriteSummary> {
     if shards.is_empty() {
         bail!("merge needs at least one shard folder");
     }
-    crate::generate::refuse_inside_another_dataset(out)?;
-    if non_empty(out)? {
-        bail!("{}: exists and is not empty; choose a new output folder or remove it", out.display());
-    }
+    refuse_taken_output(out)?;
     // Verify before re-signing: a merge writes new checksums, so a damaged,
     // edited or incomplete shard must be refused here, not laundered.
     for shard in shards {
@@ -127,8 +124,27 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<WriteSummary> {
     }
     let datasets: Vec<Dataset> = shards.iter().map(Dataset::open).collect::<std::result::Result<_, _>>()?;
     check_complete(&datasets, shards)?;
+    write_staged(out, "merge", |staging| write_merged(staging, &datasets, shards))
+}
+
+/// Refuse an output folder inside another dataset or not empty.
+pub(crate) fn refuse_taken_output(out: &Path) -> Result<()> {
+    crate::generate::refuse_inside_another_dataset(out)?;
+    if non_empty(out)? {
+        bail!("{}: exists and is not empty; choose a new output folder or remove it", out.display());
+    }
+    Ok(())
+}
+
+/// Runs `write` into a locked staging folder beside `out` ([`staging_dir`]),
+/// then renames it to `out`: a failed `what` leaves no partial `out`.
+pub(crate) fn write_staged(
+    out: &Path,
+    what: &str,
+    write: impl FnOnce(&Path) -> Result<WriteSummary>,
+) -> Result<WriteSummary> {
     let staging = staging_dir(out);
-    // A staging folder nobody holds is what a killed merge left: start it over.
+    // A staging folder nobody holds is what a killed run left: start it over.
     let (lock, _) = RunLock::acquire(&staging)?;
     let clear = |dir: &Path| -> Result<()> {
         for entry in std::fs::read_dir(dir).with_context(|| format!("{}: cannot be read", dir.display()))? {
@@ -142,23 +158,50 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<WriteSummary> {
         Ok(())
     };
     clear(&staging)?;
-    match write_merged(&staging, &datasets, shards) {
+    match write(&staging) {
         Ok(summary) => {
             lock.release()?;
             if out.exists() {
                 std::fs::remove_dir(out).with_context(|| format!("{}: cannot be replaced", out.display()))?;
             }
             std::fs::rename(&staging, out).with_context(|| {
-                format!("{}: the merged dataset in {} cannot be moved there", out.display(), staging.display())
+                format!("{}: the written dataset in {} cannot be moved there", out.display(), staging.display())
             })?;
             Ok(summary)
         }
         Err(e) => {
             drop(lock);
             std::fs::remove_dir_all(&staging).ok();
-            Err(e.context(format!("{}: merge failed; nothing was written there", out.display())))
+            Err(e.context(format!("{}: {what} failed; nothing was written there", out.display())))
         }
     }
+}
+
+/// Episode `row` of `ds` as the writer takes it again: its frames, its
+/// videos as they are (not re-encoded) and its lossless depth.
+pub(crate) fn refeed(ds: &Dataset, row: &bricklay_schema::EpisodeRow) -> Result<EpisodeInput> {
+    let rows = ds.read_frames(row.episode_index)?;
+    let depth_mm =
+        if ds.has_depth_png16() {
+            let k = &ds.meta.camera.intrinsics;
+            let pngs = ds.read_depth_png16_bytes(row.episode_index)?;
+            Some(DepthImages::from_pngs(k.width, k.height, pngs).map_err(|e| {
+                anyhow::anyhow!("{}: episode {}: {DEPTH_MM}: {e}", ds.root().display(), row.episode_index)
+            })?)
+        } else {
+            None
+        };
+    Ok(EpisodeInput {
+        task_index: row.task_index,
+        brick_index: row.brick_index,
+        course: row.course,
+        column: row.column,
+        outcome: row.outcome,
+        frames: rows.frames,
+        rgb: video(ds, row.episode_index, RGB)?,
+        depth: video(ds, row.episode_index, DEPTH)?,
+        depth_mm,
+    })
 }
 
 fn write_merged(staging: &Path, datasets: &[Dataset], shards: &[PathBuf]) -> Result<WriteSummary> {
@@ -217,27 +260,7 @@ fn write_merged(staging: &Path, datasets: &[Dataset], shards: &[PathBuf]) -> Res
             bail!("task {} has no episodes in any shard; a dataset needs every task", task.task_index);
         };
         for row in ds.episodes_of_task(task.task_index) {
-            let rows = ds.read_frames(row.episode_index)?;
-            let depth_mm = if ds.has_depth_png16() {
-                let k = &ds.meta.camera.intrinsics;
-                let pngs = ds.read_depth_png16_bytes(row.episode_index)?;
-                Some(DepthImages::from_pngs(k.width, k.height, pngs).map_err(|e| {
-                    anyhow::anyhow!("{}: episode {}: {DEPTH_MM}: {e}", ds.root().display(), row.episode_index)
-                })?)
-            } else {
-                None
-            };
-            writer.add_episode(EpisodeInput {
-                task_index: row.task_index,
-                brick_index: row.brick_index,
-                course: row.course,
-                column: row.column,
-                outcome: row.outcome,
-                frames: rows.frames,
-                rgb: video(ds, row.episode_index, RGB)?,
-                depth: video(ds, row.episode_index, DEPTH)?,
-                depth_mm,
-            })?;
+            writer.add_episode(refeed(ds, row)?)?;
         }
     }
     let all: Vec<_> = tasks.iter().collect();

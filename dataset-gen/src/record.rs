@@ -6,7 +6,7 @@ use bricklay_schema::depth_image::{depth_to_mm, DepthImages};
 use bricklay_schema::kinematics::Joints;
 use bricklay_schema::meta::{GripperDescription, TrialFailure};
 use bricklay_schema::robot::RobotDescription;
-use bricklay_schema::video::{encode_depth, encode_rgb};
+use bricklay_schema::video::{encode_depth, encode_rgb, EncodedVideo};
 use bricklay_schema::{DesignClass, EpisodeFrames, EpisodeInput, EpisodeOutcome, Split};
 use bricklay_sim::links::gripper;
 use bricklay_sim::physics::{settle, SettleOutcome};
@@ -151,16 +151,7 @@ impl Recorder {
 
         let frames = self.frames(task, &trial);
         let rendered = self.render(&trial, placed, release, &settled, renderer);
-        let (w, h) = (self.camera.intrinsics.width, self.camera.intrinsics.height);
-        let rgb_refs: Vec<&[u8]> = rendered.rgb.iter().map(|f| f.as_slice()).collect();
-        let depth_refs: Vec<&[u8]> = rendered.depth.iter().map(|f| f.as_slice()).collect();
-        let encode_err = |e: bricklay_schema::SchemaError| fail(format!("encoding: {e}"), 1);
-        let depth_mm = if self.depth_png16 {
-            let refs: Vec<&[u16]> = rendered.depth_mm.iter().map(|f| f.as_slice()).collect();
-            Some(DepthImages::encode(w, h, &refs).map_err(encode_err)?)
-        } else {
-            None
-        };
+        let (rgb, depth, depth_mm) = self.encode(&rendered).map_err(|e| fail(format!("encoding: {e}"), 1))?;
         Ok(EpisodeInput {
             task_index: task.task_index,
             brick_index: k as u32,
@@ -175,10 +166,49 @@ impl Recorder {
                 stable: settled.stable,
             },
             frames,
-            rgb: encode_rgb(w, h, self.fps, &rgb_refs).map_err(encode_err)?,
-            depth: encode_depth(w, h, self.fps, &depth_refs).map_err(encode_err)?,
+            rgb,
+            depth,
             depth_mm,
         })
+    }
+
+    /// The videos (RGB and 8-bit depth GIFs) and, where configured, the
+    /// lossless depth images of rendered frames.
+    pub fn encode(
+        &self,
+        rendered: &RenderedFrames,
+    ) -> Result<(EncodedVideo, EncodedVideo, Option<DepthImages>), bricklay_schema::SchemaError> {
+        let (w, h) = (self.camera.intrinsics.width, self.camera.intrinsics.height);
+        let rgb_refs: Vec<&[u8]> = rendered.rgb.iter().map(|f| f.as_slice()).collect();
+        let depth_refs: Vec<&[u8]> = rendered.depth.iter().map(|f| f.as_slice()).collect();
+        let depth_mm = if self.depth_png16 {
+            let refs: Vec<&[u16]> = rendered.depth_mm.iter().map(|f| f.as_slice()).collect();
+            Some(DepthImages::encode(w, h, &refs)?)
+        } else {
+            None
+        };
+        Ok((encode_rgb(w, h, self.fps, &rgb_refs)?, encode_depth(w, h, self.fps, &depth_refs)?, depth_mm))
+    }
+
+    /// Renders the robot at each of `states` (joints and where the brick is),
+    /// with `placed` on the wall, as the recorded frames are rendered.
+    pub fn render_states(
+        &self,
+        placed: &[bricklay_sim::wall::BrickPose],
+        states: &[(Joints, BrickState)],
+        renderer: &mut Renderer,
+    ) -> RenderedFrames {
+        let mut snapshot = SceneSnapshot::new(&self.layout, placed);
+        let mut out = RenderedFrames::default();
+        for (q, brick) in states {
+            renderer.render(&self.camera, snapshot.at(&self.robot, &self.gripper, q, *brick));
+            out.rgb.push(renderer.rgb().to_vec());
+            out.depth.push(renderer.depth_codes(&self.depth));
+            if self.depth_png16 {
+                out.depth_mm.push(renderer.depth().iter().map(|&z| depth_to_mm(z)).collect());
+            }
+        }
+        out
     }
 
     fn frames(&self, task: &PlannedTask, trial: &Trial) -> EpisodeFrames {
@@ -209,24 +239,22 @@ impl Recorder {
         settled: &SettleOutcome,
         renderer: &mut Renderer,
     ) -> RenderedFrames {
-        let mut snapshot = SceneSnapshot::new(&self.layout, placed);
-        let mut out = RenderedFrames::default();
-        for (t, f) in trial.frames.iter().enumerate() {
-            let brick = if f.gripper_closed {
-                BrickState::Carried(frame_tcp(trial, t))
-            } else if t >= release {
-                BrickState::Resting(settled.final_pose)
-            } else {
-                BrickState::OnFeeder
-            };
-            renderer.render(&self.camera, snapshot.at(&self.robot, &self.gripper, &f.joints, brick));
-            out.rgb.push(renderer.rgb().to_vec());
-            out.depth.push(renderer.depth_codes(&self.depth));
-            if self.depth_png16 {
-                out.depth_mm.push(renderer.depth().iter().map(|&z| depth_to_mm(z)).collect());
-            }
-        }
-        out
+        let states: Vec<(Joints, BrickState)> = trial
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(t, f)| {
+                let brick = if f.gripper_closed {
+                    BrickState::Carried(frame_tcp(trial, t))
+                } else if t >= release {
+                    BrickState::Resting(settled.final_pose)
+                } else {
+                    BrickState::OnFeeder
+                };
+                (f.joints, brick)
+            })
+            .collect();
+        self.render_states(placed, &states, renderer)
     }
 }
 

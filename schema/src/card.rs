@@ -18,6 +18,7 @@ pub fn render(
     tasks: &[TaskRow],
 ) -> String {
     let mut s = summary(name, license, info, meta, tasks);
+    s += &lineage_section(meta);
     s += &features_section(meta, features);
     s += &loading_section(name);
     s
@@ -67,6 +68,37 @@ fn summary(name: &str, license: &str, info: &Info, meta: &BricklayMeta, tasks: &
             count(Split::Train),
             count(Split::Val),
             count(Split::Test)
+        );
+    }
+    s
+}
+
+/// Where a relabelled (DAgger) dataset came from, round by round.
+fn lineage_section(meta: &BricklayMeta) -> String {
+    let mut s = String::new();
+    if meta.relabelled.is_empty() {
+        return s;
+    }
+    let _ = writeln!(
+        s,
+        "\n## Lineage\n\nDAgger rounds: the states a policy visited in closed loop in the parent dataset, \
+         labelled with the expert's corrective increments (the planner replanned from each state) and added \
+         as episodes after each task's own.\n\n| round | parent dataset_version | parent content hash | \
+         checkpoint SHA-256 | policy | split | episodes added | states | unrecoverable |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    for r in &meta.relabelled {
+        let _ = writeln!(
+            s,
+            "| {} | {} | `{}` | `{}` | {} | {} | {} | {} | {} |",
+            r.round,
+            r.parent_dataset_version,
+            r.parent_content_hash,
+            r.checkpoint_sha256,
+            r.policy,
+            r.split,
+            r.episodes.len(),
+            r.states,
+            r.unrecoverable.len()
         );
     }
     s

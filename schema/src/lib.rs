@@ -47,6 +47,7 @@ pub mod synthetic;
 pub mod tables;
 pub mod validate;
 pub mod video;
+pub mod visited;
 pub mod writer;
 
 pub use config_error::ConfigError;

@@ -221,6 +221,55 @@ pub struct BricklayMeta {
     /// a dataset lists every task but holds the episodes of its own tasks only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shard: Option<ShardInfo>,
+    /// Only in a relabelled dataset (`dataset-gen relabel`, DAgger): each round
+    /// of relabelling that made it, oldest first.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub relabelled: Vec<RelabelRound>,
+}
+
+/// One round of DAgger relabelling: the states a policy visited in its parent
+/// dataset, labelled with the expert's corrective increments and added to the
+/// parent's episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RelabelRound {
+    /// 1 for the first relabelling of a generated dataset, then 2, 3, …
+    pub round: u64,
+    /// The parent dataset's `dataset_version`.
+    pub parent_dataset_version: String,
+    /// The parent dataset's content hash (the SHA-256 of its `SHA256SUMS`).
+    pub parent_content_hash: String,
+    /// The SHA-256 of the checkpoint whose policy visited the states.
+    pub checkpoint_sha256: String,
+    /// The SHA-256 of the visited-states file.
+    pub states_sha256: String,
+    /// The policy rolled out (e.g. `maml`).
+    pub policy: String,
+    /// The partition of its tasks (`train` or `val`).
+    pub split: String,
+    /// The tolerance setting whose release rule the rollouts used.
+    pub setting: String,
+    /// The episodes this round added (indices in this dataset).
+    pub episodes: Vec<u64>,
+    /// Visited states the round read.
+    pub states: u64,
+    /// States the expert could not recover from, each ending its rollout's
+    /// episode there (the states after it are not labelled).
+    pub unrecoverable: Vec<UnrecoverableState>,
+}
+
+/// A visited state from which the expert found no motion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UnrecoverableState {
+    /// The parent episode the rollout started from.
+    pub parent_episode: u64,
+    /// The task.
+    pub task_index: u64,
+    /// The step.
+    pub frame_index: u64,
+    /// Why the expert has no motion from there.
+    pub reason: String,
 }
 
 /// Shard `index` of `count`: the contiguous range [`ShardInfo::task_range`] of

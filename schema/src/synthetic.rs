@@ -124,6 +124,7 @@ pub fn synthetic_meta(opts: &SyntheticOptions) -> BricklayMeta {
             ..FeasibilityReport::default()
         },
         shard: None,
+        relabelled: Vec::new(),
     }
 }
 

@@ -274,6 +274,12 @@ impl Attempt {
         self.brick
     }
 
+    /// Where a carried brick sits in the fingers: its pose in the tool frame
+    /// (identity before the grasp).
+    pub fn grip(&self) -> &Isometry3<f64> {
+        &self.grip
+    }
+
     /// Whether the gripper holds the brick.
     pub fn gripper_closed(&self) -> bool {
         matches!(self.brick, BrickState::Carried(_))

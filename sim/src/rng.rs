@@ -57,6 +57,8 @@ pub enum Domain {
     /// Motion planning of one trial (`a` = task index, `b` = trial index · 2³²
     /// + planning attempt), see [`plan_stream`].
     Plan,
+    /// Plans of the expert's corrections at visited states (DAgger relabelling).
+    Relabel,
 }
 
 impl Domain {
@@ -67,6 +69,7 @@ impl Domain {
             Domain::Task => b"task\0\0\0\0",
             Domain::Design => b"design\0\0",
             Domain::Plan => b"plan\0\0\0\0",
+            Domain::Relabel => b"relabel\0",
         };
         u64::from_le_bytes(*name)
     }
@@ -99,6 +102,12 @@ pub fn design_stream(seed: u64, class_index: u64) -> StreamRng {
 /// The stream of planning attempt `attempt` of trial `trial` of task `task`.
 pub fn plan_stream(seed: u64, task: u64, trial: u64, attempt: u32) -> StreamRng {
     keyed_stream(seed, Domain::Plan, task, (trial << 32) | attempt as u64)
+}
+
+/// The stream of the expert's correction at step `frame` of a rollout of
+/// trial `trial` of task `task`.
+pub fn relabel_stream(seed: u64, task: u64, trial: u64, frame: u64) -> StreamRng {
+    keyed_stream(seed, Domain::Relabel, task, (trial << 32) | (frame & 0xFFFF_FFFF))
 }
 
 /// A uniform number in `[0, 1)` with 53 random bits.

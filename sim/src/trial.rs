@@ -201,8 +201,28 @@ pub struct Trial {
     pub home: Joints,
     /// The recorded frames, at the dataset's rate.
     pub frames: Vec<Frame>,
+    /// The motion's waypoints, which the expert follows again from states off
+    /// its frames ([`expert`]).
+    pub route: Route,
     /// How the motion was found.
     pub stats: TrialStats,
+}
+
+/// The waypoints of a trial's motion: the poses its straight lines run between
+/// and the planned transfer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Route {
+    /// The TCP at the grasp (the brick centred in the fingers on the feeder).
+    pub pick: Isometry3<f64>,
+    /// Above it: where the approach ends, the descent starts and the lift ends.
+    pub pre_grasp: Isometry3<f64>,
+    /// The planned transfer, from the end of the lift to the pre-place
+    /// configuration (rad); each edge is its own run of frames.
+    pub transfer: Vec<Joints>,
+    /// The TCP where the place descent starts (above the target).
+    pub pre_place: Isometry3<f64>,
+    /// The TCP where the retreat ends (above the target).
+    pub retreat: Isometry3<f64>,
 }
 
 impl Trial {
@@ -346,7 +366,13 @@ pub fn run_trial(
     // Frames.
     let target = placement.target;
     let (target_xyz, target_quat) = to_xyz_quat(&target);
-    let mut timeline = Timeline { robot: &robot, config, joints: vec![home], marks: vec![(false, Phase::Approach)] };
+    let mut timeline = Timeline {
+        robot: &robot,
+        config,
+        joints: vec![home],
+        marks: vec![(false, Phase::Approach)],
+        slack_frames: 1e-9,
+    };
     timeline.polyline(&approach, Some(&robot), false, Phase::Approach);
     timeline.polyline(&descent, Some(&robot), false, Phase::GraspDescent);
     timeline.dwell(true, Phase::Grasp);
@@ -369,6 +395,13 @@ pub fn run_trial(
         })
         .collect();
     let ik_calls = ctx.ik_calls;
+    let route = Route {
+        pick,
+        pre_grasp,
+        transfer: plan.path.clone(),
+        pre_place: tcp_pose(&robot, &placement.descent[0]),
+        retreat: tcp_pose(&robot, placement.retreat.last().expect("a line has its start")),
+    };
     Ok(Trial {
         task_index,
         k,
@@ -377,6 +410,7 @@ pub fn run_trial(
         place_yaw: placement.yaw,
         home,
         frames,
+        route,
         stats: TrialStats { plan: plan.stats, attempts, ik_calls, checks: world.checks() },
     })
 }
@@ -548,6 +582,9 @@ struct Timeline<'a> {
     config: &'a TrialConfig,
     joints: Vec<Joints>,
     marks: Vec<(bool, Phase)>,
+    /// How far past a whole number of frames a polyline may run and still take
+    /// that number (frames; rounding).
+    slack_frames: f64,
 }
 
 impl Timeline<'_> {
@@ -571,7 +608,7 @@ impl Timeline<'_> {
         if total <= 0.0 {
             return;
         }
-        let n = ((total * self.config.fps - 1e-9).ceil() as usize).max(1);
+        let n = ((total * self.config.fps - self.slack_frames).ceil() as usize).max(1);
         let scale = total / n as f64; // polyline seconds per frame
         let mut piece = 0;
         let mut piece_start = 0.0;
@@ -601,6 +638,8 @@ impl Timeline<'_> {
         }
     }
 }
+
+pub mod expert;
 
 #[cfg(test)]
 mod tests;

@@ -186,6 +186,11 @@ struct EvalArgs {
     /// run's checkpoint still sets the image size).
     #[arg(long)]
     expert_only: bool,
+    /// Closed loop on train or val tasks: also write the states the run's
+    /// policy visits (at the first setting) to this parquet file, for
+    /// `dataset-gen relabel` (DAgger).
+    #[arg(long)]
+    record_states: Option<PathBuf>,
 }
 
 /// `trainer tune`.
@@ -585,6 +590,7 @@ fn main() -> ExitCode {
             policy_inputs,
             stop_on_failure,
             expert_only,
+            record_states,
         }) => {
             let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
             let mode = match mode {
@@ -621,6 +627,7 @@ fn main() -> ExitCode {
                 expect_inputs: policy_inputs,
                 stop_on_failure,
                 expert_only,
+                record_states,
             })
         }
         Command::Tune(args) => tune(args),

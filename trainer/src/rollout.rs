@@ -44,6 +44,7 @@ pub use bricklay_eval_report::report::RolloutResult;
 use bricklay_schema::kinematics::{tcp_pose, Joints};
 use bricklay_schema::meta::Tolerance;
 use bricklay_schema::outcome::{Ending, PoseError, SettingResult};
+use bricklay_schema::visited::{Stage, VisitedState};
 use bricklay_sim::closed_loop::Motion;
 use bricklay_sim::closed_loop::{settle_on_design, Attempt, ClosedLoopWorld, Trace};
 use bricklay_sim::collision::CollisionWorld;
@@ -53,7 +54,7 @@ use bricklay_sim::snapshot::SceneSnapshot;
 use bricklay_sim::wall::WallParams;
 use nalgebra::Isometry3;
 
-use crate::data::{frame_pixels, TaskData, TrainingData, CHANNELS};
+use crate::data::{frame_pixels, EpisodeData, TaskData, TrainingData, CHANNELS};
 use crate::inputs::{self, State, LOW_DIM};
 
 /// What a controller sees at one step of a batch of rollouts.
@@ -236,6 +237,22 @@ pub fn simulate(
     sim: &ClosedLoopWorld,
     rollouts: Vec<SimRollout>,
 ) -> Result<Vec<Trace>> {
+    simulate_visiting(ctrl, data, sim, rollouts, None)
+}
+
+/// [`simulate`], recording in `visits` (where given) every state each
+/// rollout visits before each step: one list per rollout, in order.
+fn simulate_visiting(
+    ctrl: &mut dyn Controller,
+    data: &TrainingData,
+    sim: &ClosedLoopWorld,
+    rollouts: Vec<SimRollout>,
+    mut visits: Option<&mut Vec<Vec<VisitedState>>>,
+) -> Result<Vec<Trace>> {
+    if let Some(v) = visits.as_deref_mut() {
+        v.clear();
+        v.resize(rollouts.len(), Vec::new());
+    }
     let mut renderer = sim.renderer();
     let factor = data.downscale;
     let episodes: Vec<usize> = rollouts.iter().map(|r| r.episode).collect();
@@ -256,6 +273,10 @@ pub fn simulate(
             if attempt.is_done() || t + 1 >= data.episodes[e].len {
                 continue;
             }
+            if let Some(v) = visits.as_deref_mut() {
+                let state = visited(&data.episodes[e], t, attempt, v[i].last());
+                v[i].push(state);
+            }
             observe(sim, &mut renderer, attempt.boxes(sim), factor, &mut px);
             images.extend(px.iter().map(|&p| p as f32 / 255.0));
             low_dim_input(data, e, t, attempt.joints(), attempt.gripper_closed(), &mut low);
@@ -273,6 +294,72 @@ pub fn simulate(
     Ok(attempts.into_iter().map(Attempt::into_trace).collect())
 }
 
+/// The state `attempt` is in before step `t` of a rollout of `episode`
+/// (`previous`: the state before the step before, for the stage's length).
+fn visited(episode: &EpisodeData, t: usize, attempt: &Attempt, previous: Option<&VisitedState>) -> VisitedState {
+    let stage = if attempt.gripper_closed() { Stage::Carry } else { Stage::Pick };
+    let stage_frames = previous.filter(|p| p.stage == stage).map_or(1, |p| p.stage_frames + 1);
+    let grip = attempt.grip().translation.vector;
+    VisitedState {
+        episode_index: episode.episode_index,
+        task_index: episode.task_index,
+        brick_index: episode.brick_index,
+        frame_index: t as u64,
+        joints: attempt.joints().map(|v| v as f32),
+        stage,
+        stage_frames,
+        grip: if stage == Stage::Carry { [grip.y as f32, grip.z as f32] } else { [0.0; 2] },
+    }
+}
+
+/// The states closed-loop rollouts of `episodes` (of task `task`) visit at
+/// setting `tol`, one list per episode: each state before each step, until the
+/// rollout releases, hits something or runs out of steps (DAgger's data,
+/// [`bricklay_schema::visited`]).
+pub fn visit(
+    ctrl: &mut dyn Controller,
+    data: &TrainingData,
+    sim: &ClosedLoopWorld,
+    task: &TaskData,
+    episodes: &[usize],
+    tol: &Tolerance,
+) -> Result<Vec<Vec<VisitedState>>> {
+    let runs = sim_rollouts(data, sim, task, episodes, std::slice::from_ref(tol))?;
+    let mut visits = Vec::new();
+    simulate_visiting(ctrl, data, sim, runs, Some(&mut visits))?;
+    Ok(visits)
+}
+
+/// One [`SimRollout`] per episode of `episodes` (of `task`) and setting, in
+/// that order.
+fn sim_rollouts(
+    data: &TrainingData,
+    sim: &ClosedLoopWorld,
+    task: &TaskData,
+    episodes: &[usize],
+    tolerances: &[Tolerance],
+) -> Result<Vec<SimRollout>> {
+    let wall = WallParams::try_from_array(task.params)
+        .map_err(|e| anyhow::anyhow!("task {}: wall parameters {:?}: {e}", task.task_index, task.params))?;
+    let bricks = wall.bricks();
+    let mut runs = Vec::new();
+    for &e in episodes {
+        let k = data.episodes[e].brick_index as usize;
+        if k >= bricks.len() {
+            bail!("episode {}: brick_index {k} is not on the wall", data.episodes[e].episode_index);
+        }
+        for tol in tolerances {
+            runs.push(SimRollout {
+                episode: e,
+                tolerance: tol.clone(),
+                world: CollisionWorld::for_trial(&sim.layout, &data.robot, &sim.gripper, &bricks, k),
+                scene: SceneSnapshot::new(&sim.layout, &bricks[..k]),
+            });
+        }
+    }
+    Ok(runs)
+}
+
 /// Closed-loop rollouts of `episodes` (all of task `task`), one per episode and
 /// tolerance setting.
 pub fn closed_loop(
@@ -286,25 +373,10 @@ pub fn closed_loop(
     let wall = WallParams::try_from_array(task.params)
         .map_err(|e| anyhow::anyhow!("task {}: wall parameters {:?}: {e}", task.task_index, task.params))?;
     let bricks = wall.bricks();
-    let robot = &data.robot;
-    let mut out = Vec::new();
     // One simulation per (episode, setting), stepped together.
-    let mut runs = Vec::new();
-    for &e in episodes {
-        let k = data.episodes[e].brick_index as usize;
-        if k >= bricks.len() {
-            bail!("episode {}: brick_index {k} is not on the wall", data.episodes[e].episode_index);
-        }
-        for tol in tolerances {
-            runs.push(SimRollout {
-                episode: e,
-                tolerance: tol.clone(),
-                world: CollisionWorld::for_trial(&sim.layout, robot, &sim.gripper, &bricks, k),
-                scene: SceneSnapshot::new(&sim.layout, &bricks[..k]),
-            });
-        }
-        out.push(unfinished(data, e, tolerances, Ending::NotGrasped));
-    }
+    let runs = sim_rollouts(data, sim, task, episodes, tolerances)?;
+    let mut out: Vec<RolloutResult> =
+        episodes.iter().map(|&e| unfinished(data, e, tolerances, Ending::NotGrasped)).collect();
     let traces = simulate(ctrl, data, sim, runs)?;
     for (i, trace) in traces.iter().enumerate() {
         let (r, s) = (i / tolerances.len(), i % tolerances.len());

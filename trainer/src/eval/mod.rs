@@ -35,6 +35,7 @@ use crate::config::{Mode, PolicyInputs};
 
 mod modes;
 mod roster;
+mod visits;
 use crate::data::{TaskData, TrainingData};
 use crate::fk::TensorFk;
 use crate::loss::Loss;
@@ -93,6 +94,10 @@ pub struct EvalOptions {
     /// Evaluate the expert's replay only (a check of the world; the run's
     /// checkpoint still sets the image size).
     pub expert_only: bool,
+    /// Closed loop on train or val tasks: also write the states the run's
+    /// own policy (`maml`, or `bc-finetuned` for a behaviour-cloning run)
+    /// visits at the first setting to this file, for `dataset-gen relabel`.
+    pub record_states: Option<PathBuf>,
 }
 
 /// A loaded checkpoint.
@@ -191,8 +196,15 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     if opts.shots == 0 || opts.rollouts == 0 {
         bail!("--shots {} --rollouts {}: both must be at least 1", opts.shots, opts.rollouts);
     }
+    if let Some(path) = &opts.record_states {
+        visits::check(path, opts.mode, opts.split, opts.expert_only)?;
+    }
     let (main_checkpoint, baseline_checkpoint) = open_checkpoints(opts)?;
     let main_meta = main_checkpoint.meta.clone();
+    let weights_sha256 = match opts.record_states {
+        Some(_) => bricklay_schema::checksums::sha256_file(&main_checkpoint.tensors)?,
+        None => String::new(),
+    };
     let data = TrainingData::load(&opts.dataset, main_meta.config.image_downscale, opts.cache_dir.as_deref())?;
     let tasks = evaluated_tasks(opts, &data, &main_meta)?;
     let tolerances = data.dataset_meta()?.tolerances.clone();
@@ -225,6 +237,10 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let run =
         Evaluation { opts, data: &data, mode: mode.as_ref(), tasks: &tasks, tolerances: &tolerances, device: &device };
     let (results, strips) = run.all(&policies, strip_episode.is_some())?;
+    if let (Some(path), Some(world)) = (&opts.record_states, sim.as_ref()) {
+        let n = visits::record(&run, &policies[0], world, path, weights_sha256)?;
+        eprintln!("{}: {n} visited states of {} ({} tasks)", path.display(), policies[0].name, opts.split);
+    }
     if let Some(e) = strip_episode {
         crate::strip::write_strips(&out, &data, e, &tolerances[0].name, &strips)
             .with_context(|| format!("writing the frame strips in {}", out.display()))?;

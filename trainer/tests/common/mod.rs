@@ -48,6 +48,7 @@ pub fn sample_eval(run: &Path, out: &Path, cache: &Path) -> EvalOptions {
         expect_inputs: None,
         stop_on_failure: false,
         expert_only: false,
+        record_states: None,
     }
 }
 

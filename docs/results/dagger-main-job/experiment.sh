@@ -1,0 +1,38 @@
+# One round of DAgger on the main job (the quick preset, configs/quick-train.toml,
+# MAML), per seed: the round-0 policy is the main job's (the commands of
+# main-job-3-seeds/experiment.sh, MAML only); it is rolled out closed loop on the
+# 72 training walls (10 rollouts each, strict setting) with its visited states
+# recorded; `dataset-gen relabel` labels them with the planner's corrections
+# into a child dataset; MAML is trained again from scratch on the child with the
+# same config, seed and schedule; both policies are evaluated closed loop on the
+# same 10 test walls with the same shots and rollouts (the child's test tasks
+# hold only the parent's episodes), so the rounds pair rollout by rollout.
+# Run by scripts/results.sh (it sets BIN and WORK); seeds run side by side, one
+# thread each; about 20 min on 2 cores. SEEDS overrides the seeds.
+set -euo pipefail
+one_seed() {
+    local s=$1 w=$WORK/seed-$1
+    mkdir -p "$w"
+    [ -d "$w/dataset" ] || "$BIN/dataset-gen" generate --preset quick --seed "$s" --out "$w/dataset" --jobs 1 >&2
+    cp configs/quick-train.toml "$w/train-config.toml"
+    export RAYON_NUM_THREADS=1
+    [ -f "$w/round-0/checkpoint-0150.json" ] || "$BIN/trainer" train --dataset "$w/dataset" \
+        --out "$w/round-0" --config "$w/train-config.toml" --seed "$s" >"$w/round-0.log" 2>&1
+    [ -f "$w/round-0/test/eval.json" ] || "$BIN/trainer" eval --run "$w/round-0" --dataset "$w/dataset" \
+        --mode closed-loop --rollouts 10 --seed "$s" --out "$w/round-0/test" >>"$w/round-0.log" 2>&1
+    [ -f "$w/round-0/visited.parquet" ] || "$BIN/trainer" eval --run "$w/round-0" --dataset "$w/dataset" \
+        --split train --mode closed-loop --rollouts 10 --seed "$s" --out "$w/round-0/train-walls" \
+        --record-states "$w/round-0/visited.parquet" >>"$w/round-0.log" 2>&1
+    [ -d "$w/dataset-1" ] || "$BIN/dataset-gen" relabel --states "$w/round-0/visited.parquet" \
+        --dataset "$w/dataset" --out "$w/dataset-1" --jobs 1 >"$w/relabel-1.log" 2>&1
+    [ -f "$w/round-1/checkpoint-0150.json" ] || "$BIN/trainer" train --dataset "$w/dataset-1" \
+        --out "$w/round-1" --config "$w/train-config.toml" --seed "$s" >"$w/round-1.log" 2>&1
+    [ -f "$w/round-1/test/eval.json" ] || "$BIN/trainer" eval --run "$w/round-1" --dataset "$w/dataset-1" \
+        --mode closed-loop --rollouts 10 --seed "$s" --out "$w/round-1/test" >>"$w/round-1.log" 2>&1
+}
+pids=()
+for s in ${SEEDS:-0 1}; do
+    one_seed "$s" &
+    pids+=($!)
+done
+for p in "${pids[@]}"; do wait "$p"; done
