@@ -9,7 +9,8 @@
 #
 # An experiment is a bash file that uses $BIN/dataset-gen, $BIN/trainer and writes
 # under $WORK (it is run from the repository root). Its result files are every
-# eval.json, aggregate.json, aggregate.md and metrics.csv under WORK, kept with their
+# eval.json, aggregate.json, aggregate.md, metrics.csv and lineage.json (a relabelled
+# dataset's rounds) under WORK, kept with their
 # paths relative to WORK; each eval.json is committed gzipped (eval.json.gz, `gzip -n`,
 # a fifteenth of its size; read it with zcat). They are compared byte for byte (an
 # eval.json by its uncompressed content), except the wall-clock column of
@@ -38,7 +39,7 @@ if [ -n "${BRICKLAY_BIN:-}" ]; then BIN=$BRICKLAY_BIN; else . scripts/build.sh; 
 
 result_files() { # the result files under $1, relative to it, sorted (eval.json as committed: .gz too)
     (cd "$1" && find . -type f \( -name eval.json -o -name eval.json.gz -o -name aggregate.json \
-        -o -name aggregate.md -o -name metrics.csv \) -not -path './dataset/*' | sed 's|^\./||' | LC_ALL=C sort)
+        -o -name aggregate.md -o -name metrics.csv -o -name lineage.json \) -not -path './dataset/*' | sed 's|^\./||' | LC_ALL=C sort)
 }
 
 without_times() { # metrics.csv without its wall-clock column

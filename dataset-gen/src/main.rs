@@ -440,9 +440,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 jobs,
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
             };
+            let started = std::time::Instant::now();
             let s = bricklay_dataset_gen::relabel::relabel(&opts)?;
             println!(
-                "{}: round {}: {} rollouts, {} of {} states labelled, {} unrecoverable; {} episodes, {} frames, {} files",
+                "{}: round {}: {} rollouts, {} of {} states labelled, {} unrecoverable; {} episodes, {} frames, {} files \
+                 in {:.1} s",
                 out.display(),
                 s.round,
                 s.rollouts,
@@ -451,7 +453,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 s.unrecoverable,
                 s.written.episodes,
                 s.written.frames,
-                s.written.files
+                s.written.files,
+                started.elapsed().as_secs_f64()
             );
             Ok(ExitCode::SUCCESS)
         }

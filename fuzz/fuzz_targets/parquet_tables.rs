@@ -1,6 +1,7 @@
 //! The parquet readers behind `validate` and `Dataset::open`: the bytes as the
 //! episodes table, the tasks table and one episode's frames (row group 0 of a
-//! data file). Any bytes give rows or an error, never a panic.
+//! data file); and the visited-states reader behind `dataset-gen relabel`.
+//! Any bytes give rows or an error, never a panic.
 #![no_main]
 use std::io::Write;
 
@@ -25,6 +26,7 @@ fuzz_target!(|data: &[u8]| {
         let _ = episodes_from_batch(&batch, &path);
         let _ = tasks_from_batch(&batch, &path);
     }
+    let _ = bricklay_schema::visited::read(&path);
     for rows in [1u64, 12, 57] {
         if let Ok(batch) = Footers::default().read_row_group(&path, 0, rows) {
             assert_eq!(batch.num_rows() as u64, rows);

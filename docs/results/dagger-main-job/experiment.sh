@@ -25,6 +25,10 @@ one_seed() {
         --record-states "$w/round-0/visited.parquet" >>"$w/round-0.log" 2>&1
     [ -d "$w/dataset-1" ] || "$BIN/dataset-gen" relabel --states "$w/round-0/visited.parquet" \
         --dataset "$w/dataset" --out "$w/dataset-1" --jobs 1 >"$w/relabel-1.log" 2>&1
+    # The round's record (meta/bricklay.json `relabelled`: states read, episodes
+    # added, unrecoverable states with their reasons), kept as a result file.
+    python3 -c 'import json, sys; json.dump(json.load(open(sys.argv[1]))["relabelled"], open(sys.argv[2], "w"), indent=1)' \
+        "$w/dataset-1/meta/bricklay.json" "$w/lineage.json"
     [ -f "$w/round-1/checkpoint-0150.json" ] || "$BIN/trainer" train --dataset "$w/dataset-1" \
         --out "$w/round-1" --config "$w/train-config.toml" --seed "$s" >"$w/round-1.log" 2>&1
     [ -f "$w/round-1/test/eval.json" ] || "$BIN/trainer" eval --run "$w/round-1" --dataset "$w/dataset-1" \

@@ -212,10 +212,14 @@ impl<'a> Expert<'a> {
     fn along_transfer(&mut self, q: &Joints, frame: u64) -> Result<Joints, Unrecoverable> {
         let path = &self.trial.route.transfer;
         let (segment, s, distance) = nearest_on_path(path, q);
-        let next = if s >= 1.0 - 1e-12 { segment + 2 } else { segment + 1 };
-        let Some(&waypoint) = path.get(next) else {
-            return Err(Unrecoverable("at the end of the transfer but not over the target".into()));
-        };
+        // On the path at a waypoint: on to the one after it; anywhere else: to
+        // the end of the nearest segment (the pre-place configuration, past
+        // the path's end).
+        let next = if distance <= ON_PATH_RAD && s >= 1.0 - 1e-12 { segment + 2 } else { segment + 1 };
+        if next >= path.len() && distance <= ON_PATH_RAD {
+            return Err(Unrecoverable("at the end of the transfer, but the descent to the target is blocked".into()));
+        }
+        let waypoint = path[next.min(path.len() - 1)];
         if distance <= ON_PATH_RAD || self.world.edge_free(q, &waypoint, CheckPhase::Transit).is_ok() {
             return Ok(self.first_frame(&[*q, waypoint], false));
         }
@@ -391,6 +395,16 @@ mod tests {
         let next: Joints = std::array::from_fn(|j| pushed[j] + step[j]);
         let (_, _, after) = nearest_on_path(&trial.route.transfer, &next);
         assert!(after < before, "{before} → {after}");
+        // Past the end of the transfer, off to the side of the pre-place
+        // configuration: back to it.
+        let end = *trial.route.transfer.last().unwrap();
+        let mut beyond = end;
+        beyond[0] += 0.08;
+        let state = VisitedState { joints: beyond, stage: Stage::Carry, stage_frames: 20, grip: Isometry3::identity() };
+        let step = expert.increment(&state, 40).expect("back to the pre-place configuration");
+        let gap = |q: &Joints| (0..6).map(|j| (q[j] - end[j]).powi(2)).sum::<f64>().sqrt();
+        let next: Joints = std::array::from_fn(|j| beyond[j] + step[j]);
+        assert!(gap(&next) < gap(&beyond), "{} → {}", gap(&beyond), gap(&next));
         let state = VisitedState {
             joints: trial.frames[mid].joints,
             stage: Stage::Carry,
