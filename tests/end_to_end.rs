@@ -303,6 +303,7 @@ fn dagger_round(dir: &Path, dataset: &Path, run: &Path, cache: &Path) {
             out: out.to_path_buf(),
             jobs,
             progress: false,
+            column_radius_mm: 20.0,
         })
         .expect("relabel")
     };

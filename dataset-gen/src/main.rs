@@ -157,6 +157,10 @@ enum Command {
         /// Worker threads (default: all cores). The output does not depend on it.
         #[arg(long)]
         jobs: Option<usize>,
+        /// How far from the pick's or the target's vertical the expert still
+        /// descends straight to it, correcting sideways (mm, 1 ..= 115).
+        #[arg(long, default_value_t = 20.0)]
+        column_radius_mm: f64,
     },
     /// Check a dataset folder against the bricklay/LeRobot v3.0 contract.
     Validate {
@@ -431,7 +435,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
-        Command::Relabel { states, dataset, out, jobs } => {
+        Command::Relabel { states, dataset, out, jobs, column_radius_mm } => {
             let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let opts = bricklay_dataset_gen::relabel::RelabelOptions {
                 states,
@@ -439,6 +443,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 out: out.clone(),
                 jobs,
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+                column_radius_mm,
             };
             let started = std::time::Instant::now();
             let s = bricklay_dataset_gen::relabel::relabel(&opts)?;

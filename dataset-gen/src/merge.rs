@@ -93,7 +93,7 @@ fn check_complete(datasets: &[Dataset], shards: &[PathBuf]) -> Result<()> {
 /// Refuse a shard that does not validate ([`bricklay_schema::validate`]: every
 /// file against `SHA256SUMS`, stray and missing files, statistics, videos),
 /// naming its first problems.
-pub(crate) fn verify_shard(shard: &Path) -> Result<()> {
+pub(crate) fn verify_shard(shard: &Path, what: &str) -> Result<()> {
     let report = bricklay_schema::validate(shard);
     if report.is_valid() {
         return Ok(());
@@ -102,7 +102,7 @@ pub(crate) fn verify_shard(shard: &Path) -> Result<()> {
     let first: Vec<String> = report.problems.iter().take(SHOWN).map(|p| p.to_string()).collect();
     let more = report.problems.len().saturating_sub(SHOWN);
     bail!(
-        "{}: does not validate, so it is not merged (a merge re-signs the checksums): {}{}",
+        "{}: does not validate, so it is not {what}: {}{}",
         shard.display(),
         first.join("; "),
         if more > 0 { format!("; and {more} more (`dataset-gen validate` lists them all)") } else { String::new() }
@@ -120,15 +120,27 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<WriteSummary> {
     // Verify before re-signing: a merge writes new checksums, so a damaged,
     // edited or incomplete shard must be refused here, not laundered.
     for shard in shards {
-        verify_shard(shard)?;
+        verify_shard(shard, "merged (a merge re-signs the checksums)")?;
     }
     let datasets: Vec<Dataset> = shards.iter().map(Dataset::open).collect::<std::result::Result<_, _>>()?;
     check_complete(&datasets, shards)?;
     write_staged(out, "merge", |staging| write_merged(staging, &datasets, shards))
 }
 
-/// Refuse an output folder inside another dataset or not empty.
+/// Refuse an output folder inside another dataset, not empty, or not a plain
+/// folder name that can be renamed into place (a symlink, a file, a FIFO, `.`).
 pub(crate) fn refuse_taken_output(out: &Path) -> Result<()> {
+    if !out.file_name().is_some_and(|n| n != "." && n != "..") {
+        bail!("{}: name a new folder (not `.` or `..`)", out.display());
+    }
+    if let Ok(meta) = std::fs::symlink_metadata(out) {
+        if !meta.file_type().is_dir() {
+            bail!(
+                "{}: exists and is not a folder (a symlink, file or FIFO); choose a new output folder",
+                out.display()
+            );
+        }
+    }
     crate::generate::refuse_inside_another_dataset(out)?;
     if non_empty(out)? {
         bail!("{}: exists and is not empty; choose a new output folder or remove it", out.display());
@@ -161,13 +173,18 @@ pub(crate) fn write_staged(
     match write(&staging) {
         Ok(summary) => {
             lock.release()?;
-            if out.exists() {
-                std::fs::remove_dir(out).with_context(|| format!("{}: cannot be replaced", out.display()))?;
+            let moved = (|| -> Result<()> {
+                if out.exists() {
+                    std::fs::remove_dir(out).with_context(|| format!("{}: cannot be replaced", out.display()))?;
+                }
+                std::fs::rename(&staging, out).with_context(|| {
+                    format!("{}: the written dataset in {} cannot be moved there", out.display(), staging.display())
+                })
+            })();
+            if moved.is_err() {
+                std::fs::remove_dir_all(&staging).ok();
             }
-            std::fs::rename(&staging, out).with_context(|| {
-                format!("{}: the written dataset in {} cannot be moved there", out.display(), staging.display())
-            })?;
-            Ok(summary)
+            moved.map(|()| summary)
         }
         Err(e) => {
             drop(lock);

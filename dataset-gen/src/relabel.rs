@@ -43,6 +43,13 @@ use crate::generate::{plan, progress_bar, spec};
 use crate::merge::{refeed, refuse_taken_output, verify_shard, write_staged};
 use crate::record::{PlannedTask, Recorder};
 
+/// The widest column radius (mm): the grasp rule's reach, half a brick's
+/// length, beyond which a finger is no longer over the brick.
+pub const MAX_COLUMN_RADIUS_MM: f64 = 115.0;
+
+/// The most worker threads a relabelling starts.
+pub const MAX_JOBS: usize = 1024;
+
 /// What to relabel into where.
 #[derive(Debug, Clone)]
 pub struct RelabelOptions {
@@ -56,6 +63,8 @@ pub struct RelabelOptions {
     pub jobs: usize,
     /// Show a progress bar on stderr.
     pub progress: bool,
+    /// The expert's column radius (mm; [`expert::COLUMN_RADIUS_M`] by default).
+    pub column_radius_mm: f64,
 }
 
 /// What a round did.
@@ -84,8 +93,14 @@ struct Relabelled {
 
 /// Runs one round (module docs).
 pub fn relabel(opts: &RelabelOptions) -> Result<RelabelSummary> {
+    if !(1..=MAX_JOBS).contains(&opts.jobs) {
+        bail!("--jobs {}: allowed 1 ..= {MAX_JOBS}", opts.jobs);
+    }
+    if !(1.0..=MAX_COLUMN_RADIUS_MM).contains(&opts.column_radius_mm) {
+        bail!("--column-radius-mm {}: allowed 1 ..= {MAX_COLUMN_RADIUS_MM}", opts.column_radius_mm);
+    }
     refuse_taken_output(&opts.out)?;
-    verify_shard(&opts.dataset)?;
+    verify_shard(&opts.dataset, "relabelled (the child is re-signed)")?;
     let parent = Dataset::open(&opts.dataset)?;
     if parent.meta.shard.is_some() {
         bail!("{}: is one shard of a sharded run; merge the shards first", opts.dataset.display());
@@ -102,7 +117,7 @@ pub fn relabel(opts: &RelabelOptions) -> Result<RelabelSummary> {
             opts.dataset.display()
         );
     }
-    check_rollouts(&parent, &opts.states, &states)?;
+    check_rollouts(&parent, &opts.states, &header, &states)?;
     let config: GenerationConfig = serde_json::from_value(parent.meta.config.clone()).with_context(|| {
         format!("{}: meta/bricklay.json has a config this version cannot read", opts.dataset.display())
     })?;
@@ -120,7 +135,7 @@ pub fn relabel(opts: &RelabelOptions) -> Result<RelabelSummary> {
             .map_init(
                 || Renderer::new(w, h),
                 |renderer, rollout| {
-                    let out = relabel_rollout(&recorder, &tasks, rollout, renderer);
+                    let out = relabel_rollout(&recorder, &tasks, rollout, opts.column_radius_mm / 1e3, renderer);
                     bar.inc(1);
                     out
                 },
@@ -129,7 +144,9 @@ pub fn relabel(opts: &RelabelOptions) -> Result<RelabelSummary> {
     });
     bar.finish_and_clear();
     let done: Vec<Relabelled> = done.into_iter().collect::<Result<_>>()?;
-    let round = parent.meta.relabelled.last().map_or(0, |r| r.round) + 1;
+    let round = parent.meta.relabelled.last().map_or(0, |r| r.round).checked_add(1).with_context(|| {
+        format!("{}: meta/bricklay.json: its last relabelling round is the largest there is", opts.dataset.display())
+    })?;
     let labelled: u64 = done.iter().filter_map(|r| r.episode.as_ref()).map(|e| e.frames.len() as u64).sum();
     let unrecoverable: Vec<UnrecoverableState> = done.iter().filter_map(|r| r.unrecoverable.clone()).collect();
     let this_round = RelabelRound {
@@ -141,6 +158,7 @@ pub fn relabel(opts: &RelabelOptions) -> Result<RelabelSummary> {
         policy: header.policy.clone(),
         split: header.split.clone(),
         setting: header.setting.clone(),
+        column_radius_mm: opts.column_radius_mm,
         episodes: Vec::new(),
         states: states.len() as u64,
         unrecoverable: unrecoverable.clone(),
@@ -158,11 +176,32 @@ pub fn relabel(opts: &RelabelOptions) -> Result<RelabelSummary> {
     })
 }
 
-/// Each rollout's first row names an episode of `parent` with the same task
-/// and brick, in a training or validation task.
-fn check_rollouts(parent: &Dataset, path: &Path, states: &[VisitedState]) -> Result<()> {
+/// Each rollout names an episode of `parent` with the same task and brick, in
+/// a training or validation task of the header's split, has at most as many
+/// states as that episode has frames (a rollout takes at most its length − 1
+/// steps), and keeps the joints within the robot's limits.
+fn check_rollouts(
+    parent: &Dataset,
+    path: &Path,
+    header: &visited::VisitedHeader,
+    states: &[VisitedState],
+) -> Result<()> {
     if states.is_empty() {
         bail!("{}: holds no visited states", path.display());
+    }
+    let limits = parent.meta.robot.joint_limits;
+    for (row, state) in states.iter().enumerate() {
+        for (j, (&v, range)) in state.joints.iter().zip(&limits).enumerate() {
+            if !(range.min - 1e-4..=range.max + 1e-4).contains(&(v as f64)) {
+                bail!(
+                    "{}: row {row}: observation.state joint {} is {v} rad, outside the robot's limits (allowed: {} ..= {})",
+                    path.display(),
+                    j + 1,
+                    range.min,
+                    range.max
+                );
+            }
+        }
     }
     for rollout in visited::rollouts(states) {
         let first = &rollout[0];
@@ -185,7 +224,21 @@ fn check_rollouts(parent: &Dataset, path: &Path, states: &[VisitedState]) -> Res
                 first.brick_index
             );
         }
-        let task = &parent.tasks[row.task_index as usize];
+        if rollout.len() as u64 > row.length {
+            bail!(
+                "{}: episode {} has {} visited states, but its trial has {} frames (allowed: at most {}: a rollout \
+                 takes at most its trial's length − 1 steps)",
+                path.display(),
+                first.episode_index,
+                rollout.len(),
+                row.length,
+                row.length
+            );
+        }
+        let task = parent
+            .tasks
+            .get(row.task_index as usize)
+            .with_context(|| format!("{}: task {} is not in the dataset", path.display(), row.task_index))?;
         if task.split == Split::Test {
             bail!(
                 "{}: episode {} is of task {}, a test task; relabelling takes states of train and val tasks only \
@@ -193,6 +246,16 @@ fn check_rollouts(parent: &Dataset, path: &Path, states: &[VisitedState]) -> Res
                 path.display(),
                 first.episode_index,
                 task.task_index
+            );
+        }
+        if task.split.as_str() != header.split {
+            bail!(
+                "{}: episode {} is of task {}, a {} task, but the header says the states are of {} tasks",
+                path.display(),
+                first.episode_index,
+                task.task_index,
+                task.split,
+                header.split
             );
         }
     }
@@ -212,6 +275,7 @@ fn relabel_rollout(
     recorder: &Recorder,
     tasks: &[PlannedTask],
     rollout: &[VisitedState],
+    column_radius_m: f64,
     renderer: &mut Renderer,
 ) -> Result<Relabelled> {
     let first = rollout[0];
@@ -230,7 +294,8 @@ fn relabel_rollout(
     let bricks = task.wall.bricks();
     let world = CollisionWorld::for_trial(&recorder.layout, &recorder.robot, &recorder.gripper, &bricks, k);
     let mut expert =
-        Expert::new(&trial, recorder.robot.clone(), world, recorder.trial, recorder.seed, task.generation_index);
+        Expert::new(&trial, recorder.robot.clone(), world, recorder.trial, recorder.seed, task.generation_index)
+            .with_column_radius(column_radius_m);
     let (target_xyz, target_quat) = to_xyz_quat(&trial.target);
     let target: [f32; 7] =
         std::array::from_fn(|i| if i < 3 { target_xyz[i] as f32 } else { target_quat[i - 3] as f32 });

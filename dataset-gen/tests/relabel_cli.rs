@@ -208,4 +208,30 @@ fn states_of_a_test_task_or_another_dataset_are_refused() {
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(!r.status.success() && err.contains("content hash"), "{err}");
     assert!(!out.exists());
+
+    // Joints outside the robot's limits, a header whose split is not the
+    // rows' tasks', a --jobs out of range and an output that is a link are
+    // refused before anything is written, each by name.
+    let mut far = recorded_states(&ds, train);
+    far[3].joints[1] = 3.0;
+    write_states(&file, &ds, &far);
+    let refused = |args: &[&str], says: &str| {
+        let mut all = vec!["relabel", "--states", s(&file), "--dataset", s(&parent_dir)];
+        all.extend_from_slice(args);
+        let r = run(&all);
+        let err = String::from_utf8_lossy(&r.stderr).into_owned();
+        assert!(!r.status.success() && r.status.code() != Some(101) && err.contains(says), "{all:?}: {err}");
+    };
+    refused(&["--out", s(&out)], "row 3: observation.state joint 2 is 3 rad, outside the robot's limits");
+    assert!(!out.exists());
+    let val = first_episode_in(&ds, Split::Val);
+    write_states(&file, &ds, &recorded_states(&ds, val));
+    refused(&["--out", s(&out)], "a val task, but the header says the states are of train tasks");
+    write_states(&file, &ds, &recorded_states(&ds, train));
+    refused(&["--out", s(&out), "--jobs", "0"], "--jobs 0: allowed 1 ..= 1024");
+    refused(&["--out", s(&out), "--column-radius-mm", "500"], "allowed 1 ..= 115");
+    let link = dir.path().join("link");
+    std::os::unix::fs::symlink(dir.path().join("elsewhere"), &link).unwrap();
+    refused(&["--out", s(&link)], "is not a folder");
+    assert!(!dir.path().join(".link.merging").exists());
 }

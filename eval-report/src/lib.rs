@@ -24,6 +24,7 @@
 #![deny(missing_docs)]
 
 pub mod aggregate;
+pub mod compare;
 pub mod html;
 pub mod interval;
 pub mod markdown;

@@ -86,16 +86,28 @@ fn lineage_section(meta: &BricklayMeta) -> String {
          as episodes after each task's own.\n\n| round | parent dataset_version | parent content hash | \
          checkpoint SHA-256 | policy | split | episodes added | states | unrecoverable |\n|---|---|---|---|---|---|---|---|---|"
     );
+    // The words and hashes come from the meta file: shown only as what they
+    // should be (short words, hex digits), never as markup.
+    let word = |v: &str| {
+        let ok = !v.is_empty()
+            && v.len() <= 64
+            && v.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_' || b == b'.');
+        if ok {
+            v.to_string()
+        } else {
+            "(not shown)".to_string()
+        }
+    };
     for r in &meta.relabelled {
         let _ = writeln!(
             s,
             "| {} | {} | `{}` | `{}` | {} | {} | {} | {} | {} |",
             r.round,
-            r.parent_dataset_version,
-            r.parent_content_hash,
-            r.checkpoint_sha256,
-            r.policy,
-            r.split,
+            word(&r.parent_dataset_version),
+            word(&r.parent_content_hash),
+            word(&r.checkpoint_sha256),
+            word(&r.policy),
+            word(&r.split),
             r.episodes.len(),
             r.states,
             r.unrecoverable.len()

@@ -249,6 +249,9 @@ pub struct RelabelRound {
     pub split: String,
     /// The tolerance setting whose release rule the rollouts used.
     pub setting: String,
+    /// The expert's column radius (mm): how far from the pick's or the
+    /// target's vertical it still descends straight to it.
+    pub column_radius_mm: f64,
     /// The episodes this round added (indices in this dataset).
     pub episodes: Vec<u64>,
     /// Visited states the round read.

@@ -47,6 +47,13 @@ pub const VISITED_VERSION: u64 = 1;
 /// The most rows a visited-states file may hold.
 pub const MAX_VISITED_ROWS: u64 = 5_000_000;
 
+/// The largest joint angle a row may hold (rad): two turns, past any robot's
+/// limits (a reader checks its robot's own).
+pub const MAX_JOINT_RAD: f32 = 12.6;
+
+/// The largest grip offset a row may hold (m): a brick's length.
+pub const MAX_GRIP_M: f32 = 0.25;
+
 /// Where the brick being placed is, as far as the gripper knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -177,6 +184,12 @@ pub fn read(path: &Path) -> Result<(VisitedHeader, Vec<VisitedState>)> {
             format!("version {} is not supported (allowed: {VISITED_VERSION})", header.version),
         ));
     }
+    for (field, col) in batch.schema().fields().iter().zip(batch.columns()) {
+        let nested = col.as_any().downcast_ref::<arrow::array::FixedSizeListArray>().map(|l| l.values().null_count());
+        if col.null_count() > 0 || nested.unwrap_or(0) > 0 {
+            return Err(SchemaError::invalid(path, field.name().as_str(), "holds nulls (every value is required)"));
+        }
+    }
     let ints = |name: &str| -> Result<Vec<u64>> {
         let a: &Int64Array = column(&batch, name, path)?;
         a.values()
@@ -208,11 +221,11 @@ pub fn read(path: &Path) -> Result<(VisitedHeader, Vec<VisitedState>)> {
         if stage_frames[row] == 0 {
             return Err(bad("stage_frames", "0 (allowed: ≥ 1)".into()));
         }
-        if let Some(v) = joints[row].iter().find(|v| !v.is_finite()) {
-            return Err(bad(STATE, format!("{v} is not finite")));
+        if let Some(v) = joints[row].iter().find(|v| !(v.is_finite() && v.abs() <= MAX_JOINT_RAD)) {
+            return Err(bad(STATE, format!("{v} rad (allowed: finite, within ±{MAX_JOINT_RAD} rad)")));
         }
-        if let Some(v) = grips[row].iter().find(|v| !v.is_finite()) {
-            return Err(bad("grip", format!("{v} is not finite")));
+        if let Some(v) = grips[row].iter().find(|v| !(v.is_finite() && v.abs() <= MAX_GRIP_M)) {
+            return Err(bad("grip", format!("{v} m (allowed: finite, within ±{MAX_GRIP_M} m)")));
         }
         out.push(VisitedState {
             episode_index: episodes[row],
@@ -236,7 +249,12 @@ fn check_header(path: &Path, header: &VisitedHeader) -> Result<()> {
         [("dataset_content_hash", &header.dataset_content_hash), ("checkpoint_sha256", &header.checkpoint_sha256)]
     {
         if value.len() != 64 || !value.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)) {
-            return Err(SchemaError::invalid(path, format!("{HEADER_KEY}.{field}"), "is not 64 lowercase hex digits"));
+            let shown: String = value.chars().take(70).collect::<String>().escape_debug().to_string();
+            return Err(SchemaError::invalid(
+                path,
+                format!("{HEADER_KEY}.{field}"),
+                format!("`{shown}` is not 64 lowercase hex digits"),
+            ));
         }
     }
     for (field, value) in [("policy", &header.policy), ("setting", &header.setting)] {
@@ -260,6 +278,23 @@ fn check_header(path: &Path, header: &VisitedHeader) -> Result<()> {
 }
 
 fn check_order(path: &Path, states: &[VisitedState]) -> Result<()> {
+    for (row, s) in states.iter().enumerate() {
+        let first = row == 0 || states[row - 1].episode_index != s.episode_index;
+        if first && (s.frame_index, s.stage, s.stage_frames) != (0, Stage::Pick, 1) {
+            return Err(SchemaError::invalid(
+                path,
+                "frame_index",
+                format!(
+                    "row {row}: episode {}'s first row is step {}, {} for {} frames (a rollout starts at step 0, \
+                     pick, 1 frame)",
+                    s.episode_index,
+                    s.frame_index,
+                    s.stage.as_str(),
+                    s.stage_frames
+                ),
+            ));
+        }
+    }
     for (row, w) in states.windows(2).enumerate() {
         let (a, b) = (&w[0], &w[1]);
         if (b.episode_index, b.frame_index) <= (a.episode_index, a.frame_index) {
@@ -276,7 +311,43 @@ fn check_order(path: &Path, states: &[VisitedState]) -> Result<()> {
                 ),
             ));
         }
-        if b.episode_index == a.episode_index && (b.task_index, b.brick_index) != (a.task_index, a.brick_index) {
+        let same = b.episode_index == a.episode_index;
+        if same && b.frame_index != a.frame_index + 1 {
+            return Err(SchemaError::invalid(
+                path,
+                "frame_index",
+                format!(
+                    "row {}: episode {} step {} follows step {} (a rollout's steps go 0, 1, 2, …)",
+                    row + 1,
+                    b.episode_index,
+                    b.frame_index,
+                    a.frame_index
+                ),
+            ));
+        }
+        if same {
+            let allowed = match (a.stage, b.stage) {
+                (x, y) if x == y => b.stage_frames == a.stage_frames + 1,
+                (Stage::Pick, Stage::Carry) | (Stage::Carry, Stage::Released) => b.stage_frames == 1,
+                _ => false,
+            };
+            if !allowed {
+                return Err(SchemaError::invalid(
+                    path,
+                    "stage",
+                    format!(
+                        "row {}: {} for {} frames follows {} for {} (stages go pick → carry → released, each \
+                         counting its frames from 1)",
+                        row + 1,
+                        b.stage.as_str(),
+                        b.stage_frames,
+                        a.stage.as_str(),
+                        a.stage_frames
+                    ),
+                ));
+            }
+        }
+        if same && (b.task_index, b.brick_index) != (a.task_index, a.brick_index) {
             return Err(SchemaError::invalid(
                 path,
                 "task_index",
@@ -307,7 +378,7 @@ mod tests {
         }
     }
 
-    fn state(episode: u64, frame: u64, stage: Stage) -> VisitedState {
+    fn state(episode: u64, frame: u64, stage: Stage, stage_frames: u64) -> VisitedState {
         VisitedState {
             episode_index: episode,
             task_index: 3,
@@ -315,7 +386,7 @@ mod tests {
             frame_index: frame,
             joints: [0.1, -0.2, 0.3, 0.0, 1.2, frame as f32],
             stage,
-            stage_frames: frame + 1,
+            stage_frames,
             grip: if stage == Stage::Carry { [0.02, -0.001] } else { [0.0; 2] },
         }
     }
@@ -324,36 +395,55 @@ mod tests {
     fn round_trips_with_its_header() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("visited.parquet");
-        let states = vec![state(7, 0, Stage::Pick), state(7, 1, Stage::Carry), state(9, 0, Stage::Released)];
+        let states = vec![
+            state(7, 0, Stage::Pick, 1),
+            state(7, 1, Stage::Carry, 1),
+            state(7, 2, Stage::Carry, 2),
+            state(7, 3, Stage::Released, 1),
+            state(9, 0, Stage::Pick, 1),
+        ];
         write(&path, &header(), &states).unwrap();
         let (h, back) = read(&path).unwrap();
         assert_eq!(h, header());
         assert_eq!(back, states);
         let groups: Vec<usize> = rollouts(&back).map(|r| r.len()).collect();
-        assert_eq!(groups, [2, 1]);
+        assert_eq!(groups, [4, 1]);
     }
 
     #[test]
     fn refuses_rows_out_of_order_and_bad_values() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("visited.parquet");
-        let err = write(&path, &header(), &[state(7, 1, Stage::Pick), state(7, 1, Stage::Pick)]).unwrap_err();
-        assert!(err.to_string().contains("episode 7 step 1 follows episode 7 step 1"), "{err}");
-        assert!(!path.exists());
-        let mut nan = state(7, 0, Stage::Pick);
-        nan.joints[2] = f32::NAN;
-        write(&path, &header(), &[nan]).unwrap();
-        let err = read(&path).unwrap_err().to_string();
-        assert!(err.contains("observation.state") && err.contains("row 0") && err.contains("not finite"), "{err}");
-        let mut zero = state(7, 0, Stage::Pick);
-        zero.stage_frames = 0;
-        write(&path, &header(), &[zero]).unwrap();
-        let err = read(&path).unwrap_err().to_string();
-        assert!(err.contains("stage_frames") && err.contains("allowed: ≥ 1"), "{err}");
-        let mut far = state(7, 0, Stage::Pick);
-        far.brick_index = 15;
-        write(&path, &header(), &[far]).unwrap();
-        assert!(read(&path).unwrap_err().to_string().contains("allowed: 0…14"));
+        let p = |frame, stage, n| state(7, frame, stage, n);
+        for (rows, says) in [
+            (vec![p(0, Stage::Pick, 1), p(0, Stage::Pick, 2)], "episode 7 step 0 follows episode 7 step 0"),
+            (vec![p(0, Stage::Pick, 1), p(2, Stage::Pick, 2)], "step 2 follows step 0"),
+            (vec![p(3, Stage::Pick, 4)], "first row is step 3"),
+            (vec![p(0, Stage::Pick, 1), p(1, Stage::Released, 1)], "released for 1 frames follows pick"),
+            (
+                vec![p(0, Stage::Pick, 1), p(1, Stage::Carry, 1), p(2, Stage::Pick, 1)],
+                "pick for 1 frames follows carry",
+            ),
+            (vec![p(0, Stage::Pick, 1), p(1, Stage::Pick, 5)], "pick for 5 frames follows pick for 1"),
+        ] {
+            let err = write(&path, &header(), &rows).unwrap_err().to_string();
+            assert!(err.contains(says), "{err}");
+            assert!(!path.exists());
+        }
+        let one = |f: &dyn Fn(&mut VisitedState)| {
+            let mut s = state(7, 0, Stage::Pick, 1);
+            f(&mut s);
+            write(&path, &header(), &[s]).unwrap();
+            read(&path).unwrap_err().to_string()
+        };
+        let err = one(&|s| s.joints[2] = f32::NAN);
+        assert!(err.contains("observation.state") && err.contains("row 0") && err.contains("allowed: finite"), "{err}");
+        let err = one(&|s| s.joints[0] = 1e30);
+        assert!(err.contains("observation.state") && err.contains("within ±12.6 rad"), "{err}");
+        let err = one(&|s| s.grip[1] = 3.0);
+        assert!(err.contains("grip") && err.contains("within ±0.25 m"), "{err}");
+        let err = one(&|s| s.brick_index = 15);
+        assert!(err.contains("allowed: 0…14"), "{err}");
     }
 
     #[test]

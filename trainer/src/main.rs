@@ -49,6 +49,19 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Two evaluations of one policy on the same tasks, paired task by task
+    /// (other − base, with the 95 % task-level bootstrap interval): a DAgger
+    /// round or a lever against its base. Prints a markdown table.
+    Compare {
+        /// The base's eval.json.
+        base: PathBuf,
+        /// The other's eval.json (same mode, split, shots, rollouts, seed,
+        /// tolerances and tasks; the dataset may differ).
+        other: PathBuf,
+        /// The policy compared.
+        #[arg(long, default_value = "maml")]
+        policy: String,
+    },
     /// Draw the figures again, PNG and SVG, into OUT: an evaluation's
     /// eval-success and eval-errors from its eval.json (--eval), a run's loss
     /// figure from its last checkpoint's metrics (--run). Nothing is re-run.
@@ -572,6 +585,10 @@ fn main() -> ExitCode {
         Command::Inspect { dataset } => inspect(dataset),
         Command::Train(args) => train(args),
         Command::Aggregate { reports, out } => aggregate(reports, out),
+        Command::Compare { base, other, policy } => {
+            bricklay_eval_report::compare::compare_files(&base, &other, &policy)
+                .map(|c| print!("{}", bricklay_eval_report::compare::markdown(&c)))
+        }
         Command::Plot { eval, run, out } => plot(eval, run, out),
         Command::Html { report, out, title } => html(report, out, title),
         Command::Eval(EvalArgs {

@@ -23,16 +23,30 @@ one_seed() {
     [ -f "$w/round-0/visited.parquet" ] || "$BIN/trainer" eval --run "$w/round-0" --dataset "$w/dataset" \
         --split train --mode closed-loop --rollouts 10 --seed "$s" --out "$w/round-0/train-walls" \
         --record-states "$w/round-0/visited.parquet" >>"$w/round-0.log" 2>&1
-    [ -d "$w/dataset-1" ] || "$BIN/dataset-gen" relabel --states "$w/round-0/visited.parquet" \
-        --dataset "$w/dataset" --out "$w/dataset-1" --jobs 1 >"$w/relabel-1.log" 2>&1
-    # The round's record (meta/bricklay.json `relabelled`: states read, episodes
-    # added, unrecoverable states with their reasons), kept as a result file.
-    python3 -c 'import json, sys; json.dump(json.load(open(sys.argv[1]))["relabelled"], open(sys.argv[2], "w"), indent=1)' \
-        "$w/dataset-1/meta/bricklay.json" "$w/lineage.json"
-    [ -f "$w/round-1/checkpoint-0150.json" ] || "$BIN/trainer" train --dataset "$w/dataset-1" \
-        --out "$w/round-1" --config "$w/train-config.toml" --seed "$s" >"$w/round-1.log" 2>&1
-    [ -f "$w/round-1/test/eval.json" ] || "$BIN/trainer" eval --run "$w/round-1" --dataset "$w/dataset-1" \
-        --mode closed-loop --rollouts 10 --seed "$s" --out "$w/round-1/test" >>"$w/round-1.log" 2>&1
+    # Two experts, each a round of its own from the same visited states: the
+    # column radius (how far from the pick's or the target's vertical the
+    # expert still descends straight to it) of 20 mm (the open fingers'
+    # travel, the default) and of 115 mm (the grasp's reach, half a brick).
+    # Which one is kept is chosen on the 18 validation walls (round-1*/val).
+    for variant in "1 20" "1-wide 115"; do
+        local r radius
+        read -r r radius <<<"$variant"
+        [ -d "$w/dataset-$r" ] || "$BIN/dataset-gen" relabel --states "$w/round-0/visited.parquet" \
+            --dataset "$w/dataset" --out "$w/dataset-$r" --column-radius-mm "$radius" --jobs 1 >"$w/relabel-$r.log" 2>&1
+        # The round's record (meta/bricklay.json `relabelled`: states read, episodes
+        # added, unrecoverable states with their reasons), kept as a result file.
+        mkdir -p "$w/relabel-$r"
+        python3 -c 'import json, sys; json.dump(json.load(open(sys.argv[1]))["relabelled"], open(sys.argv[2], "w"), indent=1)' \
+            "$w/dataset-$r/meta/bricklay.json" "$w/relabel-$r/lineage.json"
+        [ -f "$w/round-$r/checkpoint-0150.json" ] || "$BIN/trainer" train --dataset "$w/dataset-$r" \
+            --out "$w/round-$r" --config "$w/train-config.toml" --seed "$s" >"$w/round-$r.log" 2>&1
+        [ -f "$w/round-$r/val/eval.json" ] || "$BIN/trainer" eval --run "$w/round-$r" --dataset "$w/dataset-$r" \
+            --split val --mode closed-loop --rollouts 10 --seed "$s" --out "$w/round-$r/val" >>"$w/round-$r.log" 2>&1
+        [ -f "$w/round-$r/test/eval.json" ] || "$BIN/trainer" eval --run "$w/round-$r" --dataset "$w/dataset-$r" \
+            --mode closed-loop --rollouts 10 --seed "$s" --out "$w/round-$r/test" >>"$w/round-$r.log" 2>&1
+    done
+    [ -f "$w/round-0/val/eval.json" ] || "$BIN/trainer" eval --run "$w/round-0" --dataset "$w/dataset" \
+        --split val --mode closed-loop --rollouts 10 --seed "$s" --out "$w/round-0/val" >>"$w/round-0.log" 2>&1
 }
 pids=()
 for s in ${SEEDS:-0 1}; do

@@ -8,7 +8,7 @@
 //! # The rules
 //!
 //! With the brick **on the feeder** (stage `pick`):
-//! * within [`COLUMN_RADIUS_M`] horizontally of the pick point and no higher
+//! * within the column radius ([`COLUMN_RADIUS_M`] by default) horizontally of the pick point and no higher
 //!   than the pre-grasp pose: straight down to the pick pose (grasp rules);
 //! * otherwise: straight to the pre-grasp pose (transit rules, or grasp rules
 //!   when starting below it), or, where that line is blocked or leaves the IK
@@ -18,7 +18,7 @@
 //! fingers for every collision check):
 //! * the first [`TrialConfig::dwell_frames`] − 1 frames after the fingers
 //!   closed: still (the recorded dwell);
-//! * within [`COLUMN_RADIUS_M`] of the target's vertical and no higher than
+//! * within the column radius of the target's vertical and no higher than
 //!   the pre-place pose: straight down to the target (place rules);
 //! * within it of the pick point's vertical and below the pre-grasp pose:
 //!   straight up to it (the lift, grasp rules);
@@ -99,6 +99,7 @@ pub struct Expert<'a> {
     config: TrialConfig,
     seed: u64,
     stream_task: u64,
+    column_radius_m: f64,
 }
 
 impl<'a> Expert<'a> {
@@ -116,7 +117,15 @@ impl<'a> Expert<'a> {
         stream_task: u64,
     ) -> Self {
         let ik = IkSolver::new(&robot);
-        Self { trial, robot, world, ik, config, seed, stream_task }
+        Self { trial, robot, world, ik, config, seed, stream_task, column_radius_m: COLUMN_RADIUS_M }
+    }
+
+    /// The same expert with another radius of the verticals it descends
+    /// straight along (m; default [`COLUMN_RADIUS_M`]): wider, it corrects
+    /// sideways on the way down instead of first returning above.
+    pub fn with_column_radius(mut self, metres: f64) -> Self {
+        self.column_radius_m = metres;
+        self
     }
 
     /// The expert's next joint increment at `state`, step `frame` of a
@@ -130,7 +139,7 @@ impl<'a> Expert<'a> {
             Stage::Pick => {
                 self.world.set_carrying(false);
                 let below = tcp.translation.z <= route.pre_grasp.translation.z + 1e-6;
-                if below && horizontal(&tcp, &route.pick) <= COLUMN_RADIUS_M {
+                if below && horizontal(&tcp, &route.pick) <= self.column_radius_m {
                     if let Ok(step) = self.line_step(&q, &tcp, &route.pick, CheckPhase::Grasp) {
                         return Ok(step);
                     }
@@ -153,14 +162,14 @@ impl<'a> Expert<'a> {
                 self.world.set_grip(state.grip);
                 let target = self.trial.target;
                 if tcp.translation.z <= route.pre_place.translation.z + 1e-6
-                    && horizontal(&tcp, &target) <= COLUMN_RADIUS_M
+                    && horizontal(&tcp, &target) <= self.column_radius_m
                 {
                     if let Ok(step) = self.line_step(&q, &tcp, &target, CheckPhase::Place) {
                         return Ok(step);
                     }
                 }
                 if tcp.translation.z < route.pre_grasp.translation.z - 1e-6
-                    && horizontal(&tcp, &route.pick) <= COLUMN_RADIUS_M
+                    && horizontal(&tcp, &route.pick) <= self.column_radius_m
                 {
                     if let Ok(step) = self.line_step(&q, &tcp, &route.pre_grasp, CheckPhase::Grasp) {
                         return Ok(step);
