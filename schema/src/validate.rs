@@ -167,6 +167,7 @@ pub fn validate(root: &Path) -> Report {
     check_info(&mut c, &info, &tasks, &episodes, shape, depth_png16);
     check_episodes(&mut c, &tasks, &episodes, info.fps);
     check_tasks_have_episodes(&mut c, &meta, &tasks, &episodes);
+    check_relabelled(&mut c, &meta, &episodes);
 
     let data_files: BTreeSet<paths::FileId> = episodes.iter().map(|e| e.data_file).collect();
     let expected = expected_files(&episodes, &data_files);
@@ -329,6 +330,46 @@ fn check_tasks_have_episodes(c: &mut Checker, meta: &BricklayMeta, tasks: &[Task
             f,
             format!("episode {} belongs to task {}, outside {shard} tasks {range:?}", e.episode_index, e.task_index),
         );
+    }
+}
+
+/// A relabelled dataset's rounds: numbered 1, 2, … in order, each episode
+/// added by at most one round and in the dataset, names and hashes plain.
+fn check_relabelled(c: &mut Checker, meta: &BricklayMeta, episodes: &[EpisodeRow]) {
+    let f = paths::BRICKLAY;
+    let mut seen = BTreeSet::new();
+    for (i, r) in meta.relabelled.iter().enumerate() {
+        if r.round != i as u64 + 1 {
+            c.problem(f, format!("relabelled[{i}]: round is {}, expected {}", r.round, i + 1));
+        }
+        let word = |v: &str| {
+            !v.is_empty() && v.len() <= 64 && v.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
+        };
+        for (field, v) in [
+            ("parent_dataset_version", &r.parent_dataset_version),
+            ("parent_content_hash", &r.parent_content_hash),
+            ("checkpoint_sha256", &r.checkpoint_sha256),
+            ("states_sha256", &r.states_sha256),
+            ("policy", &r.policy),
+            ("split", &r.split),
+            ("setting", &r.setting),
+        ] {
+            if !word(v) {
+                c.problem(
+                    f,
+                    format!("relabelled[{i}].{field} is {:?}: not a plain name or hash", v.escape_debug().to_string()),
+                );
+            }
+        }
+        if !matches!(r.split.as_str(), "train" | "val") {
+            c.problem(f, format!("relabelled[{i}].split is not train or val (test walls stay unseen)"));
+        }
+        for &e in &r.episodes {
+            if e >= episodes.len() as u64 || !seen.insert(e) {
+                c.problem(f, format!("relabelled[{i}]: episode {e} is not in the dataset or was added twice"));
+                break;
+            }
+        }
     }
 }
 
