@@ -175,6 +175,20 @@ fn relabelling_recorded_expert_states_gives_back_the_episode() {
     let moved = rounds[0].episodes[0];
     assert_eq!(grandchild.read_frames(moved).unwrap().frames.action, a.action);
     assert_eq!(rounds[1].parent_content_hash, child.content_hash().unwrap());
+
+    // A tampered lineage does not validate: markup for a policy name, a test
+    // split, an episode added twice.
+    let meta_path = grandchild_dir.join("meta/bricklay.json");
+    let mut meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
+    meta["relabelled"][0]["policy"] = "<script>x</script>".into();
+    meta["relabelled"][1]["split"] = "test".into();
+    meta["relabelled"][1]["episodes"] = serde_json::json!([moved, moved]);
+    std::fs::write(&meta_path, serde_json::to_string_pretty(&meta).unwrap()).unwrap();
+    let problems: Vec<String> =
+        bricklay_schema::validate(&grandchild_dir).problems.iter().map(|p| p.to_string()).collect();
+    for says in ["relabelled[0].policy", "relabelled[1].split is not train or val", "was added twice"] {
+        assert!(problems.iter().any(|p| p.contains(says)), "{says}: {problems:?}");
+    }
 }
 
 #[test]

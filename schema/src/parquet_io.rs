@@ -194,12 +194,26 @@ impl Footers {
 pub fn column<'a, A: Array + 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a A> {
     let col = batch.column_by_name(name).ok_or_else(|| SchemaError::invalid(path, name, "column is missing"))?;
     col.as_any().downcast_ref::<A>().ok_or_else(|| {
-        SchemaError::invalid(
-            path,
-            name,
-            format!("has type {}, expected {}", col.data_type(), std::any::type_name::<A>()),
-        )
+        SchemaError::invalid(path, name, format!("has type {}, expected {}", col.data_type(), expected_type::<A>()))
     })
+}
+
+/// The arrow type an array type `A` holds, as arrow names it (`Int64`,
+/// `Utf8`, `FixedSizeList`), not as Rust spells the type.
+fn expected_type<A: Array + 'static>() -> String {
+    let full = std::any::type_name::<A>();
+    let last = |path: &str| path.rsplit("::").next().unwrap_or(path).to_string();
+    if full.contains("StringType") {
+        return "Utf8".into();
+    }
+    if full.contains("BinaryType") {
+        return "Binary".into();
+    }
+    match full.split_once('<') {
+        // `arrow_array::array::primitive_array::PrimitiveArray<arrow_array::types::Int64Type>`
+        Some((_, inner)) => last(inner.trim_end_matches('>')).trim_end_matches("Type").to_string(),
+        None => last(full).trim_end_matches("Array").to_string(),
+    }
 }
 
 /// A `fixed_size_list<float32>[N]` column as rows of `N` floats.
@@ -232,6 +246,15 @@ pub fn vector_array<const N: usize>(rows: &[[f32; N]]) -> ArrayRef {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_wrong_column_type_is_named_as_arrow_names_it() {
+        use arrow::array::{FixedSizeListArray, Int64Array, StringArray};
+        assert_eq!(expected_type::<Int64Array>(), "Int64");
+        assert_eq!(expected_type::<Float32Array>(), "Float32");
+        assert_eq!(expected_type::<StringArray>(), "Utf8");
+        assert_eq!(expected_type::<FixedSizeListArray>(), "FixedSizeList");
+    }
     use arrow::array::Int64Array;
     use arrow::datatypes::{DataType, Field, Schema};
     use parquet::file::metadata::{ColumnChunkMetaDataBuilder, ParquetMetaData, RowGroupMetaData};
