@@ -330,7 +330,22 @@ fn dagger_round(dir: &Path, dataset: &Path, run: &Path, cache: &Path) {
         assert_eq!(ds.tasks[row.task_index as usize].split, Split::Train, "relabelled episodes are training data");
     }
     // The child trains like any dataset.
-    train_on(&child, &dir.join("train-round-1"), &dir.join("cache-1"), 1);
+    let next = dir.join("train-round-1");
+    train_on(&child, &next, &dir.join("cache-1"), 1);
+    // Evaluated on the child's training walls, it adapts on and rolls out
+    // recorded trials only, never the round's relabelled episodes.
+    let report = evaluate(&EvalOptions {
+        split: Split::Train,
+        rollouts: 2,
+        ..eval_options(&next, &child, &dir.join("train-walls-1"), &dir.join("cache-1"), LoopMode::OpenLoop)
+    })
+    .expect("open loop on the child's training walls");
+    for t in &report.policies[0].tasks {
+        let used = t.support_episodes.iter().chain(t.rollouts.iter().map(|r| &r.episode_index));
+        for e in used {
+            assert!(!round.episodes.contains(e), "task {}: episode {e} was relabelled", t.task_index);
+        }
+    }
 }
 
 /// The report of a work folder whose files were tampered with: text shown

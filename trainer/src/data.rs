@@ -475,6 +475,21 @@ impl TrainingData {
         self.meta.as_ref().context("this data has no dataset metadata (it is synthetic)")
     }
 
+    /// Leaves in each task's trials only its recorded expert trials: the
+    /// episodes a DAgger round added (`meta/bricklay.json` `relabelled`) are
+    /// training data, not trials to adapt on or to roll out (evaluation).
+    pub fn keep_recorded_trials(&mut self) {
+        let Some(meta) = &self.meta else { return };
+        let added: std::collections::BTreeSet<u64> =
+            meta.relabelled.iter().flat_map(|r| r.episodes.iter().copied()).collect();
+        if added.is_empty() {
+            return;
+        }
+        for task in &mut self.tasks {
+            task.episodes.retain(|&e| !added.contains(&self.episodes[e].episode_index));
+        }
+    }
+
     /// The tasks of one of the dataset's partitions.
     pub fn tasks_in(&self, split: Split) -> Vec<&TaskData> {
         self.tasks.iter().filter(|t| t.split == split).collect()

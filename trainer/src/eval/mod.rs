@@ -205,7 +205,9 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         Some(_) => bricklay_schema::checksums::sha256_file(&main_checkpoint.tensors)?,
         None => String::new(),
     };
-    let data = TrainingData::load(&opts.dataset, main_meta.config.image_downscale, opts.cache_dir.as_deref())?;
+    let mut data = TrainingData::load(&opts.dataset, main_meta.config.image_downscale, opts.cache_dir.as_deref())?;
+    // Shots and rollouts are recorded expert trials, also in a relabelled dataset.
+    data.keep_recorded_trials();
     let tasks = evaluated_tasks(opts, &data, &main_meta)?;
     let tolerances = data.dataset_meta()?.tolerances.clone();
     if tolerances.is_empty() {
