@@ -73,9 +73,14 @@ fn recorded_states(ds: &Dataset, episode: u64) -> Vec<VisitedState> {
 }
 
 fn write_states(path: &Path, ds: &Dataset, states: &[VisitedState]) {
+    write_states_of(path, &ds.content_hash().unwrap(), states);
+}
+
+/// `states` as visited in the dataset of content hash `hash`.
+fn write_states_of(path: &Path, hash: &str, states: &[VisitedState]) {
     let header = VisitedHeader {
         version: VISITED_VERSION,
-        dataset_content_hash: ds.content_hash().unwrap(),
+        dataset_content_hash: hash.to_string(),
         checkpoint_sha256: "c".repeat(64),
         policy: "expert".into(),
         split: "train".into(),
@@ -209,15 +214,7 @@ fn states_of_a_test_task_or_another_dataset_are_refused() {
 
     // States recorded in another dataset (another content hash).
     let train = first_episode_in(&ds, Split::Train);
-    let header = VisitedHeader {
-        version: VISITED_VERSION,
-        dataset_content_hash: "a".repeat(64),
-        checkpoint_sha256: "c".repeat(64),
-        policy: "maml".into(),
-        split: "train".into(),
-        setting: "strict".into(),
-    };
-    visited::write(&file, &header, &recorded_states(&ds, train)).unwrap();
+    write_states_of(&file, &"a".repeat(64), &recorded_states(&ds, train));
     let r = run(&["relabel", "--states", s(&file), "--dataset", s(&parent_dir), "--out", s(&out)]);
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(!r.status.success() && err.contains("content hash"), "{err}");

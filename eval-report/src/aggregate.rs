@@ -144,16 +144,16 @@ fn read_report(path: &Path) -> Result<EvalReport> {
     serde_json::from_str(&text).with_context(|| format!("{}: not an eval.json of this trainer", path.display()))
 }
 
+/// A report's tolerance settings as one line (`strict 42.5/3.5, …`), for
+/// comparing two reports and naming both in a refusal.
+pub(crate) fn settings_text(r: &EvalReport) -> String {
+    r.tolerances.iter().map(|t| format!("{} {}/{}", t.name, t.position_mm, t.yaw_deg)).collect::<Vec<_>>().join(", ")
+}
+
 /// Refuse `r` (read from `path`) unless it describes the same experiment as `first`.
 fn check_same(first: &EvalReport, r: &EvalReport, first_path: &Path, path: &Path) -> Result<()> {
     let names = |r: &EvalReport| r.policies.iter().map(|p| p.name.clone()).collect::<Vec<_>>().join(", ");
-    let tolerances = |r: &EvalReport| {
-        r.tolerances
-            .iter()
-            .map(|t| format!("{} {}/{}", t.name, t.position_mm, t.yaw_deg))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
+    let tolerances = settings_text;
     let tasks = |r: &EvalReport| {
         r.policies.first().map(|p| p.tasks.iter().map(|t| t.task_index.to_string()).collect::<Vec<_>>().join(","))
     };

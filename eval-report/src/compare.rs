@@ -64,13 +64,7 @@ fn policy<'a>(r: &'a EvalReport, name: &str, path: &Path) -> Result<&'a PolicyRe
 /// Compares `policy` in `other` against `base` (read from the paths named,
 /// for messages).
 pub fn compare(base: &EvalReport, other: &EvalReport, name: &str, paths: (&Path, &Path)) -> Result<Comparison> {
-    let tolerances = |r: &EvalReport| {
-        r.tolerances
-            .iter()
-            .map(|t| format!("{} {}/{}", t.name, t.position_mm, t.yaw_deg))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
+    let tolerances = crate::aggregate::settings_text;
     let fields: [(&str, String, String); 7] = [
         ("format_version", base.format_version.to_string(), other.format_version.to_string()),
         ("mode", base.mode.as_str().into(), other.mode.as_str().into()),

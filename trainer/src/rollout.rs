@@ -51,7 +51,7 @@ use bricklay_sim::collision::CollisionWorld;
 use bricklay_sim::render::Renderer;
 use bricklay_sim::shapes::Obb;
 use bricklay_sim::snapshot::SceneSnapshot;
-use bricklay_sim::wall::WallParams;
+use bricklay_sim::wall::{BrickPose, WallParams};
 use nalgebra::Isometry3;
 
 use crate::data::{frame_pixels, EpisodeData, TaskData, TrainingData, CHANNELS};
@@ -324,21 +324,21 @@ pub fn visit(
     episodes: &[usize],
     tol: &Tolerance,
 ) -> Result<Vec<Vec<VisitedState>>> {
-    let runs = sim_rollouts(data, sim, task, episodes, std::slice::from_ref(tol))?;
+    let (runs, _) = sim_rollouts(data, sim, task, episodes, std::slice::from_ref(tol))?;
     let mut visits = Vec::new();
     simulate_visiting(ctrl, data, sim, runs, Some(&mut visits))?;
     Ok(visits)
 }
 
 /// One [`SimRollout`] per episode of `episodes` (of `task`) and setting, in
-/// that order.
+/// that order, and the task's wall.
 fn sim_rollouts(
     data: &TrainingData,
     sim: &ClosedLoopWorld,
     task: &TaskData,
     episodes: &[usize],
     tolerances: &[Tolerance],
-) -> Result<Vec<SimRollout>> {
+) -> Result<(Vec<SimRollout>, [BrickPose; bricklay_sim::wall::BRICKS])> {
     let wall = WallParams::try_from_array(task.params)
         .map_err(|e| anyhow::anyhow!("task {}: wall parameters {:?}: {e}", task.task_index, task.params))?;
     let bricks = wall.bricks();
@@ -357,7 +357,7 @@ fn sim_rollouts(
             });
         }
     }
-    Ok(runs)
+    Ok((runs, bricks))
 }
 
 /// Closed-loop rollouts of `episodes` (all of task `task`), one per episode and
@@ -370,11 +370,8 @@ pub fn closed_loop(
     episodes: &[usize],
     tolerances: &[Tolerance],
 ) -> Result<Vec<RolloutResult>> {
-    let wall = WallParams::try_from_array(task.params)
-        .map_err(|e| anyhow::anyhow!("task {}: wall parameters {:?}: {e}", task.task_index, task.params))?;
-    let bricks = wall.bricks();
     // One simulation per (episode, setting), stepped together.
-    let runs = sim_rollouts(data, sim, task, episodes, tolerances)?;
+    let (runs, bricks) = sim_rollouts(data, sim, task, episodes, tolerances)?;
     let mut out: Vec<RolloutResult> =
         episodes.iter().map(|&e| unfinished(data, e, tolerances, Ending::NotGrasped)).collect();
     let traces = simulate(ctrl, data, sim, runs)?;
