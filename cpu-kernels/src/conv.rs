@@ -578,28 +578,11 @@ pub(crate) fn backward<T: Scratch>(
                 }
             }
             let db = if want.db { gb[..o * ld].chunks(ld).map(sum).collect() } else { Vec::new() };
-            let mut dw = Vec::new();
-            if want.dw {
-                let x = x.expect("the input is needed for the weight gradient");
-                let mut cols = T::take(k * ld);
-                for j in 0..n {
-                    let b = b0 + j;
-                    im2col(g, &x[b * g.in_size()..(b + 1) * g.in_size()], &mut cols, ld, j * l);
-                }
-                // dw [O, K] = gb [O, ld] · colsᵀ [ld, K], computed into dwᵀ
-                // [K, O]: with that destination gemm packs gb (O rows), not the
-                // columns (K rows, the larger operand by K / O).
-                let mut dwt = T::take(k * o);
-                matmul((o, k, ld), &mut dwt, (1, o), false, &gb, (ld, 1), &cols, (1, ld));
-                T::give(cols);
-                dw = vec![T::zero(); o * k];
-                for (kk, row) in dwt[..k * o].chunks_exact(o).enumerate() {
-                    for (oc, &v) in row.iter().enumerate() {
-                        dw[oc * k + kk] = v;
-                    }
-                }
-                T::give(dwt);
-            }
+            let dw = if want.dw {
+                weight_gradient(g, x.expect("the input is needed for the weight gradient"), &gb, b0, n)
+            } else {
+                Vec::new()
+            };
             if want.dx {
                 let mut dcols = T::take(k * ld);
                 // dcols [K, ld] = wᵀ [K, O] · gb [O, ld]
@@ -625,6 +608,32 @@ pub(crate) fn backward<T: Scratch>(
     let dw = want.dw.then(|| sum(|p| &p.0, o * k));
     let db = want.db.then(|| sum(|p| &p.1, o));
     (want.dx.then_some(dx), dw, db)
+}
+
+/// The weight gradient `dw [O, K]` of the `n` images from `b0` on (one group),
+/// from the pre-activation gradient `gb [O, n·l]`.
+fn weight_gradient<T: Scratch>(g: &Geom, x: &[T], gb: &[T], b0: usize, n: usize) -> Vec<T> {
+    let (l, k, o) = (g.l(), g.k(), g.o);
+    let ld = n * l;
+    let mut cols = T::take(k * ld);
+    for j in 0..n {
+        let b = b0 + j;
+        im2col(g, &x[b * g.in_size()..(b + 1) * g.in_size()], &mut cols, ld, j * l);
+    }
+    // dw [O, K] = gb [O, ld] · colsᵀ [ld, K], computed into dwᵀ
+    // [K, O]: with that destination gemm packs gb (O rows), not the
+    // columns (K rows, the larger operand by K / O).
+    let mut dwt = T::take(k * o);
+    matmul((o, k, ld), &mut dwt, (1, o), false, gb, (ld, 1), &cols, (1, ld));
+    T::give(cols);
+    let mut dw = vec![T::zero(); o * k];
+    for (kk, row) in dwt[..k * o].chunks_exact(o).enumerate() {
+        for (oc, &v) in row.iter().enumerate() {
+            dw[oc * k + kk] = v;
+        }
+    }
+    T::give(dwt);
+    dw
 }
 
 fn storage<T: WithDType>(v: Vec<T>) -> CpuStorage {

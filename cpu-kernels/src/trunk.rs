@@ -221,26 +221,13 @@ fn backward<T: Scratch>(
     want_images: bool,
 ) -> (Option<Vec<T>>, Vec<T>) {
     let p = &p.p;
-    let (b, act, r) = (sh.b, sh.act, sh.se);
+    let (b, act) = (sh.b, sh.act);
     let all = Want { dx: true, dw: true, db: true };
     let (dy3, dw4, db4) = conv::backward(&sh.g4, Some(&sv.y3), p[slot::CONV4], g4, Some(y4), act, all);
     let (dx2, dw3, db3) = conv::backward(&sh.g3, Some(&sv.x2), p[slot::CONV3], &dy3.unwrap(), Some(&sv.y3), act, all);
     let dx2 = dx2.unwrap();
-    // x2 = y2 · a
     let (c2, p2) = (sh.g2.o, sh.g2.l());
-    let mut dy2 = vec![T::zero(); dx2.len()];
-    let mut da = vec![T::zero(); b * p2];
-    dy2.par_chunks_mut(c2 * p2)
-        .zip(da.par_chunks_mut(p2))
-        .zip(dx2.par_chunks(c2 * p2).zip(sv.y2.par_chunks(c2 * p2)).zip(sv.a.par_chunks(p2)))
-        .for_each(|((dy, da), ((g, y), a))| {
-            for ((dr, gr), yr) in dy.chunks_mut(p2).zip(g.chunks(p2)).zip(y.chunks(p2)) {
-                for ((((d, da), &g), &y), &a) in dr.iter_mut().zip(da.iter_mut()).zip(gr).zip(yr).zip(a) {
-                    *d = g * a;
-                    *da += g * y;
-                }
-            }
-        });
+    let (mut dy2, da) = attention_scale_backward(sh, sv, &dx2);
     let (dpooled, dwa, dba) =
         conv::backward(&sh.ga, Some(&sv.pooled), p[slot::ATTENTION], &da, Some(&sv.a), Act::Sigmoid, all);
     let dpooled = dpooled.unwrap();
@@ -272,9 +259,50 @@ fn backward<T: Scratch>(
                 ds[k] = conv::dot(gr, yr);
             }
         });
-    // Squeeze-and-Excitation: s = σ(e W₂ᵀ + b₂), e = act(m W₁ᵀ + b₁), m = mean(y1)
+    let (dm, [dw_se1, db_se1, dw_se2, db_se2]) = squeeze_excitation_backward(sh, p, sv, &ds);
+    let inv = T::from_f64(1.0 / p1 as f64);
+    dy1.par_chunks_mut(p1.max(1)).zip(dm.par_iter()).for_each(|(row, &g)| {
+        let g = g * inv;
+        row.iter_mut().for_each(|v| *v += g);
+    });
+    let want = Want { dx: want_images, dw: true, db: true };
+    let (dimages, dw1, db1) = conv::backward(&sh.g1, Some(images), p[slot::CONV1], &dy1, Some(&sv.y1), act, want);
+    let parts =
+        [dw1, db1, Some(dw_se1), Some(db_se1), Some(dw_se2), Some(db_se2), dw2, db2, dwa, dba, dw3, db3, dw4, db4];
+    let mut flat = Vec::with_capacity(parts.iter().map(|v| v.as_ref().map_or(0, |v| v.len())).sum());
+    for v in parts {
+        flat.extend(v.expect("every parameter gradient is computed"));
+    }
+    (dimages, flat)
+}
+
+/// Through `x2 = y2 · a` (the spatial attention map `a` [B, 1, h, w] scaling
+/// every channel of `y2`): the gradients of `y2` and of `a`, from that of `x2`.
+fn attention_scale_backward<T: Scratch>(sh: &Shapes, sv: &Saved<T>, dx2: &[T]) -> (Vec<T>, Vec<T>) {
+    let (b, c2, p2) = (sh.b, sh.g2.o, sh.g2.l());
+    let mut dy2 = vec![T::zero(); dx2.len()];
+    let mut da = vec![T::zero(); b * p2];
+    dy2.par_chunks_mut(c2 * p2)
+        .zip(da.par_chunks_mut(p2))
+        .zip(dx2.par_chunks(c2 * p2).zip(sv.y2.par_chunks(c2 * p2)).zip(sv.a.par_chunks(p2)))
+        .for_each(|((dy, da), ((g, y), a))| {
+            for ((dr, gr), yr) in dy.chunks_mut(p2).zip(g.chunks(p2)).zip(y.chunks(p2)) {
+                for ((((d, da), &g), &y), &a) in dr.iter_mut().zip(da.iter_mut()).zip(gr).zip(yr).zip(a) {
+                    *d = g * a;
+                    *da += g * y;
+                }
+            }
+        });
+    (dy2, da)
+}
+
+/// Through the Squeeze-and-Excitation gate, `s = σ(e W₂ᵀ + b₂)`,
+/// `e = act(m W₁ᵀ + b₁)`, `m = mean(y1)`: from the gradient of `s`, that of
+/// `m` and the gate's parameter gradients `[dW₁, db₁, dW₂, db₂]`.
+fn squeeze_excitation_backward<T: Scratch>(sh: &Shapes, p: &[&[T]], sv: &Saved<T>, ds: &[T]) -> (Vec<T>, [Vec<T>; 4]) {
+    let (b, act, r, c1) = (sh.b, sh.act, sh.se, sh.g1.o);
     let mut dz2 = vec![T::zero(); b * c1];
-    Act::Sigmoid.times_slope(&mut dz2, &ds, &sv.s);
+    Act::Sigmoid.times_slope(&mut dz2, ds, &sv.s);
     let (mut dw_se2, mut db_se2) = (vec![T::zero(); c1 * r], vec![T::zero(); c1]);
     let mut de = vec![T::zero(); b * r];
     for n in 0..b {
@@ -301,20 +329,7 @@ fn backward<T: Scratch>(
             }
         }
     }
-    let inv = T::from_f64(1.0 / p1 as f64);
-    dy1.par_chunks_mut(p1.max(1)).zip(dm.par_iter()).for_each(|(row, &g)| {
-        let g = g * inv;
-        row.iter_mut().for_each(|v| *v += g);
-    });
-    let want = Want { dx: want_images, dw: true, db: true };
-    let (dimages, dw1, db1) = conv::backward(&sh.g1, Some(images), p[slot::CONV1], &dy1, Some(&sv.y1), act, want);
-    let parts =
-        [dw1, db1, Some(dw_se1), Some(db_se1), Some(dw_se2), Some(db_se2), dw2, db2, dwa, dba, dw3, db3, dw4, db4];
-    let mut flat = Vec::with_capacity(parts.iter().map(|v| v.as_ref().map_or(0, |v| v.len())).sum());
-    for v in parts {
-        flat.extend(v.expect("every parameter gradient is computed"));
-    }
-    (dimages, flat)
+    (dm, [dw_se1, db_se1, dw_se2, db_se2])
 }
 
 /// The trunk op: `(images [B, 4, H, W], flat parameters)` → `[B, C4, h4, w4]`.

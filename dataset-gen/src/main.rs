@@ -385,23 +385,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { tasks, jobs, json, depth_png16 } => {
-            if tasks == 0 {
-                bail!("--tasks 0: the generation workload needs at least one task");
-            }
-            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-            let scratch = tempfile_dir()?;
-            let results = bricklay_dataset_gen::bench::bench(tasks, jobs, depth_png16, &scratch)?;
-            std::fs::remove_dir_all(&scratch).ok();
-            if json {
-                println!("{}", serde_json::to_string_pretty(&results)?);
-            } else {
-                for r in results {
-                    println!("{:<60} {:>12.2} {}", r.name, r.value, r.unit);
-                }
-            }
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Bench { tasks, jobs, json, depth_png16 } => bench_command(tasks, jobs, json, depth_png16),
         Command::Stats { dir, plots } => {
             if let Some(plots) = &plots {
                 bricklay_schema::files::refuse_inside_dataset(plots, "the plots (--plots)")?;
@@ -436,66 +420,108 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Relabel { states, dataset, out, jobs, column_radius_mm } => {
-            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-            let opts = bricklay_dataset_gen::relabel::RelabelOptions {
-                states,
-                dataset,
-                out: out.clone(),
-                jobs,
-                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
-                column_radius_mm,
-            };
-            let started = std::time::Instant::now();
-            let s = bricklay_dataset_gen::relabel::relabel(&opts)?;
-            println!(
-                "{}: round {}: {} rollouts, {} of {} states labelled, {} unrecoverable; {} episodes, {} frames, {} files \
-                 in {:.1} s",
-                out.display(),
-                s.round,
-                s.rollouts,
-                s.labelled,
-                s.states,
-                s.unrecoverable,
-                s.written.episodes,
-                s.written.frames,
-                s.written.files,
-                started.elapsed().as_secs_f64()
-            );
-            Ok(ExitCode::SUCCESS)
+            relabel_command(states, dataset, out, jobs, column_radius_mm)
         }
         Command::Validate { dir } => validate_command(&dir),
         Command::Synthetic { out, tasks, trials, frames, data_file_bytes, depth_png16 } => {
-            for (name, v) in [
-                ("--tasks", tasks),
-                ("--trials", trials),
-                ("--frames", frames),
-                ("--data-file-bytes", data_file_bytes as usize),
-            ] {
-                if v == 0 {
-                    bail!("{name} is 0; it must be at least 1");
-                }
-            }
-            ensure_empty(&out)?;
-            let opts = SyntheticOptions {
-                tasks,
-                trials_per_task: trials,
-                frames_per_trial: frames,
-                data_file_bytes,
-                depth_png16,
-                ..Default::default()
-            };
-            let s = write_synthetic(&out, &opts)?;
-            println!(
-                "{}: wrote {} episodes, {} frames, {} files, {} bytes",
-                out.display(),
-                s.episodes,
-                s.frames,
-                s.files,
-                s.bytes
-            );
-            Ok(ExitCode::SUCCESS)
+            synthetic_command(out, tasks, trials, frames, data_file_bytes, depth_png16)
         }
     }
+}
+
+/// `dataset-gen bench`: the generation workload timed stage by stage.
+fn bench_command(tasks: usize, jobs: Option<usize>, json: bool, depth_png16: bool) -> anyhow::Result<ExitCode> {
+    if tasks == 0 {
+        bail!("--tasks 0: the generation workload needs at least one task");
+    }
+    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let scratch = tempfile_dir()?;
+    let results = bricklay_dataset_gen::bench::bench(tasks, jobs, depth_png16, &scratch)?;
+    std::fs::remove_dir_all(&scratch).ok();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    } else {
+        for r in results {
+            println!("{:<60} {:>12.2} {}", r.name, r.value, r.unit);
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `dataset-gen relabel`: one DAgger round's labels written as a child dataset.
+fn relabel_command(
+    states: PathBuf,
+    dataset: PathBuf,
+    out: PathBuf,
+    jobs: Option<usize>,
+    column_radius_mm: f64,
+) -> anyhow::Result<ExitCode> {
+    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let opts = bricklay_dataset_gen::relabel::RelabelOptions {
+        states,
+        dataset,
+        out: out.clone(),
+        jobs,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        column_radius_mm,
+    };
+    let started = std::time::Instant::now();
+    let s = bricklay_dataset_gen::relabel::relabel(&opts)?;
+    println!(
+        "{}: round {}: {} rollouts, {} of {} states labelled, {} unrecoverable; {} episodes, {} frames, {} files \
+         in {:.1} s",
+        out.display(),
+        s.round,
+        s.rollouts,
+        s.labelled,
+        s.states,
+        s.unrecoverable,
+        s.written.episodes,
+        s.written.frames,
+        s.written.files,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `dataset-gen synthetic`: a dataset of synthetic frames, for tests and benchmarks.
+fn synthetic_command(
+    out: PathBuf,
+    tasks: usize,
+    trials: usize,
+    frames: usize,
+    data_file_bytes: u64,
+    depth_png16: bool,
+) -> anyhow::Result<ExitCode> {
+    for (name, v) in [
+        ("--tasks", tasks),
+        ("--trials", trials),
+        ("--frames", frames),
+        ("--data-file-bytes", data_file_bytes as usize),
+    ] {
+        if v == 0 {
+            bail!("{name} is 0; it must be at least 1");
+        }
+    }
+    ensure_empty(&out)?;
+    let opts = SyntheticOptions {
+        tasks,
+        trials_per_task: trials,
+        frames_per_trial: frames,
+        data_file_bytes,
+        depth_png16,
+        ..Default::default()
+    };
+    let s = write_synthetic(&out, &opts)?;
+    println!(
+        "{}: wrote {} episodes, {} frames, {} files, {} bytes",
+        out.display(),
+        s.episodes,
+        s.frames,
+        s.files,
+        s.bytes
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 /// An error and its causes on one line, each said once: an I/O error without

@@ -35,6 +35,7 @@ use bricklay_sim::render::Renderer;
 use bricklay_sim::snapshot::BrickState;
 use bricklay_sim::trial::expert::{self, Expert};
 use bricklay_sim::trial::run_trial;
+use bricklay_sim::wall::BrickPose;
 use nalgebra::{Isometry3, Translation3};
 use rayon::prelude::*;
 
@@ -123,27 +124,7 @@ pub fn relabel(opts: &RelabelOptions) -> Result<RelabelSummary> {
     })?;
     let tasks = plan(&config);
     let recorder = Recorder::new(&config);
-    let rollouts: Vec<&[VisitedState]> = visited::rollouts(&states).collect();
-    let bar = progress_bar(rollouts.len() as u64, opts.progress);
-    bar.set_message("rollouts relabelled");
-    let pool =
-        rayon::ThreadPoolBuilder::new().num_threads(opts.jobs.max(1)).build().context("starting worker threads")?;
-    let (w, h) = (recorder.camera.intrinsics.width, recorder.camera.intrinsics.height);
-    let done: Vec<Result<Relabelled>> = pool.install(|| {
-        rollouts
-            .par_iter()
-            .map_init(
-                || Renderer::new(w, h),
-                |renderer, rollout| {
-                    let out = relabel_rollout(&recorder, &tasks, rollout, opts.column_radius_mm / 1e3, renderer);
-                    bar.inc(1);
-                    out
-                },
-            )
-            .collect()
-    });
-    bar.finish_and_clear();
-    let done: Vec<Relabelled> = done.into_iter().collect::<Result<_>>()?;
+    let done = relabel_all(opts, &recorder, &tasks, &states)?;
     let round = parent.meta.relabelled.last().map_or(0, |r| r.round).checked_add(1).with_context(|| {
         format!("{}: meta/bricklay.json: its last relabelling round is the largest there is", opts.dataset.display())
     })?;
@@ -176,6 +157,37 @@ pub fn relabel(opts: &RelabelOptions) -> Result<RelabelSummary> {
     })
 }
 
+/// Every rollout of `states` labelled and rendered on `opts.jobs` threads, in
+/// the order of the file.
+fn relabel_all(
+    opts: &RelabelOptions,
+    recorder: &Recorder,
+    tasks: &[PlannedTask],
+    states: &[VisitedState],
+) -> Result<Vec<Relabelled>> {
+    let rollouts: Vec<&[VisitedState]> = visited::rollouts(states).collect();
+    let bar = progress_bar(rollouts.len() as u64, opts.progress);
+    bar.set_message("rollouts relabelled");
+    let pool =
+        rayon::ThreadPoolBuilder::new().num_threads(opts.jobs.max(1)).build().context("starting worker threads")?;
+    let (w, h) = (recorder.camera.intrinsics.width, recorder.camera.intrinsics.height);
+    let done: Vec<Result<Relabelled>> = pool.install(|| {
+        rollouts
+            .par_iter()
+            .map_init(
+                || Renderer::new(w, h),
+                |renderer, rollout| {
+                    let out = relabel_rollout(recorder, tasks, rollout, opts.column_radius_mm / 1e3, renderer);
+                    bar.inc(1);
+                    out
+                },
+            )
+            .collect()
+    });
+    bar.finish_and_clear();
+    done.into_iter().collect()
+}
+
 /// Each rollout names an episode of `parent` with the same task and brick, in
 /// a training or validation task of the header's split, has at most as many
 /// states as that episode has frames (a rollout takes at most its length − 1
@@ -189,20 +201,7 @@ fn check_rollouts(
     if states.is_empty() {
         bail!("{}: holds no visited states", path.display());
     }
-    let limits = parent.meta.robot.joint_limits;
-    for (row, state) in states.iter().enumerate() {
-        for (j, (&v, range)) in state.joints.iter().zip(&limits).enumerate() {
-            if !(range.min - 1e-4..=range.max + 1e-4).contains(&(v as f64)) {
-                bail!(
-                    "{}: row {row}: observation.state joint {} is {v} rad, outside the robot's limits (allowed: {} ..= {})",
-                    path.display(),
-                    j + 1,
-                    range.min,
-                    range.max
-                );
-            }
-        }
-    }
+    check_joint_limits(parent, path, states)?;
     for rollout in visited::rollouts(states) {
         let first = &rollout[0];
         let row = parent.episode(first.episode_index).map_err(|_| {
@@ -257,6 +256,25 @@ fn check_rollouts(
                 task.split,
                 header.split
             );
+        }
+    }
+    Ok(())
+}
+
+/// Every visited joint within the robot's limits (1e-4 rad of slack).
+fn check_joint_limits(parent: &Dataset, path: &Path, states: &[VisitedState]) -> Result<()> {
+    let limits = parent.meta.robot.joint_limits;
+    for (row, state) in states.iter().enumerate() {
+        for (j, (&v, range)) in state.joints.iter().zip(&limits).enumerate() {
+            if !(range.min - 1e-4..=range.max + 1e-4).contains(&(v as f64)) {
+                bail!(
+                    "{}: row {row}: observation.state joint {} is {v} rad, outside the robot's limits (allowed: {} ..= {})",
+                    path.display(),
+                    j + 1,
+                    range.min,
+                    range.max
+                );
+            }
         }
     }
     Ok(())
@@ -339,31 +357,45 @@ fn relabel_rollout(
     let episode = if frames.is_empty() {
         None
     } else {
-        let rendered = recorder.render_states(&bricks[..k], &shown, renderer);
-        let (rgb, depth, depth_mm) = recorder
-            .encode(&rendered)
-            .map_err(|e| anyhow::anyhow!("task {} brick {k}: encoding the relabelled frames: {e}", task.task_index))?;
-        Some(EpisodeInput {
-            task_index: task.task_index,
-            brick_index: k as u32,
-            course: bricks[k].course as u32,
-            column: bricks[k].column as u32,
-            // Nothing was planned or settled for this episode.
-            outcome: EpisodeOutcome {
-                plan_attempts: 0,
-                plan_iterations: 0,
-                path_length_rad: 0.0,
-                settle_displacement_m: 0.0,
-                settle_yaw_change_deg: 0.0,
-                stable: false,
-            },
-            frames,
-            rgb,
-            depth,
-            depth_mm,
-        })
+        Some(relabelled_episode(recorder, task, k, &bricks, frames, &shown, renderer)?)
     };
     Ok(Relabelled { parent_episode: first.episode_index, episode, unrecoverable })
+}
+
+/// The relabelled frames of one rollout as an episode: rendered, encoded,
+/// with nothing planned or settled.
+fn relabelled_episode(
+    recorder: &Recorder,
+    task: &PlannedTask,
+    k: usize,
+    bricks: &[BrickPose],
+    frames: EpisodeFrames,
+    shown: &[(Joints, BrickState)],
+    renderer: &mut Renderer,
+) -> Result<EpisodeInput> {
+    let rendered = recorder.render_states(&bricks[..k], shown, renderer);
+    let (rgb, depth, depth_mm) = recorder
+        .encode(&rendered)
+        .map_err(|e| anyhow::anyhow!("task {} brick {k}: encoding the relabelled frames: {e}", task.task_index))?;
+    Ok(EpisodeInput {
+        task_index: task.task_index,
+        brick_index: k as u32,
+        course: bricks[k].course as u32,
+        column: bricks[k].column as u32,
+        // Nothing was planned or settled for this episode.
+        outcome: EpisodeOutcome {
+            plan_attempts: 0,
+            plan_iterations: 0,
+            path_length_rad: 0.0,
+            settle_displacement_m: 0.0,
+            settle_yaw_change_deg: 0.0,
+            stable: false,
+        },
+        frames,
+        rgb,
+        depth,
+        depth_mm,
+    })
 }
 
 /// The parent's minor version raised by one (`1.0.3` → `1.1.0`).

@@ -183,52 +183,7 @@ pub fn plan(
     let (raw, iterations, nodes) = if free(start, goal) {
         (vec![*start, *goal], 0, 2)
     } else {
-        let mut a = Tree::new(*start);
-        let mut b = Tree::new(*goal);
-        // Whether `a` is the start tree.
-        let mut a_is_start = true;
-        let mut found = None;
-        let mut iterations = 0;
-        while iterations < config.max_iterations && a.nodes.len() + b.nodes.len() < config.max_nodes {
-            iterations += 1;
-            let target = if rng::uniform01(rng) < config.goal_bias { b.nodes[0] } else { sample(rng, &limits) };
-            if let Extend::Advanced(new) | Extend::Reached(new) = extend(&mut a, &target, config.step, &free) {
-                let q_new = a.nodes[new];
-                // Connect: extend b towards q_new until it gets there or is blocked.
-                loop {
-                    match extend(&mut b, &q_new, config.step, &free) {
-                        Extend::Reached(meet) => {
-                            found = Some((new, meet));
-                            break;
-                        }
-                        Extend::Advanced(_) => {
-                            if a.nodes.len() + b.nodes.len() >= config.max_nodes {
-                                break;
-                            }
-                        }
-                        Extend::Trapped => break,
-                    }
-                }
-                if found.is_some() {
-                    break;
-                }
-            }
-            std::mem::swap(&mut a, &mut b);
-            a_is_start = !a_is_start;
-        }
-        let nodes = a.nodes.len() + b.nodes.len();
-        let Some((ia, ib)) = found else {
-            return Err(PlanError::BudgetExhausted { iterations, nodes });
-        };
-        let (mut first, mut second) = (a.path_to(ia), b.path_to(ib));
-        if !a_is_start {
-            std::mem::swap(&mut first, &mut second);
-        }
-        // first: start → meet, second: goal → meet (same meeting configuration).
-        second.pop();
-        second.reverse();
-        first.extend(second);
-        (first, iterations, nodes)
+        connect_trees(start, goal, &limits, config, rng, &free)?
     };
 
     let raw_length = path_length(&raw);
@@ -244,6 +199,64 @@ pub fn plan(
         },
         path,
     })
+}
+
+/// RRT-Connect between `start` and `goal` (their straight edge blocked): the
+/// raw path start → goal, the iterations it took and the trees' nodes.
+fn connect_trees(
+    start: &Joints,
+    goal: &Joints,
+    limits: &[Range; 6],
+    config: &PlannerConfig,
+    rng: &mut StreamRng,
+    free: &impl Fn(&Joints, &Joints) -> bool,
+) -> Result<(Vec<Joints>, usize, usize), PlanError> {
+    let mut a = Tree::new(*start);
+    let mut b = Tree::new(*goal);
+    // Whether `a` is the start tree.
+    let mut a_is_start = true;
+    let mut found = None;
+    let mut iterations = 0;
+    while iterations < config.max_iterations && a.nodes.len() + b.nodes.len() < config.max_nodes {
+        iterations += 1;
+        let target = if rng::uniform01(rng) < config.goal_bias { b.nodes[0] } else { sample(rng, limits) };
+        if let Extend::Advanced(new) | Extend::Reached(new) = extend(&mut a, &target, config.step, free) {
+            let q_new = a.nodes[new];
+            // Connect: extend b towards q_new until it gets there or is blocked.
+            loop {
+                match extend(&mut b, &q_new, config.step, free) {
+                    Extend::Reached(meet) => {
+                        found = Some((new, meet));
+                        break;
+                    }
+                    Extend::Advanced(_) => {
+                        if a.nodes.len() + b.nodes.len() >= config.max_nodes {
+                            break;
+                        }
+                    }
+                    Extend::Trapped => break,
+                }
+            }
+            if found.is_some() {
+                break;
+            }
+        }
+        std::mem::swap(&mut a, &mut b);
+        a_is_start = !a_is_start;
+    }
+    let nodes = a.nodes.len() + b.nodes.len();
+    let Some((ia, ib)) = found else {
+        return Err(PlanError::BudgetExhausted { iterations, nodes });
+    };
+    let (mut first, mut second) = (a.path_to(ia), b.path_to(ib));
+    if !a_is_start {
+        std::mem::swap(&mut first, &mut second);
+    }
+    // first: start → meet, second: goal → meet (same meeting configuration).
+    second.pop();
+    second.reverse();
+    first.extend(second);
+    Ok((first, iterations, nodes))
 }
 
 /// Solves IK for a goal TCP pose (the solution nearest `start`) and plans to it.

@@ -363,37 +363,8 @@ pub fn run_trial(
     ctx.world.set_carrying(true);
     let (plan, attempts) = ctx.plan_transfer(&q_lift, &placement.descent[0], (seed, task_index, k))?;
 
-    // Frames.
     let target = placement.target;
-    let (target_xyz, target_quat) = to_xyz_quat(&target);
-    let mut timeline = Timeline {
-        robot: &robot,
-        config,
-        joints: vec![home],
-        marks: vec![(false, Phase::Approach)],
-        slack_frames: 1e-9,
-    };
-    timeline.polyline(&approach, Some(&robot), false, Phase::Approach);
-    timeline.polyline(&descent, Some(&robot), false, Phase::GraspDescent);
-    timeline.dwell(true, Phase::Grasp);
-    timeline.polyline(&lift, Some(&robot), true, Phase::Lift);
-    // Each planned edge on whole frames, so frame-to-frame motion follows the
-    // checked edges exactly.
-    for edge in plan.path.windows(2) {
-        timeline.polyline(edge, None, true, Phase::Transfer);
-    }
-    timeline.polyline(&placement.descent, Some(&robot), true, Phase::PlaceDescent);
-    timeline.dwell(false, Phase::Release);
-    timeline.polyline(&placement.retreat, Some(&robot), false, Phase::Retreat);
-    let frames = timeline
-        .joints
-        .iter()
-        .zip(&timeline.marks)
-        .map(|(q, &(gripper_closed, phase))| {
-            let (tcp_xyz, tcp_quat) = to_xyz_quat(&tcp_pose(&robot, q));
-            Frame { joints: *q, tcp_xyz, tcp_quat, target_xyz, target_quat, gripper_closed, phase }
-        })
-        .collect();
+    let frames = trial_frames(&robot, config, &home, [&approach, &descent, &lift], &plan.path, &placement);
     let ik_calls = ctx.ik_calls;
     let route = Route {
         pick,
@@ -413,6 +384,43 @@ pub fn run_trial(
         route,
         stats: TrialStats { plan: plan.stats, attempts, ik_calls, checks: world.checks() },
     })
+}
+
+/// The trial's frames on the timeline: home, the pick's three lines
+/// (`approach`, `descent`, `lift`), the transfer's edges, the placement's
+/// descent and retreat, with the grasp and release dwells between.
+fn trial_frames(
+    robot: &RobotDescription,
+    config: &TrialConfig,
+    home: &Joints,
+    [approach, descent, lift]: [&[Joints]; 3],
+    transfer: &[Joints],
+    placement: &Placement,
+) -> Vec<Frame> {
+    let (target_xyz, target_quat) = to_xyz_quat(&placement.target);
+    let mut timeline =
+        Timeline { robot, config, joints: vec![*home], marks: vec![(false, Phase::Approach)], slack_frames: 1e-9 };
+    timeline.polyline(approach, Some(robot), false, Phase::Approach);
+    timeline.polyline(descent, Some(robot), false, Phase::GraspDescent);
+    timeline.dwell(true, Phase::Grasp);
+    timeline.polyline(lift, Some(robot), true, Phase::Lift);
+    // Each planned edge on whole frames, so frame-to-frame motion follows the
+    // checked edges exactly.
+    for edge in transfer.windows(2) {
+        timeline.polyline(edge, None, true, Phase::Transfer);
+    }
+    timeline.polyline(&placement.descent, Some(robot), true, Phase::PlaceDescent);
+    timeline.dwell(false, Phase::Release);
+    timeline.polyline(&placement.retreat, Some(robot), false, Phase::Retreat);
+    timeline
+        .joints
+        .iter()
+        .zip(&timeline.marks)
+        .map(|(q, &(gripper_closed, phase))| {
+            let (tcp_xyz, tcp_quat) = to_xyz_quat(&tcp_pose(robot, q));
+            Frame { joints: *q, tcp_xyz, tcp_quat, target_xyz, target_quat, gripper_closed, phase }
+        })
+        .collect()
 }
 
 /// `pose` raised by `height` along world z.

@@ -426,6 +426,38 @@ fn read_result(dir: &Path) -> Option<TrialResult> {
     serde_json::from_str(&std::fs::read_to_string(dir.join("result.json")).ok()?).ok()
 }
 
+/// The search's progress bar over its trials (hidden without `progress`).
+fn trials_bar(opts: &TuneOptions) -> ProgressBar {
+    let bar = if opts.progress { ProgressBar::new(opts.trials as u64) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} trials (eta {eta}) {msg}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    bar.tick();
+    bar
+}
+
+/// The warnings a search starts with, each also printed: a resumed search on a
+/// dataset of another content hash, pose weights sampled without the pose loss.
+fn start_warnings(opts: &TuneOptions, previous: Option<&Manifest>, data: &TrainingData) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if let Some(m) = previous.filter(|m| m.dataset_content_hash != data.content_hash) {
+        let w = format!(
+            "warning: the dataset's content hash {} differs from the search's {} (resuming anyway)",
+            data.content_hash, m.dataset_content_hash
+        );
+        eprintln!("{w}");
+        warnings.push(w);
+    }
+    if !opts.base.pose_loss {
+        let w = "warning: pose_loss = false: the sampled pose weights do not change training".to_string();
+        eprintln!("{w}");
+        warnings.push(w);
+    }
+    warnings
+}
+
 /// Run a search. Every check of the inputs happens before the first trial.
 pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
     let (sampled, configs) = check_options(opts)?;
@@ -447,31 +479,12 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
     let data = TrainingData::load(&opts.dataset, opts.base.image_downscale, opts.cache_dir.as_deref())?;
     let policy = check_data(&data, &opts.base)?;
     manifest.dataset_content_hash = data.content_hash.clone();
-    let mut warnings = Vec::new();
-    if let Some(m) = previous.as_ref().filter(|m| m.dataset_content_hash != data.content_hash) {
-        let w = format!(
-            "warning: the dataset's content hash {} differs from the search's {} (resuming anyway)",
-            data.content_hash, m.dataset_content_hash
-        );
-        eprintln!("{w}");
-        warnings.push(w);
-    }
-    if !opts.base.pose_loss {
-        let w = "warning: pose_loss = false: the sampled pose weights do not change training".to_string();
-        eprintln!("{w}");
-        warnings.push(w);
-    }
+    let mut warnings = start_warnings(opts, previous.as_ref(), &data);
     let device = if opts.cuda { Device::new_cuda(0).context("--cuda")? } else { Device::Cpu };
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     write_atomic(&manifest_path, &(serde_json::to_string_pretty(&manifest)? + "\n"))?;
 
-    let bar = if opts.progress { ProgressBar::new(opts.trials as u64) } else { ProgressBar::hidden() };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} trials (eta {eta}) {msg}")
-            .expect("a valid template")
-            .progress_chars("=> "),
-    );
-    bar.tick();
+    let bar = trials_bar(opts);
     let trials = Trials { opts, data: &data, policy: &policy, device: &device, bar: &bar };
     let mut results: Vec<TrialResult> = Vec::new();
     let mut reused = 0;

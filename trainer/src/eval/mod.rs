@@ -221,16 +221,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let device = Device::Cpu;
     let mut warnings = Vec::new();
     let main = load(main_checkpoint, &data, &device, &mut warnings)?;
-    let baseline = match (&opts.baseline, baseline_checkpoint) {
-        (Some(run), Some(checkpoint)) => {
-            let b = load(checkpoint, &data, &device, &mut warnings)?;
-            if b.meta.config.mode != Mode::MultitaskBc {
-                bail!("--baseline {}: its mode is {:?}, expected multitask-bc", run.display(), b.meta.config.mode);
-            }
-            Some(b)
-        }
-        _ => None,
-    };
+    let baseline = load_baseline(opts, baseline_checkpoint, &data, &device, &mut warnings)?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let policies = roster::roster(&main, baseline.as_ref(), opts.shots, opts.expert_only);
     // Closed loop: the frames of the first task's first rollout at the first setting, per policy.
@@ -269,6 +260,22 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     };
     write_outputs(&out, &report)?;
     Ok(report)
+}
+
+/// The `--baseline` run's policy, which must be a multitask-bc run.
+fn load_baseline(
+    opts: &EvalOptions,
+    checkpoint: Option<Checkpoint>,
+    data: &TrainingData,
+    device: &Device,
+    warnings: &mut Vec<String>,
+) -> Result<Option<Loaded>> {
+    let (Some(run), Some(checkpoint)) = (&opts.baseline, checkpoint) else { return Ok(None) };
+    let b = load(checkpoint, data, device, warnings)?;
+    if b.meta.config.mode != Mode::MultitaskBc {
+        bail!("--baseline {}: its mode is {:?}, expected multitask-bc", run.display(), b.meta.config.mode);
+    }
+    Ok(Some(b))
 }
 
 /// The main run's checkpoint (`--epoch`, else its last), checked against the
