@@ -94,6 +94,15 @@ enum Command {
     /// OUT/trial-NNN, scores it on the validation partition, writes OUT/results.csv
     /// (best first) and OUT/best.toml (a config for `train --config`).
     Tune(TuneArgs),
+    /// Train and evaluate training seeds 0 … N−1 of one config, then aggregate
+    /// them: OUT/seed-S/train (`--seed S`; with --baseline-config also
+    /// OUT/seed-S/baseline, a multitask-bc run of the same seed), one
+    /// evaluation per loop mode in OUT/seed-S/<mode> (the same --eval-seed for
+    /// every training seed, so each is scored on the same shots and rollouts),
+    /// and OUT/aggregate-<mode>/aggregate.{json,md} (as `trainer aggregate`). A
+    /// run that has checkpoints is resumed (a finished one is kept), so an
+    /// interrupted command continues where it stopped.
+    Seeds(SeedsArgs),
     /// Print a config as TOML: the default one (Table 1's), or --from a file's,
     /// with --mode set if given (e.g. the multi-task BC baseline of a config).
     Config {
@@ -206,6 +215,44 @@ struct EvalArgs {
     record_states: Option<PathBuf>,
 }
 
+/// `trainer seeds`.
+#[derive(clap::Args)]
+struct SeedsArgs {
+    /// The dataset folder.
+    #[arg(long)]
+    dataset: PathBuf,
+    /// The folder of every seed's runs and evaluations and the aggregates.
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of training seeds (0 … N−1).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    seeds: u64,
+    /// The training config (as for train).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// A multitask-bc config: also train that baseline per seed and report it beside.
+    #[arg(long)]
+    baseline_config: Option<PathBuf>,
+    /// The loop modes to evaluate, comma-separated.
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [ModeArg::OpenLoop, ModeArg::ClosedLoop])]
+    modes: Vec<ModeArg>,
+    /// The evaluation seed of every training seed's evaluation.
+    #[arg(long, default_value_t = 0)]
+    eval_seed: u64,
+    /// Trials per task to adapt on.
+    #[arg(long, default_value_t = 5)]
+    shots: usize,
+    /// Trials per task to roll out [default: 5; not with wall, which builds every brick].
+    #[arg(long)]
+    rollouts: Option<usize>,
+    /// Override the configs' number of epochs.
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Decoded-frame cache folder (as for train).
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
+}
+
 /// `trainer tune`.
 #[derive(clap::Args)]
 struct TuneArgs {
@@ -250,6 +297,14 @@ enum ModeArg {
     /// Closed loop, whole walls: each test wall built brick by brick from an
     /// empty scene, every brick kept where it settled.
     Wall,
+}
+
+fn loop_mode(mode: ModeArg) -> LoopMode {
+    match mode {
+        ModeArg::OpenLoop => LoopMode::OpenLoop,
+        ModeArg::ClosedLoop => LoopMode::ClosedLoop,
+        ModeArg::Wall => LoopMode::Wall,
+    }
 }
 
 fn parse_split(s: &str) -> Result<Split, String> {
@@ -375,8 +430,15 @@ fn default_cache_dir(run: &std::path::Path) -> PathBuf {
 }
 
 fn train(args: TrainArgs) -> anyhow::Result<()> {
+    let opts = train_options(args)?;
+    prepare_threads(!opts.config.first_order);
+    run_training(&opts)
+}
+
+/// The training's options from its command line: with `--resume`, what is not
+/// given is the checkpoint's (the library refuses a difference).
+fn train_options(args: TrainArgs) -> anyhow::Result<TrainOptions> {
     let TrainArgs { dataset, out, config, epochs, seed, resume, cache_dir, cuda } = args;
-    // With --resume, what is not given is the checkpoint's (the library refuses a difference).
     let run = RunDir::new(&out);
     let checkpoint = match run.latest().filter(|_| resume) {
         Some(epoch) => Some(run.open(epoch)?.meta),
@@ -394,10 +456,13 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     if let Some(e) = epochs {
         cfg.epochs = e;
     }
-    prepare_threads(!cfg.first_order);
     let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&out)));
-    let opts = TrainOptions { dataset, out: out.clone(), config: cfg, seed, resume, cache_dir, progress: true, cuda };
-    let summary = bricklay_trainer::train(&opts)?;
+    Ok(TrainOptions { dataset, out, config: cfg, seed, resume, cache_dir, progress: true, cuda })
+}
+
+/// Trains (the process prepared by [`prepare_threads`]) and prints the last epoch.
+fn run_training(opts: &TrainOptions) -> anyhow::Result<()> {
+    let summary = bricklay_trainer::train(opts)?;
     if let Some(m) = summary.metrics.last() {
         println!(
             "epoch {}: meta loss {:.5}, support {:.5}, query {:.5}, validation query {:.5}, {:.3} s/meta-step",
@@ -407,7 +472,96 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     if let Some(c) = summary.last_checkpoint {
         println!("checkpoint {}", c.display());
     }
-    println!("metrics {}", out.join("metrics.csv").display());
+    println!("metrics {}", opts.out.join("metrics.csv").display());
+    Ok(())
+}
+
+/// `trainer seeds`: every training run's and evaluation's options are checked
+/// before the first run trains.
+fn seeds(args: SeedsArgs) -> anyhow::Result<()> {
+    let SeedsArgs {
+        dataset,
+        out,
+        seeds,
+        config,
+        baseline_config,
+        modes,
+        eval_seed,
+        shots,
+        rollouts,
+        epochs,
+        cache_dir,
+    } = args;
+    let seed_dir = |s: u64| out.join(format!("seed-{s}"));
+    let training = |run: PathBuf, config: Option<PathBuf>, seed: u64| {
+        let resume = RunDir::new(&run).latest().is_some();
+        train_options(TrainArgs {
+            dataset: dataset.clone(),
+            out: run,
+            config,
+            epochs,
+            seed: Some(seed),
+            resume,
+            cache_dir: cache_dir.clone(),
+            cuda: false,
+        })
+    };
+    struct SeedPlan {
+        train: TrainOptions,
+        baseline: Option<TrainOptions>,
+        evals: Vec<EvalOptions>,
+    }
+    let mut plans = Vec::new();
+    for s in 0..seeds {
+        let dir = seed_dir(s);
+        let train = training(dir.join("train"), config.clone(), s)?;
+        let baseline = match &baseline_config {
+            Some(c) => Some(training(dir.join("baseline"), Some(c.clone()), s)?),
+            None => None,
+        };
+        let mut evals = Vec::new();
+        for &mode in &modes {
+            let args = EvalArgs {
+                run: dir.join("train"),
+                dataset: dataset.clone(),
+                split: Split::Test,
+                mode,
+                shots,
+                rollouts,
+                seed: eval_seed,
+                baseline: baseline.as_ref().map(|b| b.out.clone()),
+                epoch: None,
+                out: Some(dir.join(loop_mode(mode).as_str())),
+                cache_dir: cache_dir.clone(),
+                holdout_class: None,
+                policy_inputs: None,
+                stop_on_failure: false,
+                expert_only: false,
+                record_states: None,
+            };
+            evals.push(eval_options(args).map_err(anyhow::Error::msg)?);
+        }
+        plans.push(SeedPlan { train, baseline, evals });
+    }
+    let mut runs = plans.iter().flat_map(|p| [Some(&p.train), p.baseline.as_ref()]).flatten();
+    prepare_threads(runs.any(|t| !t.config.first_order));
+    for (s, plan) in plans.iter().enumerate() {
+        eprintln!("== seed {s}: train");
+        run_training(&plan.train)?;
+        if let Some(b) = &plan.baseline {
+            eprintln!("== seed {s}: baseline");
+            run_training(b)?;
+        }
+        for e in &plan.evals {
+            eprintln!("== seed {s}: eval {}", e.mode.as_str());
+            eval(e.clone())?;
+        }
+    }
+    for &mode in &modes {
+        let name = loop_mode(mode).as_str();
+        let reports = (0..seeds).map(|s| seed_dir(s).join(name).join("eval.json")).collect();
+        aggregate(reports, out.join(format!("aggregate-{name}")))?;
+    }
     Ok(())
 }
 
@@ -569,6 +723,60 @@ fn check_thread_count() -> Result<(), String> {
     }
 }
 
+/// The evaluation's options from its command line, or the usage error that
+/// refuses them.
+fn eval_options(args: EvalArgs) -> Result<EvalOptions, String> {
+    let EvalArgs {
+        run,
+        dataset,
+        split,
+        mode,
+        shots,
+        rollouts,
+        seed,
+        baseline,
+        epoch,
+        out,
+        cache_dir,
+        holdout_class,
+        policy_inputs,
+        stop_on_failure,
+        expert_only,
+        record_states,
+    } = args;
+    let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
+    let mode = loop_mode(mode);
+    if let (LoopMode::Wall, Some(n)) = (mode, rollouts) {
+        return Err(format!(
+            "--rollouts {n}: --mode wall builds every brick of each wall (allowed: --rollouts with open-loop or \
+             closed-loop)"
+        ));
+    }
+    if stop_on_failure && mode != LoopMode::Wall {
+        return Err("--stop-on-failure applies to --mode wall only (allowed: with --mode wall)".into());
+    }
+    let rollouts = rollouts.unwrap_or(5);
+    Ok(EvalOptions {
+        run,
+        dataset,
+        split,
+        mode,
+        shots,
+        rollouts,
+        seed,
+        baseline,
+        epoch,
+        out,
+        cache_dir,
+        progress: true,
+        expect_holdout: holdout_class.map(|h| h.0),
+        expect_inputs: policy_inputs,
+        stop_on_failure,
+        expert_only,
+        record_states,
+    })
+}
+
 fn main() -> ExitCode {
     bricklay_schema::cli::quiet_broken_pipes();
     if let Err(e) = check_thread_count() {
@@ -591,63 +799,15 @@ fn main() -> ExitCode {
         }
         Command::Plot { eval, run, out } => plot(eval, run, out),
         Command::Html { report, out, title } => html(report, out, title),
-        Command::Eval(EvalArgs {
-            run,
-            dataset,
-            split,
-            mode,
-            shots,
-            rollouts,
-            seed,
-            baseline,
-            epoch,
-            out,
-            cache_dir,
-            holdout_class,
-            policy_inputs,
-            stop_on_failure,
-            expert_only,
-            record_states,
-        }) => {
-            let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
-            let mode = match mode {
-                ModeArg::OpenLoop => LoopMode::OpenLoop,
-                ModeArg::ClosedLoop => LoopMode::ClosedLoop,
-                ModeArg::Wall => LoopMode::Wall,
-            };
-            if let (LoopMode::Wall, Some(n)) = (mode, rollouts) {
-                eprintln!(
-                    "error: --rollouts {n}: --mode wall builds every brick of each wall (allowed: --rollouts \
-                     with open-loop or closed-loop)"
-                );
+        Command::Eval(args) => match eval_options(args) {
+            Ok(opts) => eval(opts),
+            Err(usage) => {
+                eprintln!("error: {usage}");
                 return ExitCode::from(2);
             }
-            if stop_on_failure && mode != LoopMode::Wall {
-                eprintln!("error: --stop-on-failure applies to --mode wall only (allowed: with --mode wall)");
-                return ExitCode::from(2);
-            }
-            let rollouts = rollouts.unwrap_or(5);
-            eval(EvalOptions {
-                run,
-                dataset,
-                split,
-                mode,
-                shots,
-                rollouts,
-                seed,
-                baseline,
-                epoch,
-                out,
-                cache_dir,
-                progress: true,
-                expect_holdout: holdout_class.map(|h| h.0),
-                expect_inputs: policy_inputs,
-                stop_on_failure,
-                expert_only,
-                record_states,
-            })
-        }
+        },
         Command::Tune(args) => tune(args),
+        Command::Seeds(args) => seeds(args),
         Command::Bench(args) => bricklay_trainer::bench::main(args),
         Command::Config { from, mode } => config(from, mode),
         Command::Report { work } => report(work),

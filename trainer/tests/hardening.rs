@@ -223,3 +223,54 @@ fn aggregate_out_must_be_a_folder() {
     let j = json.to_str().unwrap();
     refused(trainer(&["aggregate", j, "--out", j]), &["is not a folder", "allowed: a folder"]);
 }
+
+/// `trainer seeds` runs what `trainer train` and `trainer eval` run, seed by
+/// seed, and aggregates them; options that an evaluation would refuse are
+/// refused before anything trains.
+#[test]
+fn seeds_trains_evaluates_and_aggregates_each_seed_as_the_single_commands_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("small.toml");
+    std::fs::write(&cfg, small(1).to_toml()).unwrap();
+    let (d, c, cache) = (sample(), cfg.to_str().unwrap().to_string(), dir.path().join("cache"));
+    let (d, cache) = (d.to_str().unwrap(), cache.to_str().unwrap());
+    let out = dir.path().join("seeds");
+    let o = out.to_str().unwrap();
+    let common = ["--dataset", d, "--config", &c, "--cache-dir", cache, "--shots", "2"];
+    // A wall evaluation takes no --rollouts: refused before the first seed trains.
+    let wall = trainer(&[&["seeds", "--out", o, "--modes", "open-loop,wall", "--rollouts", "2"], &common[..]].concat());
+    refused(wall, &["--rollouts 2", "--mode wall"]);
+    assert!(!out.join("seed-0").join("train").exists(), "nothing trained before the refusal");
+
+    let ok = trainer(
+        &[&["seeds", "--out", o, "--seeds", "2", "--modes", "open-loop", "--rollouts", "2"], &common[..]].concat(),
+    );
+    assert!(ok.status.success(), "{}", stderr(&ok));
+    // Seed 0 by hand: the same run and the same evaluation, byte for byte.
+    let single = dir.path().join("single");
+    let s = single.to_str().unwrap();
+    let t = trainer(&["train", "--dataset", d, "--out", s, "--config", &c, "--seed", "0", "--cache-dir", cache]);
+    assert!(t.status.success(), "{}", stderr(&t));
+    let e = trainer(&["eval", "--run", s, "--dataset", d, "--cache-dir", cache, "--shots", "2", "--rollouts", "2"]);
+    assert!(e.status.success(), "{}", stderr(&e));
+    let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let ckpt = "checkpoint-0001.safetensors";
+    assert_eq!(read(&out.join("seed-0/train").join(ckpt)), read(&single.join(ckpt)));
+    assert_ne!(read(&out.join("seed-0/train").join(ckpt)), read(&out.join("seed-1/train").join(ckpt)), "seeds differ");
+    assert_eq!(read(&out.join("seed-0/open-loop/eval.json")), read(&single.join("eval.json")));
+    let agg: serde_json::Value =
+        serde_json::from_slice(&read(&out.join("aggregate-open-loop/aggregate.json"))).unwrap();
+    let text = agg.to_string();
+    for seed in ["seed-0", "seed-1"] {
+        assert!(text.contains(&format!("{seed}/open-loop/eval.json")), "{seed} not aggregated: {text}");
+    }
+    assert!(!out.join("aggregate-closed-loop").exists(), "only the modes asked for");
+
+    // Run again: the finished runs are resumed as they are, the results the same.
+    let before = read(&out.join("seed-1/open-loop/eval.json"));
+    let again = trainer(
+        &[&["seeds", "--out", o, "--seeds", "2", "--modes", "open-loop", "--rollouts", "2"], &common[..]].concat(),
+    );
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert_eq!(read(&out.join("seed-1/open-loop/eval.json")), before);
+}
