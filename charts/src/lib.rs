@@ -26,6 +26,8 @@
 
 #![deny(missing_docs)]
 
+pub mod strip;
+
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -403,6 +405,24 @@ fn draw_panel<DB: DrawingBackend>(panel: &Panel, area: &DrawingArea<DB, Shift>) 
         .bold_line_style(RGBColor(215, 215, 215))
         .draw()
         .map_err(draw_error)?;
+    let mut legend = draw_series(panel, &mut chart)?;
+    legend |= draw_marks(panel, &mut chart, x_range, y_range)?;
+    if legend {
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 11).into_font().color(&BLACK))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(draw_error)?;
+    }
+    Ok(())
+}
+
+/// A panel's series (lines, markers, steps); whether any went into the legend.
+fn draw_series<DB: DrawingBackend>(panel: &Panel, chart: &mut PanelChart<'_, DB>) -> Result<bool, ChartError> {
+    let (x_log, y_log) = (panel.x.log, panel.y.log);
     let at = |p: &(f64, f64)| Some((to_plot(p.0, x_log)?, to_plot(p.1, y_log)?));
     let mut legend = false;
     for s in &panel.series {
@@ -431,18 +451,7 @@ fn draw_panel<DB: DrawingBackend>(panel: &Panel, area: &DrawingArea<DB, Shift>) 
             drawn.label(&s.label).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
         }
     }
-    legend |= draw_marks(panel, &mut chart, x_range, y_range)?;
-    if legend {
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 11).into_font().color(&BLACK))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(draw_error)?;
-    }
-    Ok(())
+    Ok(legend)
 }
 
 /// A panel's vertical and horizontal marks (dashed lines with their labels,

@@ -3,10 +3,9 @@
 //!
 //! [`FrameRecorder`] wraps any [`Controller`] and keeps the images of one of
 //! the rollouts it steps (as the policy saw them: the simulator's rendering,
-//! quantised and downscaled like the dataset's frames). [`write_strip`] lays
-//! frames side by side into a PNG, at evenly spaced steps of the recorded
-//! trial ([`strip_steps`]), so that the strips of several policies and of the
-//! recording line up column by column.
+//! quantised and downscaled like the dataset's frames). [`write_strips`] lays
+//! them out beside the recording, as figures of the charts crate
+//! ([`bricklay_charts::strip`]).
 
 use std::path::Path;
 
@@ -17,14 +16,7 @@ use crate::data::{TrainingData, CHANNELS};
 use crate::rollout::{Controller, StepInputs};
 use bricklay_schema::files::write_atomic;
 
-/// Columns of a strip.
-pub const STRIP_COLUMNS: usize = 8;
-
-/// Strips are scaled up by a whole factor to at least this width (pixels).
-const MIN_STRIP_WIDTH: usize = 640;
-
-/// Pixels between two frames of a strip.
-const GAP: usize = 2;
+use bricklay_charts::strip::strip_steps;
 
 /// A controller that passes every call to `inner` and keeps, step by step,
 /// the image of rollout `rollout` (its index in the list the rollout function
@@ -55,17 +47,8 @@ impl Controller for FrameRecorder<'_> {
     }
 }
 
-/// The steps a strip shows for a trial of `len` frames: [`STRIP_COLUMNS`]
-/// evenly spaced from the first to the last (fewer for a shorter trial).
-pub fn strip_steps(len: usize) -> Vec<usize> {
-    if len <= STRIP_COLUMNS {
-        return (0..len).collect();
-    }
-    (0..STRIP_COLUMNS).map(|j| (j * (len - 1) + (STRIP_COLUMNS - 1) / 2) / (STRIP_COLUMNS - 1)).collect()
-}
-
 /// The recorded frames of episode `e` at `steps`.
-pub fn recorded_frames(data: &TrainingData, e: usize, steps: &[usize]) -> Result<Vec<(usize, Vec<u8>)>> {
+fn recorded_frames(data: &TrainingData, e: usize, steps: &[usize]) -> Result<Vec<(usize, Vec<u8>)>> {
     let frame = CHANNELS * data.width * data.height;
     let ep = &data.episodes[e];
     steps
@@ -82,41 +65,10 @@ pub fn recorded_frames(data: &TrainingData, e: usize, steps: &[usize]) -> Result
 }
 
 /// A PNG of the RGB channels of `frames` at `steps` (`width × height` each),
-/// left to right; a step with no frame (the rollout had ended) is a grey cell.
-/// The strip is scaled up (nearest neighbour) by a whole factor to at least
-/// 640 pixels, so that small frames stay readable.
-pub fn write_strip(
-    path: &Path,
-    frames: &[(usize, Vec<u8>)],
-    steps: &[usize],
-    width: usize,
-    height: usize,
-) -> Result<()> {
-    let cols = steps.len().max(1);
-    let native = cols * width + (cols - 1) * GAP;
-    let scale = MIN_STRIP_WIDTH.div_ceil(native.max(1)).max(1);
-    let (w, h) = (native * scale, height * scale);
-    let mut img = image::RgbImage::from_pixel(w as u32, h as u32, image::Rgb([255, 255, 255]));
-    let plane = width * height;
-    for (c, &t) in steps.iter().enumerate() {
-        let x0 = c * (width + GAP) * scale;
-        let frame = frames.iter().find(|(s, _)| *s == t).map(|(_, f)| f);
-        for y in 0..h {
-            for x in 0..width * scale {
-                let px = match frame {
-                    Some(f) => {
-                        let i = (y / scale) * width + x / scale;
-                        [f[i], f[plane + i], f[2 * plane + i]]
-                    }
-                    None => [200, 200, 200],
-                };
-                img.put_pixel((x0 + x) as u32, y as u32, image::Rgb(px));
-            }
-        }
-    }
-    let mut png = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-        .with_context(|| format!("encoding {}", path.display()))?;
+/// left to right ([`bricklay_charts::strip::frame_strip_png`]), written atomically.
+fn write_strip(path: &Path, frames: &[(usize, Vec<u8>)], steps: &[usize], width: usize, height: usize) -> Result<()> {
+    let png = bricklay_charts::strip::frame_strip_png(frames, steps, width, height)
+        .with_context(|| format!("drawing {}", path.display()))?;
     Ok(write_atomic(path, &png)?)
 }
 
@@ -158,16 +110,6 @@ pub fn write_strips(
 mod tests {
     use super::*;
 
-    #[test]
-    fn strip_steps_span_the_trial_evenly() {
-        assert_eq!(strip_steps(3), vec![0, 1, 2]);
-        assert_eq!(strip_steps(8), (0..8).collect::<Vec<_>>());
-        assert_eq!(strip_steps(57), vec![0, 8, 16, 24, 32, 40, 48, 56]);
-        let s = strip_steps(30);
-        assert_eq!((s[0], s[7], s.len()), (0, 29, 8));
-        assert!(s.windows(2).all(|w| w[1] > w[0]), "{s:?}");
-    }
-
     struct Zero;
     impl Controller for Zero {
         fn increments(&mut self, inputs: &StepInputs) -> Result<Vec<Joints>> {
@@ -191,25 +133,5 @@ mod tests {
             assert_eq!(a.len(), rows.len());
         }
         assert_eq!(rec.frames, vec![(0, vec![255, 128, 51, 0]), (1, vec![10, 20, 30, 0])]);
-    }
-
-    #[test]
-    fn a_strip_shows_each_frame_scaled_and_grey_where_the_rollout_had_ended() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("strip.png");
-        // 2 × 1 frames, channels R, G, B, depth.
-        let red = vec![255, 0, 0, 0, 0, 255, 9, 9];
-        write_strip(&path, &[(0, red)], &[0, 5], 2, 1).unwrap();
-        let img = image::open(&path).unwrap().to_rgb8();
-        // native width 2 + 2 + 2 = 6 → scale 107 (≥ 640 px)
-        let scale = 640usize.div_ceil(6) as u32;
-        assert_eq!(img.dimensions(), (6 * scale, scale));
-        assert_eq!(img.get_pixel(0, 0).0, [255, 0, 0]);
-        assert_eq!(img.get_pixel(scale, scale - 1).0, [0, 0, 255]);
-        assert_eq!(img.get_pixel(2 * scale, 0).0, [255, 255, 255], "the gap");
-        assert_eq!(img.get_pixel(4 * scale, 0).0, [200, 200, 200], "no frame at step 5");
-        let again = dir.path().join("again.png");
-        write_strip(&again, &[(0, vec![255, 0, 0, 0, 0, 255, 9, 9])], &[0, 5], 2, 1).unwrap();
-        assert_eq!(std::fs::read(&path).unwrap(), std::fs::read(&again).unwrap());
     }
 }
