@@ -27,13 +27,14 @@ trap 'rm -rf "$work"' EXIT
 # The sample's config with --depth-png16 (20 episodes, about a second).
 "$BIN/dataset-gen" generate --config datasets/sample.toml --depth-png16 --out "$work/png16" >&2
 status=0
-readers=(-q -p no:cacheprovider tests/python --ignore=tests/python/env)
+# pytest's options: tests/python/pyproject.toml.
+readers=(tests/python --ignore=tests/python/env)
 BRICKLAY_DATASET=datasets/sample "$PY" -m pytest "${readers[@]}" || status=$?
 BRICKLAY_DATASET="$work/multi" "$PY" -m pytest "${readers[@]}" || status=$?
 BRICKLAY_DATASET="$work/png16" "$PY" -m pytest "${readers[@]}" || status=$?
 
 echo "== The Gymnasium environment (python/: bricklay.BricklayEnv, LeRobot's train and eval)" >&2
-BRICKLAY_DATASET=datasets/sample "$PY" -m pytest -q -p no:cacheprovider tests/python/env || status=$?
+BRICKLAY_DATASET=datasets/sample "$PY" -m pytest tests/python/env || status=$?
 
 echo "== Sharded generation on a real Slurm (scripts/test-slurm.sh)" >&2
 BRICKLAY_BIN=$BIN scripts/test-slurm.sh || status=$?

@@ -1,0 +1,145 @@
+#!/usr/bin/env python3
+"""The results behind the README, rerun and compared (called by scripts/results.sh,
+which builds the binaries first and passes their folder as $BIN).
+
+  results.py run   NAME [WORK]   run docs/results/NAME/experiment.sh in WORK (default
+                                 runs/results/NAME) and copy its result files into
+                                 docs/results/NAME/
+  results.py check NAME [WORK]   run it again in a fresh WORK and compare with the
+                                 committed files; exit 1 and list every difference
+
+An experiment is a bash file that uses $BIN/dataset-gen and $BIN/trainer and writes
+under $WORK (it is run from the repository root). Its result files are every
+eval.json, aggregate.json, aggregate.md, metrics.csv and lineage.json (a relabelled
+dataset's rounds) under WORK outside a dataset folder, kept with their paths
+relative to WORK; each eval.json is committed gzipped (eval.json.gz, `gzip -n -9`:
+no name, no time). A check compares every committed file with
+the rerun's: an eval.json by its uncompressed bytes, a metrics.csv by its parsed
+rows without the wall-clock column (seconds_per_meta_step, found by its header),
+anything else byte for byte. Training and evaluation are pure functions of
+(dataset, config, seed), so a difference means the build changed a result.
+
+Standard library only: it runs on the system's Python 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import gzip
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+RESULT_NAMES = {"eval.json", "eval.json.gz", "aggregate.json", "aggregate.md", "metrics.csv", "lineage.json"}
+WALL_CLOCK_COLUMN = "seconds_per_meta_step"
+NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+def fail(message: str) -> None:
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def result_files(root: Path) -> list[str]:
+    """The result files under `root`, relative to it, sorted bytewise (LC_ALL=C)."""
+    found = []
+    for path in root.rglob("*"):
+        rel = path.relative_to(root)
+        if path.is_file() and path.name in RESULT_NAMES and rel.parts[0] != "dataset":
+            found.append(rel.as_posix())
+    return sorted(found, key=lambda s: s.encode())
+
+
+def gzip_bytes(path: Path) -> bytes:
+    """`gzip -n -9` of a file (no name, no time: the same bytes on every run)."""
+    return subprocess.run(["gzip", "-n", "-9", "-c", str(path)], check=True, capture_output=True).stdout
+
+
+def metrics_rows(path: Path) -> list[list[str]]:
+    """A metrics.csv's rows (header first) without the wall-clock column."""
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return rows
+    drop = rows[0].index(WALL_CLOCK_COLUMN) if WALL_CLOCK_COLUMN in rows[0] else None
+    return [[v for i, v in enumerate(row) if i != drop] for row in rows]
+
+
+def differs(committed: Path, produced: Path, name: str) -> bool:
+    if name.endswith("eval.json.gz"):
+        return gzip.decompress(committed.read_bytes()) != produced.read_bytes()
+    if name.endswith("metrics.csv"):
+        return metrics_rows(committed) != metrics_rows(produced)
+    return committed.read_bytes() != produced.read_bytes()
+
+
+def run_experiment(experiment: Path, work: Path, binaries: str) -> None:
+    work.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, WORK=str(work), BIN=binaries)
+    done = subprocess.run(["bash", str(experiment)], env=env)
+    if done.returncode != 0:
+        print(f"error: {experiment} failed (exit {done.returncode})", file=sys.stderr)
+        sys.exit(done.returncode)
+
+
+def keep(work: Path, dest: Path) -> None:
+    files = result_files(work)
+    for f in files:
+        target = dest / f
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if f.endswith("eval.json"):
+            target.with_name("eval.json.gz").write_bytes(gzip_bytes(work / f))
+        else:
+            shutil.copyfile(work / f, target)
+    print(f"results of {dest.name} in {dest} ({len(files)} files)")
+
+
+def check(committed: Path, work: Path) -> int:
+    files = result_files(committed)
+    status = 0
+    for c in files:
+        f = c.removesuffix(".gz")
+        produced = work / f
+        if not produced.is_file():
+            print(f"missing: {f} (committed, not produced)")
+            status = 1
+        elif differs(committed / c, produced, c):
+            print(f"differs: {f}")
+            status = 1
+    if status == 0:
+        print(f"{committed.name}: every committed result reproduced ({len(files)} files)")
+    return status
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description="Rerun a README result and keep or compare its files.")
+    parser.add_argument("action", choices=["run", "check"])
+    parser.add_argument("name", help="a folder under docs/results (letters, digits, . _ -)")
+    parser.add_argument("work", nargs="?", help="the work folder [default: runs/results/NAME]")
+    args = parser.parse_args()
+    # NAME is one folder of docs/results: no path, so nothing outside the repository runs.
+    if not NAME.match(args.name):
+        fail(f"{args.name}: not an experiment name (allowed: a folder name under docs/results, letters, digits, . _ -)")
+    experiment = Path("docs/results") / args.name / "experiment.sh"
+    if not experiment.is_file():
+        fail(f"{experiment}: no such experiment")
+    work = Path(args.work or f"runs/results/{args.name}")
+    binaries = os.environ.get("BIN")
+    if not binaries:
+        fail("$BIN is not set: run this through scripts/results.sh, which builds the binaries")
+    committed = experiment.parent
+    if args.action == "check" and work.exists():
+        fail(f"{work} exists; remove it or pass another WORK folder for a fresh run")
+    run_experiment(experiment, work, binaries)
+    if args.action == "run":
+        keep(work, committed)
+        return 0
+    return check(committed, work)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
