@@ -1,8 +1,8 @@
 //! Writer → reader round trip across crates: what the writer is given is what the
 //! reader returns, episode by episode, and the files it writes validate.
 
-use bricklay_dataset_gen::synthetic::{write_synthetic, SyntheticOptions};
 use bricklay_schema::features::{DEPTH, RGB};
+use bricklay_schema::synthetic::{write_synthetic, SyntheticOptions};
 use bricklay_schema::video::quantise_rgb;
 use bricklay_schema::{validate, Dataset, SchemaError, Split};
 
@@ -82,8 +82,8 @@ fn data_files_roll_over_at_the_size_limit_with_one_row_group_per_episode() {
 
 #[test]
 fn lossless_depth_reads_back_exactly_with_its_statistics() {
-    use bricklay_dataset_gen::synthetic::depth_mm_frame;
     use bricklay_schema::features::DEPTH_MM;
+    use bricklay_schema::synthetic::depth_mm_frame;
     // Several data files, so episodes are read from more than one.
     let opts = SyntheticOptions { depth_png16: true, data_file_bytes: 30_000, ..Default::default() };
     let dir = write(&opts);
@@ -216,7 +216,7 @@ fn resume_with_lossless_depth_is_byte_identical() {
     };
     resume_at_any_episode(&opts);
     // Continuing it with the other setting is refused, naming the column.
-    use bricklay_dataset_gen::synthetic::{episode, spec};
+    use bricklay_schema::synthetic::{episode, spec};
     let dir = tempfile::tempdir().unwrap();
     let spec = spec(&opts);
     {
@@ -232,7 +232,7 @@ fn resume_with_lossless_depth_is_byte_identical() {
 }
 
 fn resume_at_any_episode(opts: &SyntheticOptions) {
-    use bricklay_dataset_gen::synthetic::{episode, spec};
+    use bricklay_schema::synthetic::{episode, spec};
     use bricklay_schema::DatasetWriter;
     let opts = *opts;
     let reference = write(&opts);

@@ -22,7 +22,7 @@ use bricklay_dataset_gen::config::Preset;
 use bricklay_dataset_gen::generate::{run, RunOptions};
 use bricklay_eval_report::report::{EvalReport, LoopMode};
 use bricklay_schema::{Dataset, Split};
-use bricklay_trainer::eval::EvalOptions;
+use bricklay_trainer::EvalOptions;
 use bricklay_trainer::{evaluate, train, RunDir, TrainConfig, TrainOptions};
 
 const GOLDEN: &str = "tests/golden/tiny-seed0.sha256";

@@ -3,8 +3,8 @@
 //! file is written. `--print-config` prints the effective config as TOML; that
 //! TOML passed back with `--config` gives the same dataset.
 
-use bricklay_schema::design::PartitionRule;
 use bricklay_schema::meta::{default_tolerances, Tolerance};
+use bricklay_schema::PartitionRule;
 use bricklay_sim::physics::SettleConfig;
 use bricklay_sim::scene::SceneLayout;
 use bricklay_sim::trial::TrialConfig;

@@ -9,11 +9,11 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use bricklay_schema::design::{paper_wall_parameters, DesignClassSpec, PartitionRule};
 use bricklay_schema::meta::{
     BrickDescription, BricklayMeta, FeasibilityReport, Generator, ShardInfo, TightDesign, TrialFailure, SCHEMA_VERSION,
 };
 use bricklay_schema::{bounded, paths};
+use bricklay_schema::{paper_wall_parameters, DesignClassSpec, PartitionRule};
 use bricklay_schema::{DatasetSpec, DatasetWriter, DesignClass, EpisodeInput, TaskRow, WriteSummary};
 use bricklay_sim::lhs::sample_balanced;
 use bricklay_sim::render::Renderer;

@@ -4,8 +4,8 @@
 //! plans and records the expert trials in the simulator, renders RGB-D frames and
 //! writes them through `bricklay-schema`'s writer — in parallel over tasks, yet
 //! byte-identical for any thread count, resumable after a kill, and shardable
-//! across machines ([`generate`], [`merge`]). Also the synthetic sample writer
-//! ([`synthetic`]).
+//! across machines ([`generate`], [`merge`]). The synthetic sample writer is
+//! `bricklay_schema::synthetic`.
 #![deny(missing_docs)]
 
 pub mod bench;
@@ -19,5 +19,3 @@ pub mod record;
 pub mod relabel;
 pub mod scheduler;
 pub mod summary;
-/// The synthetic sample writer (it lives in `bricklay-schema`).
-pub use bricklay_schema::synthetic;

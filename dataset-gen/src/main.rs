@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand};
 use bricklay_dataset_gen::config::{GenerationConfig, Preset};
 use bricklay_dataset_gen::generate::{self, RunOptions};
 use bricklay_dataset_gen::scheduler::{self, ShardChoice};
-use bricklay_dataset_gen::synthetic::{write_synthetic, SyntheticOptions};
+use bricklay_schema::synthetic::{write_synthetic, SyntheticOptions};
 
 #[derive(Parser)]
 #[command(name = "dataset-gen", version, about = "Generate, validate and inspect bricklay datasets")]

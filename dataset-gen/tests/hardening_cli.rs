@@ -9,7 +9,7 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use bricklay_dataset_gen::config::{GenerationConfig, Preset};
-use bricklay_dataset_gen::synthetic::{write_synthetic, SyntheticOptions};
+use bricklay_schema::synthetic::{write_synthetic, SyntheticOptions};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dataset-gen"))

@@ -7,12 +7,12 @@ use std::sync::Arc;
 
 use arrow::array::{Array, ArrayRef, Float32Array, RecordBatch};
 use arrow::datatypes::Schema;
-use bricklay_dataset_gen::synthetic::{write_synthetic, SyntheticOptions};
 use bricklay_schema::depth_image::encode_png16;
 use bricklay_schema::features::DEPTH_MM;
-use bricklay_schema::frames::{image_array, images_from_batch};
 use bricklay_schema::parquet_io::{read_all, write_batch};
+use bricklay_schema::synthetic::{write_synthetic, SyntheticOptions};
 use bricklay_schema::video::encode_rgb;
+use bricklay_schema::{image_array, images_from_batch};
 
 const DATA: &str = "data/chunk-000/file-000.parquet";
 const RGB1: &str = "videos/observation.images.rgb/chunk-000/file-001.gif";

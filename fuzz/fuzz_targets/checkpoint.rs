@@ -9,9 +9,9 @@
 //! one of scripts/fuzz.sh's seed run (channels 2, hidden 4, SE reduction 2, 16 × 9 images).
 #![no_main]
 use bricklay_schema::checksums::sha256_bytes;
-use bricklay_trainer::config::{PolicyConfig, TrainConfig};
-use bricklay_trainer::model::Policy;
-use bricklay_trainer::run::{AdamState, CheckpointMeta, RunDir};
+use bricklay_trainer::{PolicyConfig, TrainConfig};
+use bricklay_trainer::Policy;
+use bricklay_trainer::{AdamState, CheckpointMeta, RunDir};
 use candle_core::Device;
 use libfuzzer_sys::fuzz_target;
 

@@ -5,9 +5,9 @@
 #![no_main]
 use std::io::Write;
 
-use bricklay_schema::frames::frames_from_batch;
+use bricklay_schema::frames_from_batch;
 use bricklay_schema::parquet_io::{read_all_limited, Footers};
-use bricklay_schema::tables::{episodes_from_batch, tasks_from_batch};
+use bricklay_schema::{episodes_from_batch, tasks_from_batch};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

@@ -3,8 +3,8 @@
 //! its policy's shapes are computed (or refused for a too small image) without
 //! a panic.
 #![no_main]
-use bricklay_trainer::config::TrainConfig;
-use bricklay_trainer::model::Policy;
+use bricklay_trainer::TrainConfig;
+use bricklay_trainer::Policy;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

@@ -27,34 +27,39 @@ pub mod camera;
 pub mod card;
 pub mod checksums;
 pub mod cli;
-pub mod config_error;
+mod config_error;
 pub mod depth_image;
-pub mod design;
-pub mod error;
+mod design;
+mod error;
 pub mod features;
 pub mod files;
-pub mod frames;
+mod frames;
 pub mod kinematics;
 pub mod meta;
 pub mod outcome;
 pub mod parquet_io;
 pub mod paths;
-pub mod reader;
+mod reader;
 pub mod robot;
 pub mod splitmix;
 pub mod stats;
 pub mod synthetic;
-pub mod tables;
-pub mod validate;
+mod tables;
+mod validate;
 pub mod video;
 pub mod visited;
-pub mod writer;
+mod writer;
 
+// The contract's types and readers are re-exported here, each with this one
+// path; the modules that hold them are private. The public modules are
+// namespaces of their own (files, parquet, video, the meta files, ...).
 pub use config_error::ConfigError;
-pub use design::{DesignClass, PartitionRule, Split};
+pub use design::{
+    paper_wall_parameters, DesignClass, DesignClassSpec, PartitionRule, Split, StratifyBy, WallParameter,
+};
 pub use error::{Result, SchemaError};
-pub use frames::{EpisodeFrames, FrameRows};
+pub use frames::{frames_from_batch, image_array, images_from_batch, EpisodeFrames, FrameRows};
 pub use reader::Dataset;
-pub use tables::{EpisodeOutcome, EpisodeRow, TaskRow};
+pub use tables::{episodes_from_batch, tasks_from_batch, EpisodeOutcome, EpisodeRow, TaskRow};
 pub use validate::{validate, Problem, Report};
 pub use writer::{DatasetSpec, DatasetWriter, EpisodeInput, WriteSummary};

@@ -42,7 +42,7 @@ fn main() {
                 let r = p.range();
                 w.set(*p, if mask & (1 << i) != 0 { r.max } else { r.min });
             }
-            designs.push((bricklay_schema::design::DesignClass::WaveRotated, w));
+            designs.push((bricklay_schema::DesignClass::WaveRotated, w));
         }
     }
     let mut times = Vec::new();

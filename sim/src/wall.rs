@@ -19,8 +19,8 @@
 
 use std::fmt;
 
-pub use bricklay_schema::design::DesignClass;
 use bricklay_schema::robot::Range;
+pub use bricklay_schema::DesignClass;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
 use thiserror::Error;
 
@@ -710,7 +710,7 @@ mod tests {
     /// The typed parameters agree with the dataset's description of the design box.
     #[test]
     fn parameters_match_the_schema_description() {
-        let schema = bricklay_schema::design::paper_wall_parameters();
+        let schema = bricklay_schema::paper_wall_parameters();
         assert_eq!(schema.len(), PARAM_COUNT);
         for (p, s) in Param::ALL.iter().zip(&schema) {
             assert_eq!((p.name(), p.unit(), p.range()), (s.name.as_str(), s.unit.as_str(), s.range));

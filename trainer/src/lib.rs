@@ -6,9 +6,9 @@
 //! * [`inputs`]: the policy's low-dimensional input as one table of segments
 //!   (name, width, source, scaling, the protocols that remove it) and the
 //!   normalisation from `meta/stats.json`.
-//! * [`data`]: partitions from the tasks, the inputs of every frame, RGB-D frames as 4-channel `[0, 1]` images at the model's input size, and a
+//! * `data`: partitions from the tasks, the inputs of every frame, RGB-D frames as 4-channel `[0, 1]` images at the model's input size, and a
 //!   decoded-frame cache keyed by the dataset's content hash.
-//! * [`model`]: the policy — four conv layers, Squeeze-and-Excitation after the
+//! * `model`: the policy — four conv layers, Squeeze-and-Excitation after the
 //!   first, spatial attention after the second, two fully connected layers; the
 //!   image features fused with wall parameters, TCP pose, target pose and joint
 //!   state; output the next joint increment.
@@ -20,20 +20,20 @@
 //!   multi-task BC baseline.
 //! * [`rollout`]: open-loop and closed-loop rollouts with the gripper
 //!   activation rule and the tolerance settings.
-//! * [`eval`]: adaptation on held-out tasks, the baselines, scores; writes
+//! * `eval`: adaptation on held-out tasks, the baselines, scores; writes
 //!   `eval.json`, `eval.md` and plots (their types, intervals, figures and the
 //!   HTML page are `bricklay-eval-report`'s).
-//! * [`strip`]: frame strips of one closed-loop rollout per policy beside the
+//! * `strip`: frame strips of one closed-loop rollout per policy beside the
 //!   recorded trial (`frames-*.png`, `frames.md`).
 //! * [`wall`]: whole-wall assembly (`eval --mode wall`): each wall built brick
 //!   by brick in closed loop, settled bricks kept; per-wall and aggregate scores.
-//! * [`run`]: a run folder ([`RunDir`]) and its checkpoints (`.safetensors` +
+//! * `run`: a run folder ([`RunDir`]) and its checkpoints (`.safetensors` +
 //!   JSON sidecar): save, find, open once, load, and the one compatibility
 //!   check of resume, eval and tune.
 //! * [`train()`]: the run — metrics CSV, loss plot, a checkpoint per epoch,
 //!   resume; [`train_with_data`] trains from a dataset
 //!   already in memory.
-//! * [`tune()`](tune::tune): hyper-parameter search over Table 1's ranges
+//! * [`tune()`]: hyper-parameter search over Table 1's ranges
 //!   ([`SearchSpace`]), scored on the validation partition.
 //!
 //! ```no_run
@@ -59,29 +59,37 @@
 
 #![deny(missing_docs)]
 
+// The concepts a user names are re-exported here, each with this one path;
+// the modules that hold them are private. The public modules are namespaces
+// of their own (the input table, rollouts, kinematics, losses, the MAML step,
+// whole walls, the stop flag, the process set-up, the benchmark).
 pub mod bench;
-pub mod config;
-pub mod data;
-pub mod eval;
+mod config;
+mod data;
+mod eval;
 pub mod fk;
 pub mod inputs;
 mod integrity;
 pub mod loss;
 pub mod maml;
-pub mod model;
+mod model;
 pub mod rollout;
-pub mod run;
+mod run;
 pub mod runtime;
 pub mod stop;
-pub mod strip;
-pub mod train;
-pub mod tune;
+mod strip;
+mod train;
+mod tune;
 pub mod wall;
 
-pub use config::{Activation, ConfigError, Mode, PolicyConfig, TrainConfig};
-pub use data::TrainingData;
+pub use config::{
+    Activation, ConfigError, Mode, PolicyConfig, PolicyInputs, TaskSampling, TrainConfig, MAX_CONFIG_BYTES,
+};
+pub use data::{EpisodeData, StateNoise, TaskData, TrainingData, CHANNELS};
 pub use eval::{evaluate, EvalOptions};
-pub use model::Policy;
-pub use run::{CheckpointMeta, EpochMetrics, RunDir};
+pub use model::{Policy, ACTION_DIM};
+pub use run::{AdamState, Checkpoint, CheckpointMeta, EpochMetrics, Parameters, RunDir};
 pub use train::{train, train_with_data, TrainOptions, TrainSummary};
-pub use tune::{tune, SearchSpace, TrialParams, TrialResult, TuneOptions, TuneSummary};
+pub use tune::{
+    results_table, trial_dir, tune, SearchSpace, TrialParams, TrialResult, TuneOptions, TuneSummary, MAX_TRIALS,
+};

@@ -11,7 +11,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use bricklay_eval_report::report::LoopMode;
 use bricklay_schema::{Dataset, DesignClass, Split};
-use bricklay_trainer::config::PolicyInputs;
+use bricklay_trainer::PolicyInputs;
 use bricklay_trainer::{EvalOptions, RunDir, SearchSpace, TrainConfig, TrainOptions, TuneOptions};
 use clap::{Parser, Subcommand};
 
@@ -415,7 +415,7 @@ fn eval(opts: EvalOptions) -> anyhow::Result<()> {
 
 /// A TOML file given on the command line, read whole up to the config size limit.
 fn read_small_text(path: &std::path::Path, flag: &str) -> anyhow::Result<String> {
-    bricklay_schema::bounded::read_regular_text(path, bricklay_trainer::config::MAX_CONFIG_BYTES)
+    bricklay_schema::bounded::read_regular_text(path, bricklay_trainer::MAX_CONFIG_BYTES)
         .with_context(|| format!("reading {flag} {}", path.display()))
 }
 
@@ -635,7 +635,7 @@ fn tune(args: TuneArgs) -> anyhow::Result<()> {
     let opts =
         TuneOptions { dataset, out: out.clone(), base, space, trials, seed, resume, cache_dir, progress: true, cuda };
     let summary = bricklay_trainer::tune(&opts)?;
-    print!("{}", bricklay_trainer::tune::results_table(&summary.ranked));
+    print!("{}", bricklay_trainer::results_table(&summary.ranked));
     if summary.reused > 0 {
         println!("{} of {} trials reused from the previous run", summary.reused, summary.ranked.len());
     }

@@ -16,7 +16,7 @@
 //! one check, [`Checkpoint::check_inputs`].
 //!
 //! ```no_run
-//! use bricklay_trainer::run::RunDir;
+//! use bricklay_trainer::RunDir;
 //! let run = RunDir::new("runs/demo");
 //! let checkpoint = run.open(run.choose(None)?)?;
 //! checkpoint.check_inputs(None)?;

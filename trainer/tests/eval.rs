@@ -12,7 +12,7 @@ use bricklay_schema::kinematics::Joints;
 use bricklay_sim::closed_loop::ClosedLoopWorld;
 use bricklay_sim::snapshot::{BrickState, SceneSnapshot};
 use bricklay_sim::wall::WallParams;
-use bricklay_trainer::eval::{evaluate, EvalOptions};
+use bricklay_trainer::{evaluate, EvalOptions};
 use bricklay_trainer::{train, TrainOptions, TrainingData};
 
 use common::{copy_dir, relist, sample, small};

@@ -8,7 +8,7 @@ mod common;
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 
-use bricklay_trainer::eval::evaluate;
+use bricklay_trainer::evaluate;
 use bricklay_trainer::{train, TrainOptions};
 
 use common::{copy_dir, sample, sample_eval, small};

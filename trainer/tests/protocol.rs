@@ -10,9 +10,9 @@ use std::path::{Path, PathBuf};
 use bricklay_eval_report::aggregate::{aggregate, write_aggregate};
 use bricklay_eval_report::report::EvalReport;
 use bricklay_schema::{DesignClass, Split};
-use bricklay_trainer::config::{Mode, PolicyInputs};
-use bricklay_trainer::eval::{evaluate, EvalOptions};
+use bricklay_trainer::{evaluate, EvalOptions};
 use bricklay_trainer::{train, TrainConfig, TrainOptions, TrainingData};
+use bricklay_trainer::{Mode, PolicyInputs};
 
 use common::{sample, sample_eval, small};
 

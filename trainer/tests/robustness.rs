@@ -11,8 +11,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use bricklay_schema::checksums::sha256_file;
-use bricklay_trainer::eval::{evaluate, EvalOptions};
 use bricklay_trainer::stop::Diverged;
+use bricklay_trainer::{evaluate, EvalOptions};
 use bricklay_trainer::{train, TrainConfig, TrainOptions, TrainingData};
 
 use common::{copy_dir, relist, sample, sample_eval, small};

@@ -249,8 +249,8 @@ fn own_state_inputs_agree_with_the_recorded_poses() {
 fn state_noise_moves_the_input_and_leads_the_label_back() {
     use bricklay_schema::kinematics::Joints;
     use bricklay_schema::splitmix::SplitMix64;
-    use bricklay_trainer::data::StateNoise;
     use bricklay_trainer::inputs::{range, restate, State, LOW_DIM};
+    use bricklay_trainer::StateNoise;
     let recorded = range("target_pose").unwrap().end;
     use candle_core::{DType, Device};
     let dir = tempfile::tempdir().unwrap();

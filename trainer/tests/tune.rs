@@ -6,7 +6,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use bricklay_trainer::tune::{trial_dir, TuneOptions};
+use bricklay_trainer::{trial_dir, TuneOptions};
 use bricklay_trainer::{tune, SearchSpace, TrainConfig, TrialParams};
 
 fn sample() -> PathBuf {

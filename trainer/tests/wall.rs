@@ -17,9 +17,9 @@ use bricklay_schema::kinematics::Joints;
 use bricklay_schema::outcome::Ending;
 use bricklay_schema::Split;
 use bricklay_sim::closed_loop::ClosedLoopWorld;
-use bricklay_trainer::eval::{evaluate, EvalOptions};
 use bricklay_trainer::rollout::{closed_loop, Controller, ExpertReplay, StepInputs};
 use bricklay_trainer::wall::build_walls;
+use bricklay_trainer::{evaluate, EvalOptions};
 use bricklay_trainer::{train, TrainOptions, TrainingData};
 
 use common::{sample, small};

@@ -1,8 +1,8 @@
 //! The expert motion of whole trials, on sampled designs.
 
-use bricklay_schema::design::DesignClass;
 use bricklay_schema::kinematics::{pose_to_isometry, tcp_pose};
 use bricklay_schema::robot::PoseXyzQuat;
+use bricklay_schema::DesignClass;
 
 use super::*;
 use crate::collision::CheckPhase;

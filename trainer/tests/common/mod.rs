@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use bricklay_eval_report::report::LoopMode;
-use bricklay_trainer::eval::EvalOptions;
+use bricklay_trainer::EvalOptions;
 use bricklay_trainer::{PolicyConfig, TrainConfig};
 
 /// The committed sample (5 tasks × 4 trajectories: three train, one validation, one test task).
