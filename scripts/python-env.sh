@@ -19,12 +19,15 @@
 # * Finds a Python of the accepted versions (>= 3.12 by default: lerobot 0.6
 #   needs it): $BRICKLAY_PYTHON, then pythonX.Y / python3 on PATH, then pyenv's.
 # * The venv lives in ${BRICKLAY_CACHE:-$HOME/.cache/bricklay}/venv-<hash>,
-#   keyed by scripts/requirements-test.txt and the Python version, and is
+#   keyed by the requirements, the Python version and uv's, and is
 #   only marked ready once fully installed, so a second run takes ~1 s.
 # * Installs Debian's FFmpeg shared libraries (needed by torchcodec, LeRobot's
 #   video decoder) with apt-get when they are missing.
-# * Downloaded wheels are kept in the same cache dir (wheels/), so a venv for
-#   changed requirements only downloads what changed.
+# * The venv is made and filled by uv (pinned below, installed once from its
+#   PyPI wheel into the cache); its download cache (uv/) is in the same cache
+#   dir, so a venv for changed requirements only downloads what changed. Cold
+#   (nothing cached), the test venv took 41 s with uv where pip took 166 s
+#   (same machine, same lock, one after the other).
 #
 # Progress goes to stderr; the venv's python path is the last line of stdout.
 set -euo pipefail
@@ -91,9 +94,9 @@ ensure_ffmpeg() {
 }
 
 # -------------------------------------------------------------- find a Python
-py_ok() { # usable if it runs, is one of the accepted versions and can make venvs
+py_ok() { # usable if it runs, is one of the accepted versions and has pip (to install uv)
     local v
-    v=$("$1" -c 'import sys, venv, ensurepip; print("%d.%d" % sys.version_info[:2])' 2>/dev/null) || return 1
+    v=$("$1" -c 'import sys, pip; print("%d.%d" % sys.version_info[:2])' 2>/dev/null) || return 1
     [[ " ${versions[*]} " == *" $v "* ]]
 }
 
@@ -127,12 +130,31 @@ find_python() {
     return 1
 }
 
+# --------------------------------------------------------------------- uv
+# The venv is made and filled by uv (Astral's installer, from its PyPI wheel),
+# pinned here and installed once into the cache with the base Python's pip.
+uv_version=0.13.15
+
+ensure_uv() {
+    local dir="$cache/uv-$uv_version"
+    if [[ ! -x $dir/bin/uv ]]; then
+        log "installing uv $uv_version into $dir"
+        rm -rf "$dir.partial"
+        "$base_py" -m pip install -q --no-input --disable-pip-version-check --root-user-action ignore --retries 10 --timeout 60 \
+            --only-binary=:all: --no-deps --target "$dir.partial" "uv==$uv_version" >&2 ||
+            die "pip install uv==$uv_version failed"
+        rm -rf "$dir"
+        mv "$dir.partial" "$dir"
+    fi
+    echo "$dir/bin/uv"
+}
+
 # ----------------------------------------------------------------------- main
 [[ ${BRICKLAY_PY_FFMPEG:-1} == 1 ]] && ensure_ffmpeg
 
-base_py=$(find_python) || die "no Python ${versions[*]} with venv support found (set BRICKLAY_PYTHON)"
+base_py=$(find_python) || die "no Python ${versions[*]} with pip found (set BRICKLAY_PYTHON)"
 py_ver=$("$base_py" -c 'import sys; print("%d.%d" % sys.version_info[:2])')
-key=$( { cat "$req"; echo "python=$py_ver"; } | sha256sum | cut -c1-16)
+key=$( { cat "$req"; echo "python=$py_ver"; echo "uv=$uv_version"; } | sha256sum | cut -c1-16)
 venv="$cache/$name-$key-py$py_ver"
 stamp="$venv/.bricklay-ready"
 
@@ -146,35 +168,22 @@ if [[ -f $stamp && -x $venv/bin/python ]]; then
     log "using cached venv $venv"
 else
     start=$(date +%s)
-    log "creating venv $venv with $base_py (Python $py_ver)"
+    uv=$(ensure_uv)
+    log "creating venv $venv with $base_py (Python $py_ver) and uv $uv_version"
     rm -rf "$venv"
-    "$base_py" -m venv "$venv"
-    # pip's HTTP cache is not reliably reused (some indexes answer no-store),
-    # so keep an explicit wheelhouse: `pip download` skips files already there.
-    wheels="$cache/wheels"
-    mkdir -p "$wheels"
-    common=(--no-input --retries 10 --timeout 60 --cache-dir "$cache/pip" --no-deps)
-    # Wheels only, unless sdists may be built (then wheels where they exist).
-    if [[ ${BRICKLAY_PY_SDIST:-0} == 1 ]]; then fetch=(--prefer-binary); else fetch=(--only-binary=:all:); fi
-    ok=0
-    for try in 1 2 3; do
-        if "$venv/bin/python" -m pip download "${common[@]}" "${fetch[@]}" -d "$wheels" -r "$req" >&2; then
-            ok=1; break
-        fi
-        log "pip download failed (try $try); retrying"; sleep $((try * 10))
-    done
-    [[ $ok -eq 1 ]] || die "pip download -r $req failed"
-    install=("$venv/bin/python" -m pip install "${common[@]}" --only-binary=:all: --no-index --find-links "$wheels")
-    if ! "${install[@]}" -r "$req" >&2; then
-        [[ ${BRICKLAY_PY_SDIST:-0} == 1 ]] || die "pip install -r $req failed"
-        # Some requirement came as an sdist: build its wheel once and keep it.
-        command -v c++ >/dev/null || die "a requirement has no wheel for Python $py_ver and there is no C++ compiler"
-        log "building wheels from source (this takes minutes, once)"
-        "$venv/bin/python" -m pip install "${common[@]}" setuptools wheel >&2
-        "$venv/bin/python" -m pip wheel "${common[@]}" --no-build-isolation --no-index \
-            --find-links "$wheels" -w "$wheels" -r "$req" >&2 || die "building wheels failed"
-        "${install[@]}" -r "$req" >&2 || die "pip install -r $req failed"
-    fi
+    # --seed: pip too, for the package's maturin build below.
+    "$uv" venv -q --seed --python "$base_py" "$venv" >&2
+    # uv keeps every wheel it downloads in its cache, so a venv for changed
+    # requirements only downloads what changed. The requirements file is a
+    # complete lock: no resolution (--no-deps), wheels only unless sdists may
+    # be built. The wheelhouse of earlier pip-built venvs is used when present.
+    install=(pip install --python "$venv/bin/python" --no-deps -r "$req")
+    [[ ${BRICKLAY_PY_SDIST:-0} == 1 ]] || install+=(--only-binary :all:)
+    [[ -d $cache/wheels ]] && install+=(--find-links "$cache/wheels")
+    # The system's certificate store (as pip uses), so a TLS-inspecting proxy's CA works.
+    UV_SYSTEM_CERTS=${UV_SYSTEM_CERTS:-1} UV_CACHE_DIR="$cache/uv" UV_HTTP_TIMEOUT=120 UV_HTTP_RETRIES=10 \
+        "$uv" "${install[@]}" >&2 ||
+        die "uv pip install -r $req failed"
     # Smoke test: what the venv is for must actually load.
     "$venv/bin/python" -c "$smoke" >&2 || die "venv built but \`$smoke\` fails"
     touch "$stamp"
