@@ -119,6 +119,12 @@ fn expert_replay_completes_every_test_wall_of_the_tiny_preset() {
     for s in &expert.settings {
         assert_eq!(s.mean_success, 1.0, "{}: {:?}", s.tolerance, s.endings);
     }
+    // A wall has no rollouts to count: 12 shots of 15 trials build, whatever
+    // `rollouts` says (12 + 5 > 15 was refused as too many rollouts).
+    let many = EvalOptions { shots: 12, rollouts: 5, ..opts(&run, &dataset, &dir.path().join("many"), &cache) };
+    let r = evaluate(&many).unwrap();
+    let x = &r.policies[0].wall.as_ref().unwrap().walls[0].settings[0];
+    assert_eq!((r.shots, r.rollouts, x.policy_bricks), (12, 15, 3));
     let md = std::fs::read_to_string(dir.path().join("all/eval.md")).unwrap();
     assert!(
         md.contains("## Whole walls")

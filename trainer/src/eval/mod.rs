@@ -324,7 +324,10 @@ fn evaluated_tasks<'a>(opts: &EvalOptions, data: &'a TrainingData, meta: &Checkp
                 t.episodes.len()
             );
         }
-        check_rollouts(t, opts)?;
+        // A wall builds every brick of its task: there is no number of rollouts to check.
+        if opts.mode != LoopMode::Wall {
+            check_rollouts(t, opts)?;
+        }
     }
     Ok(tasks)
 }
