@@ -23,7 +23,7 @@ use bricklay_schema::files::write_atomic;
 /// One seed's run in an aggregate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AggregateRun {
-    /// The `eval.json` as named on the command line.
+    /// The `eval.json` as named on the command line (by `trainer seeds`: relative to its `--out`).
     pub report: String,
     /// The training seed of the evaluated checkpoint (its `checkpoint.seed`).
     pub seed: u64,
@@ -518,6 +518,12 @@ fn walls_table(a: &SeedAggregate) -> String {
 
 /// Aggregate `paths` and write `out/aggregate.json` and `out/aggregate.md`.
 pub fn write_aggregate(paths: &[PathBuf], out: &Path) -> Result<SeedAggregate> {
+    write_aggregate_within(paths, out, None)
+}
+
+/// [`write_aggregate`], each run's `report` named relative to `base` when it
+/// lies under it (so that the file does not depend on where `base` is).
+pub fn write_aggregate_within(paths: &[PathBuf], out: &Path, base: Option<&Path>) -> Result<SeedAggregate> {
     bricklay_schema::files::refuse_inside_dataset(out, "the aggregate (--out)")?;
     if let Ok(m) = std::fs::symlink_metadata(out) {
         if !std::fs::metadata(out).is_ok_and(|m| m.is_dir()) {
@@ -525,7 +531,14 @@ pub fn write_aggregate(paths: &[PathBuf], out: &Path) -> Result<SeedAggregate> {
             bail!("--out {}: is {what} (allowed: a folder, new or existing)", out.display());
         }
     }
-    let a = aggregate(paths)?;
+    let mut a = aggregate(paths)?;
+    if let Some(base) = base {
+        for run in &mut a.runs {
+            if let Ok(rel) = Path::new(&run.report).strip_prefix(base) {
+                run.report = rel.display().to_string();
+            }
+        }
+    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     write_atomic(&out.join("aggregate.json"), (serde_json::to_string_pretty(&a)? + "\n").as_bytes())?;
     write_atomic(&out.join("aggregate.md"), markdown(&a).as_bytes())?;

@@ -242,7 +242,8 @@ struct SeedsArgs {
     /// Trials per task to adapt on.
     #[arg(long, default_value_t = 5)]
     shots: usize,
-    /// Trials per task to roll out [default: 5; not with wall, which builds every brick].
+    /// Trials per task to roll out in open and closed loop [default: 5; a wall
+    /// builds every brick of its wall].
     #[arg(long)]
     rollouts: Option<usize>,
     /// Override the configs' number of epochs.
@@ -476,75 +477,32 @@ fn run_training(opts: &TrainOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// One training seed of `trainer seeds`: its runs and evaluations.
+struct SeedPlan {
+    train: TrainOptions,
+    baseline: Option<TrainOptions>,
+    evals: Vec<EvalOptions>,
+}
+
 /// `trainer seeds`: every training run's and evaluation's options are checked
-/// before the first run trains.
-fn seeds(args: SeedsArgs) -> anyhow::Result<()> {
-    let SeedsArgs {
-        dataset,
-        out,
-        seeds,
-        config,
-        baseline_config,
-        modes,
-        eval_seed,
-        shots,
-        rollouts,
-        epochs,
-        cache_dir,
-    } = args;
-    let seed_dir = |s: u64| out.join(format!("seed-{s}"));
-    let training = |run: PathBuf, config: Option<PathBuf>, seed: u64| {
-        let resume = RunDir::new(&run).latest().is_some();
-        train_options(TrainArgs {
-            dataset: dataset.clone(),
-            out: run,
-            config,
-            epochs,
-            seed: Some(seed),
-            resume,
-            cache_dir: cache_dir.clone(),
-            cuda: false,
-        })
-    };
-    struct SeedPlan {
-        train: TrainOptions,
-        baseline: Option<TrainOptions>,
-        evals: Vec<EvalOptions>,
-    }
-    let mut plans = Vec::new();
-    for s in 0..seeds {
-        let dir = seed_dir(s);
-        let train = training(dir.join("train"), config.clone(), s)?;
-        let baseline = match &baseline_config {
-            Some(c) => Some(training(dir.join("baseline"), Some(c.clone()), s)?),
-            None => None,
-        };
-        let mut evals = Vec::new();
-        for &mode in &modes {
-            let args = EvalArgs {
-                run: dir.join("train"),
-                dataset: dataset.clone(),
-                split: Split::Test,
-                mode,
-                shots,
-                rollouts,
-                seed: eval_seed,
-                baseline: baseline.as_ref().map(|b| b.out.clone()),
-                epoch: None,
-                out: Some(dir.join(loop_mode(mode).as_str())),
-                cache_dir: cache_dir.clone(),
-                holdout_class: None,
-                policy_inputs: None,
-                stop_on_failure: false,
-                expert_only: false,
-                record_states: None,
-            };
-            evals.push(eval_options(args).map_err(anyhow::Error::msg)?);
-        }
-        plans.push(SeedPlan { train, baseline, evals });
-    }
+/// (against the dataset's tasks too) before the first run trains; an
+/// interrupt stops it between steps.
+fn seeds(mut args: SeedsArgs) -> anyhow::Result<()> {
+    // A mode asked for twice is evaluated once.
+    let mut seen = Vec::new();
+    args.modes.retain(|m| !seen.contains(m) && (seen.push(*m), true).1);
+    let plans = plan_seeds(&args)?;
     let mut runs = plans.iter().flat_map(|p| [Some(&p.train), p.baseline.as_ref()]).flatten();
     prepare_threads(runs.any(|t| !t.config.first_order));
+    let stopped = || -> anyhow::Result<()> {
+        match bricklay_trainer::stop::requested() {
+            true => Err(anyhow::anyhow!(
+                "interrupted between steps: the finished runs and evaluations are kept (run the same command again \
+                 to continue)"
+            )),
+            false => Ok(()),
+        }
+    };
     for (s, plan) in plans.iter().enumerate() {
         eprintln!("== seed {s}: train");
         run_training(&plan.train)?;
@@ -553,14 +511,130 @@ fn seeds(args: SeedsArgs) -> anyhow::Result<()> {
             run_training(b)?;
         }
         for e in &plan.evals {
+            stopped()?;
             eprintln!("== seed {s}: eval {}", e.mode.as_str());
             eval(e.clone())?;
         }
     }
-    for &mode in &modes {
+    stopped()?;
+    for &mode in &args.modes {
         let name = loop_mode(mode).as_str();
-        let reports = (0..seeds).map(|s| seed_dir(s).join(name).join("eval.json")).collect();
-        aggregate(reports, out.join(format!("aggregate-{name}")))?;
+        let reports: Vec<PathBuf> =
+            (0..args.seeds).map(|s| args.out.join(format!("seed-{s}")).join(name).join("eval.json")).collect();
+        let agg = args.out.join(format!("aggregate-{name}"));
+        let a = bricklay_eval_report::aggregate::write_aggregate_within(&reports, &agg, Some(&args.out))?;
+        print!("{}", bricklay_eval_report::aggregate::markdown(&a));
+        println!("\nreport {} and {}", agg.join("aggregate.json").display(), agg.join("aggregate.md").display());
+    }
+    Ok(())
+}
+
+/// Every seed's runs and evaluations, each checked as `train` and `eval`
+/// would check it, and the shots and rollouts against the dataset's tasks.
+fn plan_seeds(args: &SeedsArgs) -> anyhow::Result<Vec<SeedPlan>> {
+    let training = |run: PathBuf, config: Option<PathBuf>, seed: u64| {
+        let resume = RunDir::new(&run).latest().is_some();
+        let args = TrainArgs {
+            dataset: args.dataset.clone(),
+            out: run,
+            config,
+            epochs: args.epochs,
+            seed: Some(seed),
+            resume,
+            cache_dir: args.cache_dir.clone(),
+            cuda: false,
+        };
+        train_options(args)
+    };
+    let mut plans = Vec::new();
+    for s in 0..args.seeds {
+        let dir = args.out.join(format!("seed-{s}"));
+        let train = training(dir.join("train"), args.config.clone(), s)?;
+        let baseline = match &args.baseline_config {
+            Some(c) => {
+                let b = training(dir.join("baseline"), Some(c.clone()), s)?;
+                if b.config.mode != bricklay_trainer::Mode::MultitaskBc {
+                    anyhow::bail!(
+                        "--baseline-config {}: mode = \"{}\" (allowed: \"multitask-bc\"; `trainer config --from {} \
+                         --mode multitask-bc` writes one)",
+                        c.display(),
+                        b.config.mode.as_str(),
+                        c.display()
+                    );
+                }
+                Some(b)
+            }
+            None => None,
+        };
+        let mut evals = Vec::new();
+        for &mode in &args.modes {
+            let eval_args = EvalArgs {
+                run: dir.join("train"),
+                dataset: args.dataset.clone(),
+                split: Split::Test,
+                mode,
+                shots: args.shots,
+                // A wall builds every brick: --rollouts is the other modes'.
+                rollouts: args.rollouts.filter(|_| mode != ModeArg::Wall),
+                seed: args.eval_seed,
+                baseline: baseline.as_ref().map(|b| b.out.clone()),
+                epoch: None,
+                out: Some(dir.join(loop_mode(mode).as_str())),
+                cache_dir: args.cache_dir.clone(),
+                holdout_class: None,
+                policy_inputs: None,
+                stop_on_failure: false,
+                expert_only: false,
+                record_states: None,
+            };
+            evals.push(eval_options(eval_args).map_err(anyhow::Error::msg)?);
+        }
+        plans.push(SeedPlan { train, baseline, evals });
+    }
+    if let Some(first) = plans.first() {
+        check_trial_counts(&args.dataset, first)?;
+    }
+    Ok(plans)
+}
+
+/// Every test task of the run's protocol has more trials than the shots, and
+/// (open and closed loop) at least the shots and the rollouts; for a wall, a
+/// trial of every brick.
+fn check_trial_counts(dataset: &std::path::Path, plan: &SeedPlan) -> anyhow::Result<()> {
+    let ds = Dataset::open(dataset)?;
+    let holdout = plan.train.config.holdout_class;
+    for task in &ds.tasks {
+        let tested = match holdout {
+            Some(class) => task.design_class == class,
+            None => task.split == Split::Test,
+        };
+        if !tested {
+            continue;
+        }
+        let trials = ds.episodes_of_task(task.task_index).count();
+        let bricks: std::collections::BTreeSet<u32> =
+            ds.episodes_of_task(task.task_index).map(|e| e.brick_index).collect();
+        for e in &plan.evals {
+            let all = bricklay_sim::wall::BRICKS;
+            if e.mode == LoopMode::Wall && bricks.len() < all {
+                anyhow::bail!(
+                    "--modes wall: test task {} has trials of {} of its wall's {all} bricks (allowed: a dataset \
+                     with a trial of every brick, trials_per_task = {all})",
+                    task.task_index,
+                    bricks.len()
+                );
+            }
+            let rollouts = if e.mode == LoopMode::Wall { 1 } else { e.rollouts };
+            if e.shots + rollouts > trials {
+                anyhow::bail!(
+                    "--shots {} --rollouts {}: test task {} has {trials} trials (allowed: shots + rollouts ≤ \
+                     {trials}; a wall needs one trial more than the shots)",
+                    e.shots,
+                    e.rollouts,
+                    task.task_index
+                );
+            }
+        }
     }
     Ok(())
 }
@@ -755,6 +829,12 @@ fn eval_options(args: EvalArgs) -> Result<EvalOptions, String> {
     if stop_on_failure && mode != LoopMode::Wall {
         return Err("--stop-on-failure applies to --mode wall only (allowed: with --mode wall)".into());
     }
+    if shots == 0 {
+        return Err("--shots 0: a task adapts on at least one trial (allowed: 1 or more)".into());
+    }
+    if rollouts == Some(0) {
+        return Err("--rollouts 0: a task rolls out at least one trial (allowed: 1 or more)".into());
+    }
     let rollouts = rollouts.unwrap_or(5);
     Ok(EvalOptions {
         run,
@@ -820,7 +900,8 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("error: {e:#}");
             // 128 + SIGINT, as a shell reports an interrupted command.
-            let interrupted = e.downcast_ref::<bricklay_trainer::stop::Interrupted>().is_some();
+            let interrupted = e.downcast_ref::<bricklay_trainer::stop::Interrupted>().is_some()
+                || bricklay_trainer::stop::requested();
             ExitCode::from(if interrupted { 130 } else { 2 })
         }
     }

@@ -237,15 +237,22 @@ fn seeds_trains_evaluates_and_aggregates_each_seed_as_the_single_commands_do() {
     let out = dir.path().join("seeds");
     let o = out.to_str().unwrap();
     let common = ["--dataset", d, "--config", &c, "--cache-dir", cache, "--shots", "2"];
-    // A wall evaluation takes no --rollouts: refused before the first seed trains.
-    let wall = trainer(&[&["seeds", "--out", o, "--modes", "open-loop,wall", "--rollouts", "2"], &common[..]].concat());
-    refused(wall, &["--rollouts 2", "--mode wall"]);
-    assert!(!out.join("seed-0").join("train").exists(), "nothing trained before the refusal");
+    let seeds = |extra: &[&str]| trainer(&[&["seeds", "--out", o], &common[..], extra].concat());
+    // What an evaluation would refuse is refused before the first seed trains:
+    // more shots and rollouts than a test task has trials, a baseline config
+    // that is not multitask-bc, no shots.
+    refused(seeds(&["--rollouts", "3"]), &["--shots 2 --rollouts 3", "test task 4 has 4 trials"]);
+    refused(seeds(&["--baseline-config", &c]), &["--baseline-config", "maml", "multitask-bc"]);
+    let no_shots = trainer(&["seeds", "--out", o, "--dataset", d, "--config", &c, "--shots", "0"]);
+    refused(no_shots, &["--shots 0", "allowed: 1 or more"]);
+    assert!(!out.exists(), "nothing trained or written before a refusal");
 
-    let ok = trainer(
-        &[&["seeds", "--out", o, "--seeds", "2", "--modes", "open-loop", "--rollouts", "2"], &common[..]].concat(),
-    );
+    // A mode named twice is evaluated once; --rollouts is open and closed loop's.
+    let ok = seeds(&["--seeds", "2", "--modes", "open-loop,open-loop", "--rollouts", "2"]);
     assert!(ok.status.success(), "{}", stderr(&ok));
+    let printed = String::from_utf8_lossy(&ok.stdout).into_owned();
+    assert_eq!(printed.matches("aggregate.json and").count(), 1, "one aggregate for the mode named twice:\n{printed}");
+    assert_eq!(printed.matches("eval.json and").count(), 2, "one evaluation a seed:\n{printed}");
     // Seed 0 by hand: the same run and the same evaluation, byte for byte.
     let single = dir.path().join("single");
     let s = single.to_str().unwrap();
@@ -260,17 +267,14 @@ fn seeds_trains_evaluates_and_aggregates_each_seed_as_the_single_commands_do() {
     assert_eq!(read(&out.join("seed-0/open-loop/eval.json")), read(&single.join("eval.json")));
     let agg: serde_json::Value =
         serde_json::from_slice(&read(&out.join("aggregate-open-loop/aggregate.json"))).unwrap();
-    let text = agg.to_string();
-    for seed in ["seed-0", "seed-1"] {
-        assert!(text.contains(&format!("{seed}/open-loop/eval.json")), "{seed} not aggregated: {text}");
-    }
+    // Each run's report is named relative to --out: the aggregate does not depend on where it is.
+    let named: Vec<&str> = agg["runs"].as_array().unwrap().iter().map(|r| r["report"].as_str().unwrap()).collect();
+    assert_eq!(named, ["seed-0/open-loop/eval.json", "seed-1/open-loop/eval.json"]);
     assert!(!out.join("aggregate-closed-loop").exists(), "only the modes asked for");
 
     // Run again: the finished runs are resumed as they are, the results the same.
     let before = read(&out.join("seed-1/open-loop/eval.json"));
-    let again = trainer(
-        &[&["seeds", "--out", o, "--seeds", "2", "--modes", "open-loop", "--rollouts", "2"], &common[..]].concat(),
-    );
+    let again = seeds(&["--seeds", "2", "--modes", "open-loop", "--rollouts", "2"]);
     assert!(again.status.success(), "{}", stderr(&again));
     assert_eq!(read(&out.join("seed-1/open-loop/eval.json")), before);
 }
