@@ -9,14 +9,17 @@ which builds the binaries first and passes their folder as $BIN).
                                  committed files; exit 1 and list every difference
 
 An experiment is a bash file that uses $BIN/dataset-gen and $BIN/trainer and writes
-under $WORK (it is run from the repository root). Its result files are every
-eval.json, aggregate.json, aggregate.md, metrics.csv and lineage.json (a relabelled
-dataset's rounds) under WORK outside a dataset folder, kept with their paths
+under $WORK (it is run from the repository root; WORK is given to it as an
+absolute path). Its result files are every eval.json, aggregate.json, aggregate.md,
+metrics.csv and lineage.json (a relabelled dataset's rounds) under WORK, outside
+any dataset folder (one with meta/info.json) and not a link, kept with their paths
 relative to WORK; each eval.json is committed gzipped (eval.json.gz, `gzip -n -9`:
 no name, no time). A check compares every committed file with
 the rerun's: an eval.json by its uncompressed bytes, a metrics.csv by its parsed
 rows without the wall-clock column (seconds_per_meta_step, found by its header),
-anything else byte for byte. Training and evaluation are pure functions of
+anything else byte for byte; a result produced but not committed is reported
+too. Exit status: 0 every result reproduced, 1 a difference, 2 a usage error,
+3 the experiment failed. Training and evaluation are pure functions of
 (dataset, config, seed), so a difference means the build changed a result.
 
 Standard library only: it runs on the system's Python 3.
@@ -36,7 +39,9 @@ from pathlib import Path
 
 RESULT_NAMES = {"eval.json", "eval.json.gz", "aggregate.json", "aggregate.md", "metrics.csv", "lineage.json"}
 WALL_CLOCK_COLUMN = "seconds_per_meta_step"
-NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+# Exit statuses: 1 a result differs, 2 a usage error, 3 the experiment failed.
+EXPERIMENT_FAILED = 3
 
 
 def fail(message: str) -> None:
@@ -45,12 +50,17 @@ def fail(message: str) -> None:
 
 
 def result_files(root: Path) -> list[str]:
-    """The result files under `root`, relative to it, sorted bytewise (LC_ALL=C)."""
+    """The result files under `root`, relative to it, sorted bytewise (LC_ALL=C):
+    regular files (not links) with a result's name, outside any dataset folder
+    (one holding meta/info.json)."""
     found = []
-    for path in root.rglob("*"):
-        rel = path.relative_to(root)
-        if path.is_file() and path.name in RESULT_NAMES and rel.parts[0] != "dataset":
-            found.append(rel.as_posix())
+    for folder, dirs, files in os.walk(root):
+        here = Path(folder)
+        dirs[:] = sorted(d for d in dirs if not (here / d / "meta" / "info.json").is_file())
+        for name in files:
+            path = here / name
+            if name in RESULT_NAMES and path.is_file() and not path.is_symlink():
+                found.append(path.relative_to(root).as_posix())
     return sorted(found, key=lambda s: s.encode())
 
 
@@ -69,12 +79,18 @@ def metrics_rows(path: Path) -> list[list[str]]:
     return [[v for i, v in enumerate(row) if i != drop] for row in rows]
 
 
-def differs(committed: Path, produced: Path, name: str) -> bool:
-    if name.endswith("eval.json.gz"):
-        return gzip.decompress(committed.read_bytes()) != produced.read_bytes()
-    if name.endswith("metrics.csv"):
-        return metrics_rows(committed) != metrics_rows(produced)
-    return committed.read_bytes() != produced.read_bytes()
+def differs(committed: Path, produced: Path, name: str) -> str | None:
+    """Why `produced` is not the committed result, or None when it is."""
+    try:
+        if name.endswith("eval.json.gz"):
+            same = gzip.decompress(committed.read_bytes()) == produced.read_bytes()
+        elif name.endswith("metrics.csv"):
+            same = metrics_rows(committed) == metrics_rows(produced)
+        else:
+            same = committed.read_bytes() == produced.read_bytes()
+    except (OSError, EOFError, UnicodeDecodeError, csv.Error, gzip.BadGzipFile) as e:
+        return f"unreadable ({e})"
+    return None if same else "differs"
 
 
 def run_experiment(experiment: Path, work: Path, binaries: str) -> None:
@@ -82,8 +98,9 @@ def run_experiment(experiment: Path, work: Path, binaries: str) -> None:
     env = dict(os.environ, WORK=str(work), BIN=binaries)
     done = subprocess.run(["bash", str(experiment)], env=env)
     if done.returncode != 0:
-        print(f"error: {experiment} failed (exit {done.returncode})", file=sys.stderr)
-        sys.exit(done.returncode)
+        how = f"signal {-done.returncode}" if done.returncode < 0 else f"exit {done.returncode}"
+        print(f"error: {experiment} failed ({how}); nothing compared or kept", file=sys.stderr)
+        sys.exit(EXPERIMENT_FAILED)
 
 
 def keep(work: Path, dest: Path) -> None:
@@ -107,8 +124,13 @@ def check(committed: Path, work: Path) -> int:
         if not produced.is_file():
             print(f"missing: {f} (committed, not produced)")
             status = 1
-        elif differs(committed / c, produced, c):
-            print(f"differs: {f}")
+        elif why := differs(committed / c, produced, c):
+            print(f"{why}: {f}")
+            status = 1
+    kept = {c.removesuffix(".gz") for c in files}
+    for f in result_files(work):
+        if f not in kept:
+            print(f"not committed: {f} (produced; `results.sh run` keeps it)")
             status = 1
     if status == 0:
         print(f"{committed.name}: every committed result reproduced ({len(files)} files)")
@@ -122,7 +144,7 @@ def main() -> int:
     parser.add_argument("work", nargs="?", help="the work folder [default: runs/results/NAME]")
     args = parser.parse_args()
     # NAME is one folder of docs/results: no path, so nothing outside the repository runs.
-    if not NAME.match(args.name):
+    if not NAME.fullmatch(args.name):
         fail(f"{args.name}: not an experiment name (allowed: a folder name under docs/results, letters, digits, . _ -)")
     experiment = Path("docs/results") / args.name / "experiment.sh"
     if not experiment.is_file():
@@ -132,8 +154,13 @@ def main() -> int:
     if not binaries:
         fail("$BIN is not set: run this through scripts/results.sh, which builds the binaries")
     committed = experiment.parent
-    if args.action == "check" and work.exists():
+    if work.resolve().is_relative_to(Path("docs/results").resolve()):
+        fail(f"{work}: inside docs/results, where the committed results are (allowed: a folder elsewhere)")
+    if args.action == "check" and (work.exists() or work.is_symlink()):
         fail(f"{work} exists; remove it or pass another WORK folder for a fresh run")
+    if args.action == "check" and not result_files(committed):
+        fail(f"{committed}: no committed results to check (`scripts/results.sh run {args.name}` makes them)")
+    work = work.absolute()
     run_experiment(experiment, work, binaries)
     if args.action == "run":
         keep(work, committed)
@@ -142,4 +169,8 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        sys.exit(130)
