@@ -456,6 +456,9 @@ fn train_options(args: TrainArgs) -> anyhow::Result<TrainOptions> {
     let seed = seed.or(checkpoint.as_ref().map(|m| m.seed)).unwrap_or(0);
     if let Some(e) = epochs {
         cfg.epochs = e;
+        if let Err(err) = cfg.validate() {
+            anyhow::bail!("--epochs {e}: {err}");
+        }
     }
     let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&out)));
     Ok(TrainOptions { dataset, out, config: cfg, seed, resume, cache_dir, progress: true, cuda })
@@ -552,7 +555,8 @@ fn plan_seeds(args: &SeedsArgs) -> anyhow::Result<Vec<SeedPlan>> {
         let train = training(dir.join("train"), args.config.clone(), s)?;
         let baseline = match &args.baseline_config {
             Some(c) => {
-                let b = training(dir.join("baseline"), Some(c.clone()), s)?;
+                let b = training(dir.join("baseline"), Some(c.clone()), s)
+                    .with_context(|| format!("--baseline-config {}", c.display()))?;
                 if b.config.mode != bricklay_trainer::Mode::MultitaskBc {
                     anyhow::bail!(
                         "--baseline-config {}: mode = \"{}\" (allowed: \"multitask-bc\"; `trainer config --from {} \

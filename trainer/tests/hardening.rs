@@ -240,9 +240,10 @@ fn seeds_trains_evaluates_and_aggregates_each_seed_as_the_single_commands_do() {
     let seeds = |extra: &[&str]| trainer(&[&["seeds", "--out", o], &common[..], extra].concat());
     // What an evaluation would refuse is refused before the first seed trains:
     // more shots and rollouts than a test task has trials, a baseline config
-    // that is not multitask-bc, no shots.
+    // that is not multitask-bc, no epochs, no shots.
     refused(seeds(&["--rollouts", "3"]), &["--shots 2 --rollouts 3", "test task 4 has 4 trials"]);
     refused(seeds(&["--baseline-config", &c]), &["--baseline-config", "maml", "multitask-bc"]);
+    refused(seeds(&["--epochs", "0"]), &["--epochs 0", "allowed: 1 ..= 100000"]);
     let no_shots = trainer(&["seeds", "--out", o, "--dataset", d, "--config", &c, "--shots", "0"]);
     refused(no_shots, &["--shots 0", "allowed: 1 or more"]);
     assert!(!out.exists(), "nothing trained or written before a refusal");
