@@ -15,6 +15,9 @@
 //! * [`interval`] — the [`interval::Interval`] type and Student's t interval
 //!   over seeds.
 //! * [`aggregate`] — several seeds' `eval.json` into one table with intervals.
+//! * [`compare`] — one policy in two evaluations of the same tasks, paired.
+//! * [`failures`] — one policy's endings per design class and course (the
+//!   caller maps episodes to courses).
 //! * [`plot`] — loss curves, per-task success and error figures (PNG + SVG).
 //! * [`markdown`] — text from data escaped for markdown, in one place.
 //! * [`html`] — a markdown report as one page with its figures inlined; raw
@@ -25,6 +28,7 @@
 
 pub mod aggregate;
 pub mod compare;
+pub mod failures;
 pub mod html;
 pub mod interval;
 pub mod markdown;

@@ -62,6 +62,26 @@ enum Command {
         #[arg(long, default_value = "maml")]
         policy: String,
     },
+    /// Where an evaluation's rollouts end, per design class and course (row of
+    /// the wall): one policy at one setting, the count of each ending and how
+    /// close the rollouts that never grasped came to the pick. The courses come
+    /// from the dataset the evaluation ran on (its content hash must match).
+    Failures {
+        /// The evaluation (`eval.json`).
+        eval: PathBuf,
+        /// The dataset it was evaluated on.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// The policy.
+        #[arg(long, default_value = "maml")]
+        policy: String,
+        /// The setting [default: the report's first].
+        #[arg(long)]
+        setting: Option<String>,
+        /// Print the table as JSON instead of markdown.
+        #[arg(long)]
+        json: bool,
+    },
     /// Draw the figures again, PNG and SVG, into OUT: an evaluation's
     /// eval-success and eval-errors from its eval.json (--eval), a run's loss
     /// figure from its last checkpoint's metrics (--run). Nothing is re-run.
@@ -340,6 +360,40 @@ fn aggregate(reports: Vec<PathBuf>, out: PathBuf) -> anyhow::Result<()> {
     let a = bricklay_eval_report::aggregate::write_aggregate(&reports, &out)?;
     print!("{}", bricklay_eval_report::aggregate::markdown(&a));
     println!("\nreport {} and {}", out.join("aggregate.json").display(), out.join("aggregate.md").display());
+    Ok(())
+}
+
+fn failures(
+    eval: PathBuf,
+    dataset: PathBuf,
+    policy: String,
+    setting: Option<String>,
+    json: bool,
+) -> anyhow::Result<()> {
+    let text = bricklay_schema::bounded::read_regular_text(&eval, bricklay_eval_report::aggregate::MAX_EVAL_BYTES)?;
+    let report: bricklay_eval_report::report::EvalReport =
+        serde_json::from_str(&text).with_context(|| format!("{}: not an eval.json", eval.display()))?;
+    let ds = Dataset::open(&dataset)?;
+    let hash = ds.content_hash()?;
+    if hash != report.dataset_content_hash {
+        anyhow::bail!(
+            "{}: evaluated on the dataset with content hash {}; {} has {hash} (allowed: the dataset it ran on)",
+            eval.display(),
+            report.dataset_content_hash,
+            dataset.display()
+        );
+    }
+    let setting = match setting {
+        Some(s) => s,
+        None => report.tolerances.first().map(|t| t.name.clone()).context("the report lists no settings")?,
+    };
+    let courses: std::collections::HashMap<u64, u32> =
+        ds.episodes.iter().map(|e| (e.episode_index, e.course)).collect();
+    let table = bricklay_eval_report::failures::by_course(&report, &policy, &setting, |e| courses.get(&e).copied())?;
+    match json {
+        true => println!("{}", serde_json::to_string_pretty(&table)?),
+        false => print!("{}", bricklay_eval_report::failures::markdown(&table)),
+    }
     Ok(())
 }
 
@@ -882,6 +936,7 @@ fn main() -> ExitCode {
                 .map(|c| print!("{}", bricklay_eval_report::compare::markdown(&c)))
         }
         Command::Plot { eval, run, out } => plot(eval, run, out),
+        Command::Failures { eval, dataset, policy, setting, json } => failures(eval, dataset, policy, setting, json),
         Command::Html { report, out, title } => html(report, out, title),
         Command::Eval(args) => match eval_options(args) {
             Ok(opts) => eval(opts),

@@ -8,7 +8,8 @@ mod common;
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 
-use bricklay_trainer::evaluate;
+use bricklay_eval_report::report::LoopMode;
+use bricklay_trainer::{evaluate, EvalOptions};
 use bricklay_trainer::{train, TrainOptions};
 
 use common::{copy_dir, sample, sample_eval, small};
@@ -278,4 +279,58 @@ fn seeds_trains_evaluates_and_aggregates_each_seed_as_the_single_commands_do() {
     let again = seeds(&["--seeds", "2", "--modes", "open-loop", "--rollouts", "2"]);
     assert!(again.status.success(), "{}", stderr(&again));
     assert_eq!(read(&out.join("seed-1/open-loop/eval.json")), before);
+}
+
+/// `trainer failures` counts every rollout of the policy once, in the row of
+/// its design class and its brick's course (recounted here from eval.json and
+/// the dataset's episodes table), and refuses another dataset, policy or setting.
+#[test]
+fn failures_tally_each_rollout_by_class_and_course() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, cache) = (dir.path().join("run"), dir.path().join("cache"));
+    train(&opts(&sample(), &run, &cache)).unwrap();
+    let closed = EvalOptions { mode: LoopMode::ClosedLoop, ..sample_eval(&run, &dir.path().join("e"), &cache) };
+    let report = evaluate(&closed).unwrap();
+    let json = dir.path().join("e/eval.json");
+    let (j, d) = (json.to_str().unwrap(), sample());
+    let d = d.to_str().unwrap();
+    let out = trainer(&["failures", j, "--dataset", d, "--policy", "maml", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let table: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!((table["policy"].as_str(), table["setting"].as_str()), (Some("maml"), Some("strict")));
+    // The recount: (class, course) → ending → rollouts.
+    let ds = bricklay_schema::Dataset::open(sample()).unwrap();
+    let mut expected = std::collections::BTreeMap::<(String, u64), std::collections::BTreeMap<String, u64>>::new();
+    let maml = report.policies.iter().find(|p| p.name == "maml").unwrap();
+    for t in &maml.tasks {
+        for r in &t.rollouts {
+            let course = ds.episode(r.episode_index).unwrap().course as u64;
+            for class in [t.design_class.clone(), "all".into()] {
+                *expected
+                    .entry((class, course))
+                    .or_default()
+                    .entry(r.settings[0].ending.as_str().into())
+                    .or_default() += 1;
+            }
+        }
+    }
+    let mut got = std::collections::BTreeMap::new();
+    for row in table["rows"].as_array().unwrap() {
+        let key = (row["design_class"].as_str().unwrap().to_string(), row["course"].as_u64().unwrap());
+        let endings: std::collections::BTreeMap<String, u64> =
+            row["endings"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), v.as_u64().unwrap())).collect();
+        assert_eq!(row["rollouts"].as_u64().unwrap(), endings.values().sum::<u64>());
+        got.insert(key, endings);
+    }
+    assert_eq!(got, expected);
+    let md = trainer(&["failures", j, "--dataset", d]);
+    assert!(String::from_utf8_lossy(&md.stdout).contains("| class | course | rollouts |"), "{}", stderr(&md));
+    refused(trainer(&["failures", j, "--dataset", d, "--policy", "nobody"]), &["--policy nobody", "maml, meta-init"]);
+    refused(trainer(&["failures", j, "--dataset", d, "--setting", "x"]), &["--setting x", "strict"]);
+    let synthetic = dir.path().join("synthetic");
+    bricklay_schema::synthetic::write_synthetic(&synthetic, &Default::default()).unwrap();
+    refused(
+        trainer(&["failures", j, "--dataset", synthetic.to_str().unwrap()]),
+        &["content hash", "the dataset it ran on"],
+    );
 }

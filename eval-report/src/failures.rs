@@ -1,0 +1,166 @@
+//! Where an evaluation's rollouts end, brick by brick: one policy's endings
+//! at one setting per design class and course (row of the wall, 0 at the
+//! bottom), with how close the rollouts that never grasped came to the pick —
+//! the table a failure analysis starts from (`trainer failures`).
+//!
+//! The course of a rollout comes from its dataset (the episode's brick), so
+//! the caller passes the map from `episode_index` to course.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use anyhow::{bail, Result};
+use bricklay_schema::outcome::Ending;
+use serde::Serialize;
+
+use crate::markdown::text;
+use crate::report::EvalReport;
+
+/// Every ending, in the order the table lists them.
+const ENDINGS: [Ending; 8] = [
+    Ending::Placed,
+    Ending::Misplaced,
+    Ending::NoRelease,
+    Ending::NotGrasped,
+    Ending::MissedGrasp,
+    Ending::Collision,
+    Ending::PhysicsFailed,
+    Ending::Skipped,
+];
+
+/// One policy's endings at one setting, per design class and course.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FailureTable {
+    /// The policy (as in `eval.json`).
+    pub policy: String,
+    /// The setting (tolerance name).
+    pub setting: String,
+    /// The evaluation's loop mode.
+    pub mode: String,
+    /// One row per (design class, course) that has rollouts, classes in name
+    /// order, then one row per course over all classes (`design_class` "all").
+    pub rows: Vec<FailureRow>,
+}
+
+/// The rollouts of one design class (or "all") and one course.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FailureRow {
+    /// The design class, or "all".
+    pub design_class: String,
+    /// The course (row of the wall), 0 at the bottom.
+    pub course: u32,
+    /// Rollouts of the row.
+    pub rollouts: usize,
+    /// How many ended each way (`eval.json`'s names; only endings that occur).
+    pub endings: BTreeMap<String, usize>,
+    /// Of the rollouts that never closed the gripper (`not-grasped`), the
+    /// median of their closest approach to the pick (mm), if any.
+    pub not_grasped_median_mm: Option<f64>,
+}
+
+/// The endings of `policy` at `setting` in `report`, per design class and
+/// course; `course_of` maps a rollout's `episode_index` to its course (a
+/// rollout it does not know is an error naming it).
+pub fn by_course(
+    report: &EvalReport,
+    policy: &str,
+    setting: &str,
+    course_of: impl Fn(u64) -> Option<u32>,
+) -> Result<FailureTable> {
+    let Some(p) = report.policies.iter().find(|p| p.name == policy) else {
+        let names: Vec<&str> = report.policies.iter().map(|p| p.name.as_str()).collect();
+        bail!("--policy {policy}: not in the report (allowed: {})", names.join(", "));
+    };
+    let Some(s) = report.tolerances.iter().position(|t| t.name == setting) else {
+        let names: Vec<&str> = report.tolerances.iter().map(|t| t.name.as_str()).collect();
+        bail!("--setting {setting}: not in the report (allowed: {})", names.join(", "));
+    };
+    // (over all classes, class, course) → (endings, not-grasped distances): the
+    // class rows first, then the rows over all classes.
+    type Cell = (BTreeMap<&'static str, usize>, Vec<f64>);
+    let mut cells: BTreeMap<(bool, String, u32), Cell> = BTreeMap::new();
+    for task in &p.tasks {
+        for r in &task.rollouts {
+            let Some(course) = course_of(r.episode_index) else {
+                bail!(
+                    "episode {} (task {}) is not in the dataset: the report is of another dataset",
+                    r.episode_index,
+                    task.task_index
+                );
+            };
+            let Some(result) = r.settings.get(s) else {
+                bail!("episode {}: the rollout has no result at setting {setting}", r.episode_index);
+            };
+            for key in [(false, task.design_class.clone(), course), (true, "all".to_string(), course)] {
+                let (endings, distances) = cells.entry(key).or_default();
+                *endings.entry(result.ending.as_str()).or_default() += 1;
+                if result.ending == Ending::NotGrasped {
+                    distances.extend(r.closest_to_pick.map(|e| e.position_mm));
+                }
+            }
+        }
+    }
+    let rows = cells
+        .into_iter()
+        .map(|((_, class, course), (endings, mut distances))| FailureRow {
+            design_class: class,
+            course,
+            rollouts: endings.values().sum(),
+            endings: endings.into_iter().map(|(e, n)| (e.to_string(), n)).collect(),
+            not_grasped_median_mm: median(&mut distances),
+        })
+        .collect();
+    Ok(FailureTable { policy: policy.into(), setting: setting.into(), mode: report.mode.as_str().into(), rows })
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 })
+}
+
+/// The table as markdown: one column per ending that occurs anywhere.
+pub fn markdown(t: &FailureTable) -> String {
+    let used: Vec<&str> =
+        ENDINGS.iter().map(|e| e.as_str()).filter(|e| t.rows.iter().any(|r| r.endings.contains_key(*e))).collect();
+    let mut md = format!(
+        "# Endings by design class and course: {} at {} ({})\n\n| class | course | rollouts |",
+        text(&t.policy),
+        text(&t.setting),
+        t.mode
+    );
+    for e in &used {
+        let _ = write!(md, " {e} |");
+    }
+    md.push_str(" not-grasped: median closest to pick (mm) |\n|---|---|---|");
+    md.push_str(&"---|".repeat(used.len() + 1));
+    md.push('\n');
+    for r in &t.rows {
+        let _ = write!(md, "| {} | {} | {} |", text(&r.design_class), r.course, r.rollouts);
+        for e in &used {
+            let _ = write!(md, " {} |", r.endings.get(*e).copied().unwrap_or(0));
+        }
+        match r.not_grasped_median_mm {
+            Some(d) => {
+                let _ = writeln!(md, " {d:.1} |");
+            }
+            None => md.push_str(" – |\n"),
+        }
+    }
+    md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_median_of_odd_and_even_counts() {
+        assert_eq!(median(&mut []), None);
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), Some(2.5));
+    }
+}
