@@ -1,7 +1,8 @@
 //! Where an evaluation's rollouts end, brick by brick: one policy's endings
 //! at one setting per design class and course (row of the wall, 0 at the
-//! bottom), with how close the rollouts that never grasped came to the pick —
-//! the table a failure analysis starts from (`trainer failures`).
+//! bottom), with how close the rollouts that failed at the grasp (never closed,
+//! or closed without the brick between the fingers) came to the pick — the
+//! table a failure analysis starts from (`trainer failures`).
 //!
 //! The course of a rollout comes from its dataset (the episode's brick), so
 //! the caller passes the map from `episode_index` to course.
@@ -53,9 +54,10 @@ pub struct FailureRow {
     pub rollouts: usize,
     /// How many ended each way (`eval.json`'s names; only endings that occur).
     pub endings: BTreeMap<String, usize>,
-    /// Of the rollouts that never closed the gripper (`not-grasped`), the
-    /// median of their closest approach to the pick (mm), if any.
-    pub not_grasped_median_mm: Option<f64>,
+    /// Of the rollouts that failed at the grasp (`not-grasped`,
+    /// `missed-grasp`), the median of their closest approach to the pick
+    /// before the grasp (mm), if any.
+    pub grasp_failure_median_mm: Option<f64>,
 }
 
 /// The endings of `policy` at `setting` in `report`, per design class and
@@ -94,7 +96,7 @@ pub fn by_course(
             for key in [(false, task.design_class.clone(), course), (true, "all".to_string(), course)] {
                 let (endings, distances) = cells.entry(key).or_default();
                 *endings.entry(result.ending.as_str()).or_default() += 1;
-                if result.ending == Ending::NotGrasped {
+                if matches!(result.ending, Ending::NotGrasped | Ending::MissedGrasp) {
                     distances.extend(r.closest_to_pick.map(|e| e.position_mm));
                 }
             }
@@ -107,7 +109,7 @@ pub fn by_course(
             course,
             rollouts: endings.values().sum(),
             endings: endings.into_iter().map(|(e, n)| (e.to_string(), n)).collect(),
-            not_grasped_median_mm: median(&mut distances),
+            grasp_failure_median_mm: median(&mut distances),
         })
         .collect();
     Ok(FailureTable { policy: policy.into(), setting: setting.into(), mode: report.mode.as_str().into(), rows })
@@ -135,7 +137,7 @@ pub fn markdown(t: &FailureTable) -> String {
     for e in &used {
         let _ = write!(md, " {e} |");
     }
-    md.push_str(" not-grasped: median closest to pick (mm) |\n|---|---|---|");
+    md.push_str(" grasp failures: median closest to pick (mm) |\n|---|---|---|");
     md.push_str(&"---|".repeat(used.len() + 1));
     md.push('\n');
     for r in &t.rows {
@@ -143,7 +145,7 @@ pub fn markdown(t: &FailureTable) -> String {
         for e in &used {
             let _ = write!(md, " {} |", r.endings.get(*e).copied().unwrap_or(0));
         }
-        match r.not_grasped_median_mm {
+        match r.grasp_failure_median_mm {
             Some(d) => {
                 let _ = writeln!(md, " {d:.1} |");
             }

@@ -64,7 +64,7 @@ enum Command {
     },
     /// Where an evaluation's rollouts end, per design class and course (row of
     /// the wall): one policy at one setting, the count of each ending and how
-    /// close the rollouts that never grasped came to the pick. The courses come
+    /// close the rollouts that failed at the grasp came to the pick. The courses come
     /// from the dataset the evaluation ran on (its content hash must match).
     Failures {
         /// The evaluation (`eval.json`).
