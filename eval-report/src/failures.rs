@@ -15,7 +15,7 @@ use bricklay_schema::outcome::Ending;
 use serde::Serialize;
 
 use crate::markdown::text;
-use crate::report::EvalReport;
+use crate::report::{EvalReport, LoopMode};
 
 /// Every ending, in the order the table lists them.
 const ENDINGS: [Ending; 8] = [
@@ -61,37 +61,69 @@ pub struct FailureRow {
 }
 
 /// The endings of `policy` at `setting` in `report`, per design class and
-/// course; `course_of` maps a rollout's `episode_index` to its course (a
-/// rollout it does not know is an error naming it).
+/// course; `brick_of` maps a rollout's `episode_index` to its `(task_index,
+/// course)` in the dataset (a rollout it does not know, or of another task, is
+/// an error naming it). In wall mode the bricks laid by the replay of the
+/// shots are left out: the table counts the policy's own bricks.
 pub fn by_course(
     report: &EvalReport,
     policy: &str,
     setting: &str,
-    course_of: impl Fn(u64) -> Option<u32>,
+    brick_of: impl Fn(u64) -> Option<(u64, u32)>,
 ) -> Result<FailureTable> {
+    if (report.format.as_str(), report.format_version) != ("bricklay-trainer eval", 1) {
+        bail!(
+            "format `{}` version {}: not an evaluation this build reads (allowed: `bricklay-trainer eval` version 1)",
+            report.format,
+            report.format_version
+        );
+    }
+    if let Some(twice) =
+        report.policies.iter().enumerate().find(|(i, p)| report.policies[..*i].iter().any(|q| q.name == p.name))
+    {
+        bail!("policy `{}` is listed twice in the report", text(&twice.1.name));
+    }
     let Some(p) = report.policies.iter().find(|p| p.name == policy) else {
         let names: Vec<&str> = report.policies.iter().map(|p| p.name.as_str()).collect();
         bail!("--policy {policy}: not in the report (allowed: {})", names.join(", "));
     };
-    let Some(s) = report.tolerances.iter().position(|t| t.name == setting) else {
+    if !report.tolerances.iter().any(|t| t.name == setting) {
         let names: Vec<&str> = report.tolerances.iter().map(|t| t.name.as_str()).collect();
         bail!("--setting {setting}: not in the report (allowed: {})", names.join(", "));
-    };
+    }
     // (over all classes, class, course) → (endings, not-grasped distances): the
     // class rows first, then the rows over all classes.
     type Cell = (BTreeMap<&'static str, usize>, Vec<f64>);
     let mut cells: BTreeMap<(bool, String, u32), Cell> = BTreeMap::new();
+    let mut seen = std::collections::BTreeSet::new();
     for task in &p.tasks {
-        for r in &task.rollouts {
-            let Some(course) = course_of(r.episode_index) else {
-                bail!(
-                    "episode {} (task {}) is not in the dataset: the report is of another dataset",
+        if !seen.insert(task.task_index) {
+            bail!("policy {policy}: task {} is listed twice", task.task_index);
+        }
+        if task.design_class == "all" {
+            bail!("task {}: design class `all` is the name of the rows over every class", task.task_index);
+        }
+        let replayed = |e: u64| report.mode == LoopMode::Wall && task.support_episodes.contains(&e);
+        for r in task.rollouts.iter().filter(|r| !replayed(r.episode_index)) {
+            let course = match brick_of(r.episode_index) {
+                Some((t, course)) if t == task.task_index => course,
+                Some((t, _)) => bail!(
+                    "policy {policy}: episode {} is listed under task {}, but it is of task {t} in the dataset",
                     r.episode_index,
                     task.task_index
-                );
+                ),
+                None => bail!(
+                    "policy {policy}: episode {} (task {}) is not in the dataset",
+                    r.episode_index,
+                    task.task_index
+                ),
             };
-            let Some(result) = r.settings.get(s) else {
-                bail!("episode {}: the rollout has no result at setting {setting}", r.episode_index);
+            let Some(result) = r.settings.iter().find(|x| x.tolerance == setting) else {
+                bail!(
+                    "policy {policy}: episode {} has no result at the {setting} setting (it has {})",
+                    r.episode_index,
+                    r.settings.iter().map(|x| x.tolerance.as_str()).collect::<Vec<_>>().join(", ")
+                );
             };
             for key in [(false, task.design_class.clone(), course), (true, "all".to_string(), course)] {
                 let (endings, distances) = cells.entry(key).or_default();
@@ -121,15 +153,17 @@ fn median(v: &mut [f64]) -> Option<f64> {
     }
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    Some(if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 })
+    // The mean of the middle two without overflow.
+    Some(if n % 2 == 1 { v[n / 2] } else { v[n / 2 - 1] + (v[n / 2] - v[n / 2 - 1]) / 2.0 })
 }
 
 /// The table as markdown: one column per ending that occurs anywhere.
 pub fn markdown(t: &FailureTable) -> String {
     let used: Vec<&str> =
         ENDINGS.iter().map(|e| e.as_str()).filter(|e| t.rows.iter().any(|r| r.endings.contains_key(*e))).collect();
+    let own = if t.mode == LoopMode::Wall.as_str() { "; the policy's own bricks, not the shots' replay" } else { "" };
     let mut md = format!(
-        "# Endings by design class and course: {} at {} ({})\n\n| class | course | rollouts |",
+        "# Endings by design class and course: {} at {} ({}{own})\n\n| class | course | rollouts |",
         text(&t.policy),
         text(&t.setting),
         t.mode
@@ -164,5 +198,6 @@ mod tests {
         assert_eq!(median(&mut []), None);
         assert_eq!(median(&mut [3.0, 1.0, 2.0]), Some(2.0));
         assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), Some(2.5));
+        assert_eq!(median(&mut [1e308, 1e308]), Some(1e308), "no overflow");
     }
 }

@@ -657,8 +657,9 @@ impl EpisodeData {
 }
 
 /// The dataset in `dir`, opened after its meta files — and then every file the
-/// trainer reads — were checked against its `SHA256SUMS`, and its content hash.
-fn open_checked(dir: &Path, cache_dir: Option<&Path>) -> Result<(Dataset, String)> {
+/// trainer reads — were checked against its `SHA256SUMS`, and its content hash
+/// (a frame cache folder, if given, must lie outside it).
+pub fn open_checked(dir: &Path, cache_dir: Option<&Path>) -> Result<(Dataset, String)> {
     if !dir.is_dir() {
         bail!("--dataset {}: no such dataset folder", dir.display());
     }

@@ -85,7 +85,7 @@ pub mod wall;
 pub use config::{
     Activation, ConfigError, Mode, PolicyConfig, PolicyInputs, TaskSampling, TrainConfig, MAX_CONFIG_BYTES,
 };
-pub use data::{EpisodeData, StateNoise, TaskData, TrainingData, CHANNELS};
+pub use data::{open_checked, EpisodeData, StateNoise, TaskData, TrainingData, CHANNELS};
 pub use eval::{evaluate, EvalOptions};
 pub use model::{Policy, ACTION_DIM};
 pub use run::{AdamState, Checkpoint, CheckpointMeta, EpochMetrics, Parameters, RunDir};

@@ -370,11 +370,12 @@ fn failures(
     setting: Option<String>,
     json: bool,
 ) -> anyhow::Result<()> {
-    let text = bricklay_schema::bounded::read_regular_text(&eval, bricklay_eval_report::aggregate::MAX_EVAL_BYTES)?;
+    let text = bricklay_schema::bounded::read_regular_text(&eval, bricklay_eval_report::aggregate::MAX_EVAL_BYTES)
+        .with_context(|| format!("{}: an eval.json (a committed eval.json.gz: gunzip it first)", eval.display()))?;
     let report: bricklay_eval_report::report::EvalReport =
         serde_json::from_str(&text).with_context(|| format!("{}: not an eval.json", eval.display()))?;
-    let ds = Dataset::open(&dataset)?;
-    let hash = ds.content_hash()?;
+    // The episodes table is checked against SHA256SUMS, as training and evaluation check it.
+    let (ds, hash) = bricklay_trainer::open_checked(&dataset, None)?;
     if hash != report.dataset_content_hash {
         anyhow::bail!(
             "{}: evaluated on the dataset with content hash {}; {} has {hash} (allowed: the dataset it ran on)",
@@ -387,13 +388,19 @@ fn failures(
         Some(s) => s,
         None => report.tolerances.first().map(|t| t.name.clone()).context("the report lists no settings")?,
     };
-    let courses: std::collections::HashMap<u64, u32> =
-        ds.episodes.iter().map(|e| (e.episode_index, e.course)).collect();
-    let table = bricklay_eval_report::failures::by_course(&report, &policy, &setting, |e| courses.get(&e).copied())?;
-    match json {
-        true => println!("{}", serde_json::to_string_pretty(&table)?),
-        false => print!("{}", bricklay_eval_report::failures::markdown(&table)),
-    }
+    let bricks: std::collections::HashMap<u64, (u64, u32)> =
+        ds.episodes.iter().map(|e| (e.episode_index, (e.task_index, e.course))).collect();
+    let table = bricklay_eval_report::failures::by_course(&report, &policy, &setting, |e| bricks.get(&e).copied())
+        .with_context(|| format!("{}", eval.display()))?;
+    let out = match json {
+        true => serde_json::to_string_pretty(&table)? + "\n",
+        false => bricklay_eval_report::failures::markdown(&table),
+    };
+    // Not print!: a full or closed stdout is an error to report, not a panic.
+    let mut stdout = std::io::stdout().lock();
+    std::io::Write::write_all(&mut stdout, out.as_bytes())
+        .and_then(|()| std::io::Write::flush(&mut stdout))
+        .context("writing the table to standard output")?;
     Ok(())
 }
 

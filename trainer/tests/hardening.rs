@@ -327,10 +327,44 @@ fn failures_tally_each_rollout_by_class_and_course() {
     assert!(String::from_utf8_lossy(&md.stdout).contains("| class | course | rollouts |"), "{}", stderr(&md));
     refused(trainer(&["failures", j, "--dataset", d, "--policy", "nobody"]), &["--policy nobody", "maml, meta-init"]);
     refused(trainer(&["failures", j, "--dataset", d, "--setting", "x"]), &["--setting x", "strict"]);
+    // The setting is found by name: the report's tolerances listed the other way round change nothing.
+    let mut reversed: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    reversed["tolerances"].as_array_mut().unwrap().reverse();
+    let rev = dir.path().join("reversed.json");
+    std::fs::write(&rev, serde_json::to_vec(&reversed).unwrap()).unwrap();
+    let again = trainer(&["failures", rev.to_str().unwrap(), "--dataset", d, "--setting", "strict", "--json"]);
+    assert_eq!(String::from_utf8_lossy(&again.stdout), String::from_utf8_lossy(&out.stdout), "{}", stderr(&again));
+    // A tampered episodes table (another brick's course) fails its checksum.
+    let tampered = dir.path().join("tampered");
+    copy_dir(&sample(), &tampered);
+    let episodes = walk_parquet(&tampered.join("meta/episodes"));
+    let mut bytes = std::fs::read(&episodes).unwrap();
+    let at = bytes.len() / 2;
+    bytes[at] ^= 1;
+    std::fs::write(&episodes, bytes).unwrap();
+    refused(trainer(&["failures", j, "--dataset", tampered.to_str().unwrap()]), &["meta/episodes"]);
     let synthetic = dir.path().join("synthetic");
     bricklay_schema::synthetic::write_synthetic(&synthetic, &Default::default()).unwrap();
     refused(
         trainer(&["failures", j, "--dataset", synthetic.to_str().unwrap()]),
         &["content hash", "the dataset it ran on"],
     );
+}
+
+/// The one parquet file under `dir`.
+fn walk_parquet(dir: &Path) -> std::path::PathBuf {
+    let mut found = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "parquet") {
+                found.push(p);
+            }
+        }
+    }
+    assert_eq!(found.len(), 1, "{found:?}");
+    found.remove(0)
 }

@@ -119,6 +119,14 @@ fn expert_replay_completes_every_test_wall_of_the_tiny_preset() {
     for s in &expert.settings {
         assert_eq!(s.mean_success, 1.0, "{}: {:?}", s.tolerance, s.endings);
     }
+    // `trainer failures` counts the policy's own bricks: 15 less the shots, per wall.
+    let ds = bricklay_schema::Dataset::open(&dataset).unwrap();
+    let bricks = |e: u64| ds.episode(e).ok().map(|r| (r.task_index, r.course));
+    for p in &report.policies {
+        let t = bricklay_eval_report::failures::by_course(&report, &p.name, "strict", bricks).unwrap();
+        let own: usize = t.rows.iter().filter(|r| r.design_class == "all").map(|r| r.rollouts).sum();
+        assert_eq!(own, (15 - report.shots) * p.tasks.len(), "{}: {t:?}", p.name);
+    }
     // A wall has no rollouts to count: 12 shots of 15 trials build, whatever
     // `rollouts` says (12 + 5 > 15 was refused as too many rollouts).
     let many = EvalOptions { shots: 12, rollouts: 5, ..opts(&run, &dataset, &dir.path().join("many"), &cache) };
