@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use anyhow::{bail, Result};
-use bricklay_schema::outcome::Ending;
+use bricklay_schema::outcome::{Ending, PoseError};
 use serde::Serialize;
 
 use crate::markdown::text;
@@ -58,6 +58,11 @@ pub struct FailureRow {
     /// `missed-grasp`), the median of their closest approach to the pick
     /// before the grasp (mm), if any.
     pub grasp_failure_median_mm: Option<f64>,
+    /// The same approaches split: the median height above the pick (mm) and
+    /// the median horizontal offset (mm, `√(distance² − height²)`).
+    pub grasp_failure_median_height_mm: Option<f64>,
+    /// See `grasp_failure_median_height_mm`.
+    pub grasp_failure_median_horizontal_mm: Option<f64>,
 }
 
 /// The endings of `policy` at `setting` in `report`, per design class and
@@ -91,9 +96,10 @@ pub fn by_course(
         let names: Vec<&str> = report.tolerances.iter().map(|t| t.name.as_str()).collect();
         bail!("--setting {setting}: not in the report (allowed: {})", names.join(", "));
     }
-    // (over all classes, class, course) → (endings, not-grasped distances): the
-    // class rows first, then the rows over all classes.
-    type Cell = (BTreeMap<&'static str, usize>, Vec<f64>);
+    // (over all classes, class, course) → (endings, the grasp failures'
+    // closest approaches to the pick): the class rows first, then the rows
+    // over all classes.
+    type Cell = (BTreeMap<&'static str, usize>, Vec<PoseError>);
     let mut cells: BTreeMap<(bool, String, u32), Cell> = BTreeMap::new();
     let mut seen = std::collections::BTreeSet::new();
     for task in &p.tasks {
@@ -129,19 +135,26 @@ pub fn by_course(
                 let (endings, distances) = cells.entry(key).or_default();
                 *endings.entry(result.ending.as_str()).or_default() += 1;
                 if matches!(result.ending, Ending::NotGrasped | Ending::MissedGrasp) {
-                    distances.extend(r.closest_to_pick.map(|e| e.position_mm));
+                    distances.extend(r.closest_to_pick);
                 }
             }
         }
     }
     let rows = cells
         .into_iter()
-        .map(|((_, class, course), (endings, mut distances))| FailureRow {
-            design_class: class,
-            course,
-            rollouts: endings.values().sum(),
-            endings: endings.into_iter().map(|(e, n)| (e.to_string(), n)).collect(),
-            grasp_failure_median_mm: median(&mut distances),
+        .map(|((_, class, course), (endings, approaches))| {
+            let of = |f: fn(&PoseError) -> f64| median(&mut approaches.iter().map(f).collect::<Vec<_>>());
+            FailureRow {
+                design_class: class,
+                course,
+                rollouts: endings.values().sum(),
+                endings: endings.into_iter().map(|(e, n)| (e.to_string(), n)).collect(),
+                grasp_failure_median_mm: of(|e| e.position_mm),
+                grasp_failure_median_height_mm: of(|e| e.height_mm),
+                grasp_failure_median_horizontal_mm: of(|e| {
+                    (e.position_mm.powi(2) - e.height_mm.powi(2)).max(0.0).sqrt()
+                }),
+            }
         })
         .collect();
     Ok(FailureTable { policy: policy.into(), setting: setting.into(), mode: report.mode.as_str().into(), rows })
@@ -171,7 +184,7 @@ pub fn markdown(t: &FailureTable) -> String {
     for e in &used {
         let _ = write!(md, " {e} |");
     }
-    md.push_str(" grasp failures: median closest to pick (mm) |\n|---|---|---|");
+    md.push_str(" grasp failures' closest to pick, median mm: distance / height / horizontal |\n|---|---|---|");
     md.push_str(&"---|".repeat(used.len() + 1));
     md.push('\n');
     for r in &t.rows {
@@ -179,11 +192,11 @@ pub fn markdown(t: &FailureTable) -> String {
         for e in &used {
             let _ = write!(md, " {} |", r.endings.get(*e).copied().unwrap_or(0));
         }
-        match r.grasp_failure_median_mm {
-            Some(d) => {
-                let _ = writeln!(md, " {d:.1} |");
+        match (r.grasp_failure_median_mm, r.grasp_failure_median_height_mm, r.grasp_failure_median_horizontal_mm) {
+            (Some(d), Some(h), Some(x)) => {
+                let _ = writeln!(md, " {d:.1} / {h:.1} / {x:.1} |");
             }
-            None => md.push_str(" – |\n"),
+            _ => md.push_str(" – |\n"),
         }
     }
     md
