@@ -3,6 +3,7 @@
 # end-to-end tests), then the Python reader tests (pyarrow, polars and LeRobot's
 # own LeRobotDataset) on the committed sample, on a multi-file dataset and on
 # the sample's config generated with the lossless 16-bit depth images; the
+# result checker of scripts/results.sh (tests/python/tools); the
 # Gymnasium environment of python/ (tests/python/env, on the sample); then
 # sharded generation through a real one-node Slurm (scripts/test-slurm.sh); and
 # the main job's report.html in headless Chromium (scripts/test-report.sh). The
@@ -28,10 +29,13 @@ trap 'rm -rf "$work"' EXIT
 "$BIN/dataset-gen" generate --config datasets/sample.toml --depth-png16 --out "$work/png16" >&2
 status=0
 # pytest's options: tests/python/pyproject.toml.
-readers=(tests/python --ignore=tests/python/env)
+readers=(tests/python --ignore=tests/python/env --ignore=tests/python/tools)
 BRICKLAY_DATASET=datasets/sample "$PY" -m pytest "${readers[@]}" || status=$?
 BRICKLAY_DATASET="$work/multi" "$PY" -m pytest "${readers[@]}" || status=$?
 BRICKLAY_DATASET="$work/png16" "$PY" -m pytest "${readers[@]}" || status=$?
+
+echo "== The result checker (scripts/results.py, tests/python/tools)" >&2
+"$PY" -m pytest tests/python/tools || status=$?
 
 echo "== The Gymnasium environment (python/: bricklay.BricklayEnv, LeRobot's train and eval)" >&2
 BRICKLAY_DATASET=datasets/sample "$PY" -m pytest tests/python/env || status=$?
