@@ -831,7 +831,7 @@ fn stop_on_signals() {
             eprintln!("\nstopping now");
             std::process::exit(130);
         }
-        eprintln!("\nstopping after the current meta-step (interrupt again to stop at once) ...");
+        eprintln!("\nstopping after the current meta-step or evaluation (interrupt again to stop at once) ...");
         bricklay_trainer::stop::request();
     });
     if let Err(e) = installed {
