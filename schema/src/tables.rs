@@ -242,8 +242,37 @@ pub fn episodes_from_batch(batch: &RecordBatch, path: &Path) -> Result<Vec<Episo
     let (plen, sdisp, syaw) =
         (f32c("path_length_rad")?, f32c("settle_displacement_m")?, f32c("settle_yaw_change_deg")?);
     let stable: &BooleanArray = column(batch, "stable", path)?;
+    // An index or count: not negative.
+    let index = |a: &Int64Array, name: &str, i: usize| -> Result<u64> {
+        u64::try_from(a.value(i))
+            .map_err(|_| SchemaError::invalid(path, name, format!("row {i}: {} is negative", a.value(i))))
+    };
+    // A brick's index, course or column, a plan's attempts or iterations: at most u32::MAX.
+    let small = |a: &Int64Array, name: &str, i: usize| -> Result<u32> {
+        u32::try_from(a.value(i)).map_err(|_| {
+            SchemaError::invalid(
+                path,
+                name,
+                format!("row {i}: {} is out of range (allowed: 0 ..= {})", a.value(i), u32::MAX),
+            )
+        })
+    };
     (0..batch.num_rows())
         .map(|i| {
+            let (brick_index, course_, column_) =
+                (small(brick, "brick_index", i)?, small(course, "course", i)?, small(col, "column", i)?);
+            if (course_, column_) != (brick_index / 5, brick_index % 5) {
+                return Err(SchemaError::invalid(
+                    path,
+                    "course",
+                    format!(
+                        "row {i}: brick {brick_index} is course {}, column {} (the table says course {course_}, column \
+                         {column_})",
+                        brick_index / 5,
+                        brick_index % 5
+                    ),
+                ));
+            }
             let t = tasks.value(i);
             let t = t
                 .as_any()
@@ -251,23 +280,29 @@ pub fn episodes_from_batch(batch: &RecordBatch, path: &Path) -> Result<Vec<Episo
                 .filter(|a| a.len() == 1)
                 .ok_or_else(|| SchemaError::invalid(path, "tasks", format!("row {i}: expected one task string")))?;
             Ok(EpisodeRow {
-                episode_index: ep.value(i) as u64,
-                task_index: task_index.value(i) as u64,
+                episode_index: index(ep, "episode_index", i)?,
+                task_index: index(task_index, "task_index", i)?,
                 task: t.value(0).to_string(),
-                length: length.value(i) as u64,
-                data_file: FileId { chunk: dchunk.value(i) as u64, file: dfile.value(i) as u64 },
-                dataset_from_index: from.value(i) as u64,
-                dataset_to_index: to.value(i) as u64,
-                video_file: FileId { chunk: vchunk.value(i) as u64, file: vfile.value(i) as u64 },
+                length: index(length, "length", i)?,
+                data_file: FileId {
+                    chunk: index(dchunk, "data/chunk_index", i)?,
+                    file: index(dfile, "data/file_index", i)?,
+                },
+                dataset_from_index: index(from, "dataset_from_index", i)?,
+                dataset_to_index: index(to, "dataset_to_index", i)?,
+                video_file: FileId {
+                    chunk: index(vchunk, "videos/chunk_index", i)?,
+                    file: index(vfile, "videos/file_index", i)?,
+                },
                 video_from_timestamp: vfrom.value(i),
                 video_to_timestamp: vto.value(i),
                 design_class: parse(class.value(i), path, "design_class")?,
-                brick_index: brick.value(i) as u32,
-                course: course.value(i) as u32,
-                column: col.value(i) as u32,
+                brick_index,
+                course: course_,
+                column: column_,
                 outcome: EpisodeOutcome {
-                    plan_attempts: attempts.value(i) as u32,
-                    plan_iterations: iterations.value(i) as u32,
+                    plan_attempts: small(attempts, "plan_attempts", i)?,
+                    plan_iterations: small(iterations, "plan_iterations", i)?,
                     path_length_rad: plen.value(i),
                     settle_displacement_m: sdisp.value(i),
                     settle_yaw_change_deg: syaw.value(i),
@@ -276,4 +311,46 @@ pub fn episodes_from_batch(batch: &RecordBatch, path: &Path) -> Result<Vec<Episo
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow::array::ArrayRef;
+    use std::sync::Arc;
+
+    fn synthetic_rows() -> Vec<EpisodeRow> {
+        let dir = tempfile::tempdir().unwrap();
+        crate::synthetic::write_synthetic(dir.path(), &Default::default()).unwrap();
+        crate::Dataset::open(dir.path()).unwrap().episodes
+    }
+
+    #[test]
+    fn a_course_or_column_that_is_not_the_bricks_is_refused() {
+        let mut rows = synthetic_rows();
+        let path = Path::new("meta/episodes/chunk-000/file-000.parquet");
+        assert_eq!(episodes_from_batch(&episodes_batch(&rows), path).unwrap(), rows);
+        let k = rows[1].brick_index;
+        rows[1].course += 1;
+        let e = episodes_from_batch(&episodes_batch(&rows), path).unwrap_err().to_string();
+        assert!(e.contains(&format!("brick {k} is course {}", k / 5)) && e.contains("row 1"), "{e}");
+    }
+
+    #[test]
+    fn a_negative_or_oversized_integer_is_refused_not_wrapped() {
+        let rows = synthetic_rows();
+        let batch = episodes_batch(&rows);
+        let path = Path::new("episodes.parquet");
+        let with = |name: &str, v: i64| {
+            let i = batch.schema().index_of(name).unwrap();
+            let mut cols: Vec<ArrayRef> = batch.columns().to_vec();
+            cols[i] = Arc::new(Int64Array::from(vec![v; batch.num_rows()]));
+            let b = RecordBatch::try_new(batch.schema(), cols).unwrap();
+            episodes_from_batch(&b, path).unwrap_err().to_string()
+        };
+        let e = with("episode_index", -1);
+        assert!(e.contains("episode_index") && e.contains("-1 is negative"), "{e}");
+        let e = with("plan_attempts", 1 << 33);
+        assert!(e.contains("plan_attempts") && e.contains("out of range"), "{e}");
+    }
 }
