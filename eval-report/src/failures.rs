@@ -17,18 +17,6 @@ use serde::Serialize;
 use crate::markdown::text;
 use crate::report::{EvalReport, LoopMode};
 
-/// Every ending, in the order the table lists them.
-const ENDINGS: [Ending; 8] = [
-    Ending::Placed,
-    Ending::Misplaced,
-    Ending::NoRelease,
-    Ending::NotGrasped,
-    Ending::MissedGrasp,
-    Ending::Collision,
-    Ending::PhysicsFailed,
-    Ending::Skipped,
-];
-
 /// One policy's endings at one setting, per design class and course.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FailureTable {
@@ -173,7 +161,7 @@ fn median(v: &mut [f64]) -> Option<f64> {
 /// The table as markdown: one column per ending that occurs anywhere.
 pub fn markdown(t: &FailureTable) -> String {
     let used: Vec<&str> =
-        ENDINGS.iter().map(|e| e.as_str()).filter(|e| t.rows.iter().any(|r| r.endings.contains_key(*e))).collect();
+        Ending::ALL.iter().map(|e| e.as_str()).filter(|e| t.rows.iter().any(|r| r.endings.contains_key(*e))).collect();
     let own = if t.mode == LoopMode::Wall.as_str() { "; the policy's own bricks, not the shots' replay" } else { "" };
     let mut md = format!(
         "# Endings by design class and course: {} at {} ({}{own})\n\n| class | course | rollouts |",

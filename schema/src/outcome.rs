@@ -72,6 +72,18 @@ pub enum Ending {
 }
 
 impl Ending {
+    /// Every ending, in declaration order (from placed to skipped).
+    pub const ALL: [Ending; 8] = [
+        Ending::Placed,
+        Ending::Misplaced,
+        Ending::NoRelease,
+        Ending::NotGrasped,
+        Ending::MissedGrasp,
+        Ending::Collision,
+        Ending::PhysicsFailed,
+        Ending::Skipped,
+    ];
+
     /// The name used in `eval.json` (kebab-case, e.g. `not-grasped`).
     pub fn as_str(self) -> &'static str {
         match self {

@@ -595,16 +595,7 @@ mod tests {
 
     #[test]
     fn ending_names_are_those_of_eval_json() {
-        for e in [
-            Ending::Placed,
-            Ending::Misplaced,
-            Ending::NoRelease,
-            Ending::NotGrasped,
-            Ending::MissedGrasp,
-            Ending::Collision,
-            Ending::PhysicsFailed,
-            Ending::Skipped,
-        ] {
+        for e in Ending::ALL {
             assert_eq!(serde_json::to_value(e).unwrap(), serde_json::Value::String(e.as_str().into()));
         }
     }

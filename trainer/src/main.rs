@@ -553,8 +553,13 @@ struct SeedPlan {
 /// interrupt stops it between steps.
 fn seeds(mut args: SeedsArgs) -> anyhow::Result<()> {
     // A mode asked for twice is evaluated once.
-    let mut seen = Vec::new();
-    args.modes.retain(|m| !seen.contains(m) && (seen.push(*m), true).1);
+    let mut unique: Vec<ModeArg> = Vec::new();
+    for m in std::mem::take(&mut args.modes) {
+        if !unique.contains(&m) {
+            unique.push(m);
+        }
+    }
+    args.modes = unique;
     let plans = plan_seeds(&args)?;
     let mut runs = plans.iter().flat_map(|p| [Some(&p.train), p.baseline.as_ref()]).flatten();
     prepare_threads(runs.any(|t| !t.config.first_order));
@@ -679,8 +684,8 @@ fn check_trial_counts(dataset: &std::path::Path, plan: &SeedPlan) -> anyhow::Res
         let trials = ds.episodes_of_task(task.task_index).count();
         let bricks: std::collections::BTreeSet<u32> =
             ds.episodes_of_task(task.task_index).map(|e| e.brick_index).collect();
+        let all = bricklay_sim::wall::BRICKS;
         for e in &plan.evals {
-            let all = bricklay_sim::wall::BRICKS;
             if e.mode == LoopMode::Wall && bricks.len() < all {
                 anyhow::bail!(
                     "--modes wall: test task {} has trials of {} of its wall's {all} bricks (allowed: a dataset \
