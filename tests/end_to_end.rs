@@ -104,6 +104,8 @@ fn eval_options(run: &Path, dataset: &Path, out: &Path, cache: &Path, mode: Loop
         stop_on_failure: false,
         expert_only: false,
         record_states: None,
+        step_budget: bricklay_trainer::rollout::StepBudget::RECORDED,
+        log_steps: None,
     }
 }
 

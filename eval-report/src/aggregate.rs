@@ -157,7 +157,7 @@ fn check_same(first: &EvalReport, r: &EvalReport, first_path: &Path, path: &Path
     let tasks = |r: &EvalReport| {
         r.policies.first().map(|p| p.tasks.iter().map(|t| t.task_index.to_string()).collect::<Vec<_>>().join(","))
     };
-    let fields: [(&str, String, String); 15] = [
+    let fields: [(&str, String, String); 16] = [
         ("format", first.format.clone(), r.format.clone()),
         ("format_version", first.format_version.to_string(), r.format_version.to_string()),
         ("mode", first.mode.as_str().into(), r.mode.as_str().into()),
@@ -169,6 +169,7 @@ fn check_same(first: &EvalReport, r: &EvalReport, first_path: &Path, path: &Path
         ("shots", first.shots.to_string(), r.shots.to_string()),
         ("rollouts", first.rollouts.to_string(), r.rollouts.to_string()),
         ("tolerances", tolerances(first), tolerances(r)),
+        ("step_budget", first.step_budget.to_string(), r.step_budget.to_string()),
         ("protocol", first.checkpoint.protocol.clone(), r.checkpoint.protocol.clone()),
         ("dataset_content_hash", first.dataset_content_hash.clone(), r.dataset_content_hash.clone()),
         ("policies", names(first), names(r)),

@@ -6,7 +6,8 @@
 //! and the same tasks in the same order with the same number of rollouts each
 //! (anything else is refused, naming the field and both values). They may be
 //! of different datasets — a relabelled child holds its parent's test tasks
-//! unchanged — and the datasets' hashes are shown. Per setting: each
+//! unchanged — and of different step budgets (the budget may be the lever);
+//! the datasets' hashes and, where they differ, the budgets are shown. Per setting: each
 //! evaluation's mean success, the mean per-task difference (other − base) with
 //! its 95 % task-level bootstrap interval ([`task_bootstrap`]), and how the
 //! rollouts ended in each.
@@ -50,6 +51,8 @@ pub struct Comparison {
     pub rollouts: usize,
     /// The datasets' content hashes (base, other).
     pub datasets: (String, String),
+    /// The step budgets (base, other): a lever may be the budget itself.
+    pub step_budgets: (f64, f64),
     /// Per setting, in the tolerances' order.
     pub settings: Vec<ComparedSetting>,
 }
@@ -131,6 +134,7 @@ pub fn compare(base: &EvalReport, other: &EvalReport, name: &str, paths: (&Path,
         tasks: a.tasks.len(),
         rollouts: base.rollouts,
         datasets: (base.dataset_content_hash.clone(), other.dataset_content_hash.clone()),
+        step_budgets: (base.step_budget, other.step_budget),
         settings,
     })
 }
@@ -158,6 +162,13 @@ pub fn markdown(c: &Comparison) -> String {
         &c.datasets.0.get(..16).unwrap_or(&c.datasets.0),
         &c.datasets.1.get(..16).unwrap_or(&c.datasets.1)
     );
+    if c.step_budgets.0 != c.step_budgets.1 {
+        let _ = writeln!(
+            s,
+            "Step budgets differ: {} × (base) and {} × (other) the recorded trials' steps.\n",
+            c.step_budgets.0, c.step_budgets.1
+        );
+    }
     let _ = writeln!(
         s,
         "| setting | base | other | other − base | base endings | other endings |\n|---|---|---|---|---|---|"
@@ -223,6 +234,13 @@ mod tests {
         assert_eq!((s.base, s.other, s.difference), (0.75, 1.0, 0.25));
         let md = markdown(&c);
         assert!(md.contains("| strict | 75.0 % | 100.0 % | +25.0"), "{md}");
+        assert!(!md.contains("Step budgets"), "{md}");
+        // A longer step budget is a lever like any other: compared, and said.
+        let mut longer = report([1.0, 1.0]);
+        longer.step_budget = 2.0;
+        let c = compare(&report([0.5, 1.0]), &longer, "maml", paths).unwrap();
+        assert_eq!(c.step_budgets, (1.0, 2.0));
+        assert!(markdown(&c).contains("Step budgets differ: 1 × (base) and 2 × (other)"), "{}", markdown(&c));
         let mut other = report([1.0, 1.0]);
         other.shots = 4;
         let e = compare(&report([0.5, 1.0]), &other, "maml", paths).unwrap_err().to_string();

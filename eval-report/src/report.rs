@@ -263,6 +263,12 @@ pub struct EvalReport {
     /// (the simulator's `grasp` module), the same in every setting.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grasp_rule: Option<GraspRule>,
+    /// Closed loop and wall: the steps a rollout could take, as a multiple
+    /// of its recorded trial's (1, the trial's own length, unless the
+    /// evaluation asked for more; absent when 1, as in reports written before
+    /// the budget could be set).
+    #[serde(default = "recorded_budget", skip_serializing_if = "is_recorded_budget")]
+    pub step_budget: f64,
     /// How the intervals were computed.
     #[serde(default)]
     pub interval_method: String,
@@ -275,6 +281,14 @@ pub struct EvalReport {
     /// Warnings printed while evaluating (e.g. a checkpoint trained on a
     /// dataset with another content hash), repeated in `eval.md`.
     pub warnings: Vec<String>,
+}
+
+fn recorded_budget() -> f64 {
+    1.0
+}
+
+fn is_recorded_budget(factor: &f64) -> bool {
+    *factor == 1.0
 }
 
 /// What `interval_95` means in a report.
@@ -347,6 +361,13 @@ fn success_section(r: &EvalReport, head: &[String]) -> String {
         text(&r.dataset_version),
         text(&r.dataset_content_hash.chars().take(16).collect::<String>())
     );
+    if !is_recorded_budget(&r.step_budget) {
+        s += &format!(
+            "Step budget: a rollout could take {} × its recorded trial's steps (rounded up), not the trial's own \
+             length.\n\n",
+            r.step_budget
+        );
+    }
     let tasks = r.policies.first().map_or(0, |p| p.tasks.len());
     s += &format!(
         "## Success (mean over {tasks} tasks of the fraction of rollouts placed, [95 % interval])\n\n\

@@ -23,6 +23,8 @@
 //! * `eval`: adaptation on held-out tasks, the baselines, scores; writes
 //!   `eval.json`, `eval.md` and plots (their types, intervals, figures and the
 //!   HTML page are `bricklay-eval-report`'s).
+//! * `steplog`: `eval --log-steps`, every closed-loop step as the policy saw
+//!   it (inputs, TCP, the brick in the tool frame, its increment) in a CSV.
 //! * `strip`: frame strips of one closed-loop rollout per policy beside the
 //!   recorded trial (`frames-*.png`, `frames.md`).
 //! * [`wall`]: whole-wall assembly (`eval --mode wall`): each wall built brick
@@ -76,6 +78,7 @@ mod model;
 pub mod rollout;
 mod run;
 pub mod runtime;
+mod steplog;
 pub mod stop;
 mod strip;
 mod train;

@@ -11,6 +11,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use bricklay_eval_report::report::LoopMode;
 use bricklay_schema::{Dataset, DesignClass, Split};
+use bricklay_trainer::rollout::StepBudget;
 use bricklay_trainer::PolicyInputs;
 use bricklay_trainer::{EvalOptions, RunDir, SearchSpace, TrainConfig, TrainOptions, TuneOptions};
 use clap::{Parser, Subcommand};
@@ -233,6 +234,15 @@ struct EvalArgs {
     /// `dataset-gen relabel` (DAgger).
     #[arg(long)]
     record_states: Option<PathBuf>,
+    /// Closed loop and wall: a rollout may take this many times its recorded
+    /// trial's steps (1 ..= 4; default 1, the trial's own length).
+    #[arg(long, default_value_t = 1.0)]
+    step_budget: f64,
+    /// Closed loop: write every step of every rollout at the first setting,
+    /// as each policy saw it (its inputs, the TCP, the brick in the tool
+    /// frame, its increment), to this CSV file.
+    #[arg(long)]
+    log_steps: Option<PathBuf>,
 }
 
 /// `trainer seeds`.
@@ -656,6 +666,8 @@ fn plan_seeds(args: &SeedsArgs) -> anyhow::Result<Vec<SeedPlan>> {
                 stop_on_failure: false,
                 expert_only: false,
                 record_states: None,
+                step_budget: 1.0,
+                log_steps: None,
             };
             evals.push(eval_options(eval_args).map_err(anyhow::Error::msg)?);
         }
@@ -887,6 +899,8 @@ fn eval_options(args: EvalArgs) -> Result<EvalOptions, String> {
         stop_on_failure,
         expert_only,
         record_states,
+        step_budget,
+        log_steps,
     } = args;
     let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
     let mode = loop_mode(mode);
@@ -906,6 +920,7 @@ fn eval_options(args: EvalArgs) -> Result<EvalOptions, String> {
         return Err("--rollouts 0: a task rolls out at least one trial (allowed: 1 or more)".into());
     }
     let rollouts = rollouts.unwrap_or(5);
+    let step_budget = StepBudget::new(step_budget).map_err(|e| format!("--step-budget: {e}"))?;
     Ok(EvalOptions {
         run,
         dataset,
@@ -924,6 +939,8 @@ fn eval_options(args: EvalArgs) -> Result<EvalOptions, String> {
         stop_on_failure,
         expert_only,
         record_states,
+        step_budget,
+        log_steps,
     })
 }
 

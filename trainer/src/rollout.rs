@@ -68,6 +68,9 @@ pub struct StepInputs<'a> {
     /// For each row: which of the rollouts being stepped it is (its index in
     /// the list the rollout function was given).
     pub rollouts: &'a [usize],
+    /// For each row: the rollout's joint state (rad), which the low-dimensional
+    /// input shows normalised (for loggers; a policy reads `low_dim`).
+    pub joints: &'a [Joints],
 }
 
 /// Something that chooses joint increments: a policy, or the expert's recording.
@@ -80,20 +83,68 @@ pub trait Controller {
 pub struct ExpertReplay<'a>(pub &'a TrainingData);
 
 impl Controller for ExpertReplay<'_> {
+    /// The recorded increment of each row's step; past the recording (a
+    /// [`StepBudget`] longer than the trial), the robot holds still.
     fn increments(&mut self, inputs: &StepInputs) -> Result<Vec<Joints>> {
         Ok(inputs
             .rows
             .iter()
-            .map(|&(e, t)| std::array::from_fn(|j| self.0.episodes[e].action[t * 6 + j] as f64))
+            .map(|&(e, t)| {
+                let action = &self.0.episodes[e].action;
+                std::array::from_fn(|j| action.get(t * 6 + j).map_or(0.0, |&a| a as f64))
+            })
             .collect())
     }
 }
 
-/// The result of a rollout of episode `e` that has not placed yet: `ending` at every setting.
-pub(crate) fn unfinished(data: &TrainingData, e: usize, tolerances: &[Tolerance], ending: Ending) -> RolloutResult {
+/// How many steps a closed-loop rollout may take: `factor` × its recorded
+/// trial's `T − 1`, rounded up (1, the default: the trial's own length, as in
+/// open loop). An evaluation rule like the tolerances: the same for every
+/// policy of an evaluation, recorded in `eval.json` (`step_budget`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepBudget(f64);
+
+impl StepBudget {
+    /// The recorded trial's own length.
+    pub const RECORDED: StepBudget = StepBudget(1.0);
+    /// The largest factor allowed.
+    pub const MAX_FACTOR: f64 = 4.0;
+
+    /// A budget of `factor` × the recorded steps; `factor` in 1 ..= 4.
+    pub fn new(factor: f64) -> Result<Self> {
+        if !(1.0..=Self::MAX_FACTOR).contains(&factor) {
+            bail!("step budget {factor}: a rollout's steps as a multiple of its recorded trial's (allowed: 1 ..= 4)");
+        }
+        Ok(Self(factor))
+    }
+
+    /// The factor.
+    pub fn factor(self) -> f64 {
+        self.0
+    }
+
+    /// The steps allowed to a rollout of a trial of `len` frames.
+    pub fn steps(self, len: usize) -> usize {
+        let recorded = len.saturating_sub(1);
+        if self.0 == 1.0 {
+            return recorded;
+        }
+        (recorded as f64 * self.0).ceil() as usize
+    }
+}
+
+/// The result of a rollout of episode `e` that has not placed yet: `ending` at
+/// every setting, with `steps` allowed.
+pub(crate) fn unfinished(
+    data: &TrainingData,
+    e: usize,
+    tolerances: &[Tolerance],
+    ending: Ending,
+    steps: usize,
+) -> RolloutResult {
     RolloutResult {
         episode_index: data.episodes[e].episode_index,
-        steps: data.episodes[e].len - 1,
+        steps,
         closest: None,
         closest_frame: None,
         closest_to_pick: None,
@@ -139,7 +190,7 @@ pub fn open_loop(
     let mut q: Vec<Joints> = episodes.iter().map(|&e| start_state(data, e)).collect();
     let targets: Vec<Isometry3<f64>> = episodes.iter().map(|&e| target_of(data, e)).collect();
     let mut out: Vec<RolloutResult> =
-        episodes.iter().map(|&e| unfinished(data, e, tolerances, Ending::NoRelease)).collect();
+        episodes.iter().map(|&e| unfinished(data, e, tolerances, Ending::NoRelease, data.episodes[e].len.saturating_sub(1))).collect();
     // The recorded grasp: from then on the gripper is closed until the rule opens it.
     let grasp: Vec<usize> = episodes
         .iter()
@@ -147,12 +198,14 @@ pub fn open_loop(
         .collect();
     let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
     let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut joints = Vec::new();
     let mut bytes = vec![0u8; frame];
     for t in 0..longest.saturating_sub(1) {
         images.clear();
         low.clear();
         rows.clear();
         who.clear();
+        joints.clear();
         for (r, &e) in episodes.iter().enumerate() {
             let ep = &data.episodes[e];
             if t + 1 >= ep.len {
@@ -165,8 +218,15 @@ pub fn open_loop(
             low_dim_input(data, e, t, &q[r], t >= grasp[r], &mut low);
             rows.push((e, t));
             who.push(r);
+            joints.push(q[r]);
         }
-        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows, rollouts: &who })?;
+        let a = ctrl.increments(&StepInputs {
+            images: &images,
+            low_dim: &low,
+            rows: &rows,
+            rollouts: &who,
+            joints: &joints,
+        })?;
         for (k, &r) in who.iter().enumerate() {
             q[r] = add(&q[r], &a[k]);
             if t < grasp[r] {
@@ -208,12 +268,14 @@ pub fn observe(world: &ClosedLoopWorld, renderer: &mut Renderer, boxes: &[Obb], 
 }
 
 /// One closed-loop rollout to run: episode `episode` (an index into
-/// [`TrainingData::episodes`]: its recorded start state, inputs and length) at
-/// one tolerance setting, in a world — the collision world and the scene the
-/// camera sees, both without the brick being placed.
+/// [`TrainingData::episodes`]: its recorded start state and inputs) for at
+/// most `steps` steps at one tolerance setting, in a world — the collision
+/// world and the scene the camera sees, both without the brick being placed.
 pub struct SimRollout {
     /// The episode, an index into [`TrainingData::episodes`].
     pub episode: usize,
+    /// The steps it may take ([`StepBudget::steps`] of the episode's length).
+    pub steps: usize,
     /// The tolerance setting of its gripper release rule and its scoring.
     pub tolerance: Tolerance,
     /// The collision world: the scene and the bricks already on the wall.
@@ -225,7 +287,7 @@ pub struct SimRollout {
 
 /// Runs closed-loop rollouts side by side (one controller call per step for
 /// all of them), each an [`Attempt`] until it releases the brick, hits
-/// something or runs out of its episode's `T − 1` steps: the robot starts at
+/// something or runs out of its steps: the robot starts at
 /// the episode's recorded first joint state, the camera renders the rollout's
 /// own state ([`observe`]), and [`Attempt::step`] checks the edge and applies
 /// the gripper rule. What happens to a released brick is the caller's:
@@ -256,21 +318,23 @@ fn simulate_visiting(
     let mut renderer = sim.renderer();
     let factor = data.downscale;
     let episodes: Vec<usize> = rollouts.iter().map(|r| r.episode).collect();
+    let budgets: Vec<usize> = rollouts.iter().map(|r| r.steps).collect();
     let mut attempts: Vec<Attempt> = rollouts
         .into_iter()
         .map(|r| Attempt::new(r.world, r.scene, r.tolerance, start_state(data, r.episode), target_of(data, r.episode)))
         .collect();
-    let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
+    let longest = budgets.iter().copied().max().unwrap_or(0);
     let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut px = Vec::new();
-    for t in 0..longest.saturating_sub(1) {
+    let (mut px, mut joints) = (Vec::new(), Vec::new());
+    for t in 0..longest {
         images.clear();
         low.clear();
         rows.clear();
         who.clear();
+        joints.clear();
         for (i, attempt) in attempts.iter_mut().enumerate() {
             let e = episodes[i];
-            if attempt.is_done() || t + 1 >= data.episodes[e].len {
+            if attempt.is_done() || t >= budgets[i] {
                 continue;
             }
             if let Some(v) = visits.as_deref_mut() {
@@ -282,11 +346,18 @@ fn simulate_visiting(
             low_dim_input(data, e, t, attempt.joints(), attempt.gripper_closed(), &mut low);
             rows.push((e, t));
             who.push(i);
+            joints.push(*attempt.joints());
         }
         if who.is_empty() {
             break;
         }
-        let a = ctrl.increments(&StepInputs { images: &images, low_dim: &low, rows: &rows, rollouts: &who })?;
+        let a = ctrl.increments(&StepInputs {
+            images: &images,
+            low_dim: &low,
+            rows: &rows,
+            rollouts: &who,
+            joints: &joints,
+        })?;
         for (k, &i) in who.iter().enumerate() {
             attempts[i].step(sim, &a[k], t + 1);
         }
@@ -314,8 +385,8 @@ fn visited(episode: &EpisodeData, t: usize, attempt: &Attempt, previous: Option<
 
 /// The states closed-loop rollouts of `episodes` (of task `task`) visit at
 /// setting `tol`, one list per episode: each state before each step, until the
-/// rollout releases, hits something or runs out of steps (DAgger's data,
-/// [`bricklay_schema::visited`]).
+/// rollout releases, hits something or runs out of its `budget`'s steps
+/// (DAgger's data, [`bricklay_schema::visited`]).
 pub fn visit(
     ctrl: &mut dyn Controller,
     data: &TrainingData,
@@ -323,21 +394,23 @@ pub fn visit(
     task: &TaskData,
     episodes: &[usize],
     tol: &Tolerance,
+    budget: StepBudget,
 ) -> Result<Vec<Vec<VisitedState>>> {
-    let (runs, _) = sim_rollouts(data, sim, task, episodes, std::slice::from_ref(tol))?;
+    let (runs, _) = sim_rollouts(data, sim, task, episodes, std::slice::from_ref(tol), budget)?;
     let mut visits = Vec::new();
     simulate_visiting(ctrl, data, sim, runs, Some(&mut visits))?;
     Ok(visits)
 }
 
 /// One [`SimRollout`] per episode of `episodes` (of `task`) and setting, in
-/// that order, and the task's wall.
+/// that order, each with `budget`'s steps, and the task's wall.
 fn sim_rollouts(
     data: &TrainingData,
     sim: &ClosedLoopWorld,
     task: &TaskData,
     episodes: &[usize],
     tolerances: &[Tolerance],
+    budget: StepBudget,
 ) -> Result<(Vec<SimRollout>, [BrickPose; bricklay_sim::wall::BRICKS])> {
     let wall = WallParams::try_from_array(task.params)
         .map_err(|e| anyhow::anyhow!("task {}: wall parameters {:?}: {e}", task.task_index, task.params))?;
@@ -351,6 +424,7 @@ fn sim_rollouts(
         for tol in tolerances {
             runs.push(SimRollout {
                 episode: e,
+                steps: budget.steps(data.episodes[e].len),
                 tolerance: tol.clone(),
                 world: CollisionWorld::for_trial(&sim.layout, &data.robot, &sim.gripper, &bricks, k),
                 scene: SceneSnapshot::new(&sim.layout, &bricks[..k]),
@@ -361,7 +435,7 @@ fn sim_rollouts(
 }
 
 /// Closed-loop rollouts of `episodes` (all of task `task`), one per episode and
-/// tolerance setting.
+/// tolerance setting, each with `budget`'s steps.
 pub fn closed_loop(
     ctrl: &mut dyn Controller,
     data: &TrainingData,
@@ -369,11 +443,14 @@ pub fn closed_loop(
     task: &TaskData,
     episodes: &[usize],
     tolerances: &[Tolerance],
+    budget: StepBudget,
 ) -> Result<Vec<RolloutResult>> {
     // One simulation per (episode, setting), stepped together.
-    let (runs, bricks) = sim_rollouts(data, sim, task, episodes, tolerances)?;
-    let mut out: Vec<RolloutResult> =
-        episodes.iter().map(|&e| unfinished(data, e, tolerances, Ending::NotGrasped)).collect();
+    let (runs, bricks) = sim_rollouts(data, sim, task, episodes, tolerances, budget)?;
+    let mut out: Vec<RolloutResult> = episodes
+        .iter()
+        .map(|&e| unfinished(data, e, tolerances, Ending::NotGrasped, budget.steps(data.episodes[e].len)))
+        .collect();
     let traces = simulate(ctrl, data, sim, runs)?;
     for (i, trace) in traces.iter().enumerate() {
         let (r, s) = (i / tolerances.len(), i % tolerances.len());

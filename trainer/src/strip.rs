@@ -128,8 +128,8 @@ mod tests {
             (&[1.0, 1.0, 1.0, 1.0], &[(7, 2)], &[0]),
         ];
         for (images, rows, rollouts) in calls {
-            let low = vec![0.0; rows.len()];
-            let a = rec.increments(&StepInputs { images, low_dim: &low, rows, rollouts }).unwrap();
+            let (low, joints) = (vec![0.0; rows.len()], vec![[0.0; 6]; rows.len()]);
+            let a = rec.increments(&StepInputs { images, low_dim: &low, rows, rollouts, joints: &joints }).unwrap();
             assert_eq!(a.len(), rows.len());
         }
         assert_eq!(rec.frames, vec![(0, vec![255, 128, 51, 0]), (1, vec![10, 20, 30, 0])]);

@@ -39,7 +39,7 @@ use bricklay_sim::wall::{BrickPose, WallParams, BRICKS};
 use crate::data::{TaskData, TrainingData};
 use bricklay_eval_report::report::Distribution;
 
-use crate::rollout::{simulate, Controller, ExpertReplay, RolloutResult, SimRollout};
+use crate::rollout::{simulate, Controller, ExpertReplay, RolloutResult, SimRollout, StepBudget};
 use bricklay_eval_report::interval::task_bootstrap;
 use bricklay_eval_report::report::{Fault, WallBrick, WallSetting, WallSettingScore, WallSummary, WallTask};
 use bricklay_schema::outcome::{Ending, PoseError};
@@ -74,7 +74,17 @@ fn trials_by_brick(data: &TrainingData, task: &TaskData) -> Result<Vec<usize>> {
     Ok(by_brick.into_iter().flatten().collect())
 }
 
-/// Builds the wall of `task` once per tolerance setting with `ctrl`; the
+/// How a wall is built: whether a setting's build stops after its first
+/// faulty brick, and how many steps each brick's rollout may take.
+#[derive(Debug, Clone, Copy)]
+pub struct WallRules {
+    /// Stop a setting's build after its first faulty brick.
+    pub stop_on_failure: bool,
+    /// Each brick's rollout's steps.
+    pub budget: StepBudget,
+}
+
+/// Builds the wall of `task` once per tolerance setting with `ctrl` under `rules`; the
 /// bricks of the trials in `shots` (indices into [`TrainingData::episodes`]:
 /// the demonstrations a policy was adapted on) are laid by the expert's replay
 /// instead, so that no brick is a rollout of a policy's own demonstration.
@@ -87,8 +97,9 @@ pub fn build_walls(
     task: &TaskData,
     tolerances: &[Tolerance],
     shots: &[usize],
-    stop_on_failure: bool,
+    rules: WallRules,
 ) -> Result<(Vec<RolloutResult>, WallTask)> {
+    let WallRules { stop_on_failure, budget } = rules;
     let params = WallParams::try_from_array(task.params)
         .map_err(|e| anyhow::anyhow!("task {}: wall parameters {:?}: {e}", task.task_index, task.params))?;
     let design = params.bricks();
@@ -100,12 +111,14 @@ pub fn build_walls(
     let mut released: Vec<Vec<Option<(bool, f64)>>> = vec![vec![None; BRICKS]; n];
     let mut rollouts = Vec::with_capacity(BRICKS);
     for (k, &e) in trials.iter().enumerate() {
-        let mut result = crate::rollout::unfinished(data, e, tolerances, Ending::Skipped);
+        let steps = budget.steps(data.episodes[e].len);
+        let mut result = crate::rollout::unfinished(data, e, tolerances, Ending::Skipped, steps);
         let active: Vec<usize> = (0..n).filter(|&s| stopped[s].is_none()).collect();
         let mut runs = Vec::with_capacity(active.len());
         for &s in &active {
             runs.push(SimRollout {
                 episode: e,
+                steps,
                 tolerance: tolerances[s].clone(),
                 world: walls[s].collision_world(&sim.layout, &data.robot, &sim.gripper, k)?,
                 scene: walls[s].snapshot(&sim.layout),

@@ -176,6 +176,7 @@ fn reports_carry_intervals_and_paired_differences_and_aggregate_over_seeds() {
     refused(&|r| r.format_version = 99, "format");
     refused(&|r| r.seed += 1, "seed (the evaluation's)");
     refused(&|r| r.checkpoint.inner_lr *= 2.0, "inner_lr");
+    refused(&|r| r.step_budget = 1.5, "`step_budget` is 1.5");
     refused(&|r| r.mode = bricklay_eval_report::report::LoopMode::ClosedLoop, "mode");
     refused(&|r| r.policies[0].settings[0].mean_success = 5.0, "mean_success");
     refused(&|r| r.policies[0].settings[0].mean_success = -3.0, "mean_success");

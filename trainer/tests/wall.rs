@@ -17,12 +17,17 @@ use bricklay_schema::kinematics::Joints;
 use bricklay_schema::outcome::Ending;
 use bricklay_schema::Split;
 use bricklay_sim::closed_loop::ClosedLoopWorld;
-use bricklay_trainer::rollout::{closed_loop, Controller, ExpertReplay, StepInputs};
-use bricklay_trainer::wall::build_walls;
+use bricklay_trainer::rollout::{closed_loop, Controller, ExpertReplay, StepBudget, StepInputs};
+use bricklay_trainer::wall::{build_walls, WallRules};
 use bricklay_trainer::{evaluate, EvalOptions};
 use bricklay_trainer::{train, TrainOptions, TrainingData};
 
 use common::{sample, small};
+
+/// The wall rules with the recorded trials' own step budget.
+fn rules(stop_on_failure: bool) -> WallRules {
+    WallRules { stop_on_failure, budget: StepBudget::RECORDED }
+}
 
 fn tiny(dir: &Path) -> PathBuf {
     let out = dir.join("tiny");
@@ -200,14 +205,14 @@ fn a_missing_brick_lets_the_one_above_it_fall() {
     let sim = ClosedLoopWorld::from_meta(data.dataset_meta().unwrap()).unwrap();
     let tolerances = data.dataset_meta().unwrap().tolerances.clone();
     let task = data.tasks_in(Split::Test)[0];
-    let (rollouts, _) = build_walls(&mut ExpertReplay(&data), &data, &sim, task, &tolerances, &[], false).unwrap();
+    let (rollouts, _) = build_walls(&mut ExpertReplay(&data), &data, &sim, task, &tolerances, &[], rules(false)).unwrap();
     let first = task.episodes.iter().copied().find(|&e| data.episodes[e].brick_index == 0).unwrap();
-    let closed = closed_loop(&mut ExpertReplay(&data), &data, &sim, task, &[first], &tolerances).unwrap();
+    let closed = closed_loop(&mut ExpertReplay(&data), &data, &sim, task, &[first], &tolerances, StepBudget::RECORDED).unwrap();
     assert_eq!(rollouts[0], closed[0]);
 
     // Brick 2 (course 0) is never grasped; brick 7 sits on it.
     let mut ctrl = ExpertSkipping { data: &data, skip: 2 };
-    let (rollouts, wall) = build_walls(&mut ctrl, &data, &sim, task, &tolerances, &[], false).unwrap();
+    let (rollouts, wall) = build_walls(&mut ctrl, &data, &sim, task, &tolerances, &[], rules(false)).unwrap();
     let strict = &wall.settings[0];
     let fault = |k: usize| strict.bricks[k].fault;
     assert_eq!(fault(2), Some(Fault::NotGrasped));
@@ -224,7 +229,7 @@ fn a_missing_brick_lets_the_one_above_it_fall() {
 
     // With brick 2's trial among the shots, the replay lays it: the wall is whole again.
     let shot = task.episodes.iter().copied().find(|&e| data.episodes[e].brick_index == 2).unwrap();
-    let (_, wall) = build_walls(&mut ctrl, &data, &sim, task, &tolerances, &[shot], false).unwrap();
+    let (_, wall) = build_walls(&mut ctrl, &data, &sim, task, &tolerances, &[shot], rules(false)).unwrap();
     for x in &wall.settings {
         let replayed: Vec<usize> = x.bricks.iter().filter(|b| b.by_replay).map(|b| b.brick_index).collect();
         assert_eq!(replayed, [2], "{}", x.tolerance);
@@ -233,7 +238,7 @@ fn a_missing_brick_lets_the_one_above_it_fall() {
     }
     assert!(wall.settings[0].complete, "{:?}", wall.settings[0]);
 
-    let (rollouts, wall) = build_walls(&mut ctrl, &data, &sim, task, &tolerances, &[], true).unwrap();
+    let (rollouts, wall) = build_walls(&mut ctrl, &data, &sim, task, &tolerances, &[], rules(true)).unwrap();
     for x in &wall.settings {
         assert_eq!(x.stopped_after, Some(2));
         assert_eq!(x.placed, 2);
@@ -250,4 +255,140 @@ fn wall_mode_refuses_a_dataset_without_every_bricks_trial() {
     let cache = dir.path().join("cache");
     let e = format!("{:#}", evaluate(&opts(&run, &sample(), &dir.path().join("out"), &cache)).unwrap_err());
     assert!(e.contains("wall mode builds all 15 bricks") && e.contains("no trial of brick"), "{e}");
+}
+
+/// The expert's replay started `delay` steps late: it holds still at the
+/// recorded start, then plays the recording.
+struct ExpertLate<'a> {
+    data: &'a TrainingData,
+    delay: usize,
+}
+
+impl Controller for ExpertLate<'_> {
+    fn increments(&mut self, inputs: &StepInputs) -> anyhow::Result<Vec<Joints>> {
+        let rows: Vec<(usize, usize)> = inputs.rows.iter().map(|&(e, t)| (e, t.saturating_sub(self.delay))).collect();
+        let mut a = ExpertReplay(self.data).increments(&StepInputs { rows: &rows, ..*inputs })?;
+        for (i, &(_, t)) in inputs.rows.iter().enumerate() {
+            if t < self.delay {
+                a[i] = [0.0; 6];
+            }
+        }
+        Ok(a)
+    }
+}
+
+/// A rollout takes its recorded trial's steps unless the step budget allows
+/// more: the expert's replay 15 steps late runs out of steps under the
+/// recorded budget and places under 1.5 ×, 15 steps after the recording's
+/// release; the replay on time is the same under either budget (it releases
+/// within the recording, and past it would hold still).
+#[test]
+fn the_step_budget_lets_a_late_rollout_finish() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = tiny(dir.path());
+    let data = TrainingData::load(&dataset, 4, Some(dir.path())).unwrap();
+    let sim = ClosedLoopWorld::from_meta(data.dataset_meta().unwrap()).unwrap();
+    let tolerances = data.dataset_meta().unwrap().tolerances.clone();
+    let task = data.tasks_in(Split::Test)[0];
+    let e = task.episodes[0];
+    let len = data.episodes[e].len;
+    let longer = StepBudget::new(1.5).unwrap();
+    assert_eq!((StepBudget::RECORDED.steps(len), longer.steps(len)), (len - 1, ((len - 1) as f64 * 1.5).ceil() as usize));
+
+    let on_time = closed_loop(&mut ExpertReplay(&data), &data, &sim, task, &[e], &tolerances, StepBudget::RECORDED)
+        .unwrap();
+    let release = on_time[0].settings[0].frame.expect("the expert's replay releases");
+    assert_eq!(on_time[0].settings[0].ending, Ending::Placed);
+    assert!(release + 15 > len - 1, "the recording releases at {release} of {} steps: 15 late must not fit", len - 1);
+    let mut on_time_longer =
+        closed_loop(&mut ExpertReplay(&data), &data, &sim, task, &[e], &tolerances, longer).unwrap();
+    assert_eq!(on_time_longer[0].steps, longer.steps(len));
+    on_time_longer[0].steps = on_time[0].steps;
+    assert_eq!(on_time_longer, on_time);
+
+    let mut late = ExpertLate { data: &data, delay: 15 };
+    let short = closed_loop(&mut late, &data, &sim, task, &[e], &tolerances, StepBudget::RECORDED).unwrap();
+    assert_eq!((short[0].settings[0].ending, short[0].settings[0].success), (Ending::NoRelease, false));
+    let long = closed_loop(&mut late, &data, &sim, task, &[e], &tolerances, longer).unwrap();
+    let strict = &long[0].settings[0];
+    assert_eq!((strict.ending, strict.frame), (Ending::Placed, Some(release + 15)));
+
+    for bad in [0.5, 0.0, 4.5, f64::NAN] {
+        let err = StepBudget::new(bad).unwrap_err().to_string();
+        assert!(err.contains("allowed: 1 ..= 4"), "{err}");
+    }
+}
+
+/// `--log-steps`: one row per step of every closed-loop rollout at the first
+/// setting, for every policy, steps 0 … until the step whose frame ended the
+/// rollout (its release, miss or collision; all its steps if it never ended);
+/// the TCP columns are forward kinematics of the recorded start at step 0, and
+/// the expert's row before its grasp, less its move, puts the brick at the
+/// TCP: the recording closes at the pick pose.
+#[test]
+fn the_step_log_has_every_step_and_the_experts_grasp_at_the_pick() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = tiny(dir.path());
+    let cache = dir.path().join("cache");
+    let run = trained(&dataset, dir.path());
+    let log = dir.path().join("steps.csv");
+    let eval = EvalOptions {
+        mode: LoopMode::ClosedLoop,
+        log_steps: Some(log.clone()),
+        ..opts(&run, &dataset, &dir.path().join("eval"), &cache)
+    };
+    let report = evaluate(&eval).unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header.len(), 22 + bricklay_trainer::inputs::LOW_DIM);
+    assert_eq!(header[..5], ["policy", "task_index", "episode_index", "brick_index", "step"]);
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.iter().all(|r| r.len() == header.len()));
+    let data = TrainingData::load(&dataset, 4, Some(&cache)).unwrap();
+    let mut logged = 0;
+    for p in &report.policies {
+        for task in &p.tasks {
+            for r in &task.rollouts {
+                let mine: Vec<&Vec<&str>> = rows
+                    .iter()
+                    .filter(|row| {
+                        (row[0], row[1], row[2]) == (p.name.as_str(), &*task.task_index.to_string(), &*r.episode_index.to_string())
+                    })
+                    .collect();
+                let steps: Vec<usize> = mine.iter().map(|row| row[4].parse().unwrap()).collect();
+                let ended = r.settings[0].frame.unwrap_or(r.steps);
+                assert_eq!(steps, (0..ended).collect::<Vec<_>>(), "{} episode {}", p.name, r.episode_index);
+                logged += steps.len();
+                let e = data.episodes.iter().position(|ep| ep.episode_index == r.episode_index).unwrap();
+                let q0: [f64; 6] = std::array::from_fn(|j| data.episodes[e].q[j] as f64);
+                let tcp = bricklay_schema::kinematics::tcp_pose(&data.robot, &q0).translation.vector * 1e3;
+                let at = |row: &Vec<&str>, name: &str| row[col(name)].parse::<f64>().unwrap();
+                for (axis, name) in ["tcp_x_mm", "tcp_y_mm", "tcp_z_mm"].iter().enumerate() {
+                    assert!((at(mine[0], name) - tcp[axis]).abs() < 1e-3, "{name}");
+                }
+                if p.name == "expert" {
+                    let closed = mine.iter().position(|row| row[col("gripper_closed")] == "1").expect("it grasps");
+                    let before = mine[closed - 1];
+                    for axis in ["across", "along"] {
+                        let left = at(before, &format!("pick_{axis}_mm")) - at(before, &format!("move_{axis}_mm"));
+                        assert!(left.abs() < 1.0, "{axis}: {left} mm off the pick when the expert closed");
+                    }
+                    let left = at(before, "pick_height_mm") - at(before, "move_down_mm");
+                    assert!(left.abs() < 1.0, "height: {left} mm off the pick when the expert closed");
+                }
+            }
+        }
+    }
+    assert_eq!(logged, rows.len(), "a row of no rollout");
+    let e = evaluate(&EvalOptions { mode: LoopMode::Wall, ..eval.clone() }).unwrap_err().to_string();
+    assert!(e.contains("--log-steps") && e.contains("allowed: --mode closed-loop"), "{e}");
+    let e = evaluate(&EvalOptions { log_steps: Some(dataset.join("steps.csv")), ..eval.clone() })
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("step log"), "{e}");
+    let open = EvalOptions { mode: LoopMode::OpenLoop, log_steps: None, step_budget: StepBudget::new(2.0).unwrap(), ..eval };
+    let e = evaluate(&open).unwrap_err().to_string();
+    assert!(e.contains("--step-budget 2") && e.contains("closed-loop or wall"), "{e}");
 }

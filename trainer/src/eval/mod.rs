@@ -41,7 +41,11 @@ use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::model::Policy;
-use crate::rollout::RolloutResult;
+use crate::rollout::{Controller, RolloutResult, StepBudget};
+use crate::steplog::{LogScope, StepLog, StepLogger};
+use nalgebra::Isometry3;
+use std::cell::RefCell;
+use crate::wall::WallRules;
 use crate::run::{Checkpoint, CheckpointMeta, RunDir};
 use crate::strip::FrameRecorder;
 use bricklay_eval_report::interval::task_bootstrap;
@@ -98,6 +102,11 @@ pub struct EvalOptions {
     /// own policy (`maml`, or `bc-finetuned` for a behaviour-cloning run)
     /// visits at the first setting to this file, for `dataset-gen relabel`.
     pub record_states: Option<PathBuf>,
+    /// Closed loop and wall: how many steps a rollout may take.
+    pub step_budget: StepBudget,
+    /// Closed loop: write every step of every rollout at the first setting,
+    /// as each policy saw it, to this CSV file (`steplog`).
+    pub log_steps: Option<PathBuf>,
 }
 
 /// A loaded checkpoint.
@@ -199,6 +208,19 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     if let Some(path) = &opts.record_states {
         visits::check(path, opts.mode, opts.split, opts.expert_only)?;
     }
+    if opts.step_budget != StepBudget::RECORDED && opts.mode == LoopMode::OpenLoop {
+        bail!(
+            "--step-budget {}: open loop replays the recorded frames, so its rollouts take the trial's own steps \
+             (allowed: with --mode closed-loop or wall)",
+            opts.step_budget.factor()
+        );
+    }
+    if let Some(path) = &opts.log_steps {
+        if opts.mode != LoopMode::ClosedLoop {
+            bail!("--log-steps: logs closed-loop rollouts, not --mode {} (allowed: --mode closed-loop)", opts.mode.as_str());
+        }
+        bricklay_schema::files::refuse_inside_dataset(path, "the step log (--log-steps)")?;
+    }
     let (main_checkpoint, baseline_checkpoint) = open_checkpoints(opts)?;
     let main_meta = main_checkpoint.meta.clone();
     let weights_sha256 = match opts.record_states {
@@ -217,7 +239,8 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         true => Some(ClosedLoopWorld::from_meta(data.dataset_meta()?)?),
         false => None,
     };
-    let mode = modes::for_mode(opts.mode, &data, sim.as_ref(), opts.stop_on_failure)?;
+    let rules = WallRules { stop_on_failure: opts.stop_on_failure, budget: opts.step_budget };
+    let mode = modes::for_mode(opts.mode, &data, sim.as_ref(), rules)?;
     let device = Device::Cpu;
     let mut warnings = Vec::new();
     let main = load(main_checkpoint, &data, &device, &mut warnings)?;
@@ -227,9 +250,25 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     // Closed loop: the frames of the first task's first rollout at the first setting, per policy.
     let strip_episode =
         mode.records_strips().then(|| choose_trials(&tasks[0], opts.shots, opts.rollouts, opts.seed).1[0]);
-    let run =
-        Evaluation { opts, data: &data, mode: mode.as_ref(), tasks: &tasks, tolerances: &tolerances, device: &device };
+    let step_log = match (&opts.log_steps, sim.as_ref()) {
+        (Some(_), Some(world)) => Some(RefCell::new((StepLog::new(), world.layout.pick_pose()))),
+        _ => None,
+    };
+    let run = Evaluation {
+        opts,
+        data: &data,
+        mode: mode.as_ref(),
+        tasks: &tasks,
+        tolerances: &tolerances,
+        device: &device,
+        step_log: step_log.as_ref(),
+    };
     let (results, strips) = run.all(&policies, strip_episode.is_some())?;
+    if let (Some(path), Some(log)) = (&opts.log_steps, &step_log) {
+        write_atomic(path, log.borrow().0.csv().as_bytes())
+            .with_context(|| format!("writing the step log {}", path.display()))?;
+        eprintln!("{}: every closed-loop step at the {} setting", path.display(), tolerances[0].name);
+    }
     if let (Some(path), Some(world)) = (&opts.record_states, sim.as_ref()) {
         let n = visits::record(&run, &policies[0], world, path, weights_sha256)?;
         eprintln!("{}: {n} visited states of {} ({} tasks)", path.display(), policies[0].name, opts.split);
@@ -254,6 +293,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         tolerances,
         grasp_tolerance: None,
         grasp_rule: sim.as_ref().map(|w| w.grasp),
+        step_budget: opts.step_budget.factor(),
         interval_method: INTERVAL_METHOD.into(),
         policies: results,
         warnings,
@@ -343,6 +383,8 @@ struct Evaluation<'a> {
     tasks: &'a [&'a TaskData],
     tolerances: &'a [Tolerance],
     device: &'a Device,
+    /// `--log-steps`: the log being written and the pick pose.
+    step_log: Option<&'a RefCell<(StepLog, Isometry3<f64>)>>,
 }
 
 impl Evaluation<'_> {
@@ -385,16 +427,26 @@ impl Evaluation<'_> {
         let mut frames = None;
         for (task_number, task) in self.tasks.iter().enumerate() {
             let (support, roll) = choose_trials(task, opts.shots, opts.rollouts, opts.seed);
-            let mut ctrl = entry.source.controller(data, &support, self.device)?;
+            let mut policy = entry.source.controller(data, &support, self.device)?;
+            let mut log = self.step_log.map(|l| l.borrow_mut());
+            let mut logger;
+            let ctrl: &mut dyn Controller = match log.as_deref_mut() {
+                Some((log, pick)) => {
+                    let scope = LogScope { policy: entry.name, task_index: task.task_index, settings: self.tolerances.len() };
+                    logger = StepLogger::new(policy.as_mut(), log, scope, data, *pick);
+                    &mut logger
+                }
+                None => policy.as_mut(),
+            };
             let trials = modes::Trials { shots: &support, rollouts: &roll };
             let (rollouts, wall) = if strip && task_number == 0 {
                 // Rollout 0 of closed_loop is the first episode at the first setting.
-                let mut recorder = FrameRecorder::new(ctrl.as_mut(), 0);
+                let mut recorder = FrameRecorder::new(ctrl, 0);
                 let out = self.mode.roll_out(&mut recorder, task, trials, self.tolerances)?;
                 frames = Some(recorder.frames);
                 out
             } else {
-                self.mode.roll_out(ctrl.as_mut(), task, trials, self.tolerances)?
+                self.mode.roll_out(ctrl, task, trials, self.tolerances)?
             };
             walls.extend(wall);
             let success = (0..self.tolerances.len())

@@ -11,7 +11,8 @@ use bricklay_schema::meta::Tolerance;
 use bricklay_sim::closed_loop::ClosedLoopWorld;
 
 use crate::data::{TaskData, TrainingData};
-use crate::rollout::{closed_loop, open_loop, Controller, RolloutResult};
+use crate::rollout::{closed_loop, open_loop, Controller, RolloutResult, StepBudget};
+use crate::wall::WallRules;
 
 /// A task's trials: the shots the policy adapted on and the trials rolled out.
 #[derive(Debug, Clone, Copy)]
@@ -71,6 +72,7 @@ impl RolloutMode for OpenLoop<'_> {
 struct ClosedLoop<'a> {
     data: &'a TrainingData,
     sim: &'a ClosedLoopWorld,
+    budget: StepBudget,
 }
 
 impl RolloutMode for ClosedLoop<'_> {
@@ -81,7 +83,7 @@ impl RolloutMode for ClosedLoop<'_> {
         trials: Trials<'_>,
         tolerances: &[Tolerance],
     ) -> Result<(Vec<RolloutResult>, Option<WallTask>)> {
-        Ok((closed_loop(ctrl, self.data, self.sim, task, trials.rollouts, tolerances)?, None))
+        Ok((closed_loop(ctrl, self.data, self.sim, task, trials.rollouts, tolerances, self.budget)?, None))
     }
 
     fn records_strips(&self) -> bool {
@@ -93,7 +95,7 @@ impl RolloutMode for ClosedLoop<'_> {
 struct Wall<'a> {
     data: &'a TrainingData,
     sim: &'a ClosedLoopWorld,
-    stop_on_failure: bool,
+    rules: WallRules,
 }
 
 impl RolloutMode for Wall<'_> {
@@ -105,7 +107,7 @@ impl RolloutMode for Wall<'_> {
         tolerances: &[Tolerance],
     ) -> Result<(Vec<RolloutResult>, Option<WallTask>)> {
         let (rollouts, wall) =
-            crate::wall::build_walls(ctrl, self.data, self.sim, task, tolerances, trials.shots, self.stop_on_failure)?;
+            crate::wall::build_walls(ctrl, self.data, self.sim, task, tolerances, trials.shots, self.rules)?;
         Ok((rollouts, Some(wall)))
     }
 
@@ -114,23 +116,23 @@ impl RolloutMode for Wall<'_> {
     }
 
     fn wall_summary(&self, tolerances: &[Tolerance], walls: Vec<WallTask>) -> Option<WallSummary> {
-        Some(crate::wall::summarise(tolerances, walls, self.stop_on_failure))
+        Some(crate::wall::summarise(tolerances, walls, self.rules.stop_on_failure))
     }
 }
 
 /// The implementation of `mode` (`sim`: the dataset's world, needed by every
-/// mode but open loop).
+/// mode but open loop; `rules`: a wall's, whose step budget closed loop keeps too).
 pub(super) fn for_mode<'a>(
     mode: LoopMode,
     data: &'a TrainingData,
     sim: Option<&'a ClosedLoopWorld>,
-    stop_on_failure: bool,
+    rules: WallRules,
 ) -> Result<Box<dyn RolloutMode + 'a>> {
     let world = || sim.ok_or_else(|| anyhow::anyhow!("--mode {}: needs the dataset's simulated world", mode.as_str()));
     Ok(match mode {
         LoopMode::OpenLoop => Box::new(OpenLoop { data }),
-        LoopMode::ClosedLoop => Box::new(ClosedLoop { data, sim: world()? }),
-        LoopMode::Wall => Box::new(Wall { data, sim: world()?, stop_on_failure }),
+        LoopMode::ClosedLoop => Box::new(ClosedLoop { data, sim: world()?, budget: rules.budget }),
+        LoopMode::Wall => Box::new(Wall { data, sim: world()?, rules }),
     })
 }
 

@@ -67,7 +67,7 @@ pub(super) fn record(
     for task in run.tasks {
         let (support, roll) = choose_trials(task, opts.shots, opts.rollouts, opts.seed);
         let mut ctrl = entry.source.controller(data, &support, run.device)?;
-        let mut rollouts: Vec<Vec<VisitedState>> = visit(ctrl.as_mut(), data, sim, task, &roll, tol)?;
+        let mut rollouts: Vec<Vec<VisitedState>> = visit(ctrl.as_mut(), data, sim, task, &roll, tol, opts.step_budget)?;
         rollouts.sort_by_key(|r| r.first().map(|s| s.episode_index));
         states.extend(rollouts.into_iter().flatten());
     }

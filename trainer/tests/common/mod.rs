@@ -49,6 +49,8 @@ pub fn sample_eval(run: &Path, out: &Path, cache: &Path) -> EvalOptions {
         stop_on_failure: false,
         expert_only: false,
         record_states: None,
+        step_budget: bricklay_trainer::rollout::StepBudget::RECORDED,
+        log_steps: None,
     }
 }
 
