@@ -77,6 +77,36 @@ impl PolicyInputs {
     }
 }
 
+/// What the policy sees while its gripper is open (before the grasp), on top
+/// of [`PolicyInputs`]. Every demonstration's pick is the same motion (from the
+/// same start, straight down to the same feeder), but a policy that sees the
+/// design and the brick's target there can let them bend its descent on an
+/// unseen wall; these take them away until the gripper closes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PickInputs {
+    /// The same inputs as after the grasp.
+    #[default]
+    All,
+    /// The wall parameters, the target pose and the target seen from the TCP
+    /// are held at 0 while the gripper is open.
+    NoDesign,
+    /// Those, and the image features too: the pick sees the TCP pose, the
+    /// joints and the gripper only.
+    StateOnly,
+}
+
+impl PickInputs {
+    /// The name used in configs and protocols (`all`, `no-design`, `state-only`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PickInputs::All => "all",
+            PickInputs::NoDesign => "no-design",
+            PickInputs::StateOnly => "state-only",
+        }
+    }
+}
+
 /// Sizes of the policy network (paper §2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -95,6 +125,8 @@ pub struct PolicyConfig {
     pub activation: Activation,
     /// The low-dimensional inputs the policy sees.
     pub inputs: PolicyInputs,
+    /// What it sees while the gripper is open (default: the same).
+    pub pick_inputs: PickInputs,
 }
 
 impl Default for PolicyConfig {
@@ -107,6 +139,7 @@ impl Default for PolicyConfig {
             hidden: 128,
             activation: Activation::Relu,
             inputs: PolicyInputs::All,
+            pick_inputs: PickInputs::All,
         }
     }
 }
@@ -241,11 +274,15 @@ impl TrainConfig {
     /// The evaluation protocol, for messages and reports: the held-out class
     /// and the policy's inputs.
     pub fn protocol(&self) -> String {
-        format!(
+        let mut p = format!(
             "holdout_class = {}, policy.inputs = {}",
             self.holdout_class.map_or("none", |c| c.as_str()),
             self.policy.inputs.as_str()
-        )
+        );
+        if self.policy.pick_inputs != PickInputs::All {
+            p += &format!(", policy.pick_inputs = {}", self.policy.pick_inputs.as_str());
+        }
+        p
     }
 
     /// The config as TOML, every field written (what [`Self::from_toml`] reads back).

@@ -24,7 +24,7 @@
 
 use candle_core::{DType, Device, Result, Tensor, D};
 
-use crate::config::{Activation, PolicyConfig};
+use crate::config::{Activation, PickInputs, PolicyConfig, PolicyInputs};
 use crate::data::CHANNELS;
 use crate::inputs::{self, LOW_DIM};
 use bricklay_cpu_kernels::{self as kernels, slot, Act, TRUNK_PARAMS};
@@ -180,25 +180,46 @@ impl Policy {
         assert_eq!(p.len(), self.params.len(), "parameter count");
         let x = kernels::trunk(&self.trunk_spec(), images, &p[..TRUNK_PARAMS])?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
-        let fused = Tensor::cat(&[x.flatten_from(1)?, self.seen_inputs(low_dim)?], D::Minus1)?;
+        let fused = self.fuse(&x, low_dim)?;
         let h = self.act(&linear(&fused, &p[FC1], &p[FC1 + 1])?)?;
         linear(&h, &p[FC2], &p[FC2 + 1])
     }
 
+    /// The head's input: the image features `[B, C, h, w]` flattened beside
+    /// the low-dimensional inputs the policy sees ([`Self::seen_inputs`]);
+    /// with [`PolicyConfig::pick_inputs`] `state-only`, the image features of
+    /// the rows whose gripper is open are held at 0.
+    fn fuse(&self, features: &Tensor, low_dim: &Tensor) -> Result<Tensor> {
+        let mut features = features.flatten_from(1)?;
+        if self.config.pick_inputs == PickInputs::StateOnly {
+            features = features.broadcast_mul(&gripper_closed(low_dim)?)?;
+        }
+        Tensor::cat(&[features, self.seen_inputs(low_dim)?], D::Minus1)
+    }
+
     /// The low-dimensional inputs the policy sees: those that
-    /// [`PolicyConfig::inputs`] removes are held at 0 (the same tensor when
-    /// it removes none).
+    /// [`PolicyConfig::inputs`] removes are held at 0, and, while the gripper
+    /// is open, those that [`PolicyConfig::pick_inputs`] removes (the same
+    /// tensor when neither removes any).
     fn seen_inputs(&self, low_dim: &Tensor) -> Result<Tensor> {
         let removed = inputs::removed(self.config.inputs);
-        if removed.is_empty() {
-            return Ok(low_dim.clone());
+        let mask = |ranges: Vec<std::ops::Range<usize>>| -> Result<Tensor> {
+            let mut mask = vec![1f32; LOW_DIM];
+            for r in ranges {
+                mask[r].fill(0.0);
+            }
+            Tensor::from_vec(mask, (1, LOW_DIM), &Device::Cpu)?.to_dtype(low_dim.dtype())?.to_device(low_dim.device())
+        };
+        let seen = if removed.is_empty() { low_dim.clone() } else { low_dim.broadcast_mul(&mask(removed)?)? };
+        if self.config.pick_inputs == PickInputs::All {
+            return Ok(seen);
         }
-        let mut mask = vec![1f32; LOW_DIM];
-        for r in removed {
-            mask[r].fill(0.0);
-        }
-        let mask = Tensor::from_vec(mask, (1, LOW_DIM), &Device::Cpu)?.to_dtype(low_dim.dtype())?;
-        low_dim.broadcast_mul(&mask.to_device(low_dim.device())?)
+        // Kept always: 1 where the design is not removed; the design's segments
+        // only where the gripper is closed.
+        let always = mask(inputs::removed(PolicyInputs::NoDesign))?;
+        let design = always.affine(-1.0, 1.0)?;
+        let rows = always.broadcast_add(&gripper_closed(low_dim)?.broadcast_mul(&design)?)?;
+        seen.mul(&rows)
     }
 
     fn trunk_spec(&self) -> kernels::TrunkSpec {
@@ -230,10 +251,16 @@ impl Policy {
         let x = Self::conv(&x, &p[slot::CONV4], &p[slot::CONV4 + 1], 2, act, fused)?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
         // fuse and decode
-        let fused = Tensor::cat(&[x.flatten_from(1)?, self.seen_inputs(low_dim)?], D::Minus1)?;
+        let fused = self.fuse(&x, low_dim)?;
         let h = self.act(&linear(&fused, &p[FC1], &p[FC1 + 1])?)?;
         linear(&h, &p[FC2], &p[FC2 + 1])
     }
+}
+
+/// `[B, 1]`: 1 where a row's gripper input says closed (+1), 0 where open (−1).
+fn gripper_closed(low_dim: &Tensor) -> Result<Tensor> {
+    let g = inputs::range("gripper").expect("the gripper segment").start;
+    low_dim.narrow(1, g, 1)?.affine(0.5, 0.5)?.clamp(0.0, 1.0)
 }
 
 /// The image trunk of `config` (the parameter layout's first [`TRUNK_PARAMS`] slots).
@@ -351,6 +378,54 @@ mod tests {
                 };
                 assert_eq!(y(&low), y(&changed(&removed)), "{inputs:?} path {path}");
                 assert_ne!(y(&low), y(&changed(std::slice::from_ref(&kept))), "{inputs:?} path {path}");
+            }
+        }
+    }
+
+    /// With `pick_inputs`, a row whose gripper is open does not see the design
+    /// and target inputs (and, `state-only`, its image), on every forward path;
+    /// a row whose gripper is closed sees them all, as does every row under `all`.
+    #[test]
+    fn pick_inputs_are_hidden_while_the_gripper_is_open_only() {
+        let r = |name| inputs::range(name).unwrap();
+        let design = [r("wall_params"), r("target_pose"), r("target_from_tcp")];
+        let g = r("gripper").start;
+        let mut rng = SplitMix64::new(4);
+        let images = (random(&[2, CHANNELS, 14, 27], &mut rng) + 1.0).unwrap();
+        let other = (random(&[2, CHANNELS, 14, 27], &mut rng) + 1.0).unwrap();
+        let mut rows: Vec<Vec<f64>> = random(&[2, LOW_DIM], &mut rng).to_vec2().unwrap();
+        rows[0][g] = -1.0; // open
+        rows[1][g] = 1.0; // closed
+        let low = Tensor::new(rows.clone(), &Device::Cpu).unwrap();
+        let mut moved = rows;
+        for row in &mut moved {
+            for d in &design {
+                row[d.clone()].iter_mut().for_each(|x| *x += 3.0);
+            }
+        }
+        let moved = Tensor::new(moved, &Device::Cpu).unwrap();
+        for pick_inputs in [PickInputs::All, PickInputs::NoDesign, PickInputs::StateOnly] {
+            let config =
+                PolicyConfig { channels: [4, 6, 5, 3], hidden: 9, se_reduction: 2, pick_inputs, ..Default::default() };
+            let policy = Policy::new(&config, 27, 14).unwrap();
+            let p = policy.init(5, DType::F64, &Device::Cpu).unwrap();
+            for path in 0..3 {
+                let y = |images: &Tensor, low: &Tensor| -> Vec<Vec<f64>> {
+                    match path {
+                        2 => policy.forward_first_order(&p, images, low),
+                        _ => policy.forward_with(&p, images, low, path == 1),
+                    }
+                    .unwrap()
+                    .to_vec2()
+                    .unwrap()
+                };
+                let (base, design_moved, image_moved) = (y(&images, &low), y(&images, &moved), y(&other, &low));
+                let hidden = pick_inputs != PickInputs::All;
+                assert_eq!(base[0] == design_moved[0], hidden, "{pick_inputs:?} path {path}: open row, design");
+                assert_ne!(base[1], design_moved[1], "{pick_inputs:?} path {path}: closed row, design");
+                let blind = pick_inputs == PickInputs::StateOnly;
+                assert_eq!(base[0] == image_moved[0], blind, "{pick_inputs:?} path {path}: open row, image");
+                assert_ne!(base[1], image_moved[1], "{pick_inputs:?} path {path}: closed row, image");
             }
         }
     }
