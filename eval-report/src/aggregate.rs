@@ -122,6 +122,9 @@ pub struct SeedAggregate {
     pub protocol: String,
     /// The content hash of the dataset evaluated on.
     pub dataset_content_hash: String,
+    /// The reports' step budget ([`EvalReport::step_budget`]; absent when 1).
+    #[serde(default = "crate::report::recorded_budget", skip_serializing_if = "crate::report::is_recorded_budget")]
+    pub step_budget: f64,
     /// What `interval_95` means here ([`SEED_INTERVAL_METHOD`]).
     pub interval_method: String,
     /// The reports aggregated, one per seed, in the command line's order.
@@ -207,6 +210,9 @@ fn check_consistent(r: &EvalReport, path: &Path) -> Result<()> {
             EVAL_FORMAT.0,
             EVAL_FORMAT.1
         );
+    }
+    if !(1.0..=4.0).contains(&r.step_budget) {
+        bail!("{at}: `step_budget` {:?} (allowed: 1 ..= 4)", r.step_budget);
     }
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-9;
     for p in &r.policies {
@@ -294,6 +300,7 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
         tasks: first.policies.first().map_or(0, |p| p.tasks.len()),
         protocol: first.checkpoint.protocol.clone(),
         dataset_content_hash: first.dataset_content_hash.clone(),
+        step_budget: first.step_budget,
         interval_method: SEED_INTERVAL_METHOD.into(),
         runs: reports
             .iter()
@@ -422,6 +429,9 @@ pub fn markdown(a: &SeedAggregate) -> String {
         a.interval_method,
         seeds.join(", "),
     );
+    if !crate::report::is_recorded_budget(&a.step_budget) {
+        s += &format!("Step budget: {} × each recorded trial's steps.\n\n", a.step_budget);
+    }
     let tolerances: Vec<&str> =
         a.policies.first().map(|p| p.settings.iter().map(|x| x.tolerance.as_str()).collect()).unwrap_or_default();
     let names: Vec<String> = tolerances.iter().map(|t| text(t)).collect();

@@ -283,11 +283,11 @@ pub struct EvalReport {
     pub warnings: Vec<String>,
 }
 
-fn recorded_budget() -> f64 {
+pub(crate) fn recorded_budget() -> f64 {
     1.0
 }
 
-fn is_recorded_budget(factor: &f64) -> bool {
+pub(crate) fn is_recorded_budget(factor: &f64) -> bool {
     *factor == 1.0
 }
 

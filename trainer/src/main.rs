@@ -236,7 +236,7 @@ struct EvalArgs {
     record_states: Option<PathBuf>,
     /// Closed loop and wall: a rollout may take this many times its recorded
     /// trial's steps (1 ..= 4; default 1, the trial's own length).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     step_budget: f64,
     /// Closed loop: write every step of every rollout at the first setting,
     /// as each policy saw it (its inputs, the TCP, the brick in the tool

@@ -113,7 +113,7 @@ impl StepBudget {
     /// A budget of `factor` × the recorded steps; `factor` in 1 ..= 4.
     pub fn new(factor: f64) -> Result<Self> {
         if !(1.0..=Self::MAX_FACTOR).contains(&factor) {
-            bail!("step budget {factor}: a rollout's steps as a multiple of its recorded trial's (allowed: 1 ..= 4)");
+            bail!("step budget {factor:?}: a rollout's steps as a multiple of its recorded trial's (allowed: 1 ..= 4)");
         }
         Ok(Self(factor))
     }
@@ -123,13 +123,16 @@ impl StepBudget {
         self.0
     }
 
-    /// The steps allowed to a rollout of a trial of `len` frames.
+    /// The steps allowed to a rollout of a trial of `len` frames: the
+    /// product rounded up, a product within 10⁻⁹ of a whole number taken as
+    /// that number (2.2 × 55 is 121, not the 122 its binary rounding gives).
     pub fn steps(self, len: usize) -> usize {
-        let recorded = len.saturating_sub(1);
-        if self.0 == 1.0 {
-            return recorded;
+        let product = len.saturating_sub(1) as f64 * self.0;
+        let whole = product.round();
+        if (product - whole).abs() < 1e-9 {
+            return whole as usize;
         }
-        (recorded as f64 * self.0).ceil() as usize
+        product.ceil() as usize
     }
 }
 

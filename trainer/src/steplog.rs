@@ -11,14 +11,15 @@
 //! | `policy`, `task_index`, `episode_index`, `brick_index`, `step` | which rollout, which step (0-based: the state before step `step + 1`) |
 //! | `gripper_closed` | 0 or 1: the gripper input the policy saw |
 //! | `tcp_x_mm`, `tcp_y_mm`, `tcp_z_mm` | the TCP's position (world frame) |
-//! | `pick_across_mm`, `pick_along_mm`, `pick_height_mm` | the brick on the feeder in the tool frame, as the grasp rule measures it (across the fingers, along them, down) |
+//! | `pick_across_mm`, `pick_along_mm`, `pick_height_mm` | the pick pose (the brick on the feeder until the grasp) in the tool frame, as the grasp rule measures it (across the fingers, along them, down); after the grasp still the feeder's pick pose |
 //! | `target_mm` | the TCP's distance from the place target |
 //! | `move_across_mm`, `move_along_mm`, `move_down_mm` | the TCP's move by the policy's increment, in the same tool frame (joint limits and collisions aside): the last row of a rollout plus its move is where it ended |
 //! | `a0` … `a5` | the policy's joint increment (rad) |
-//! | one column per input value | the low-dimensional input as the policy saw it, normalised, named `SEGMENT_k` ([`crate::inputs::SEGMENTS`]) |
+//! | one column per input value | the low-dimensional input as it was given to the policy, normalised, named `SEGMENT_k` ([`crate::inputs::SEGMENTS`]); the inputs a protocol removes (`policy.inputs`, `policy.pick_inputs`) are held at 0 inside the network, so they show here as given, not as 0 |
 //!
 //! Rows are in the order the rollouts ran: per policy, per task, per step,
-//! per rollout. Nothing is random and nothing is timed: the same evaluation
+//! per rollout (sort by `policy, episode_index, step` for one rollout's rows
+//! together). Nothing is random and nothing is timed: the same evaluation
 //! writes the same file.
 
 use std::fmt::Write as _;
@@ -116,6 +117,14 @@ impl<'a> StepLogger<'a> {
     }
 }
 
+/// `,` and `v` with `digits` decimals (a value that rounds to zero is `0…`, never `-0…`).
+fn push_fixed(s: &mut String, v: f64, digits: usize) {
+    let text = format!("{v:.digits$}");
+    let zero = text.trim_start_matches('-').chars().all(|c| c == '0' || c == '.');
+    s.push(',');
+    s.push_str(if zero { text.trim_start_matches('-') } else { &text });
+}
+
 /// The brick at `pick` seen from the TCP at `tcp` (mm: across, along, down),
 /// as the grasp rule measures it.
 fn in_tool(tcp: &Isometry3<f64>, pick: &Isometry3<f64>) -> Vector3<f64> {
@@ -145,26 +154,19 @@ impl Controller for StepLogger<'_> {
             let s = &mut self.log.text;
             let _ = write!(
                 s,
-                "{},{},{episode_index},{brick_index},{t},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}",
+                "{},{},{episode_index},{brick_index},{t},{}",
                 self.scope.policy,
                 self.scope.task_index,
-                u8::from(low[gripper] > 0.0),
-                p.x,
-                p.y,
-                p.z,
-                here.x,
-                here.y,
-                here.z,
-                target_mm,
-                moved.x,
-                moved.y,
-                moved.z
+                u8::from(low[gripper] > 0.0)
             );
-            for v in a[k] {
-                let _ = write!(s, ",{v:.7}");
+            for v in [p.x, p.y, p.z, here.x, here.y, here.z, target_mm, moved.x, moved.y, moved.z] {
+                push_fixed(s, v, 3);
             }
-            for v in low {
-                let _ = write!(s, ",{v:.5}");
+            for v in a[k] {
+                push_fixed(s, v, 7);
+            }
+            for &v in low {
+                push_fixed(s, v as f64, 5);
             }
             s.push('\n');
         }

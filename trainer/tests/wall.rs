@@ -313,6 +313,8 @@ fn the_step_budget_lets_a_late_rollout_finish() {
     let strict = &long[0].settings[0];
     assert_eq!((strict.ending, strict.frame), (Ending::Placed, Some(release + 15)));
 
+    // Whole products are not rounded up past themselves.
+    assert_eq!((StepBudget::new(2.2).unwrap().steps(56), StepBudget::new(1.1).unwrap().steps(51)), (121, 55));
     for bad in [0.5, 0.0, 4.5, f64::NAN] {
         let err = StepBudget::new(bad).unwrap_err().to_string();
         assert!(err.contains("allowed: 1 ..= 4"), "{err}");
@@ -384,10 +386,31 @@ fn the_step_log_has_every_step_and_the_experts_grasp_at_the_pick() {
     assert_eq!(logged, rows.len(), "a row of no rollout");
     let e = evaluate(&EvalOptions { mode: LoopMode::Wall, ..eval.clone() }).unwrap_err().to_string();
     assert!(e.contains("--log-steps") && e.contains("allowed: --mode closed-loop"), "{e}");
-    let e = evaluate(&EvalOptions { log_steps: Some(dataset.join("steps.csv")), ..eval.clone() })
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("step log"), "{e}");
+    // Where the log may not go, refused before anything runs: the dataset, the
+    // run folder, the report's own files, a folder, a missing folder, the states file.
+    let refused = |path: PathBuf, says: &str| {
+        let e = evaluate(&EvalOptions { log_steps: Some(path), split: Split::Val, ..eval.clone() })
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(says), "{says}: {e}");
+    };
+    refused(dataset.join("steps.csv"), "step log");
+    refused(run.join("checkpoint-0001.json"), "the run");
+    refused(run.join("metrics.csv"), "own files");
+    refused(dir.path().join("eval/eval.json"), "report files");
+    refused(dir.path().join("eval"), "not a regular file");
+    refused(dir.path().join("nowhere/steps.csv"), "does not exist");
+    let states = dir.path().join("states.parquet");
+    let e = evaluate(&EvalOptions {
+        log_steps: Some(states.clone()),
+        record_states: Some(states),
+        split: Split::Val,
+        ..eval.clone()
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("also the --record-states file"), "{e}");
+    assert!(run.join("checkpoint-0001.json").is_file());
     let open = EvalOptions { mode: LoopMode::OpenLoop, log_steps: None, step_budget: StepBudget::new(2.0).unwrap(), ..eval };
     let e = evaluate(&open).unwrap_err().to_string();
     assert!(e.contains("--step-budget 2") && e.contains("closed-loop or wall"), "{e}");

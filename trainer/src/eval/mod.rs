@@ -207,10 +207,11 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     }
     if let Some(path) = &opts.record_states {
         visits::check(path, opts.mode, opts.split, opts.expert_only)?;
+        check_output_file(path, "--record-states", "the visited states", opts, &out)?;
     }
     if opts.step_budget != StepBudget::RECORDED && opts.mode == LoopMode::OpenLoop {
         bail!(
-            "--step-budget {}: open loop replays the recorded frames, so its rollouts take the trial's own steps \
+            "--step-budget {:?}: open loop replays the recorded frames, so its rollouts take the trial's own steps \
              (allowed: with --mode closed-loop or wall)",
             opts.step_budget.factor()
         );
@@ -219,7 +220,10 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         if opts.mode != LoopMode::ClosedLoop {
             bail!("--log-steps: logs closed-loop rollouts, not --mode {} (allowed: --mode closed-loop)", opts.mode.as_str());
         }
-        bricklay_schema::files::refuse_inside_dataset(path, "the step log (--log-steps)")?;
+        check_output_file(path, "--log-steps", "the step log", opts, &out)?;
+        if opts.record_states.as_deref().is_some_and(|r| same_place(r, path)) {
+            bail!("--log-steps {}: is also the --record-states file; name two files", path.display());
+        }
     }
     let (main_checkpoint, baseline_checkpoint) = open_checkpoints(opts)?;
     let main_meta = main_checkpoint.meta.clone();
@@ -264,11 +268,6 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         step_log: step_log.as_ref(),
     };
     let (results, strips) = run.all(&policies, strip_episode.is_some())?;
-    if let (Some(path), Some(log)) = (&opts.log_steps, &step_log) {
-        write_atomic(path, log.borrow().0.csv().as_bytes())
-            .with_context(|| format!("writing the step log {}", path.display()))?;
-        eprintln!("{}: every closed-loop step at the {} setting", path.display(), tolerances[0].name);
-    }
     if let (Some(path), Some(world)) = (&opts.record_states, sim.as_ref()) {
         let n = visits::record(&run, &policies[0], world, path, weights_sha256)?;
         eprintln!("{}: {n} visited states of {} ({} tasks)", path.display(), policies[0].name, opts.split);
@@ -299,7 +298,59 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         warnings,
     };
     write_outputs(&out, &report)?;
+    if let (Some(path), Some(log)) = (&opts.log_steps, &step_log) {
+        write_atomic(path, log.borrow().0.csv().as_bytes())
+            .with_context(|| format!("writing the step log {}", path.display()))?;
+        eprintln!("{}: every closed-loop step at the {} setting", path.display(), report.tolerances[0].name);
+    }
     Ok(report)
+}
+
+/// The files an evaluation writes into its `--out` folder (and `frames-*.png`).
+const REPORT_FILES: [&str; 7] =
+    ["eval.json", "eval.md", "eval-success.png", "eval-success.svg", "eval-errors.png", "eval-errors.svg", "frames.md"];
+
+/// `path` made absolute with its folder's links resolved (the folder must exist).
+fn resolved(path: &Path) -> Option<PathBuf> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    Some(dir.canonicalize().ok()?.join(path.file_name()?))
+}
+
+/// Whether two paths name the same file (their folders resolved).
+fn same_place(a: &Path, b: &Path) -> bool {
+    resolved(a).is_some_and(|a| resolved(b).is_some_and(|b| a == b))
+}
+
+/// Refuses, before anything runs, a file an evaluation option (`flag`, writing
+/// `what`) may not write: one inside a dataset, a run's own file (`--run`,
+/// `--baseline`: a checkpoint, its metrics, its loss plot), one of the
+/// report's own files in `out`, something that
+/// exists and is not a regular file (a folder, a device, a link), or one whose
+/// folder does not exist.
+fn check_output_file(path: &Path, flag: &str, what: &str, opts: &EvalOptions, out: &Path) -> Result<()> {
+    let at = path.display();
+    bricklay_schema::files::refuse_inside_dataset(path, &format!("{what} ({flag})"))?;
+    if let Ok(meta) = std::fs::symlink_metadata(path) {
+        if !meta.file_type().is_file() {
+            bail!("{flag} {at}: exists and is not a regular file (a folder, link, device or FIFO); name a file");
+        }
+    }
+    let Some(file) = resolved(path) else {
+        let dir = path.parent().map_or_else(|| ".".into(), |d| d.display().to_string());
+        bail!("{flag} {at}: its folder {dir} does not exist (or the path names no file)");
+    };
+    let name = file.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    let run_file = name.starts_with("checkpoint-") || ["metrics.csv", "loss.png", "loss.svg"].contains(&name);
+    for run in std::iter::once(&opts.run).chain(opts.baseline.as_ref()) {
+        if run_file && run.canonicalize().is_ok_and(|r| file.parent() == Some(r.as_path())) {
+            bail!("{flag} {at}: is one of the run {}'s own files (a checkpoint, its metrics or loss plot); name another file", run.display());
+        }
+    }
+    let in_out = resolved(&out.join("x")).is_some_and(|o| file.parent() == o.parent());
+    if in_out && (REPORT_FILES.contains(&name) || name.starts_with("frames-")) {
+        bail!("{flag} {at}: is one of the evaluation's own report files in {}; name another file", out.display());
+    }
+    Ok(())
 }
 
 /// The `--baseline` run's policy, which must be a multitask-bc run.

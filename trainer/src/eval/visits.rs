@@ -13,7 +13,8 @@ use super::{choose_trials, roster, Evaluation};
 use crate::rollout::visit;
 
 /// Refuses what cannot be recorded: another mode than closed loop, the test
-/// partition, the expert alone.
+/// partition, the expert alone (where the file may go is
+/// [`super::check_output_file`]'s).
 pub(super) fn check(
     path: &Path,
     mode: bricklay_eval_report::report::LoopMode,
@@ -32,21 +33,6 @@ pub(super) fn check(
     }
     if expert_only {
         bail!("--record-states {}: records a learnt policy's states (allowed: without --expert-only)", path.display());
-    }
-    bricklay_schema::files::refuse_inside_dataset(path, "the visited states (--record-states)")?;
-    if let Ok(meta) = std::fs::symlink_metadata(path) {
-        if !meta.file_type().is_file() {
-            bail!(
-                "--record-states {}: exists and is not a regular file (a folder, link or FIFO); name a file",
-                path.display()
-            );
-        }
-    }
-    match path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        Some(dir) if !dir.is_dir() => {
-            bail!("--record-states {}: its folder {} does not exist", path.display(), dir.display())
-        }
-        _ => {}
     }
     Ok(())
 }
