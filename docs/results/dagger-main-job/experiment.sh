@@ -1,5 +1,6 @@
-# One round of DAgger on the main job (the quick preset, configs/quick-train.toml,
-# MAML), per seed: the round-0 policy is the main job's (the commands of
+# One round of DAgger on the main job (the quick preset, MAML, the main job's
+# config until it hid the design and the image from the pick:
+# main-job-3-seeds/train-config.toml), per seed: the round-0 policy is the main job's (the commands of
 # main-job-3-seeds/experiment.sh, MAML only); it is rolled out closed loop on the
 # 72 training walls (10 rollouts each, strict setting) with its visited states
 # recorded; `dataset-gen relabel` labels them with the planner's corrections
@@ -14,7 +15,7 @@ one_seed() {
     local s=$1 w=$WORK/seed-$1
     mkdir -p "$w"
     [ -d "$w/dataset" ] || "$BIN/dataset-gen" generate --preset quick --seed "$s" --out "$w/dataset" --jobs 1 >&2
-    cp configs/quick-train.toml "$w/train-config.toml"
+    cp docs/results/main-job-3-seeds/train-config.toml "$w/train-config.toml"
     export RAYON_NUM_THREADS=1
     [ -f "$w/round-0/checkpoint-0150.json" ] || "$BIN/trainer" train --dataset "$w/dataset" \
         --out "$w/round-0" --config "$w/train-config.toml" --seed "$s" >"$w/round-0.log" 2>&1
@@ -47,6 +48,18 @@ one_seed() {
     done
     [ -f "$w/round-0/val/eval.json" ] || "$BIN/trainer" eval --run "$w/round-0" --dataset "$w/dataset" \
         --split val --mode closed-loop --rollouts 10 --seed "$s" --out "$w/round-0/val" >>"$w/round-0.log" 2>&1
+    # A longer step budget (1.5 and 2 times the recorded trial's steps) on the
+    # validation walls: do the relabelled policies, which run out of steps
+    # carrying the brick, place it given more time?
+    for b in 1.5 2; do
+        for r in 0 1 1-wide; do
+            local ds=$w/dataset
+            [ "$r" = 0 ] || ds=$w/dataset-$r
+            [ -f "$w/round-$r/val-budget-$b/eval.json" ] || "$BIN/trainer" eval --run "$w/round-$r" --dataset "$ds" \
+                --split val --mode closed-loop --rollouts 10 --seed "$s" --step-budget "$b" \
+                --out "$w/round-$r/val-budget-$b" >>"$w/round-$r.log" 2>&1
+        done
+    done
 }
 pids=()
 for s in ${SEEDS:-0 1}; do
