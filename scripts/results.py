@@ -11,7 +11,8 @@ which builds the binaries first and passes their folder as $BIN).
 An experiment is a bash file that uses $BIN/dataset-gen and $BIN/trainer and writes
 under $WORK (it is run from the repository root; WORK is given to it as an
 absolute path). Its result files are every eval.json, aggregate.json, aggregate.md,
-metrics.csv and lineage.json (a relabelled dataset's rounds) under WORK, outside
+metrics.csv, lineage.json (a relabelled dataset's rounds) and summary.json (an
+experiment's own reduction of files too large to commit) under WORK, outside
 any dataset folder (one with meta/info.json) and not a link, kept with their paths
 relative to WORK; each eval.json is committed gzipped (eval.json.gz, `gzip -n -9`:
 no name, no time). A check compares every committed file with
@@ -37,7 +38,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-RESULT_NAMES = {"eval.json", "eval.json.gz", "aggregate.json", "aggregate.md", "metrics.csv", "lineage.json"}
+RESULT_NAMES = {
+    "eval.json",
+    "eval.json.gz",
+    "aggregate.json",
+    "aggregate.md",
+    "metrics.csv",
+    "lineage.json",
+    "summary.json",
+}
 WALL_CLOCK_COLUMN = "seconds_per_meta_step"
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 # Exit statuses: 1 a result differs, 2 a usage error, 3 the experiment failed.
