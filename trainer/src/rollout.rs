@@ -192,8 +192,10 @@ pub fn open_loop(
     let frame = CHANNELS * data.width * data.height;
     let mut q: Vec<Joints> = episodes.iter().map(|&e| start_state(data, e)).collect();
     let targets: Vec<Isometry3<f64>> = episodes.iter().map(|&e| target_of(data, e)).collect();
-    let mut out: Vec<RolloutResult> =
-        episodes.iter().map(|&e| unfinished(data, e, tolerances, Ending::NoRelease, data.episodes[e].len.saturating_sub(1))).collect();
+    let mut out: Vec<RolloutResult> = episodes
+        .iter()
+        .map(|&e| unfinished(data, e, tolerances, Ending::NoRelease, data.episodes[e].len.saturating_sub(1)))
+        .collect();
     // The recorded grasp: from then on the gripper is closed until the rule opens it.
     let grasp: Vec<usize> = episodes
         .iter()

@@ -205,9 +205,11 @@ fn a_missing_brick_lets_the_one_above_it_fall() {
     let sim = ClosedLoopWorld::from_meta(data.dataset_meta().unwrap()).unwrap();
     let tolerances = data.dataset_meta().unwrap().tolerances.clone();
     let task = data.tasks_in(Split::Test)[0];
-    let (rollouts, _) = build_walls(&mut ExpertReplay(&data), &data, &sim, task, &tolerances, &[], rules(false)).unwrap();
+    let (rollouts, _) =
+        build_walls(&mut ExpertReplay(&data), &data, &sim, task, &tolerances, &[], rules(false)).unwrap();
     let first = task.episodes.iter().copied().find(|&e| data.episodes[e].brick_index == 0).unwrap();
-    let closed = closed_loop(&mut ExpertReplay(&data), &data, &sim, task, &[first], &tolerances, StepBudget::RECORDED).unwrap();
+    let closed =
+        closed_loop(&mut ExpertReplay(&data), &data, &sim, task, &[first], &tolerances, StepBudget::RECORDED).unwrap();
     assert_eq!(rollouts[0], closed[0]);
 
     // Brick 2 (course 0) is never grasped; brick 7 sits on it.
@@ -293,10 +295,13 @@ fn the_step_budget_lets_a_late_rollout_finish() {
     let e = task.episodes[0];
     let len = data.episodes[e].len;
     let longer = StepBudget::new(1.5).unwrap();
-    assert_eq!((StepBudget::RECORDED.steps(len), longer.steps(len)), (len - 1, ((len - 1) as f64 * 1.5).ceil() as usize));
+    assert_eq!(
+        (StepBudget::RECORDED.steps(len), longer.steps(len)),
+        (len - 1, ((len - 1) as f64 * 1.5).ceil() as usize)
+    );
 
-    let on_time = closed_loop(&mut ExpertReplay(&data), &data, &sim, task, &[e], &tolerances, StepBudget::RECORDED)
-        .unwrap();
+    let on_time =
+        closed_loop(&mut ExpertReplay(&data), &data, &sim, task, &[e], &tolerances, StepBudget::RECORDED).unwrap();
     let release = on_time[0].settings[0].frame.expect("the expert's replay releases");
     assert_eq!(on_time[0].settings[0].ending, Ending::Placed);
     assert!(release + 15 > len - 1, "the recording releases at {release} of {} steps: 15 late must not fit", len - 1);
@@ -356,7 +361,8 @@ fn the_step_log_has_every_step_and_the_experts_grasp_at_the_pick() {
                 let mine: Vec<&Vec<&str>> = rows
                     .iter()
                     .filter(|row| {
-                        (row[0], row[1], row[2]) == (p.name.as_str(), &*task.task_index.to_string(), &*r.episode_index.to_string())
+                        (row[0], row[1], row[2])
+                            == (p.name.as_str(), &*task.task_index.to_string(), &*r.episode_index.to_string())
                     })
                     .collect();
                 let steps: Vec<usize> = mine.iter().map(|row| row[4].parse().unwrap()).collect();
@@ -411,7 +417,8 @@ fn the_step_log_has_every_step_and_the_experts_grasp_at_the_pick() {
     .to_string();
     assert!(e.contains("also the --record-states file"), "{e}");
     assert!(run.join("checkpoint-0001.json").is_file());
-    let open = EvalOptions { mode: LoopMode::OpenLoop, log_steps: None, step_budget: StepBudget::new(2.0).unwrap(), ..eval };
+    let open =
+        EvalOptions { mode: LoopMode::OpenLoop, log_steps: None, step_budget: StepBudget::new(2.0).unwrap(), ..eval };
     let e = evaluate(&open).unwrap_err().to_string();
     assert!(e.contains("--step-budget 2") && e.contains("closed-loop or wall"), "{e}");
 }

@@ -42,16 +42,16 @@ use crate::loss::Loss;
 use crate::maml::Learner;
 use crate::model::Policy;
 use crate::rollout::{Controller, RolloutResult, StepBudget};
-use crate::steplog::{LogScope, StepLog, StepLogger};
-use nalgebra::Isometry3;
-use std::cell::RefCell;
-use crate::wall::WallRules;
 use crate::run::{Checkpoint, CheckpointMeta, RunDir};
+use crate::steplog::{LogScope, StepLog, StepLogger};
 use crate::strip::FrameRecorder;
+use crate::wall::WallRules;
 use bricklay_eval_report::interval::task_bootstrap;
 use bricklay_schema::files::write_atomic;
 use bricklay_schema::splitmix::SplitMix64;
 use bricklay_sim::closed_loop::ClosedLoopWorld;
+use nalgebra::Isometry3;
+use std::cell::RefCell;
 
 use bricklay_eval_report::report::{
     markdown, CheckpointRef, Distribution, ErrorSummary, EvalReport, LoopMode, PairedDifference, PolicyResult,
@@ -218,7 +218,10 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     }
     if let Some(path) = &opts.log_steps {
         if opts.mode != LoopMode::ClosedLoop {
-            bail!("--log-steps: logs closed-loop rollouts, not --mode {} (allowed: --mode closed-loop)", opts.mode.as_str());
+            bail!(
+                "--log-steps: logs closed-loop rollouts, not --mode {} (allowed: --mode closed-loop)",
+                opts.mode.as_str()
+            );
         }
         check_output_file(path, "--log-steps", "the step log", opts, &out)?;
         if opts.record_states.as_deref().is_some_and(|r| same_place(r, path)) {
@@ -483,7 +486,8 @@ impl Evaluation<'_> {
             let mut logger;
             let ctrl: &mut dyn Controller = match log.as_deref_mut() {
                 Some((log, pick)) => {
-                    let scope = LogScope { policy: entry.name, task_index: task.task_index, settings: self.tolerances.len() };
+                    let scope =
+                        LogScope { policy: entry.name, task_index: task.task_index, settings: self.tolerances.len() };
                     logger = StepLogger::new(policy.as_mut(), log, scope, data, *pick);
                     &mut logger
                 }
