@@ -73,6 +73,55 @@ pub struct StepInputs<'a> {
     pub joints: &'a [Joints],
 }
 
+/// The buffers one step of a batch of rollouts fills, row by row, and hands to
+/// a controller as [`StepInputs`] (kept between steps to reuse their memory).
+#[derive(Default)]
+struct StepBatch {
+    images: Vec<f32>,
+    low_dim: Vec<f32>,
+    rows: Vec<(usize, usize)>,
+    rollouts: Vec<usize>,
+    joints: Vec<Joints>,
+}
+
+impl StepBatch {
+    fn clear(&mut self) {
+        self.images.clear();
+        self.low_dim.clear();
+        self.rows.clear();
+        self.rollouts.clear();
+        self.joints.clear();
+    }
+
+    /// A row: rollout `rollout` at step `t` of episode `e`, its image bytes
+    /// `pixels` and joint state `q`, its low-dimensional input computed by
+    /// `low_dim` into the batch's.
+    fn push(
+        &mut self,
+        rollout: usize,
+        (e, t): (usize, usize),
+        pixels: &[u8],
+        q: Joints,
+        low_dim: impl FnOnce(&mut Vec<f32>),
+    ) {
+        self.images.extend(pixels.iter().map(|&p| p as f32 / 255.0));
+        low_dim(&mut self.low_dim);
+        self.rows.push((e, t));
+        self.rollouts.push(rollout);
+        self.joints.push(q);
+    }
+
+    fn inputs(&self) -> StepInputs<'_> {
+        StepInputs {
+            images: &self.images,
+            low_dim: &self.low_dim,
+            rows: &self.rows,
+            rollouts: &self.rollouts,
+            joints: &self.joints,
+        }
+    }
+}
+
 /// Something that chooses joint increments: a policy, or the expert's recording.
 pub trait Controller {
     /// Joint increments (rad), one per row of `inputs`.
@@ -202,15 +251,10 @@ pub fn open_loop(
         .map(|&e| data.episodes[e].gripper_closed.iter().position(|&c| c).unwrap_or(usize::MAX))
         .collect();
     let longest = episodes.iter().map(|&e| data.episodes[e].len).max().unwrap_or(0);
-    let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut joints = Vec::new();
+    let mut batch = StepBatch::default();
     let mut bytes = vec![0u8; frame];
     for t in 0..longest.saturating_sub(1) {
-        images.clear();
-        low.clear();
-        rows.clear();
-        who.clear();
-        joints.clear();
+        batch.clear();
         for (r, &e) in episodes.iter().enumerate() {
             let ep = &data.episodes[e];
             if t + 1 >= ep.len {
@@ -219,20 +263,10 @@ pub fn open_loop(
             ep.pixels
                 .read(t * frame, &mut bytes)
                 .with_context(|| format!("reading frame {t} of episode {}", ep.episode_index))?;
-            images.extend(bytes.iter().map(|&p| p as f32 / 255.0));
-            low_dim_input(data, e, t, &q[r], t >= grasp[r], &mut low);
-            rows.push((e, t));
-            who.push(r);
-            joints.push(q[r]);
+            batch.push(r, (e, t), &bytes, q[r], |low| low_dim_input(data, e, t, &q[r], t >= grasp[r], low));
         }
-        let a = ctrl.increments(&StepInputs {
-            images: &images,
-            low_dim: &low,
-            rows: &rows,
-            rollouts: &who,
-            joints: &joints,
-        })?;
-        for (k, &r) in who.iter().enumerate() {
+        let a = ctrl.increments(&batch.inputs())?;
+        for (k, &r) in batch.rollouts.iter().enumerate() {
             q[r] = add(&q[r], &a[k]);
             if t < grasp[r] {
                 continue;
@@ -329,14 +363,9 @@ fn simulate_visiting(
         .map(|r| Attempt::new(r.world, r.scene, r.tolerance, start_state(data, r.episode), target_of(data, r.episode)))
         .collect();
     let longest = budgets.iter().copied().max().unwrap_or(0);
-    let (mut images, mut low, mut rows, mut who) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut px, mut joints) = (Vec::new(), Vec::new());
+    let (mut batch, mut px) = (StepBatch::default(), Vec::new());
     for t in 0..longest {
-        images.clear();
-        low.clear();
-        rows.clear();
-        who.clear();
-        joints.clear();
+        batch.clear();
         for (i, attempt) in attempts.iter_mut().enumerate() {
             let e = episodes[i];
             if attempt.is_done() || t >= budgets[i] {
@@ -347,23 +376,14 @@ fn simulate_visiting(
                 v[i].push(state);
             }
             observe(sim, &mut renderer, attempt.boxes(sim), factor, &mut px);
-            images.extend(px.iter().map(|&p| p as f32 / 255.0));
-            low_dim_input(data, e, t, attempt.joints(), attempt.gripper_closed(), &mut low);
-            rows.push((e, t));
-            who.push(i);
-            joints.push(*attempt.joints());
+            let (q, closed) = (*attempt.joints(), attempt.gripper_closed());
+            batch.push(i, (e, t), &px, q, |low| low_dim_input(data, e, t, &q, closed, low));
         }
-        if who.is_empty() {
+        if batch.rollouts.is_empty() {
             break;
         }
-        let a = ctrl.increments(&StepInputs {
-            images: &images,
-            low_dim: &low,
-            rows: &rows,
-            rollouts: &who,
-            joints: &joints,
-        })?;
-        for (k, &i) in who.iter().enumerate() {
+        let a = ctrl.increments(&batch.inputs())?;
+        for (k, &i) in batch.rollouts.iter().enumerate() {
             attempts[i].step(sim, &a[k], t + 1);
         }
     }
