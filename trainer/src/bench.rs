@@ -154,6 +154,7 @@ pub fn synthetic_data(cfg: &TrainConfig, seed: u64) -> TrainingData {
             state: norm(6),
             action: FeatureNorm { mean: vec![0.0; 6], std: vec![0.01; 6] },
         },
+        normalised_over: crate::data::NormalisedOver::of(cfg),
         robot: RobotDescription::irb2600_12_185(),
         schema_version: bricklay_schema::meta::SCHEMA_VERSION,
         meta: None,

@@ -107,6 +107,31 @@ impl PickInputs {
     }
 }
 
+/// Where the normaliser's means and standard deviations come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NormaliserStats {
+    /// The dataset's `meta/stats.json`: every episode, validation, test and a
+    /// held-out class included (distribution statistics only; the behaviour of
+    /// checkpoints written before this choice existed).
+    #[default]
+    Dataset,
+    /// Computed from the frames of the run's training partition alone (its
+    /// train tasks, a held-out class excluded), so that no statistic of a
+    /// validation, test or held-out task reaches the policy.
+    TrainPartition,
+}
+
+impl NormaliserStats {
+    /// The name used in configs and protocols (`dataset`, `train-partition`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            NormaliserStats::Dataset => "dataset",
+            NormaliserStats::TrainPartition => "train-partition",
+        }
+    }
+}
+
 /// Sizes of the policy network (paper §2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -200,6 +225,9 @@ pub struct TrainConfig {
     /// on every task of this one (whatever its split in the dataset). None: the
     /// dataset's own partitions.
     pub holdout_class: Option<DesignClass>,
+    /// Where the normaliser's statistics come from (default: the dataset's
+    /// `meta/stats.json`).
+    pub normaliser_stats: NormaliserStats,
     /// The policy network's sizes and inputs (the `[policy]` table).
     pub policy: PolicyConfig,
 }
@@ -228,6 +256,7 @@ impl Default for TrainConfig {
             max_grad_norm: 2.0,
             task_sampling: TaskSampling::ClassBalanced,
             holdout_class: None,
+            normaliser_stats: NormaliserStats::Dataset,
             policy: PolicyConfig::default(),
         }
     }
@@ -281,6 +310,9 @@ impl TrainConfig {
         );
         if self.policy.pick_inputs != PickInputs::All {
             p += &format!(", policy.pick_inputs = {}", self.policy.pick_inputs.as_str());
+        }
+        if self.normaliser_stats != NormaliserStats::Dataset {
+            p += &format!(", normaliser_stats = {}", self.normaliser_stats.as_str());
         }
         p
     }

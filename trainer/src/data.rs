@@ -1,5 +1,6 @@
 //! Loading a dataset for training: partitions from the tasks, low-dimensional
-//! inputs and actions normalised with `meta/stats.json`, RGB-D frames decoded to
+//! inputs and actions normalised with `meta/stats.json` (or the training
+//! partition's own statistics, `normaliser_stats`), RGB-D frames decoded to
 //! 4-channel images at the model's input size, and a decoded-frame cache keyed
 //! by the dataset's content hash.
 //!
@@ -22,12 +23,12 @@ use bricklay_schema::features::{DEPTH, RGB};
 use bricklay_schema::kinematics::{pose_to_isometry, Joints};
 use bricklay_schema::meta::BricklayMeta;
 use bricklay_schema::robot::{PoseXyzQuat, RobotDescription};
-use bricklay_schema::{paths, Dataset, DesignClass, Split};
+use bricklay_schema::{paths, Dataset, DesignClass, EpisodeFrames, Split};
 use candle_core::{DType, Device, Tensor};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 
-use crate::config::TrainConfig;
+use crate::config::{NormaliserStats, TrainConfig};
 use crate::inputs::{self, stored_pose, FeatureNorm, Normaliser, RecordedFrame, State, LOW_DIM};
 use bricklay_schema::files::Temporary;
 use bricklay_schema::splitmix::SplitMix64;
@@ -151,8 +152,11 @@ pub struct TrainingData {
     pub height: usize,
     /// The factor the dataset's frames were box-downscaled by (`image_downscale`).
     pub downscale: usize,
-    /// The normalisation of the low-dimensional features (`meta/stats.json`).
+    /// The normalisation of the low-dimensional features (`meta/stats.json`,
+    /// or a training partition's statistics: [`Self::normalised_over`]).
     pub norm: Normaliser,
+    /// Which frames [`Self::norm`]'s statistics came from.
+    pub normalised_over: NormalisedOver,
     /// The dataset's robot (kinematics for the TCP pose inputs and the pose loss).
     pub robot: RobotDescription,
     /// The dataset's `schema_version`.
@@ -166,6 +170,25 @@ pub struct TrainingData {
     pub dataset_version: String,
     /// Whether the frames came from the cache (no GIF was decoded).
     pub from_cache: bool,
+}
+
+/// Which frames a normaliser's statistics came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NormalisedOver {
+    /// The dataset's `meta/stats.json` (every episode).
+    Dataset,
+    /// The train tasks left by holding this class out (none: the dataset's train partition).
+    TrainPartition(Option<DesignClass>),
+}
+
+impl NormalisedOver {
+    /// What a run with `cfg` normalises over.
+    pub fn of(cfg: &TrainConfig) -> Self {
+        match cfg.normaliser_stats {
+            NormaliserStats::Dataset => Self::Dataset,
+            NormaliserStats::TrainPartition => Self::TrainPartition(cfg.holdout_class),
+        }
+    }
 }
 
 /// One (episode, frame) pick.
@@ -431,8 +454,32 @@ impl TrainingData {
     /// video whose frames the cache holds — is first checked against
     /// `SHA256SUMS` (the crate's private `integrity` module).
     pub fn load(dir: &Path, downscale: usize, cache_dir: Option<&Path>) -> Result<Self> {
+        Self::load_normalised(dir, downscale, cache_dir, NormaliserStats::Dataset, None)
+    }
+
+    /// [`Self::load`] for a run's config: its image size and its normaliser
+    /// (`normaliser_stats`, over the training partition its `holdout_class` leaves).
+    pub fn load_for(dir: &Path, cfg: &TrainConfig, cache_dir: Option<&Path>) -> Result<Self> {
+        Self::load_normalised(dir, cfg.image_downscale, cache_dir, cfg.normaliser_stats, cfg.holdout_class)
+    }
+
+    /// [`Self::load`] with the normaliser's statistics from `stats`: the
+    /// dataset's `meta/stats.json`, or the frames of the training partition
+    /// that `holdout` leaves ([`Self::partition`]'s train tasks).
+    pub fn load_normalised(
+        dir: &Path,
+        downscale: usize,
+        cache_dir: Option<&Path>,
+        stats: NormaliserStats,
+        holdout: Option<DesignClass>,
+    ) -> Result<Self> {
         let (ds, content_hash) = open_checked(dir, cache_dir)?;
-        let norm = Normaliser::from_dataset(&ds)?;
+        let (norm, normalised_over) = match stats {
+            NormaliserStats::Dataset => (Normaliser::from_dataset(&ds)?, NormalisedOver::Dataset),
+            NormaliserStats::TrainPartition => {
+                (training_partition_normaliser(&ds, holdout)?, NormalisedOver::TrainPartition(holdout))
+            }
+        };
         let size = ImageSize::of(&ds, downscale)?;
         let lens: Vec<(u64, usize)> = ds.episodes.iter().map(|e| (e.episode_index, e.length as usize)).collect();
         let mut cache = FrameCache::open(cache_dir, &content_hash, &size, &lens)?;
@@ -461,6 +508,7 @@ impl TrainingData {
             height: size.height,
             downscale: size.downscale,
             norm,
+            normalised_over,
             robot: ds.meta.robot.clone(),
             schema_version: ds.meta.schema_version,
             meta: Some(ds.meta.clone()),
@@ -503,17 +551,7 @@ impl TrainingData {
     /// test tasks of the other classes are in no partition. The partition is a
     /// function of the dataset alone, in task order.
     pub fn partition(&self, split: Split, holdout: Option<DesignClass>) -> Vec<&TaskData> {
-        match holdout {
-            None => self.tasks_in(split),
-            Some(c) => self
-                .tasks
-                .iter()
-                .filter(|t| match split {
-                    Split::Test => t.design_class == c,
-                    _ => t.split == split && t.design_class != c,
-                })
-                .collect(),
-        }
+        self.tasks.iter().filter(|t| in_partition(split, holdout, t.split, t.design_class)).collect()
     }
 
     /// Sample `support` and `query` disjoint trajectories of a task and
@@ -672,6 +710,32 @@ pub fn open_checked(dir: &Path, cache_dir: Option<&Path>) -> Result<(Dataset, St
     let ds = Dataset::open(dir).with_context(|| format!("opening dataset {}", dir.display()))?;
     listed.verify(dir, &files_read(&ds))?;
     Ok((ds, listed.content_hash().to_string()))
+}
+
+/// Whether a task of `task_split` and `class` is in partition `split` when
+/// `holdout` is held out ([`TrainingData::partition`]).
+fn in_partition(split: Split, holdout: Option<DesignClass>, task_split: Split, class: DesignClass) -> bool {
+    match (holdout, split) {
+        (None, _) => task_split == split,
+        (Some(c), Split::Test) => class == c,
+        (Some(c), _) => task_split == split && class != c,
+    }
+}
+
+/// The normaliser of the frames of the training partition `holdout` leaves
+/// (the recorded frames as the dataset stores them).
+fn training_partition_normaliser(ds: &Dataset, holdout: Option<DesignClass>) -> Result<Normaliser> {
+    let tasks: std::collections::HashSet<u64> = ds
+        .tasks
+        .iter()
+        .filter(|t| in_partition(Split::Train, holdout, t.split, t.design_class))
+        .map(|t| t.task_index)
+        .collect();
+    let episodes: Vec<u64> =
+        ds.episodes.iter().filter(|e| tasks.contains(&e.task_index)).map(|e| e.episode_index).collect();
+    let frames: Vec<EpisodeFrames> =
+        episodes.par_iter().map(|&e| Ok(ds.read_frames(e)?.frames)).collect::<Result<_>>()?;
+    Normaliser::from_frames(&frames).context("the training partition's normaliser statistics")
 }
 
 /// The camera's image size and the model's, `downscale` times smaller.

@@ -38,7 +38,9 @@ use anyhow::{bail, Result};
 use bricklay_schema::features::{ACTION, EE_POSE, STATE, TARGET_POSE, WALL_PARAMS};
 use bricklay_schema::kinematics::{pose_to_isometry, tcp_pose, Joints};
 use bricklay_schema::robot::{PoseXyzQuat, RobotDescription};
+use bricklay_schema::stats::FeatureStats;
 use bricklay_schema::Dataset;
+use bricklay_schema::EpisodeFrames;
 use nalgebra::Isometry3;
 
 use crate::config::PolicyInputs;
@@ -285,11 +287,24 @@ impl FeatureNorm {
         if stats.mean.len() != width {
             bail!("meta/stats.json: `{feature}` has {} components, expected {width}", stats.mean.len());
         }
+        Ok(Self::of(&stats))
+    }
+
+    /// The mean and std of `stats`.
+    fn of(stats: &FeatureStats) -> Self {
         let mean = stats.mean.iter().map(|&x| x as f32).collect();
         // A constant component (e.g. an inactive wall parameter) is centred but not scaled.
         let std =
             stats.std.iter().map(|&s| s as f32).map(|s| if s.is_finite() && s > 1e-6 { s } else { 1.0 }).collect();
-        Ok(Self { mean, std })
+        Self { mean, std }
+    }
+
+    /// The mean and std of one feature over `rows` (its value per frame;
+    /// computed as the generator computes `meta/stats.json`). `rows` must not be empty.
+    fn of_rows<const N: usize>(rows: &[[f32; N]]) -> Self {
+        let wide: Vec<[f64; N]> = rows.iter().map(|r| r.map(f64::from)).collect();
+        let refs: Vec<&[f64]> = wide.iter().map(|r| &r[..]).collect();
+        Self::of(&FeatureStats::of_rows(&refs))
     }
 
     /// The same, with every std at least `min`.
@@ -336,6 +351,31 @@ impl Normaliser {
             target_pose: FeatureNorm::from_stats(ds, TARGET_POSE, 7)?,
             state: FeatureNorm::from_stats(ds, STATE, 6)?.with_min_std(JOINT_INPUT_MIN_STD_RAD),
             action: FeatureNorm::from_stats(ds, ACTION, 6)?,
+        })
+    }
+
+    /// Computed from the frames of `episodes` alone (e.g. a training
+    /// partition's), each feature's mean and std over all their frames, the
+    /// joints' std at least [`JOINT_INPUT_MIN_STD_RAD`] as in
+    /// [`Self::from_dataset`]. Fails if they have no frame.
+    pub fn from_frames<'a>(episodes: impl IntoIterator<Item = &'a EpisodeFrames>) -> Result<Self> {
+        let mut all = EpisodeFrames::default();
+        for e in episodes {
+            all.state.extend_from_slice(&e.state);
+            all.ee_pose.extend_from_slice(&e.ee_pose);
+            all.target_pose.extend_from_slice(&e.target_pose);
+            all.wall_params.extend_from_slice(&e.wall_params);
+            all.action.extend_from_slice(&e.action);
+        }
+        if all.state.is_empty() {
+            bail!("the normaliser's statistics need at least one frame (the episodes given have none)");
+        }
+        Ok(Self {
+            wall_params: FeatureNorm::of_rows(&all.wall_params),
+            ee_pose: FeatureNorm::of_rows(&all.ee_pose),
+            target_pose: FeatureNorm::of_rows(&all.target_pose),
+            state: FeatureNorm::of_rows(&all.state).with_min_std(JOINT_INPUT_MIN_STD_RAD),
+            action: FeatureNorm::of_rows(&all.action),
         })
     }
 }

@@ -19,7 +19,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::config::{ConfigError, Mode, TaskSampling, TrainConfig};
-use crate::data::{TaskData, TrainingData};
+use crate::data::{NormalisedOver, TaskData, TrainingData};
 use crate::fk::TensorFk;
 use crate::loss::Loss;
 use crate::maml::{meta_step, with_second_order_grads, Adam, Learner, TaskLosses};
@@ -316,12 +316,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     crate::runtime::prepare();
     refuse_outputs_in_datasets(opts)?;
     let (cfg, seed, resume_from) = resolve(opts)?;
-    let data = TrainingData::load(&opts.dataset, cfg.image_downscale, opts.cache_dir.as_deref())?;
+    let data = TrainingData::load_for(&opts.dataset, &cfg, opts.cache_dir.as_deref())?;
     train_loaded(opts, cfg, seed, resume_from, &data)
 }
 
 /// [`train`] on a dataset already in memory, loaded with the run's
-/// `image_downscale` (`opts.dataset` and `opts.cache_dir` are not read): several
+/// `image_downscale` and normaliser ([`TrainingData::load_for`]; `opts.dataset`
+/// and `opts.cache_dir` are not read): several
 /// runs from one load, e.g. the trials of a hyper-parameter search.
 pub fn train_with_data(opts: &TrainOptions, data: &TrainingData) -> Result<TrainSummary> {
     crate::runtime::prepare();
@@ -332,6 +333,14 @@ pub fn train_with_data(opts: &TrainOptions, data: &TrainingData) -> Result<Train
             "image_downscale",
             cfg.image_downscale,
             format!("{} (the factor the dataset in memory was loaded with)", data.downscale),
+        )
+        .into());
+    }
+    if data.normalised_over != NormalisedOver::of(&cfg) {
+        return Err(ConfigError::new(
+            "normaliser_stats",
+            format!("{} ({})", cfg.normaliser_stats.as_str(), cfg.protocol()),
+            format!("the statistics the dataset in memory was normalised with ({:?})", data.normalised_over),
         )
         .into());
     }

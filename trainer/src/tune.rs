@@ -476,7 +476,7 @@ pub fn tune(opts: &TuneOptions) -> Result<TuneSummary> {
     if let Some(m) = &previous {
         check_manifest(m, &manifest, &manifest_path)?;
     }
-    let data = TrainingData::load(&opts.dataset, opts.base.image_downscale, opts.cache_dir.as_deref())?;
+    let data = TrainingData::load_for(&opts.dataset, &opts.base, opts.cache_dir.as_deref())?;
     let policy = check_data(&data, &opts.base)?;
     manifest.dataset_content_hash = data.content_hash.clone();
     let mut warnings = start_warnings(opts, previous.as_ref(), &data);

@@ -10,9 +10,10 @@ use std::path::{Path, PathBuf};
 use bricklay_eval_report::aggregate::{aggregate, write_aggregate};
 use bricklay_eval_report::report::EvalReport;
 use bricklay_schema::{DesignClass, Split};
+use bricklay_trainer::inputs::{FeatureNorm, JOINT_INPUT_MIN_STD_RAD};
 use bricklay_trainer::{evaluate, EvalOptions};
 use bricklay_trainer::{train, TrainConfig, TrainOptions, TrainingData};
-use bricklay_trainer::{Mode, PolicyInputs};
+use bricklay_trainer::{Mode, NormaliserStats, PolicyInputs};
 
 use common::{sample, sample_eval, small};
 
@@ -63,6 +64,103 @@ fn a_held_out_class_is_in_no_train_or_validation_task_and_is_the_whole_test_part
         let b: Vec<u64> = data.tasks_in(split).iter().map(|t| t.task_index).collect();
         assert_eq!(a, b);
     }
+}
+
+/// Mean and population std of each component of `rows`, in plain loops (the
+/// reference the trainer's statistics are checked against); a std of at most
+/// 1e-6 is 1, and each std at least `min`.
+fn by_hand(rows: &[Vec<f64>], min: f64) -> (Vec<f64>, Vec<f64>) {
+    let (n, width) = (rows.len() as f64, rows[0].len());
+    let mut mean = vec![0.0; width];
+    let mut std = vec![0.0; width];
+    for j in 0..width {
+        mean[j] = rows.iter().map(|r| r[j]).sum::<f64>() / n;
+        let var = rows.iter().map(|r| (r[j] - mean[j]).powi(2)).sum::<f64>() / n;
+        std[j] = if var.sqrt() > 1e-6 { var.sqrt().max(min) } else { 1f64.max(min) };
+    }
+    (mean, std)
+}
+
+fn assert_close(what: &str, got: &FeatureNorm, (mean, std): &(Vec<f64>, Vec<f64>)) {
+    for (j, (g, e)) in got.mean.iter().zip(mean).chain(got.std.iter().zip(std)).enumerate() {
+        assert!((*g as f64 - e).abs() <= 1e-5 * e.abs().max(1.0), "{what} value {j}: {g} by hand {e}");
+    }
+}
+
+/// `normaliser_stats = train-partition` with a held-out class: every
+/// statistic is that of the frames of the train tasks of the other classes
+/// (computed here by hand from the parquet frames), not the dataset's; a run
+/// records it in its config and protocol, and evaluation normalises the same way.
+#[test]
+fn train_partition_statistics_exclude_the_held_out_class_and_the_other_partitions() {
+    let all = TrainingData::load(&sample(), 4, None).unwrap();
+    let class = a_train_class(&all);
+    let data = TrainingData::load_normalised(&sample(), 4, None, NormaliserStats::TrainPartition, Some(class)).unwrap();
+    let ds = bricklay_schema::Dataset::open(&sample()).unwrap();
+    let kept: Vec<u64> =
+        ds.tasks.iter().filter(|t| t.split == Split::Train && t.design_class != class).map(|t| t.task_index).collect();
+    assert!(!kept.is_empty() && kept.len() < ds.tasks.len());
+    let mut rows: [Vec<Vec<f64>>; 5] = Default::default();
+    for e in ds.episodes.iter().filter(|e| kept.contains(&e.task_index)) {
+        let f = ds.read_frames(e.episode_index).unwrap().frames;
+        let wide = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+        rows[0].extend(f.wall_params.iter().map(|r| wide(r)));
+        rows[1].extend(f.ee_pose.iter().map(|r| wide(r)));
+        rows[2].extend(f.target_pose.iter().map(|r| wide(r)));
+        rows[3].extend(f.state.iter().map(|r| wide(r)));
+        rows[4].extend(f.action.iter().map(|r| wide(r)));
+    }
+    let n = &data.norm;
+    let got = [&n.wall_params, &n.ee_pose, &n.target_pose, &n.state, &n.action];
+    let names = ["wall_params", "ee_pose", "target_pose", "state", "action"];
+    for (i, name) in names.iter().enumerate() {
+        let min = if i == 3 { JOINT_INPUT_MIN_STD_RAD as f64 } else { 0.0 };
+        assert_close(name, got[i], &by_hand(&rows[i], min));
+    }
+    // The dataset's statistics (every task) are another normaliser.
+    assert_ne!(data.norm.target_pose, all.norm.target_pose);
+    assert_ne!(data.norm.wall_params, all.norm.wall_params);
+    // The episodes' inputs are normalised with it: the first wall parameter
+    // of the first frame, standardised by hand.
+    let e = &data.episodes[0];
+    let raw = ds.read_frames(e.episode_index).unwrap().frames.wall_params[0][0] as f64;
+    let (mean, std) = by_hand(&rows[0], 0.0);
+    assert!((e.low_dim[0] as f64 - (raw - mean[0]) / std[0]).abs() < 1e-4);
+
+    // A run records it; its evaluation loads the same normaliser (the same
+    // protocol), and a baseline normalised over the whole dataset is refused.
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let mut cfg = small(1);
+    cfg.holdout_class = Some(class);
+    cfg.normaliser_stats = NormaliserStats::TrainPartition;
+    let run = train_run(dir.path(), "run", cfg.clone(), 1);
+    // Data in memory normalised over the whole dataset does not train this config.
+    let opts = TrainOptions {
+        dataset: sample(),
+        out: dir.path().join("refused"),
+        config: cfg.clone(),
+        seed: 1,
+        resume: false,
+        cache_dir: None,
+        progress: false,
+        cuda: false,
+    };
+    let e = bricklay_trainer::train_with_data(&opts, &all).unwrap_err().to_string();
+    assert!(e.contains("normaliser_stats") && e.contains("train-partition"), "{e}");
+    let sidecar = std::fs::read_to_string(run.join("checkpoint-0001.json")).unwrap();
+    assert!(sidecar.contains("train-partition"), "{sidecar}");
+    let out = dir.path().join("eval");
+    let report = evaluate(&eval_opts(&run, &out, &cache)).unwrap();
+    assert!(
+        report.checkpoint.protocol.contains("normaliser_stats = train-partition"),
+        "{}",
+        report.checkpoint.protocol
+    );
+    let other = train_run(dir.path(), "other", TrainConfig { normaliser_stats: NormaliserStats::Dataset, ..cfg }, 1);
+    let e = evaluate(&EvalOptions { baseline: Some(other), ..eval_opts(&run, &out, &cache) }).unwrap_err();
+    let msg = format!("{e:#}");
+    assert!(msg.contains("normaliser_stats = train-partition"), "{msg}");
 }
 
 #[test]

@@ -234,7 +234,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         Some(_) => bricklay_schema::checksums::sha256_file(&main_checkpoint.tensors)?,
         None => String::new(),
     };
-    let mut data = TrainingData::load(&opts.dataset, main_meta.config.image_downscale, opts.cache_dir.as_deref())?;
+    let mut data = TrainingData::load_for(&opts.dataset, &main_meta.config, opts.cache_dir.as_deref())?;
     // Shots and rollouts are recorded expert trials, also in a relabelled dataset.
     data.keep_recorded_trials();
     let tasks = evaluated_tasks(opts, &data, &main_meta)?;
