@@ -88,13 +88,23 @@ def metrics_rows(path: Path) -> list[list[str]]:
     return [[v for i, v in enumerate(row) if i != drop] for row in rows]
 
 
+def project(rows: list[list[str]], like: list[list[str]]) -> list[list[str]]:
+    """`rows` with only the columns of `like`'s header, in its order: a column a
+    later trainer added (e.g. val_query_loss_unadapted) is not compared with a
+    result committed before it; a column missing from `rows` stays a difference."""
+    if not rows or not like or not set(like[0]) <= set(rows[0]):
+        return rows
+    at = [rows[0].index(c) for c in like[0]]
+    return [[row[i] if i < len(row) else "" for i in at] for row in rows]
+
+
 def differs(committed: Path, produced: Path, name: str) -> str | None:
     """Why `produced` is not the committed result, or None when it is."""
     try:
         if name.endswith("eval.json.gz"):
             same = gzip.decompress(committed.read_bytes()) == produced.read_bytes()
         elif name.endswith("metrics.csv"):
-            same = metrics_rows(committed) == metrics_rows(produced)
+            same = metrics_rows(committed) == project(metrics_rows(produced), metrics_rows(committed))
         else:
             same = committed.read_bytes() == produced.read_bytes()
     except (OSError, EOFError, UnicodeDecodeError, csv.Error, gzip.BadGzipFile) as e:

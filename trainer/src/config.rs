@@ -107,6 +107,28 @@ impl PickInputs {
     }
 }
 
+/// Which parameters the inner loop adapts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InnerParams {
+    /// Every parameter (MAML).
+    #[default]
+    All,
+    /// The two fully connected layers after the conv trunk only; the trunk
+    /// is meta-learnt in the outer loop alone (ANIL, Raghu et al., ICLR 2020).
+    Head,
+}
+
+impl InnerParams {
+    /// The name used in configs (`all`, `head`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            InnerParams::All => "all",
+            InnerParams::Head => "head",
+        }
+    }
+}
+
 /// Where the normaliser's means and standard deviations come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -195,6 +217,8 @@ pub struct TrainConfig {
     pub outer_lr: f64,
     /// First-order MAML (inner gradients detached). `false`: second order.
     pub first_order: bool,
+    /// The parameters the inner loop adapts (default: all of them).
+    pub inner_params: InnerParams,
     /// Add the pose loss to the behaviour-cloning loss of the query set.
     pub pose_loss: bool,
     /// Weight of the TCP position error (Table 1: 1.482).
@@ -245,6 +269,7 @@ impl Default for TrainConfig {
             inner_lr: 0.0011,
             outer_lr: 0.00078,
             first_order: true,
+            inner_params: InnerParams::All,
             pose_loss: true,
             position_weight: 1.482,
             orientation_weight: 1.054,

@@ -86,8 +86,8 @@ mod tune;
 pub mod wall;
 
 pub use config::{
-    Activation, ConfigError, Mode, NormaliserStats, PickInputs, PolicyConfig, PolicyInputs, TaskSampling, TrainConfig,
-    MAX_CONFIG_BYTES,
+    Activation, ConfigError, InnerParams, Mode, NormaliserStats, PickInputs, PolicyConfig, PolicyInputs, TaskSampling,
+    TrainConfig, MAX_CONFIG_BYTES,
 };
 pub use data::{open_checked, EpisodeData, StateNoise, TaskData, TrainingData, CHANNELS};
 pub use eval::{evaluate, EvalOptions};

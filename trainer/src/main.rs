@@ -540,8 +540,15 @@ fn run_training(opts: &TrainOptions) -> anyhow::Result<()> {
     let summary = bricklay_trainer::train(opts)?;
     if let Some(m) = summary.metrics.last() {
         println!(
-            "epoch {}: meta loss {:.5}, support {:.5}, query {:.5}, validation query {:.5}, {:.3} s/meta-step",
-            m.epoch, m.meta_loss, m.support_loss, m.query_loss, m.val_query_loss, m.seconds_per_step
+            "epoch {}: meta loss {:.5}, support {:.5}, query {:.5}, validation query {:.5} (before adaptation \
+             {:.5}), {:.3} s/meta-step",
+            m.epoch,
+            m.meta_loss,
+            m.support_loss,
+            m.query_loss,
+            m.val_query_loss,
+            m.val_query_loss_unadapted,
+            m.seconds_per_step
         );
     }
     if let Some(c) = summary.last_checkpoint {

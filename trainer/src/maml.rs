@@ -3,7 +3,8 @@
 //!
 //! Inner loop: `inner_steps` of SGD (`inner_lr`) on the support set's BC loss,
 //! computed functionally: `θ' = θ − α·∇θ L_support(θ)`, the parameters `θ`
-//! themselves untouched. First-order (the default) detaches the inner
+//! themselves untouched; `inner_params = "head"` (ANIL) adapts the two fully
+//! connected layers only. First-order (the default) detaches the inner
 //! gradients, so the meta-gradient is `∇θ' L_query(θ')`; second order keeps
 //! them in the graph, which needs candle's `CANDLE_GRAD_DO_NOT_DETACH` in the
 //! thread that runs backward ([`with_second_order_grads`] arranges that).
@@ -19,7 +20,7 @@
 use candle_core::{DType, Device, Result, Tensor, Var};
 use rayon::prelude::*;
 
-use crate::config::{Mode, TrainConfig};
+use crate::config::{InnerParams, Mode, TrainConfig};
 use crate::data::{Batch, StateNoise, TaskData, TrainingData};
 use crate::loss::Loss;
 use crate::model::Policy;
@@ -85,6 +86,8 @@ pub struct Learner {
     pub first_order: bool,
     /// Inner-loop gradients are clipped to this global norm (0: not clipped).
     pub max_grad_norm: f64,
+    /// Which parameters the inner loop adapts.
+    pub inner_params: InnerParams,
 }
 
 impl Learner {
@@ -98,6 +101,15 @@ impl Learner {
             inner_lr: cfg.inner_lr,
             first_order: cfg.first_order,
             max_grad_norm: cfg.max_grad_norm,
+            inner_params: cfg.inner_params,
+        }
+    }
+
+    /// Whether the inner loop adapts parameter `i` (of [`Policy::params`]).
+    pub fn adapts(&self, i: usize) -> bool {
+        match self.inner_params {
+            InnerParams::All => true,
+            InnerParams::Head => self.policy.params[i].0.starts_with("fc"),
         }
     }
 
@@ -112,25 +124,25 @@ impl Learner {
     }
 
     /// Adapted parameters after the inner loop on `support`, and the support BC
-    /// loss before adaptation (NaN with no inner step). `params` are untouched.
+    /// loss before adaptation (NaN with no inner step). `params` are untouched;
+    /// so is every parameter the inner loop does not adapt (`inner_params`),
+    /// whose gradient is neither clipped with the others nor applied.
     pub fn adapt(&self, params: &[Tensor], support: &Batch) -> Result<(Vec<Tensor>, f32)> {
         let mut current = params.to_vec();
         let mut before = f32::NAN;
+        let adapted: Vec<usize> = (0..params.len()).filter(|&i| self.adapts(i)).collect();
         for step in 0..self.inner_steps {
             let pred = self.predict(&current, support, self.first_order)?;
             let loss = self.loss.bc(&pred, support)?;
             if step == 0 {
                 before = loss.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?;
             }
-            let (g, _) = clip_global_norm(grads(&loss, &current)?, self.max_grad_norm)?;
-            current = current
-                .iter()
-                .zip(g)
-                .map(|(p, g)| {
-                    let g = if self.first_order { g.detach() } else { g };
-                    p - (g * self.inner_lr)?
-                })
-                .collect::<Result<_>>()?;
+            let all = grads(&loss, &current)?;
+            let (g, _) = clip_global_norm(adapted.iter().map(|&i| all[i].clone()).collect(), self.max_grad_norm)?;
+            for (&i, g) in adapted.iter().zip(g) {
+                let g = if self.first_order { g.detach() } else { g };
+                current[i] = (&current[i] - (g * self.inner_lr)?)?;
+            }
         }
         Ok((current, before))
     }
@@ -346,6 +358,43 @@ mod tests {
             },
             ..TrainConfig::default()
         }
+    }
+
+    /// `inner_params = "head"` (ANIL): the inner step moves the two fully
+    /// connected layers only, each by what the whole-network step moves it when
+    /// clipping is off; the trunk still gets a meta-gradient.
+    #[test]
+    fn a_head_only_inner_loop_adapts_the_fully_connected_layers_alone() {
+        let all = TrainConfig { inner_lr: 0.05, max_grad_norm: 0.0, ..tiny(Activation::Relu) };
+        let head = TrainConfig { inner_params: InnerParams::Head, ..all.clone() };
+        let (la, lh) = (learner(&all, 24, 16), learner(&head, 24, 16));
+        let mut rng = SplitMix64::new(8);
+        let init = la.policy.init(2, DType::F64, &Device::Cpu).unwrap();
+        // Gradients flow from variables only (as in training).
+        let vars: Vec<Var> = init.iter().map(|p| Var::from_tensor(p).unwrap()).collect();
+        let params: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let (s, q) = (batch(6, 16, 24, &mut rng), batch(6, 16, 24, &mut rng));
+        let (a, _) = la.adapt(&params, &s).unwrap();
+        let (h, _) = lh.adapt(&params, &s).unwrap();
+        let v = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        let mut fc = 0;
+        for (i, (name, _)) in la.policy.params.iter().enumerate() {
+            if name.starts_with("fc") {
+                fc += 1;
+                assert_eq!(v(&h[i]), v(&a[i]), "{name}: the head moves as in the full step");
+                if !name.ends_with("bias") {
+                    assert_ne!(v(&h[i]), v(&params[i]), "{name} is adapted");
+                }
+            } else {
+                assert_eq!(v(&h[i]), v(&params[i]), "{name} is not adapted");
+                assert_ne!(v(&a[i]), v(&params[i]), "{name} is adapted by the full step");
+            }
+        }
+        assert_eq!(fc, 4);
+        let (obj, _) = lh.task_objective(&params, &s, &q).unwrap();
+        let store = obj.backward().unwrap();
+        let conv = store.get(&params[0]).expect("the trunk's first weight has a meta-gradient");
+        assert!(conv.sqr().unwrap().sum_all().unwrap().to_scalar::<f64>().unwrap() > 0.0);
     }
 
     /// Every parameter receives a non-zero meta-gradient (first order, the default).

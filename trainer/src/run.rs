@@ -57,12 +57,21 @@ pub struct EpochMetrics {
     /// Mean validation query loss (BC + pose) after adaptation on the validation support sets.
     #[serde(deserialize_with = "null_as_nan")]
     pub val_query_loss: f32,
+    /// The same validation query loss at the parameters before adaptation (the
+    /// inner loop's effect is the difference; equal to `val_query_loss` for
+    /// multi-task BC; NaN in checkpoints written before the field).
+    #[serde(default = "not_recorded", deserialize_with = "null_as_nan")]
+    pub val_query_loss_unadapted: f32,
     /// Mean global L2 norm of the meta-gradient before clipping.
     #[serde(default, deserialize_with = "null_as_nan")]
     pub meta_grad_norm: f32,
     /// Wall-clock seconds per meta-step (not stored in checkpoints: it varies run to run).
     #[serde(skip)]
     pub seconds_per_step: f64,
+}
+
+fn not_recorded() -> f32 {
+    f32::NAN
 }
 
 fn scaling_before_the_field() -> u32 {

@@ -179,11 +179,18 @@ pub fn epoch_order(tasks: &[&TaskData], sampling: TaskSampling, meta_batch: usiz
 
 fn write_metrics(run: &Path, rows: &[EpochMetrics]) -> Result<()> {
     let mut s =
-        String::from("epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step,meta_grad_norm\n");
+        String::from("epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step,meta_grad_norm,val_query_loss_unadapted\n");
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{},{:.6},{}\n",
-            r.epoch, r.meta_loss, r.support_loss, r.query_loss, r.val_query_loss, r.seconds_per_step, r.meta_grad_norm
+            "{},{},{},{},{},{:.6},{},{}\n",
+            r.epoch,
+            r.meta_loss,
+            r.support_loss,
+            r.query_loss,
+            r.val_query_loss,
+            r.seconds_per_step,
+            r.meta_grad_norm,
+            r.val_query_loss_unadapted
         ));
     }
     Ok(write_atomic(&run.join("metrics.csv"), s)?)
@@ -392,22 +399,43 @@ pub fn validation_loss(
     params: &[Tensor],
     device: &Device,
 ) -> Result<f32> {
+    Ok(validation_losses(data, cfg, seed, learner, loss, params, device, false)?.0)
+}
+
+/// [`validation_loss`] after adaptation and, with `unadapted`, the same query
+/// sets' loss at `params` themselves (NaN without): what the inner loop changes.
+#[allow(clippy::too_many_arguments)]
+fn validation_losses(
+    data: &TrainingData,
+    cfg: &TrainConfig,
+    seed: u64,
+    learner: &Learner,
+    loss: &Loss,
+    params: &[Tensor],
+    device: &Device,
+    unadapted: bool,
+) -> Result<(f32, f32)> {
     // Gradients flow only from variables; a tensor that is one already is shared, not copied.
     let vars = params.iter().map(Var::from_tensor).collect::<candle_core::Result<Vec<_>>>()?;
     let params: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
     let mut vrng = SplitMix64::derive(seed, &[TAG_VAL]);
-    let mut val = Vec::new();
+    let (mut val, mut before) = (Vec::new(), Vec::new());
     for t in data.partition(Split::Val, cfg.holdout_class) {
         let (s, q) = data.sample_task(t, cfg.support, cfg.query, cfg.frames_per_trajectory, &mut vrng);
         let (sb, qb) = (data.batch(&s, DType::F32, device)?, data.batch(&q, DType::F32, device)?);
-        let adapted = match cfg.mode {
-            Mode::Maml => learner.adapt(&params, &sb)?.0,
-            Mode::MultitaskBc => params.clone(),
+        let score = |p: &[Tensor]| -> Result<f32> {
+            let pred = learner.policy.forward(p, &qb.images, &qb.low_dim)?;
+            Ok(loss.parts(&pred, &qb)?.total.to_scalar::<f32>()?)
         };
-        let pred = learner.policy.forward(&adapted, &qb.images, &qb.low_dim)?;
-        val.push(loss.parts(&pred, &qb)?.total.to_scalar::<f32>()?);
+        let at_init = if unadapted || cfg.mode == Mode::MultitaskBc { Some(score(&params)?) } else { None };
+        let after = match cfg.mode {
+            Mode::Maml => score(&learner.adapt(&params, &sb)?.0)?,
+            Mode::MultitaskBc => at_init.expect("scored above"),
+        };
+        val.push(after);
+        before.push(at_init.unwrap_or(f32::NAN));
     }
-    Ok(mean(&val))
+    Ok((mean(&val), if unadapted { mean(&before) } else { f32::NAN }))
 }
 
 fn run_epochs(
@@ -556,8 +584,8 @@ impl Epochs<'_> {
         let seconds_per_step = started.elapsed().as_secs_f64() / self.steps_per_epoch as f64;
         // Validation: adapt on each validation task's support set, score its query set.
         let params: Vec<Tensor> = state.vars.iter().map(|v| v.as_tensor().clone()).collect();
-        let val_query_loss =
-            validation_loss(data, cfg, self.seed, self.learner, &self.learner.loss, &params, self.device)?;
+        let (val_query_loss, val_query_loss_unadapted) =
+            validation_losses(data, cfg, self.seed, self.learner, &self.learner.loss, &params, self.device, true)?;
         let mut what = (!val_query_loss.is_finite()).then(|| format!("the validation loss is {val_query_loss}"));
         for (p, (name, _)) in params.iter().zip(&self.policy.params) {
             if let (None, Some(v)) = (&what, first_non_finite(p)?) {
@@ -573,6 +601,7 @@ impl Epochs<'_> {
             support_loss: mean(&step_losses.iter().map(|l| l.support).collect::<Vec<_>>()),
             query_loss: mean(&step_losses.iter().map(|l| l.query).collect::<Vec<_>>()),
             val_query_loss,
+            val_query_loss_unadapted,
             meta_grad_norm: mean(&grad_norms),
             seconds_per_step,
         })
@@ -738,6 +767,7 @@ mod tests {
             support_loss: 0.4375,
             query_loss: f32::INFINITY,
             val_query_loss: 1.5,
+            val_query_loss_unadapted: f32::NAN,
             meta_grad_norm: f32::NAN,
             seconds_per_step: 0.0,
         };
@@ -747,6 +777,11 @@ mod tests {
         let back: EpochMetrics = serde_json::from_str(&text).unwrap();
         assert_eq!(back.epoch, 49);
         assert!(back.meta_loss.is_nan() && back.query_loss.is_nan() && back.meta_grad_norm.is_nan());
+        assert!(back.val_query_loss_unadapted.is_nan());
+        // A sidecar written before the field reads it as not recorded.
+        let old = text.replace(",\"val_query_loss_unadapted\":null", "");
+        assert!(!old.contains("unadapted"), "{old}");
+        assert!(serde_json::from_str::<EpochMetrics>(&old).unwrap().val_query_loss_unadapted.is_nan());
         assert_eq!((back.support_loss, back.val_query_loss), (0.4375, 1.5));
     }
 }

@@ -32,11 +32,19 @@ fn a_few_epochs_lower_the_query_loss() {
     let last = (m[10].meta_loss + m[11].meta_loss) / 2.0;
     assert!(last < 0.8 * first, "meta loss {first} -> {last}");
     assert!(m[11].query_loss < m[0].query_loss, "query loss {} -> {}", m[0].query_loss, m[11].query_loss);
+    // The validation query loss before adaptation is recorded beside the one
+    // after; the inner step moves it.
+    for r in m {
+        assert!(r.val_query_loss_unadapted.is_finite(), "{r:?}");
+        assert_ne!(r.val_query_loss_unadapted, r.val_query_loss, "{r:?}");
+    }
     // metrics.csv: a header and one row per epoch; the plot and checkpoints exist.
     let csv = std::fs::read_to_string(dir.path().join("run/metrics.csv")).unwrap();
     assert_eq!(csv.lines().count(), 13);
-    assert!(csv
-        .starts_with("epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step,meta_grad_norm\n"));
+    assert!(csv.starts_with(
+        "epoch,meta_loss,support_loss,query_loss,val_query_loss,seconds_per_meta_step,meta_grad_norm,\
+             val_query_loss_unadapted\n"
+    ));
     let png = image::open(dir.path().join("run/loss.png")).unwrap();
     assert!(png.width() > 100);
     assert!(dir.path().join("run/checkpoint-0012.safetensors").is_file());
@@ -207,6 +215,8 @@ fn multitask_bc_baseline_trains() {
     let cfg = TrainConfig { mode: bricklay_trainer::Mode::MultitaskBc, ..small(6) };
     let s = train(&opts(&dir.path().join("bc"), cfg, dir.path())).unwrap();
     assert!(s.metrics[5].meta_loss < s.metrics[0].meta_loss, "{:?}", s.metrics);
+    // No adaptation: the validation loss before it is the one after.
+    assert!(s.metrics.iter().all(|m| m.val_query_loss_unadapted == m.val_query_loss), "{:?}", s.metrics);
 }
 
 /// The TCP pose the trainer computes from the recorded joints (forward kinematics

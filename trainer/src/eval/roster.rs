@@ -102,6 +102,7 @@ impl Source<'_> {
                 let mut learner = from.learner.clone();
                 learner.inner_steps = inner.inner_steps;
                 learner.inner_lr = inner.inner_lr;
+                learner.inner_params = inner.inner_params;
                 learner.first_order = true;
                 (from, learner.adapt(&from.params, &batch)?.0.into_iter().map(|t| t.detach()).collect())
             }
