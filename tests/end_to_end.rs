@@ -106,6 +106,8 @@ fn eval_options(run: &Path, dataset: &Path, out: &Path, cache: &Path, mode: Loop
         record_states: None,
         step_budget: bricklay_trainer::rollout::StepBudget::RECORDED,
         log_steps: None,
+        adapt_steps: None,
+        adapt_lr: None,
     }
 }
 

@@ -125,6 +125,9 @@ pub struct SeedAggregate {
     /// The reports' step budget ([`EvalReport::step_budget`]; absent when 1).
     #[serde(default = "crate::report::recorded_budget", skip_serializing_if = "crate::report::is_recorded_budget")]
     pub step_budget: f64,
+    /// The reports' inner loop, when the evaluations set one ([`EvalReport::adaptation`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation: Option<crate::report::Adaptation>,
     /// What `interval_95` means here ([`SEED_INTERVAL_METHOD`]).
     pub interval_method: String,
     /// The reports aggregated, one per seed, in the command line's order.
@@ -160,7 +163,8 @@ fn check_same(first: &EvalReport, r: &EvalReport, first_path: &Path, path: &Path
     let tasks = |r: &EvalReport| {
         r.policies.first().map(|p| p.tasks.iter().map(|t| t.task_index.to_string()).collect::<Vec<_>>().join(","))
     };
-    let fields: [(&str, String, String); 16] = [
+    let adaptation = |r: &EvalReport| r.adaptation.map_or("the run's own".to_string(), |a| a.to_string());
+    let fields: [(&str, String, String); 17] = [
         ("format", first.format.clone(), r.format.clone()),
         ("format_version", first.format_version.to_string(), r.format_version.to_string()),
         ("mode", first.mode.as_str().into(), r.mode.as_str().into()),
@@ -173,6 +177,7 @@ fn check_same(first: &EvalReport, r: &EvalReport, first_path: &Path, path: &Path
         ("rollouts", first.rollouts.to_string(), r.rollouts.to_string()),
         ("tolerances", tolerances(first), tolerances(r)),
         ("step_budget", first.step_budget.to_string(), r.step_budget.to_string()),
+        ("adaptation", adaptation(first), adaptation(r)),
         ("protocol", first.checkpoint.protocol.clone(), r.checkpoint.protocol.clone()),
         ("dataset_content_hash", first.dataset_content_hash.clone(), r.dataset_content_hash.clone()),
         ("policies", names(first), names(r)),
@@ -301,6 +306,7 @@ pub fn aggregate(paths: &[PathBuf]) -> Result<SeedAggregate> {
         protocol: first.checkpoint.protocol.clone(),
         dataset_content_hash: first.dataset_content_hash.clone(),
         step_budget: first.step_budget,
+        adaptation: first.adaptation,
         interval_method: SEED_INTERVAL_METHOD.into(),
         runs: reports
             .iter()
@@ -431,6 +437,9 @@ pub fn markdown(a: &SeedAggregate) -> String {
     );
     if !crate::report::is_recorded_budget(&a.step_budget) {
         s += &format!("Step budget: {} × each recorded trial's steps.\n\n", a.step_budget);
+    }
+    if let Some(x) = a.adaptation {
+        s += &format!("Adaptation: {x}, not the runs' own inner loop.\n\n");
     }
     let tolerances: Vec<&str> =
         a.policies.first().map(|p| p.settings.iter().map(|x| x.tolerance.as_str()).collect()).unwrap_or_default();

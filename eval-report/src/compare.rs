@@ -53,6 +53,8 @@ pub struct Comparison {
     pub datasets: (String, String),
     /// The step budgets (base, other): a lever may be the budget itself.
     pub step_budgets: (f64, f64),
+    /// The evaluations' inner loops (base, other), `None` where the run's own.
+    pub adaptations: (Option<crate::report::Adaptation>, Option<crate::report::Adaptation>),
     /// Per setting, in the tolerances' order.
     pub settings: Vec<ComparedSetting>,
 }
@@ -135,6 +137,7 @@ pub fn compare(base: &EvalReport, other: &EvalReport, name: &str, paths: (&Path,
         rollouts: base.rollouts,
         datasets: (base.dataset_content_hash.clone(), other.dataset_content_hash.clone()),
         step_budgets: (base.step_budget, other.step_budget),
+        adaptations: (base.adaptation, other.adaptation),
         settings,
     })
 }
@@ -168,6 +171,12 @@ pub fn markdown(c: &Comparison) -> String {
             "Step budgets differ: {} × (base) and {} × (other) the recorded trials' steps.\n",
             c.step_budgets.0, c.step_budgets.1
         );
+    }
+    if c.adaptations.0 != c.adaptations.1 {
+        let say =
+            |a: Option<crate::report::Adaptation>| a.map_or("the run's own inner loop".to_string(), |a| a.to_string());
+        let _ =
+            writeln!(s, "Adaptation differs: {} (base) and {} (other).\n", say(c.adaptations.0), say(c.adaptations.1));
     }
     let _ = writeln!(
         s,

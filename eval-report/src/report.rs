@@ -225,6 +225,23 @@ pub struct CheckpointRef {
     pub protocol: String,
 }
 
+/// An inner loop set by the evaluation (`trainer eval --adapt-steps`,
+/// `--adapt-lr`) for every adapted policy, instead of the run's own: e.g. the
+/// fine-tuning budget of `bc-finetuned`, chosen on validation tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Adaptation {
+    /// SGD steps on the shots.
+    pub inner_steps: usize,
+    /// Their learning rate.
+    pub inner_lr: f64,
+}
+
+impl std::fmt::Display for Adaptation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} SGD steps at learning rate {} on the shots", self.inner_steps, self.inner_lr)
+    }
+}
+
 /// `eval.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
@@ -269,6 +286,11 @@ pub struct EvalReport {
     /// the budget could be set).
     #[serde(default = "recorded_budget", skip_serializing_if = "is_recorded_budget")]
     pub step_budget: f64,
+    /// The inner loop the adapted policies (`maml`, `bc-finetuned`) adapted
+    /// with when the evaluation set one; absent: the run's own
+    /// (`checkpoint.inner_steps`, `checkpoint.inner_lr`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation: Option<Adaptation>,
     /// How the intervals were computed.
     #[serde(default)]
     pub interval_method: String,
@@ -367,6 +389,9 @@ fn success_section(r: &EvalReport, head: &[String]) -> String {
              length.\n\n",
             r.step_budget
         );
+    }
+    if let Some(a) = r.adaptation {
+        s += &format!("Adaptation: {a}, not the run's own inner loop.\n\n");
     }
     let tasks = r.policies.first().map_or(0, |p| p.tasks.len());
     s += &format!(

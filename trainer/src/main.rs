@@ -243,6 +243,14 @@ struct EvalArgs {
     /// frame, its increment), to this CSV file.
     #[arg(long)]
     log_steps: Option<PathBuf>,
+    /// Adapt every adapted policy (maml, bc-finetuned) with this many SGD
+    /// steps on the shots instead of the run's `inner_steps` (1 ..= 1000),
+    /// e.g. a fine-tuning budget chosen on validation tasks.
+    #[arg(long)]
+    adapt_steps: Option<usize>,
+    /// ... and this learning rate instead of the run's `inner_lr` (greater than 0, at most 1).
+    #[arg(long, allow_negative_numbers = true)]
+    adapt_lr: Option<f64>,
 }
 
 /// `trainer seeds`.
@@ -675,6 +683,8 @@ fn plan_seeds(args: &SeedsArgs) -> anyhow::Result<Vec<SeedPlan>> {
                 record_states: None,
                 step_budget: 1.0,
                 log_steps: None,
+                adapt_steps: None,
+                adapt_lr: None,
             };
             evals.push(eval_options(eval_args).map_err(anyhow::Error::msg)?);
         }
@@ -908,6 +918,8 @@ fn eval_options(args: EvalArgs) -> Result<EvalOptions, String> {
         record_states,
         step_budget,
         log_steps,
+        adapt_steps,
+        adapt_lr,
     } = args;
     let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
     let mode = loop_mode(mode);
@@ -948,6 +960,8 @@ fn eval_options(args: EvalArgs) -> Result<EvalOptions, String> {
         record_states,
         step_budget,
         log_steps,
+        adapt_steps,
+        adapt_lr,
     })
 }
 

@@ -326,3 +326,67 @@ fn open_loop_places_a_late_policy_and_keeps_its_gripper_closed() {
         assert!(late > release, "three frames late: placed at {late}, the expert released at {release}");
     }
 }
+
+/// `--adapt-steps` / `--adapt-lr`: every adapted policy (maml, bc-finetuned)
+/// adapts with the evaluation's inner loop, recorded in the report; the
+/// unadapted ones do not change, the run's own inner loop given explicitly
+/// changes nothing, an aggregate refuses to mix inner loops, and values out
+/// of range are refused.
+#[test]
+fn an_evaluations_inner_loop_adapts_every_adapted_policy_and_is_recorded() {
+    use bricklay_trainer::{Mode, TrainConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let run = trained(dir.path());
+    let cache = dir.path().join("cache");
+    let bc = dir.path().join("bc");
+    train(&TrainOptions {
+        dataset: sample(),
+        out: bc.clone(),
+        config: TrainConfig { mode: Mode::MultitaskBc, ..small(2) },
+        seed: 3,
+        resume: false,
+        cache_dir: Some(cache.clone()),
+        progress: false,
+        cuda: false,
+    })
+    .unwrap();
+    let base = |out: &str| EvalOptions {
+        baseline: Some(bc.clone()),
+        ..opts(&run, &dir.path().join(out), LoopMode::OpenLoop, &cache)
+    };
+    let own = evaluate(&base("own")).unwrap();
+    assert_eq!(own.adaptation, None);
+    let (steps, lr) = (small(2).inner_steps, small(2).inner_lr);
+    let same = evaluate(&EvalOptions { adapt_steps: Some(steps), adapt_lr: Some(lr), ..base("same") }).unwrap();
+    let more = evaluate(&EvalOptions { adapt_steps: Some(5), adapt_lr: Some(0.05), ..base("more") }).unwrap();
+    let recorded = more.adaptation.unwrap();
+    assert_eq!((recorded.inner_steps, recorded.inner_lr), (5, 0.05));
+    assert_eq!(same.adaptation.map(|a| (a.inner_steps, a.inner_lr)), Some((steps, lr)));
+    let tasks = |r: &bricklay_eval_report::report::EvalReport, name: &str| {
+        serde_json::to_value(&r.policies.iter().find(|p| p.name == name).unwrap().tasks).unwrap()
+    };
+    for name in ["maml", "meta-init", "multitask-bc", "bc-finetuned", "expert"] {
+        assert_eq!(tasks(&own, name), tasks(&same, name), "{name}: the run's own inner loop, given explicitly");
+        let adapted = name == "maml" || name == "bc-finetuned";
+        assert_eq!(tasks(&own, name) != tasks(&more, name), adapted, "{name}");
+    }
+    let md = std::fs::read_to_string(dir.path().join("more/eval.md")).unwrap();
+    assert!(md.contains("Adaptation: 5 SGD steps at learning rate 0.05"), "{md}");
+    // An aggregate over seeds is one experiment: one inner loop.
+    let mut twin = own.clone();
+    twin.checkpoint.seed += 1;
+    let twin_path = dir.path().join("twin.json");
+    std::fs::write(&twin_path, serde_json::to_string(&twin).unwrap()).unwrap();
+    let e = bricklay_eval_report::aggregate::aggregate(&[dir.path().join("more/eval.json"), twin_path])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`adaptation`") && e.contains("the run's own") && e.contains("5 SGD steps"), "{e}");
+    for (s, l, what) in [
+        (Some(0), None, "--adapt-steps 0"),
+        (None, Some(0.0), "--adapt-lr 0"),
+        (None, Some(f64::NAN), "--adapt-lr NaN"),
+    ] {
+        let e = evaluate(&EvalOptions { adapt_steps: s, adapt_lr: l, ..base("bad") }).unwrap_err().to_string();
+        assert!(e.contains(what) && e.contains("allowed"), "{e}");
+    }
+}

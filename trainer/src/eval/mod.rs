@@ -54,8 +54,8 @@ use nalgebra::Isometry3;
 use std::cell::RefCell;
 
 use bricklay_eval_report::report::{
-    markdown, CheckpointRef, Distribution, ErrorSummary, EvalReport, LoopMode, PairedDifference, PolicyResult,
-    SettingScore, TaskResult, INTERVAL_METHOD,
+    markdown, Adaptation, CheckpointRef, Distribution, ErrorSummary, EvalReport, LoopMode, PairedDifference,
+    PolicyResult, SettingScore, TaskResult, INTERVAL_METHOD,
 };
 
 const TAG_EVAL: u64 = 0xE7A1;
@@ -107,6 +107,10 @@ pub struct EvalOptions {
     /// Closed loop: write every step of every rollout at the first setting,
     /// as each policy saw it, to this CSV file (`steplog`).
     pub log_steps: Option<PathBuf>,
+    /// Adapt with this many inner steps instead of the run's (`--adapt-steps`).
+    pub adapt_steps: Option<usize>,
+    /// Adapt with this inner learning rate instead of the run's (`--adapt-lr`).
+    pub adapt_lr: Option<f64>,
 }
 
 /// A loaded checkpoint.
@@ -216,6 +220,12 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
             opts.step_budget.factor()
         );
     }
+    if let Some(n) = opts.adapt_steps.filter(|n| !(1..=1000).contains(n)) {
+        bail!("--adapt-steps {n}: out of range (allowed: 1 ..= 1000)");
+    }
+    if let Some(lr) = opts.adapt_lr.filter(|lr| !(lr.is_finite() && *lr > 0.0 && *lr <= 1.0)) {
+        bail!("--adapt-lr {lr}: out of range (allowed: greater than 0 and at most 1)");
+    }
     if let Some(path) = &opts.log_steps {
         if opts.mode != LoopMode::ClosedLoop {
             bail!(
@@ -253,7 +263,16 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let main = load(main_checkpoint, &data, &device, &mut warnings)?;
     let baseline = load_baseline(opts, baseline_checkpoint, &data, &device, &mut warnings)?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let policies = roster::roster(&main, baseline.as_ref(), opts.shots, opts.expert_only);
+    // The inner loop every adapted policy adapts with: the run's, or the evaluation's.
+    let adaptation = (opts.adapt_steps.is_some() || opts.adapt_lr.is_some()).then(|| Adaptation {
+        inner_steps: opts.adapt_steps.unwrap_or(main.learner.inner_steps),
+        inner_lr: opts.adapt_lr.unwrap_or(main.learner.inner_lr),
+    });
+    let mut inner = main.learner.clone();
+    if let Some(a) = adaptation {
+        (inner.inner_steps, inner.inner_lr) = (a.inner_steps, a.inner_lr);
+    }
+    let policies = roster::roster(&main, baseline.as_ref(), &inner, adaptation, opts.shots, opts.expert_only);
     // Closed loop: the frames of the first task's first rollout at the first setting, per policy.
     let strip_episode =
         mode.records_strips().then(|| choose_trials(&tasks[0], opts.shots, opts.rollouts, opts.seed).1[0]);
@@ -296,6 +315,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         grasp_tolerance: None,
         grasp_rule: sim.as_ref().map(|w| w.grasp),
         step_budget: opts.step_budget.factor(),
+        adaptation,
         interval_method: INTERVAL_METHOD.into(),
         policies: results,
         warnings,

@@ -6,6 +6,7 @@
 //! [`Source::controller`] — this file only.
 
 use anyhow::Result;
+use bricklay_eval_report::report::Adaptation;
 use bricklay_schema::kinematics::Joints;
 use candle_core::{DType, Device, Tensor};
 
@@ -48,19 +49,23 @@ pub(super) struct Entry<'a> {
 /// The policies reported, in order (module docs of [`super`]): the main run
 /// adapted and as trained, the baseline's two if there is one, the expert.
 /// `expert_only` keeps the expert alone.
+/// `inner` is the inner loop the adapted entries adapt with: the main run's,
+/// or the evaluation's `adaptation`, which their descriptions then name.
 pub(super) fn roster<'a>(
     main: &'a Loaded,
     baseline: Option<&'a Loaded>,
+    inner: &'a Learner,
+    adaptation: Option<Adaptation>,
     shots: usize,
     expert_only: bool,
 ) -> Vec<Entry<'a>> {
     let entry = |name, description: String, source| Entry { name, description, source };
-    let inner = &main.learner;
+    let with = adaptation.map_or(String::new(), |a| format!(" ({a})"));
     let bc = main.meta.config.mode == Mode::MultitaskBc;
     let mut out = vec![
         entry(
             if bc { "bc-finetuned" } else { "maml" },
-            format!("the run's initialisation adapted on {shots} shots"),
+            format!("the run's initialisation adapted on {shots} shots{with}"),
             Source::Adapted { from: main, inner },
         ),
         entry(
@@ -73,7 +78,12 @@ pub(super) fn roster<'a>(
         out.push(entry("multitask-bc", "multi-task behaviour cloning, no adaptation".into(), Source::Trained(b)));
         out.push(entry(
             "bc-finetuned",
-            format!("multi-task behaviour cloning fine-tuned on the {shots} shots with the run's inner loop"),
+            match adaptation {
+                None => {
+                    format!("multi-task behaviour cloning fine-tuned on the {shots} shots with the run's inner loop")
+                }
+                Some(a) => format!("multi-task behaviour cloning fine-tuned on the {shots} shots ({a})"),
+            },
             Source::Adapted { from: b, inner },
         ));
     }

@@ -51,6 +51,8 @@ pub fn sample_eval(run: &Path, out: &Path, cache: &Path) -> EvalOptions {
         record_states: None,
         step_budget: bricklay_trainer::rollout::StepBudget::RECORDED,
         log_steps: None,
+        adapt_steps: None,
+        adapt_lr: None,
     }
 }
 

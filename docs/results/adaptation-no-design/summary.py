@@ -1,0 +1,93 @@
+#!/usr/bin/env python3
+"""Reduce the adaptation-no-design evaluations to one JSON table (stdout).
+
+For each learner (maml, maml-lr0.01, maml-lr0.1, anil-lr0.1) and evaluation
+(val, test: closed loop per brick; test-wall: whole walls), per seed, at the
+strict setting: each policy's success (closed loop: mean over tasks of the
+fraction of rollouts placed; walls: the policy's bricks placed and the walls
+completed) and the paired differences maml − each other policy with their 95 %
+bootstrap intervals over tasks, as eval.json gives them; then over seeds (each
+seed its own dataset and training seed) the mean and a Student's t interval,
+mean ± t(0.975, n−1)·s/√n. The choice rule is fixed before reading any test
+result: the learner (and so the fine-tuning budget of bc-finetuned, which is
+the learner's inner loop) with the best mean validation success over seeds.
+
+Usage: summary.py WORK  (standard library only)
+"""
+
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+LEARNERS = ["maml", "maml-lr0.01", "maml-lr0.1", "anil-lr0.1"]
+SPLITS = ["val", "test", "test-wall"]
+SETTING = "strict"
+# t(0.975, n - 1) for n = 2 ... 6 seeds.
+T975 = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571}
+
+
+def over_seeds(values):
+    n = len(values)
+    mean = statistics.fmean(values)
+    if n < 2:
+        return {"mean": mean, "per_seed": values}
+    half = T975[n] * statistics.stdev(values) / math.sqrt(n)
+    return {"mean": mean, "per_seed": values, "interval_95": [mean - half, mean + half]}
+
+
+def one(path: Path) -> dict:
+    r = json.loads(path.read_text())
+    out = {"policies": {}, "paired": {}}
+    for p in r["policies"]:
+        s = next(s for s in p["settings"] if s["tolerance"] == SETTING)
+        row = {"success": s["mean_success"]}
+        if p.get("wall"):
+            w = next(w for w in p["wall"]["settings"] if w["tolerance"] == SETTING)
+            row["policy_bricks"] = w["policy_bricks_placed"] / w["policy_bricks"]
+            row["walls_completed"] = w["walls_completed"] / w["walls"]
+        out["policies"][p["name"]] = row
+    for d in r["paired"]:
+        if d["tolerance"] == SETTING:
+            i = d.get("interval_95")
+            out["paired"][d["versus"]] = {
+                "difference": d["mean_difference"],
+                "interval_95": [i["low"], i["high"]] if i else None,
+            }
+    return out
+
+
+def main() -> None:
+    work = Path(sys.argv[1])
+    seeds = sorted(int(p.name.split("-")[1]) for p in work.glob("seed-*") if p.is_dir())
+    table = {"setting": SETTING, "seeds": seeds, "learners": {}}
+    for learner in LEARNERS:
+        table["learners"][learner] = {}
+        for split in SPLITS:
+            runs = [one(work / f"seed-{s}" / learner / split / "eval.json") for s in seeds]
+            policies = {}
+            for name in runs[0]["policies"]:
+                metrics = runs[0]["policies"][name].keys()
+                policies[name] = {m: over_seeds([r["policies"][name][m] for r in runs]) for m in metrics}
+            paired = {
+                v: {
+                    "over_seeds": over_seeds([r["paired"][v]["difference"] for r in runs]),
+                    "per_seed_interval_95": [r["paired"][v]["interval_95"] for r in runs],
+                }
+                for v in runs[0]["paired"]
+            }
+            table["learners"][learner][split] = {"policies": policies, "paired_maml_minus": paired}
+    val = {l: table["learners"][l]["val"]["policies"]["maml"]["success"]["mean"] for l in LEARNERS}
+    bc_val = {l: table["learners"][l]["val"]["policies"]["bc-finetuned"]["success"]["mean"] for l in LEARNERS}
+    table["chosen_on_validation"] = {
+        "maml": max(LEARNERS, key=lambda l: val[l]),
+        "bc-finetuned inner loop": max(LEARNERS, key=lambda l: bc_val[l]),
+        "validation_means": {"maml": val, "bc-finetuned": bc_val},
+    }
+    json.dump(table, sys.stdout, indent=1, sort_keys=True)
+    print()
+
+
+if __name__ == "__main__":
+    main()
