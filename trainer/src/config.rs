@@ -174,6 +174,12 @@ pub struct PolicyConfig {
     pub inputs: PolicyInputs,
     /// What it sees while the gripper is open (default: the same).
     pub pick_inputs: PickInputs,
+    /// Width of the bias transformation (Finn, Yu et al. 2017, one-shot
+    /// visual imitation): a learnt vector, initialised to 0, concatenated to
+    /// fc1's input and adapted in the inner loop with the rest, a direct
+    /// channel through which a gradient step on the shots conditions the
+    /// policy. 0 (the default): none.
+    pub bias_transformation: usize,
 }
 
 impl Default for PolicyConfig {
@@ -187,6 +193,7 @@ impl Default for PolicyConfig {
             activation: Activation::Relu,
             inputs: PolicyInputs::All,
             pick_inputs: PickInputs::All,
+            bias_transformation: 0,
         }
     }
 }
@@ -377,6 +384,7 @@ impl TrainConfig {
         int("policy.se_reduction", p.se_reduction, 1, p.channels[0])?;
         odd("policy.attention_kernel", p.attention_kernel, 15)?;
         int("policy.hidden", p.hidden, 1, 65_536)?;
+        int("policy.bias_transformation", p.bias_transformation, 0, 1024)?;
         Ok(())
     }
 }

@@ -77,10 +77,15 @@ impl Policy {
             trunk_spec(config).params().into_iter().map(|(n, s)| (n.to_string(), s)).collect();
         let p = |n: &str, s: &[usize]| (n.to_string(), s.to_vec());
         // The head after the trunk: slots FC1 and FC2 (weight, then bias).
-        params.push(p("fc1.weight", &[config.hidden, feat + LOW_DIM]));
+        let bt = config.bias_transformation;
+        params.push(p("fc1.weight", &[config.hidden, feat + LOW_DIM + bt]));
         params.push(p("fc1.bias", &[config.hidden]));
         params.push(p("fc2.weight", &[ACTION_DIM, config.hidden]));
         params.push(p("fc2.bias", &[ACTION_DIM]));
+        if bt > 0 {
+            // Slot BIAS_TRANSFORMATION: fc1's extra input.
+            params.push(p("fc1.bias_transformation", &[bt]));
+        }
         Ok(Self { config: config.clone(), width, height, params, feature_hw: (h, w) })
     }
 
@@ -102,7 +107,7 @@ impl Policy {
             .iter()
             .map(|(name, shape)| {
                 let n: usize = shape.iter().product();
-                let values: Vec<f64> = if name.ends_with(".bias") {
+                let values: Vec<f64> = if name.ends_with(".bias") || name.ends_with(".bias_transformation") {
                     vec![0.0; n]
                 } else {
                     let fan_in: usize = shape[1..].iter().product();
@@ -180,21 +185,27 @@ impl Policy {
         assert_eq!(p.len(), self.params.len(), "parameter count");
         let x = kernels::trunk(&self.trunk_spec(), images, &p[..TRUNK_PARAMS])?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
-        let fused = self.fuse(&x, low_dim)?;
+        let fused = self.fuse(p, &x, low_dim)?;
         let h = self.act(&linear(&fused, &p[FC1], &p[FC1 + 1])?)?;
         linear(&h, &p[FC2], &p[FC2 + 1])
     }
 
     /// The head's input: the image features `[B, C, h, w]` flattened beside
-    /// the low-dimensional inputs the policy sees ([`Self::seen_inputs`]);
-    /// with [`PolicyConfig::pick_inputs`] `state-only`, the image features of
-    /// the rows whose gripper is open are held at 0.
-    fn fuse(&self, features: &Tensor, low_dim: &Tensor) -> Result<Tensor> {
+    /// the low-dimensional inputs the policy sees ([`Self::seen_inputs`]) and
+    /// the bias transformation, if any, the same for every row; with
+    /// [`PolicyConfig::pick_inputs`] `state-only`, the image features of the
+    /// rows whose gripper is open are held at 0.
+    fn fuse(&self, p: &[Tensor], features: &Tensor, low_dim: &Tensor) -> Result<Tensor> {
         let mut features = features.flatten_from(1)?;
         if self.config.pick_inputs == PickInputs::StateOnly {
             features = features.broadcast_mul(&gripper_closed(low_dim)?)?;
         }
-        Tensor::cat(&[features, self.seen_inputs(low_dim)?], D::Minus1)
+        let mut parts = vec![features, self.seen_inputs(low_dim)?];
+        if self.config.bias_transformation > 0 {
+            let bt = &p[BIAS_TRANSFORMATION];
+            parts.push(bt.unsqueeze(0)?.broadcast_as((low_dim.dim(0)?, bt.dim(0)?))?.contiguous()?);
+        }
+        Tensor::cat(&parts, D::Minus1)
     }
 
     /// The low-dimensional inputs the policy sees: those that
@@ -251,7 +262,7 @@ impl Policy {
         let x = Self::conv(&x, &p[slot::CONV4], &p[slot::CONV4 + 1], 2, act, fused)?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
         // fuse and decode
-        let fused = self.fuse(&x, low_dim)?;
+        let fused = self.fuse(p, &x, low_dim)?;
         let h = self.act(&linear(&fused, &p[FC1], &p[FC1 + 1])?)?;
         linear(&h, &p[FC2], &p[FC2 + 1])
     }
@@ -278,9 +289,11 @@ fn trunk_spec(config: &PolicyConfig) -> kernels::TrunkSpec {
     }
 }
 
-/// The head's slots, after the trunk's: fc1 and fc2 (weight; the bias is next).
+/// The head's slots, after the trunk's: fc1 and fc2 (weight; the bias is
+/// next), then the bias transformation if the policy has one.
 const FC1: usize = TRUNK_PARAMS;
 const FC2: usize = TRUNK_PARAMS + 2;
+const BIAS_TRANSFORMATION: usize = TRUNK_PARAMS + 4;
 
 #[cfg(test)]
 mod tests {
@@ -380,6 +393,44 @@ mod tests {
                 assert_ne!(y(&low), y(&changed(std::slice::from_ref(&kept))), "{inputs:?} path {path}");
             }
         }
+    }
+
+    /// `bias_transformation = K`: K more parameters, 0 at initialisation and
+    /// after the others; moving them moves every row's output on every forward
+    /// path, and they get a gradient (so the inner loop adapts them).
+    #[test]
+    fn the_bias_transformation_is_a_learnt_input_of_fc1() {
+        let base = PolicyConfig { channels: [4, 6, 5, 3], hidden: 9, se_reduction: 2, ..Default::default() };
+        let plain = Policy::new(&base, 27, 14).unwrap();
+        let policy = Policy::new(&PolicyConfig { bias_transformation: 3, ..base }, 27, 14).unwrap();
+        assert_eq!(policy.num_parameters(), plain.num_parameters() + 3 + 9 * 3);
+        assert_eq!(policy.params.last().unwrap(), &("fc1.bias_transformation".to_string(), vec![3]));
+        let mut rng = SplitMix64::new(2);
+        let images = (random(&[2, CHANNELS, 14, 27], &mut rng) + 1.0).unwrap();
+        let low = random(&[2, LOW_DIM], &mut rng);
+        let p = policy.init(5, DType::F64, &Device::Cpu).unwrap();
+        assert_eq!(p.last().unwrap().to_vec1::<f64>().unwrap(), [0.0; 3]);
+        let mut moved = p.clone();
+        *moved.last_mut().unwrap() = Tensor::new(&[1.0, -1.0, 0.5], &Device::Cpu).unwrap();
+        for path in 0..3 {
+            let y = |p: &[Tensor]| -> Vec<Vec<f64>> {
+                match path {
+                    2 => policy.forward_first_order(p, &images, &low),
+                    _ => policy.forward_with(p, &images, &low, path == 1),
+                }
+                .unwrap()
+                .to_vec2()
+                .unwrap()
+            };
+            let (a, b) = (y(&p), y(&moved));
+            assert!(a.iter().zip(&b).all(|(x, y)| x != y), "path {path}: every row moves");
+        }
+        let vars: Vec<Var> = p.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
+        let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let out = policy.forward(&ts, &images, &low).unwrap().sqr().unwrap().sum_all().unwrap();
+        let g = out.backward().unwrap();
+        let gb = g.get(ts.last().unwrap()).expect("a gradient for the bias transformation");
+        assert!(gb.sqr().unwrap().sum_all().unwrap().to_scalar::<f64>().unwrap() > 0.0);
     }
 
     /// With `pick_inputs`, a row whose gripper is open does not see the design
