@@ -24,14 +24,20 @@ pub enum Mode {
     Maml,
     /// Multi-task behaviour cloning: the same network and sampling, no inner loop.
     MultitaskBc,
+    /// A demonstration-conditioned policy: the shots are encoded into a
+    /// context vector the policy reads (trained with each task's support set
+    /// as the context of its query set); no gradient step at test time.
+    Contextual,
 }
 
 impl Mode {
-    /// The name used in configs, sidecars and on the command line (`maml`, `multitask-bc`).
+    /// The name used in configs, sidecars and on the command line (`maml`,
+    /// `multitask-bc`, `contextual`).
     pub fn as_str(self) -> &'static str {
         match self {
             Mode::Maml => "maml",
             Mode::MultitaskBc => "multitask-bc",
+            Mode::Contextual => "contextual",
         }
     }
 }

@@ -180,6 +180,11 @@ pub struct PolicyConfig {
     /// channel through which a gradient step on the shots conditions the
     /// policy. 0 (the default): none.
     pub bias_transformation: usize,
+    /// `mode = "contextual"`: the width of the context vector the shots are
+    /// encoded into (a linear map of the mean over the shots' frames of the
+    /// inputs the policy sees and the expert's normalised increments),
+    /// concatenated to fc1's input. 0 for the other modes.
+    pub context: usize,
 }
 
 impl Default for PolicyConfig {
@@ -194,6 +199,7 @@ impl Default for PolicyConfig {
             inputs: PolicyInputs::All,
             pick_inputs: PickInputs::All,
             bias_transformation: 0,
+            context: 0,
         }
     }
 }
@@ -385,6 +391,22 @@ impl TrainConfig {
         odd("policy.attention_kernel", p.attention_kernel, 15)?;
         int("policy.hidden", p.hidden, 1, 65_536)?;
         int("policy.bias_transformation", p.bias_transformation, 0, 1024)?;
+        match self.mode {
+            Mode::Contextual => {
+                int("policy.context", p.context, 1, 1024)?;
+                if p.bias_transformation > 0 {
+                    return Err(ConfigError::new(
+                        "policy.bias_transformation",
+                        p.bias_transformation,
+                        "0 with mode = \"contextual\" (the context takes its place)",
+                    ));
+                }
+            }
+            _ if p.context > 0 => {
+                return Err(ConfigError::new("policy.context", p.context, "0 unless mode = \"contextual\""));
+            }
+            _ => {}
+        }
         Ok(())
     }
 }

@@ -740,10 +740,10 @@ fn check_trial_counts(dataset: &std::path::Path, plan: &SeedPlan) -> anyhow::Res
 
 fn parse_mode(s: &str) -> Result<bricklay_trainer::Mode, String> {
     use bricklay_trainer::Mode;
-    [Mode::Maml, Mode::MultitaskBc]
+    [Mode::Maml, Mode::MultitaskBc, Mode::Contextual]
         .into_iter()
         .find(|m| m.as_str() == s)
-        .ok_or_else(|| format!("`{s}` is not a training mode (allowed: maml, multitask-bc)"))
+        .ok_or_else(|| format!("`{s}` is not a training mode (allowed: maml, multitask-bc, contextual)"))
 }
 
 fn config(from: Option<PathBuf>, mode: Option<bricklay_trainer::Mode>) -> anyhow::Result<()> {

@@ -177,6 +177,24 @@ impl Learner {
 }
 
 impl Learner {
+    /// The contextual policy's objective for one task: the query loss (BC +
+    /// pose) with the support set's frames as the context
+    /// ([`Policy::with_context`]); the support loss is that of the support
+    /// frames under the same context.
+    pub fn contextual_objective(
+        &self,
+        params: &[Tensor],
+        support: &Batch,
+        query: &Batch,
+    ) -> Result<(Tensor, TaskLosses)> {
+        let p = self.policy.with_context(params, &support.low_dim, &support.action_norm)?;
+        let ps = self.loss.bc(&self.predict(&p, support, true)?, support)?;
+        let pq = self.loss.parts(&self.predict(&p, query, true)?, query)?;
+        let num = |t: &Tensor| -> Result<f32> { t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>() };
+        let losses = TaskLosses { support: num(&ps)?, query: num(&pq.bc)?, meta: num(&pq.total)? };
+        Ok((pq.total, losses))
+    }
+
     /// The objective of one task for `mode`.
     pub fn objective(
         &self,
@@ -188,6 +206,7 @@ impl Learner {
         match mode {
             Mode::Maml => self.task_objective(params, support, query),
             Mode::MultitaskBc => self.multitask_objective(params, support, query),
+            Mode::Contextual => self.contextual_objective(params, support, query),
         }
     }
 
@@ -215,7 +234,7 @@ impl Learner {
             let g = grads(&(obj * (1.0 / n as f64))?, params)?;
             Ok((g.into_iter().map(|g| g.detach()).collect(), losses))
         };
-        let per_task: Vec<(Vec<Tensor>, TaskLosses)> = if self.first_order || mode == Mode::MultitaskBc {
+        let per_task: Vec<(Vec<Tensor>, TaskLosses)> = if self.first_order || mode != Mode::Maml {
             tasks.par_iter().map(one).collect::<Result<_>>()?
         } else {
             tasks.iter().map(one).collect::<Result<_>>()?

@@ -77,14 +77,19 @@ impl Policy {
             trunk_spec(config).params().into_iter().map(|(n, s)| (n.to_string(), s)).collect();
         let p = |n: &str, s: &[usize]| (n.to_string(), s.to_vec());
         // The head after the trunk: slots FC1 and FC2 (weight, then bias).
-        let bt = config.bias_transformation;
+        let bt = config.bias_transformation + config.context;
         params.push(p("fc1.weight", &[config.hidden, feat + LOW_DIM + bt]));
         params.push(p("fc1.bias", &[config.hidden]));
         params.push(p("fc2.weight", &[ACTION_DIM, config.hidden]));
         params.push(p("fc2.bias", &[ACTION_DIM]));
-        if bt > 0 {
+        if config.bias_transformation > 0 {
             // Slot BIAS_TRANSFORMATION: fc1's extra input.
             params.push(p("fc1.bias_transformation", &[bt]));
+        }
+        if config.context > 0 {
+            // The shots' encoder (`Policy::with_context`).
+            params.push(p("context.weight", &[config.context, LOW_DIM + ACTION_DIM]));
+            params.push(p("context.bias", &[config.context]));
         }
         Ok(Self { config: config.clone(), width, height, params, feature_hw: (h, w) })
     }
@@ -111,11 +116,8 @@ impl Policy {
                     vec![0.0; n]
                 } else {
                     let fan_in: usize = shape[1..].iter().product();
-                    let g = if name.starts_with("fc2") || name.starts_with("attention") || name.starts_with("se.fc2") {
-                        1.0
-                    } else {
-                        gain
-                    };
+                    let linear_out = ["fc2", "attention", "se.fc2", "context"];
+                    let g = if linear_out.iter().any(|l| name.starts_with(l)) { 1.0 } else { gain };
                     let bound = g * (3.0 / fan_in as f64).sqrt();
                     (0..n).map(|_| (2.0 * rng.next_f64() - 1.0) * bound).collect()
                 };
@@ -182,7 +184,7 @@ impl Policy {
         if !images.device().is_cpu() {
             return self.forward(p, images, low_dim);
         }
-        assert_eq!(p.len(), self.params.len(), "parameter count");
+        assert_eq!(p.len(), self.forward_inputs(), "parameter count");
         let x = kernels::trunk(&self.trunk_spec(), images, &p[..TRUNK_PARAMS])?;
         debug_assert_eq!((x.dim(2)?, x.dim(3)?), self.feature_hw);
         let fused = self.fuse(p, &x, low_dim)?;
@@ -201,11 +203,35 @@ impl Policy {
             features = features.broadcast_mul(&gripper_closed(low_dim)?)?;
         }
         let mut parts = vec![features, self.seen_inputs(low_dim)?];
-        if self.config.bias_transformation > 0 {
-            let bt = &p[BIAS_TRANSFORMATION];
-            parts.push(bt.unsqueeze(0)?.broadcast_as((low_dim.dim(0)?, bt.dim(0)?))?.contiguous()?);
+        let extra = match (self.config.bias_transformation, self.config.context) {
+            (0, 0) => None,
+            (0, _) => Some(&p[self.params.len()]),
+            _ => Some(&p[BIAS_TRANSFORMATION]),
+        };
+        if let Some(v) = extra {
+            parts.push(v.unsqueeze(0)?.broadcast_as((low_dim.dim(0)?, v.dim(0)?))?.contiguous()?);
         }
         Tensor::cat(&parts, D::Minus1)
+    }
+
+    /// How many tensors a forward pass takes: the parameters, and for a
+    /// contextual policy its context vector after them ([`Self::with_context`]).
+    pub fn forward_inputs(&self) -> usize {
+        self.params.len() + usize::from(self.config.context > 0)
+    }
+
+    /// A contextual policy's forward inputs for a task whose shots' frames are
+    /// `shots_low_dim` `[N, LOW_DIM]` (as recorded) with the expert's
+    /// normalised increments `shots_action` `[N, 6]`: `p` and the context
+    /// vector, a linear map of the mean over the frames of the inputs the
+    /// policy sees and the increments (differentiable in `p`).
+    pub fn with_context(&self, p: &[Tensor], shots_low_dim: &Tensor, shots_action: &Tensor) -> Result<Vec<Tensor>> {
+        assert!(self.config.context > 0, "with_context: the policy has no context");
+        let n = self.params.len();
+        let summary =
+            Tensor::cat(&[self.seen_inputs(shots_low_dim)?, shots_action.clone()], D::Minus1)?.mean_keepdim(0)?;
+        let context = linear(&summary, &p[n - 2], &p[n - 1])?.squeeze(0)?;
+        Ok(p[..n].iter().cloned().chain(std::iter::once(context)).collect())
     }
 
     /// The low-dimensional inputs the policy sees: those that
@@ -240,7 +266,7 @@ impl Policy {
     /// [`Policy::forward`] with this crate's CPU ops (`fused`) or candle's
     /// composite ops only.
     pub fn forward_with(&self, p: &[Tensor], images: &Tensor, low_dim: &Tensor, fused: bool) -> Result<Tensor> {
-        assert_eq!(p.len(), self.params.len(), "parameter count");
+        assert_eq!(p.len(), self.forward_inputs(), "parameter count");
         let b = images.dim(0)?;
         let act = self.conv_act();
         // conv1 + Squeeze-and-Excitation
@@ -431,6 +457,58 @@ mod tests {
         let g = out.backward().unwrap();
         let gb = g.get(ts.last().unwrap()).expect("a gradient for the bias transformation");
         assert!(gb.sqr().unwrap().sum_all().unwrap().to_scalar::<f64>().unwrap() > 0.0);
+    }
+
+    /// A contextual policy's output changes when its shots change and not
+    /// otherwise: the same shots (in another order) give the same output, and
+    /// so do shots that differ only in inputs the protocol removes; other
+    /// shots' frames or increments give another.
+    #[test]
+    fn a_contextual_policy_reads_its_shots_and_nothing_the_protocol_removes() {
+        use crate::config::PolicyInputs;
+        let config = PolicyConfig {
+            channels: [4, 6, 5, 3],
+            hidden: 9,
+            se_reduction: 2,
+            context: 4,
+            inputs: PolicyInputs::NoDesign,
+            ..Default::default()
+        };
+        let policy = Policy::new(&config, 27, 14).unwrap();
+        assert_eq!(policy.forward_inputs(), policy.params.len() + 1);
+        let mut rng = SplitMix64::new(6);
+        let images = (random(&[2, CHANNELS, 14, 27], &mut rng) + 1.0).unwrap();
+        let low = random(&[2, LOW_DIM], &mut rng);
+        let p = policy.init(3, DType::F64, &Device::Cpu).unwrap();
+        let shots: Vec<Vec<f64>> = random(&[5, LOW_DIM], &mut rng).to_vec2().unwrap();
+        let actions: Vec<Vec<f64>> = random(&[5, ACTION_DIM], &mut rng).to_vec2().unwrap();
+        let y = |shots: &[Vec<f64>], actions: &[Vec<f64>]| -> Vec<Vec<f64>> {
+            let s = Tensor::new(shots.to_vec(), &Device::Cpu).unwrap();
+            let a = Tensor::new(actions.to_vec(), &Device::Cpu).unwrap();
+            let q = policy.with_context(&p, &s, &a).unwrap();
+            policy.forward(&q, &images, &low).unwrap().to_vec2().unwrap()
+        };
+        let base = y(&shots, &actions);
+        let (mut rs, mut ra) = (shots.clone(), actions.clone());
+        rs.reverse();
+        ra.reverse();
+        let reordered = y(&rs, &ra);
+        for (a, b) in base.iter().flatten().zip(reordered.iter().flatten()) {
+            assert!((a - b).abs() < 1e-12, "the shots' order: {a} vs {b}");
+        }
+        let mut removed = shots.clone();
+        for row in &mut removed {
+            for r in inputs::removed(PolicyInputs::NoDesign) {
+                row[r].iter_mut().for_each(|x| *x += 3.0);
+            }
+        }
+        assert_eq!(y(&removed, &actions), base, "inputs the protocol removes");
+        let mut joints = shots.clone();
+        joints[0][inputs::range("joints").unwrap().start] += 1.0;
+        assert_ne!(y(&joints, &actions), base, "another shot state");
+        let mut moved = actions.clone();
+        moved[2][0] += 1.0;
+        assert_ne!(y(&shots, &moved), base, "another shot increment");
     }
 
     /// With `pick_inputs`, a row whose gripper is open does not see the design

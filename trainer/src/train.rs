@@ -375,7 +375,7 @@ fn train_loaded(
     }
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let run = || run_epochs(opts, &cfg, seed, data, policy.clone(), resume_from.as_ref(), warnings.clone());
-    if cfg.first_order || cfg.mode == Mode::MultitaskBc {
+    if cfg.first_order || cfg.mode != Mode::Maml {
         run()
     } else {
         with_second_order_grads(run)
@@ -427,10 +427,16 @@ fn validation_losses(
             let pred = learner.policy.forward(p, &qb.images, &qb.low_dim)?;
             Ok(loss.parts(&pred, &qb)?.total.to_scalar::<f32>()?)
         };
-        let at_init = if unadapted || cfg.mode == Mode::MultitaskBc { Some(score(&params)?) } else { None };
+        // A contextual policy has no "before": without its shots it has no input.
+        let at_init = match cfg.mode {
+            Mode::Maml if unadapted => Some(score(&params)?),
+            Mode::MultitaskBc => Some(score(&params)?),
+            _ => None,
+        };
         let after = match cfg.mode {
             Mode::Maml => score(&learner.adapt(&params, &sb)?.0)?,
             Mode::MultitaskBc => at_init.expect("scored above"),
+            Mode::Contextual => score(&learner.policy.with_context(&params, &sb.low_dim, &sb.action_norm)?)?,
         };
         val.push(after);
         before.push(at_init.unwrap_or(f32::NAN));

@@ -390,3 +390,53 @@ fn an_evaluations_inner_loop_adapts_every_adapted_policy_and_is_recorded() {
         assert!(e.contains(what) && e.contains("allowed"), "{e}");
     }
 }
+
+/// `mode = "contextual"` trains (its validation loss conditioned on the
+/// validation shots) and evaluates as one policy, `contextual`, beside the
+/// expert; a baseline beside it is refused, and so is a config whose context
+/// width does not fit the mode.
+#[test]
+fn a_contextual_run_trains_and_evaluates_on_its_shots() {
+    use bricklay_trainer::{Mode, PolicyConfig, TrainConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let cfg = small(3);
+    let contextual =
+        TrainConfig { mode: Mode::Contextual, policy: PolicyConfig { context: 4, ..cfg.policy.clone() }, ..cfg };
+    assert!(TrainConfig { mode: Mode::Maml, ..contextual.clone() }
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("policy.context"));
+    let bad = TrainConfig { policy: PolicyConfig { context: 0, ..contextual.policy.clone() }, ..contextual.clone() };
+    assert!(bad.validate().unwrap_err().to_string().contains("policy.context"));
+    let run = dir.path().join("contextual");
+    let s = train(&TrainOptions {
+        dataset: sample(),
+        out: run.clone(),
+        config: contextual,
+        seed: 3,
+        resume: false,
+        cache_dir: Some(cache.clone()),
+        progress: false,
+        cuda: false,
+    })
+    .unwrap();
+    assert!(
+        s.metrics.iter().all(|m| m.val_query_loss.is_finite() && m.val_query_loss_unadapted.is_nan()),
+        "{:?}",
+        s.metrics
+    );
+    assert!(s.metrics[2].meta_loss < s.metrics[0].meta_loss, "{:?}", s.metrics);
+    let report = evaluate(&opts(&run, &dir.path().join("eval"), LoopMode::ClosedLoop, &cache)).unwrap();
+    let names: Vec<&str> = report.policies.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["contextual", "expert"]);
+    assert!(report.paired.is_empty());
+    let e = evaluate(&EvalOptions {
+        baseline: Some(trained(dir.path())),
+        ..opts(&run, &dir.path().join("e2"), LoopMode::ClosedLoop, &cache)
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("contextual run") && e.contains("alone"), "{e}");
+}

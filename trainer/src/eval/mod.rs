@@ -240,6 +240,14 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     }
     let (main_checkpoint, baseline_checkpoint) = open_checkpoints(opts)?;
     let main_meta = main_checkpoint.meta.clone();
+    if let (Some(b), Mode::Contextual) = (&opts.baseline, main_meta.config.mode) {
+        bail!(
+            "--baseline {}: {} is a contextual run (no adaptation to compare with a fine-tuned baseline); \
+             evaluate it alone on the same tasks and seed",
+            b.display(),
+            opts.run.display()
+        );
+    }
     let weights_sha256 = match opts.record_states {
         Some(_) => bricklay_schema::checksums::sha256_file(&main_checkpoint.tensors)?,
         None => String::new(),

@@ -32,6 +32,9 @@ pub(super) enum Source<'a> {
         /// The learner whose inner loop adapts it (the main run's).
         inner: &'a Learner,
     },
+    /// A contextual run's parameters with each task's shots as its context
+    /// (no gradient step).
+    Conditioned(&'a Loaded),
     /// The recorded expert increments replayed.
     Replayed,
 }
@@ -62,6 +65,18 @@ pub(super) fn roster<'a>(
     let entry = |name, description: String, source| Entry { name, description, source };
     let with = adaptation.map_or(String::new(), |a| format!(" ({a})"));
     let bc = main.meta.config.mode == Mode::MultitaskBc;
+    if main.meta.config.mode == Mode::Contextual {
+        let mut out = vec![entry(
+            "contextual",
+            format!("the run's policy conditioned on the {shots} shots (no gradient step)"),
+            Source::Conditioned(main),
+        )];
+        out.push(entry("expert", "the recorded expert increments replayed".into(), Source::Replayed));
+        if expert_only {
+            out.retain(|e| matches!(e.source, Source::Replayed));
+        }
+        return out;
+    }
     let mut out = vec![
         entry(
             if bc { "bc-finetuned" } else { "maml" },
@@ -102,13 +117,21 @@ impl Source<'_> {
         support: &[usize],
         device: &'b Device,
     ) -> Result<Box<dyn Controller + 'b>> {
+        let shots = || -> Result<crate::data::Batch> {
+            let picks: Vec<Pick> =
+                support.iter().flat_map(|&e| (0..data.episodes[e].len).map(move |t| (e, t))).collect();
+            Ok(data.batch(&picks, DType::F32, device)?)
+        };
         let (from, params) = match self {
             Source::Replayed => return Ok(Box::new(ExpertReplay(data))),
             Source::Trained(from) => (from, from.params.iter().map(|t| t.detach()).collect()),
+            Source::Conditioned(from) => {
+                let batch = shots()?;
+                let p = from.learner.policy.with_context(&from.params, &batch.low_dim, &batch.action_norm)?;
+                (from, p.into_iter().map(|t| t.detach()).collect())
+            }
             Source::Adapted { from, inner } => {
-                let picks: Vec<Pick> =
-                    support.iter().flat_map(|&e| (0..data.episodes[e].len).map(move |t| (e, t))).collect();
-                let batch = data.batch(&picks, DType::F32, device)?;
+                let batch = shots()?;
                 let mut learner = from.learner.clone();
                 learner.inner_steps = inner.inner_steps;
                 learner.inner_lr = inner.inner_lr;
