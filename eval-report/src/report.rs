@@ -244,7 +244,8 @@ pub struct Adaptation {
 
 impl std::fmt::Display for Adaptation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} SGD steps at learning rate {} on the shots", self.inner_steps, self.inner_lr)
+        let steps = if self.inner_steps == 1 { "step" } else { "steps" };
+        write!(f, "{} SGD {steps} at learning rate {:e} on the shots", self.inner_steps, self.inner_lr)
     }
 }
 

@@ -657,6 +657,21 @@ fn plan_seeds(args: &SeedsArgs) -> anyhow::Result<Vec<SeedPlan>> {
                         c.display()
                     );
                 }
+                if train.config.mode == bricklay_trainer::Mode::Contextual {
+                    anyhow::bail!(
+                        "--baseline-config {}: the --config run is contextual, evaluated alone (allowed: a maml or \
+                         multitask-bc --config with a baseline)",
+                        c.display()
+                    );
+                }
+                if b.config.protocol() != train.config.protocol() {
+                    anyhow::bail!(
+                        "--baseline-config {}: trained under {}, the run under {} (a comparison needs one protocol)",
+                        c.display(),
+                        b.config.protocol(),
+                        train.config.protocol()
+                    );
+                }
                 Some(b)
             }
             None => None,
@@ -750,6 +765,15 @@ fn config(from: Option<PathBuf>, mode: Option<bricklay_trainer::Mode>) -> anyhow
     let mut cfg = read_config_flag(from.as_deref(), "--from")?;
     if let Some(m) = mode {
         cfg.mode = m;
+        // The context width goes with the mode: a contextual policy needs one, the others none.
+        match m {
+            bricklay_trainer::Mode::Contextual if cfg.policy.context == 0 => cfg.policy.context = 32,
+            bricklay_trainer::Mode::Contextual => {}
+            _ => cfg.policy.context = 0,
+        }
+        if m == bricklay_trainer::Mode::Contextual {
+            cfg.policy.bias_transformation = 0;
+        }
     }
     if let (Some(path), Err(e)) = (&from, cfg.validate()) {
         anyhow::bail!("--from {}: {e}", path.display());

@@ -79,6 +79,15 @@ fn check_partitions(data: &TrainingData, cfg: &TrainConfig) -> Result<(), Config
             "a whole dataset: join the shards with `dataset-gen merge` first",
         ));
     }
+    if let Some(c) = cfg.holdout_class {
+        if data.partition(Split::Test, Some(c)).is_empty() {
+            return Err(ConfigError::new(
+                "holdout_class",
+                c.as_str(),
+                "a design class with tasks in this dataset (it has none of this one)",
+            ));
+        }
+    }
     let need = cfg.support + cfg.query;
     for split in [Split::Train, Split::Val] {
         let tasks = data.partition(split, cfg.holdout_class);
@@ -746,6 +755,11 @@ mod tests {
         assert_eq!((value.as_str(), allowed.as_str()), ("0 tasks", "at least 1 task"));
         data.tasks[1].split = Split::Val;
         check_partitions(&data, &cfg).unwrap();
+        // A held-out class the dataset has no task of.
+        let absent = DesignClass::ALL.into_iter().find(|c| data.tasks.iter().all(|t| t.design_class != *c)).unwrap();
+        let held = TrainConfig { holdout_class: Some(absent), ..cfg.clone() };
+        let e = check_partitions(&data, &held).unwrap_err();
+        assert_eq!((e.field.as_str(), e.value.as_str()), ("holdout_class", absent.as_str()));
         let first = data.tasks[0].task_index;
         data.tasks[0].episodes.clear();
         assert_eq!(

@@ -532,7 +532,12 @@ fn check_options(opts: &TuneOptions) -> Result<(Vec<TrialParams>, Vec<TrainConfi
     opts.space.validate()?;
     opts.base.validate()?;
     if opts.base.mode != Mode::Maml {
-        return Err(ConfigError::new("mode", "\"multitask-bc\"", "\"maml\" (the searched values are MAML's)").into());
+        return Err(ConfigError::new(
+            "mode",
+            format!("\"{}\"", opts.base.mode.as_str()),
+            "\"maml\" (the searched values are MAML's)",
+        )
+        .into());
     }
     let sampled = opts.space.sample(opts.trials, opts.seed);
     let configs: Vec<TrainConfig> = sampled.iter().map(|p| p.apply(&opts.base)).collect();

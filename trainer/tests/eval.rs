@@ -371,7 +371,7 @@ fn an_evaluations_inner_loop_adapts_every_adapted_policy_and_is_recorded() {
         assert_eq!(tasks(&own, name) != tasks(&more, name), adapted, "{name}");
     }
     let md = std::fs::read_to_string(dir.path().join("more/eval.md")).unwrap();
-    assert!(md.contains("Adaptation: 5 SGD steps at learning rate 0.05"), "{md}");
+    assert!(md.contains("Adaptation: 5 SGD steps at learning rate 5e-2"), "{md}");
     // An aggregate over seeds is one experiment: one inner loop.
     let mut twin = own.clone();
     twin.checkpoint.seed += 1;
@@ -383,7 +383,8 @@ fn an_evaluations_inner_loop_adapts_every_adapted_policy_and_is_recorded() {
     assert!(e.contains("`adaptation`") && e.contains("the run's own") && e.contains("5 SGD steps"), "{e}");
     for (s, l, what) in [
         (Some(0), None, "--adapt-steps 0"),
-        (None, Some(0.0), "--adapt-lr 0"),
+        (None, Some(0.0), "--adapt-lr 0e0"),
+        (None, Some(1e-300), "--adapt-lr 1e-300"),
         (None, Some(f64::NAN), "--adapt-lr NaN"),
     ] {
         let e = evaluate(&EvalOptions { adapt_steps: s, adapt_lr: l, ..base("bad") }).unwrap_err().to_string();
@@ -439,4 +440,11 @@ fn a_contextual_run_trains_and_evaluates_on_its_shots() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("contextual run") && e.contains("alone"), "{e}");
+    let e = evaluate(&EvalOptions {
+        adapt_steps: Some(3),
+        ..opts(&run, &dir.path().join("e3"), LoopMode::OpenLoop, &cache)
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("no gradient step"), "{e}");
 }

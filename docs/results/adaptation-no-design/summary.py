@@ -1,16 +1,19 @@
 #!/usr/bin/env python3
 """Reduce the adaptation-no-design evaluations to one JSON table (stdout).
 
-For each learner (maml, maml-lr0.01, maml-lr0.1, anil-lr0.1) and evaluation
-(val, test: closed loop per brick; test-wall: whole walls), per seed, at the
+For each learner (maml, maml-lr0.1, anil-lr0.1, bt-lr0.1) and evaluation
+(val, test: closed loop per brick; test-wall: whole walls, the chosen learner
+and the learner whose inner loop is BC's chosen budget only), per seed, at the
 strict setting: each policy's success (closed loop: mean over tasks of the
 fraction of rollouts placed; walls: the policy's bricks placed and the walls
 completed) and the paired differences maml − each other policy with their 95 %
 bootstrap intervals over tasks, as eval.json gives them; then over seeds (each
 seed its own dataset and training seed) the mean and a Student's t interval,
 mean ± t(0.975, n−1)·s/√n. The choice rule is fixed before reading any test
-result: the learner (and so the fine-tuning budget of bc-finetuned, which is
-the learner's inner loop) with the best mean validation success over seeds.
+result (choose.py): the learner, and BC's fine-tuning budget, with the best
+mean validation success over seeds. Also the contextual baseline, BC at the
+chosen budget, and the chosen learner minus each baseline per seed and over
+seeds (a paired difference of the seeds' means).
 
 Usage: summary.py WORK  (standard library only)
 """
@@ -21,7 +24,11 @@ import statistics
 import sys
 from pathlib import Path
 
-LEARNERS = ["maml", "maml-lr0.01", "maml-lr0.1", "anil-lr0.1"]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import choose  # noqa: E402  (this experiment's choice rule)
+
+LEARNERS = ["maml", "maml-lr0.1", "anil-lr0.1", "bt-lr0.1"]
+BUDGETS = ["5:0.01", "20:0.01", "5:0.1"]
 SPLITS = ["val", "test", "test-wall"]
 SETTING = "strict"
 # t(0.975, n - 1) for n = 2 ... 6 seeds.
@@ -65,6 +72,8 @@ def main() -> None:
     for learner in LEARNERS:
         table["learners"][learner] = {}
         for split in SPLITS:
+            if not (work / f"seed-{seeds[0]}" / learner / split / "eval.json").is_file():
+                continue  # walls: built by the chosen learners only
             runs = [one(work / f"seed-{s}" / learner / split / "eval.json") for s in seeds]
             policies = {}
             for name in runs[0]["policies"]:
@@ -78,13 +87,39 @@ def main() -> None:
                 for v in runs[0]["paired"]
             }
             table["learners"][learner][split] = {"policies": policies, "paired_maml_minus": paired}
-    val = {l: table["learners"][l]["val"]["policies"]["maml"]["success"]["mean"] for l in LEARNERS}
-    bc_val = {l: table["learners"][l]["val"]["policies"]["bc-finetuned"]["success"]["mean"] for l in LEARNERS}
-    table["chosen_on_validation"] = {
-        "maml": max(LEARNERS, key=lambda l: val[l]),
-        "bc-finetuned inner loop": max(LEARNERS, key=lambda l: bc_val[l]),
-        "validation_means": {"maml": val, "bc-finetuned": bc_val},
-    }
+    chosen = choose.choices(work, LEARNERS, BUDGETS)
+    table["chosen_on_validation"] = chosen
+    # The contextual baseline, evaluated alone on the same tasks, shots and rollouts.
+    table["contextual"] = {}
+    for split in SPLITS:
+        runs = [one(work / f"seed-{s}" / "contextual" / split / "eval.json") for s in seeds]
+        metrics = runs[0]["policies"]["contextual"].keys()
+        table["contextual"][split] = {m: over_seeds([r["policies"]["contextual"][m] for r in runs]) for m in metrics}
+    # BC at the fine-tuning budget chosen on validation, on the test walls.
+    budget = chosen["bc-finetuned"]
+    tuned = {}
+    for split in ["test", "test-wall"]:
+        if budget.startswith("val-"):
+            rel = f"bc/{split}-{budget[len('val-'):]}"
+        else:
+            rel = f"{budget}/{split}"
+        runs = [one(work / f"seed-{s}" / rel / "eval.json") for s in seeds]
+        metrics = runs[0]["policies"]["bc-finetuned"].keys()
+        tuned[split] = {m: over_seeds([r["policies"]["bc-finetuned"][m] for r in runs]) for m in metrics}
+    table["bc_finetuned_tuned_budget"] = {"budget": budget, **tuned}
+    # The chosen learner's adapted policy minus the baselines, per seed, then over seeds.
+    best = chosen["maml"]
+    versus = {}
+    for split in ["test", "test-wall"]:
+        mine = table["learners"][best][split]["policies"]["maml"]["success"]["per_seed"]
+        others = {
+            "meta-init": table["learners"][best][split]["policies"]["meta-init"]["success"]["per_seed"],
+            "bc-finetuned (tuned budget)": tuned[split]["success"]["per_seed"],
+            "multitask-bc": table["learners"][best][split]["policies"]["multitask-bc"]["success"]["per_seed"],
+            "contextual": table["contextual"][split]["success"]["per_seed"],
+        }
+        versus[split] = {k: over_seeds([a - b for a, b in zip(mine, v)]) for k, v in others.items()}
+    table["chosen_minus_baselines"] = {"learner": best, **versus}
     json.dump(table, sys.stdout, indent=1, sort_keys=True)
     print()
 

@@ -223,8 +223,11 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     if let Some(n) = opts.adapt_steps.filter(|n| !(1..=1000).contains(n)) {
         bail!("--adapt-steps {n}: out of range (allowed: 1 ..= 1000)");
     }
-    if let Some(lr) = opts.adapt_lr.filter(|lr| !(lr.is_finite() && *lr > 0.0 && *lr <= 1.0)) {
-        bail!("--adapt-lr {lr}: out of range (allowed: greater than 0 and at most 1)");
+    if let Some(lr) = opts.adapt_lr.filter(|lr| !(lr.is_finite() && *lr >= 1e-9 && *lr <= 1.0)) {
+        bail!("--adapt-lr {lr:e}: out of range (allowed: 1e-9 ..= 1)");
+    }
+    if opts.expert_only && (opts.adapt_steps.is_some() || opts.adapt_lr.is_some()) {
+        bail!("--adapt-steps/--adapt-lr: --expert-only evaluates no adapted policy (allowed: one or the other)");
     }
     if let Some(path) = &opts.log_steps {
         if opts.mode != LoopMode::ClosedLoop {
@@ -240,6 +243,13 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     }
     let (main_checkpoint, baseline_checkpoint) = open_checkpoints(opts)?;
     let main_meta = main_checkpoint.meta.clone();
+    if main_meta.config.mode == Mode::Contextual && (opts.adapt_steps.is_some() || opts.adapt_lr.is_some()) {
+        bail!(
+            "--adapt-steps/--adapt-lr: {} is a contextual run, which takes no gradient step on its shots (allowed: \
+             with a maml or multitask-bc run)",
+            opts.run.display()
+        );
+    }
     if let (Some(b), Mode::Contextual) = (&opts.baseline, main_meta.config.mode) {
         bail!(
             "--baseline {}: {} is a contextual run (no adaptation to compare with a fine-tuned baseline); \
