@@ -6,7 +6,8 @@ For each learner (maml, maml-lr0.1, anil-lr0.1, bt-lr0.1) and evaluation
 and the learner whose inner loop is BC's chosen budget only), per seed, at the
 strict setting: each policy's success (closed loop: mean over tasks of the
 fraction of rollouts placed; walls: the policy's bricks placed and the walls
-completed) and the paired differences maml − each other policy with their 95 %
+completed) and the median over rollouts of its closest approach to the target
+(mm) and the paired differences maml − each other policy with their 95 %
 bootstrap intervals over tasks, as eval.json gives them; then over seeds (each
 seed its own dataset and training seed) the mean and a Student's t interval,
 mean ± t(0.975, n−1)·s/√n. The choice rule is fixed before reading any test
@@ -50,6 +51,11 @@ def one(path: Path) -> dict:
     for p in r["policies"]:
         s = next(s for s in p["settings"] if s["tolerance"] == SETTING)
         row = {"success": s["mean_success"]}
+        # How near the brick came to its target (mm, median over rollouts):
+        # a measure that still moves when nothing is placed.
+        near = (p.get("closest_approach") or {}).get("position_mm") or {}
+        if near.get("median") is not None:
+            row["closest_median_mm"] = near["median"]
         if p.get("wall"):
             w = next(w for w in p["wall"]["settings"] if w["tolerance"] == SETTING)
             row["policy_bricks"] = w["policy_bricks_placed"] / w["policy_bricks"]
