@@ -130,7 +130,7 @@ enum Command {
         /// A trainer TOML config to start from.
         #[arg(long)]
         from: Option<PathBuf>,
-        /// Set the training algorithm (maml or multitask-bc).
+        /// Set the training algorithm (maml, multitask-bc or contextual).
         #[arg(long, value_parser = parse_mode)]
         mode: Option<bricklay_trainer::Mode>,
     },
