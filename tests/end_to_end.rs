@@ -108,6 +108,7 @@ fn eval_options(run: &Path, dataset: &Path, out: &Path, cache: &Path, mode: Loop
         log_steps: None,
         adapt_steps: None,
         adapt_lr: None,
+        adaptation_loss: false,
     }
 }
 

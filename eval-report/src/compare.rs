@@ -224,6 +224,7 @@ mod tests {
             .iter()
             .zip(success)
             .map(|(&task_index, s)| TaskResult {
+                adaptation_loss: None,
                 task_index,
                 design_class: "wave".into(),
                 support_episodes: vec![],

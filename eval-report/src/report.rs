@@ -170,6 +170,21 @@ pub struct TaskResult {
     pub success: Vec<f64>,
     /// Every rollout of the task (wall mode: one per brick, in brick order).
     pub rollouts: Vec<RolloutResult>,
+    /// With `eval --adaptation-loss`, for an adapted policy: its BC loss on
+    /// the recorded frames of the task's rollout trials before and after the
+    /// adaptation on the shots (the inner loop's effect on this task).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation_loss: Option<AdaptationLoss>,
+}
+
+/// A policy's BC loss on a task's held-out recorded frames at its
+/// initialisation and after adapting on the task's shots.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AdaptationLoss {
+    /// At the initialisation (no adaptation).
+    pub before: f64,
+    /// After adaptation.
+    pub after: f64,
 }
 
 /// One policy's results.
@@ -399,6 +414,21 @@ fn success_section(r: &EvalReport, head: &[String]) -> String {
     }
     if let Some(a) = r.adaptation {
         s += &format!("Adaptation: {a}, not the run's own inner loop.\n\n");
+    }
+    for p in &r.policies {
+        let losses: Vec<AdaptationLoss> = p.tasks.iter().filter_map(|t| t.adaptation_loss).collect();
+        if !losses.is_empty() {
+            let mean = |f: fn(&AdaptationLoss) -> f64| losses.iter().map(f).sum::<f64>() / losses.len() as f64;
+            s += &format!(
+                "The inner loop's effect, {}: BC loss on the rollout trials' recorded frames {:.4} before and {:.4} \
+                 after adaptation (mean over {} tasks; lower after on {}).\n\n",
+                text(&p.name),
+                mean(|l| l.before),
+                mean(|l| l.after),
+                losses.len(),
+                losses.iter().filter(|l| l.after < l.before).count()
+            );
+        }
     }
     let tasks = r.policies.first().map_or(0, |p| p.tasks.len());
     s += &format!(

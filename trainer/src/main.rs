@@ -251,6 +251,11 @@ struct EvalArgs {
     /// ... and this learning rate instead of the run's `inner_lr` (greater than 0, at most 1).
     #[arg(long, allow_negative_numbers = true)]
     adapt_lr: Option<f64>,
+    /// Record, per task, each adapted policy's BC loss on the recorded frames
+    /// of its rollout trials before and after adaptation (eval.json
+    /// `adaptation_loss`; eval.md sums it up).
+    #[arg(long)]
+    adaptation_loss: bool,
 }
 
 /// `trainer seeds`.
@@ -700,6 +705,7 @@ fn plan_seeds(args: &SeedsArgs) -> anyhow::Result<Vec<SeedPlan>> {
                 log_steps: None,
                 adapt_steps: None,
                 adapt_lr: None,
+                adaptation_loss: false,
             };
             evals.push(eval_options(eval_args).map_err(anyhow::Error::msg)?);
         }
@@ -944,6 +950,7 @@ fn eval_options(args: EvalArgs) -> Result<EvalOptions, String> {
         log_steps,
         adapt_steps,
         adapt_lr,
+        adaptation_loss,
     } = args;
     let cache_dir = Some(cache_dir.unwrap_or_else(|| default_cache_dir(&run)));
     let mode = loop_mode(mode);
@@ -986,6 +993,7 @@ fn eval_options(args: EvalArgs) -> Result<EvalOptions, String> {
         log_steps,
         adapt_steps,
         adapt_lr,
+        adaptation_loss,
     })
 }
 

@@ -448,3 +448,39 @@ fn a_contextual_run_trains_and_evaluates_on_its_shots() {
     .to_string();
     assert!(e.contains("no gradient step"), "{e}");
 }
+
+/// `--adaptation-loss`: each adapted policy's BC loss on each task's rollout
+/// trials before and after adaptation, recorded per task and summed up in
+/// eval.md; the unadapted policies have none, and without the flag no
+/// report carries one.
+#[test]
+fn the_inner_loops_effect_is_recorded_per_task_on_request() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = trained(dir.path());
+    let cache = dir.path().join("cache");
+    let plain = evaluate(&opts(&run, &dir.path().join("plain"), LoopMode::OpenLoop, &cache)).unwrap();
+    assert!(plain.policies.iter().flat_map(|p| &p.tasks).all(|t| t.adaptation_loss.is_none()));
+    let out = dir.path().join("loss");
+    let r = evaluate(&EvalOptions { adaptation_loss: true, ..opts(&run, &out, LoopMode::OpenLoop, &cache) }).unwrap();
+    for p in &r.policies {
+        for t in &p.tasks {
+            match (p.name.as_str(), t.adaptation_loss) {
+                ("maml", Some(l)) => {
+                    assert!(l.before.is_finite() && l.after.is_finite() && l.before != l.after, "{l:?}")
+                }
+                ("maml", None) => panic!("maml has no adaptation loss"),
+                (name, l) => assert!(l.is_none(), "{name}: {l:?}"),
+            }
+        }
+    }
+    // The rollouts themselves do not change.
+    let rollouts = |r: &bricklay_eval_report::report::EvalReport| {
+        r.policies
+            .iter()
+            .map(|p| serde_json::to_value(p.tasks.iter().map(|t| &t.rollouts).collect::<Vec<_>>()).unwrap())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(rollouts(&plain), rollouts(&r));
+    let md = std::fs::read_to_string(out.join("eval.md")).unwrap();
+    assert!(md.contains("The inner loop's effect, maml"), "{md}");
+}

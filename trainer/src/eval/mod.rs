@@ -111,6 +111,9 @@ pub struct EvalOptions {
     pub adapt_steps: Option<usize>,
     /// Adapt with this inner learning rate instead of the run's (`--adapt-lr`).
     pub adapt_lr: Option<f64>,
+    /// Record each adapted policy's BC loss on each task's rollout trials
+    /// before and after adaptation (`--adaptation-loss`).
+    pub adaptation_loss: bool,
 }
 
 /// A loaded checkpoint.
@@ -545,12 +548,17 @@ impl Evaluation<'_> {
             let success = (0..self.tolerances.len())
                 .map(|s| rollouts.iter().filter(|r| r.settings[s].success).count() as f64 / rollouts.len() as f64)
                 .collect();
+            let adaptation_loss = match opts.adaptation_loss {
+                true => entry.source.adaptation_loss(data, &support, &roll, self.device)?,
+                false => None,
+            };
             task_results.push(TaskResult {
                 task_index: task.task_index,
                 design_class: task.design_class.as_str().to_string(),
                 support_episodes: support.iter().map(|&e| data.episodes[e].episode_index).collect(),
                 success,
                 rollouts,
+                adaptation_loss,
             });
             bar.inc(1);
         }

@@ -6,7 +6,7 @@
 //! [`Source::controller`] — this file only.
 
 use anyhow::Result;
-use bricklay_eval_report::report::Adaptation;
+use bricklay_eval_report::report::{Adaptation, AdaptationLoss};
 use bricklay_schema::kinematics::Joints;
 use candle_core::{DType, Device, Tensor};
 
@@ -141,6 +141,37 @@ impl Source<'_> {
             }
         };
         Ok(Box::new(PolicyController { policy: &from.learner.policy, loss: &from.learner.loss, params, device }))
+    }
+}
+
+impl Source<'_> {
+    /// For an adapted policy, its BC loss on every recorded frame of the
+    /// `rollouts` trials at its initialisation and after adapting on
+    /// `support` (as its controller adapts); `None` for the others.
+    pub(super) fn adaptation_loss(
+        &self,
+        data: &TrainingData,
+        support: &[usize],
+        rollouts: &[usize],
+        device: &Device,
+    ) -> Result<Option<AdaptationLoss>> {
+        let Source::Adapted { from, inner } = self else { return Ok(None) };
+        let frames = |episodes: &[usize]| -> Result<crate::data::Batch> {
+            let picks: Vec<Pick> =
+                episodes.iter().flat_map(|&e| (0..data.episodes[e].len).map(move |t| (e, t))).collect();
+            Ok(data.batch(&picks, DType::F32, device)?)
+        };
+        let (shots, held_out) = (frames(support)?, frames(rollouts)?);
+        let mut learner = from.learner.clone();
+        (learner.inner_steps, learner.inner_lr, learner.inner_params) =
+            (inner.inner_steps, inner.inner_lr, inner.inner_params);
+        learner.first_order = true;
+        let adapted = learner.adapt(&from.params, &shots)?.0;
+        let loss = |p: &[Tensor]| -> Result<f64> {
+            let pred = learner.policy.forward(p, &held_out.images, &held_out.low_dim)?;
+            Ok(learner.loss.bc(&pred, &held_out)?.to_dtype(DType::F64)?.to_scalar::<f64>()?)
+        };
+        Ok(Some(AdaptationLoss { before: loss(&from.params)?, after: loss(&adapted)? }))
     }
 }
 

@@ -53,6 +53,7 @@ pub fn sample_eval(run: &Path, out: &Path, cache: &Path) -> EvalOptions {
         log_steps: None,
         adapt_steps: None,
         adapt_lr: None,
+        adaptation_loss: false,
     }
 }
 
