@@ -23,7 +23,9 @@
 # learner, and the best fine-tuning budget of all those BC was evaluated
 # with); then the 10 test walls, 10 rollouts each, and the 10 test walls
 # built whole (`--mode wall`), for every learner (walls: the chosen one),
-# the contextual baseline and BC at the chosen budget;
+# the contextual baseline and BC at the chosen budget; and, open loop with
+# `--adaptation-loss`, each adapted policy's BC loss on every test task's
+# rollout trials before and after adaptation (test-loss/);
 # summary.py reduces the evaluations to summary.json. Run by
 # scripts/results.sh (it sets BIN and WORK); seeds side by side, one thread each.
 set -euo pipefail
@@ -78,6 +80,9 @@ test_all() { # SEED CHOSEN_LEARNER CHOSEN_BUDGET (a val-* folder name of bc, or 
     export RAYON_NUM_THREADS=1
     for variant in $LEARNERS; do
         evaluate "$w/$variant" test "$s" "$w/$variant/test" --mode closed-loop --rollouts 10 --baseline "$w/bc"
+        # The inner loop's effect per test task: the BC loss on the rollout trials' recorded frames.
+        evaluate "$w/$variant" test "$s" "$w/$variant/test-loss" --mode open-loop --rollouts 10 --baseline "$w/bc" \
+            --adaptation-loss
     done
     evaluate "$w/$learner" test "$s" "$w/$learner/test-wall" --mode wall --baseline "$w/bc"
     [ "$chosen" = "$learner" ] || case $chosen in

@@ -14,7 +14,8 @@ mean ± t(0.975, n−1)·s/√n. The choice rule is fixed before reading any tes
 result (choose.py): the learner, and BC's fine-tuning budget, with the best
 mean validation success over seeds. Also the contextual baseline, BC at the
 chosen budget, and the chosen learner minus each baseline per seed and over
-seeds (a paired difference of the seeds' means).
+seeds (a paired difference of the seeds' means), and the inner loop's effect
+per test task (BC loss on its rollout trials before and after adaptation).
 
 Usage: summary.py WORK  (standard library only)
 """
@@ -126,6 +127,24 @@ def main() -> None:
         }
         versus[split] = {k: over_seeds([a - b for a, b in zip(mine, v)]) for k, v in others.items()}
     table["chosen_minus_baselines"] = {"learner": best, **versus}
+    # The inner loop's effect per test task (open loop, --adaptation-loss):
+    # the BC loss on the rollout trials' recorded frames before and after.
+    effect = {}
+    for learner in LEARNERS:
+        effect[learner] = {}
+        for s in seeds:
+            r = json.loads((work / f"seed-{s}" / learner / "test-loss" / "eval.json").read_text())
+            for p in r["policies"]:
+                losses = [t["adaptation_loss"] for t in p["tasks"] if t.get("adaptation_loss")]
+                if losses:
+                    e = effect[learner].setdefault(p["name"], {"before": [], "after": [], "tasks": 0, "lower_after": 0})
+                    e["before"].append(statistics.fmean(l["before"] for l in losses))
+                    e["after"].append(statistics.fmean(l["after"] for l in losses))
+                    e["tasks"] += len(losses)
+                    e["lower_after"] += sum(l["after"] < l["before"] for l in losses)
+        for e in effect[learner].values():
+            e["before"], e["after"] = over_seeds(e["before"]), over_seeds(e["after"])
+    table["inner_loop_effect_per_test_task"] = effect
     json.dump(table, sys.stdout, indent=1, sort_keys=True)
     print()
 
