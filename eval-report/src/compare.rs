@@ -251,6 +251,16 @@ mod tests {
         let c = compare(&report([0.5, 1.0]), &longer, "maml", paths).unwrap();
         assert_eq!(c.step_budgets, (1.0, 2.0));
         assert!(markdown(&c).contains("Step budgets differ: 1 × (base) and 2 × (other)"), "{}", markdown(&c));
+        assert!(!markdown(&c).contains("Adaptation differs"));
+        // So is another inner loop at test time.
+        let mut tuned = report([1.0, 1.0]);
+        tuned.adaptation = Some(crate::report::Adaptation { inner_steps: 5, inner_lr: 0.01 });
+        let c = compare(&report([0.5, 1.0]), &tuned, "maml", paths).unwrap();
+        let md = markdown(&c);
+        assert!(
+            md.contains("Adaptation differs: the run's own inner loop (base) and 5 SGD steps at learning rate 1e-2"),
+            "{md}"
+        );
         let mut other = report([1.0, 1.0]);
         other.shots = 4;
         let e = compare(&report([0.5, 1.0]), &other, "maml", paths).unwrap_err().to_string();
